@@ -1,0 +1,16 @@
+"""Close-range photogrammetry solver: automatic approximations (Hattori & Myint),
+the DLT family (Bopp & Krauss, Okamoto) and a self-calibrating bundle adjustment.
+
+numpy and scipy only; no bpy.  Frames and units: see ``solver.project``.
+"""
+from .project import Camera, Photo, Marks, Project, ProjectError, PARAM_NAMES  # noqa: F401
+from .tables import read_project, write_project  # noqa: F401
+from .result import Result  # noqa: F401
+
+__version__ = "0.1.0"
+
+
+def solve(project, **options):
+    """Approximate and adjust a project; see solver.pipeline.solve."""
+    from .pipeline import solve as _solve
+    return _solve(project, **options)

@@ -1,0 +1,151 @@
+"""The one result object of a solve (approximation or adjustment).
+
+Like scipy's ``OptimizeResult``: a single object carrying the estimates, the
+statistics and the diagnostics, with ``to_dict()`` giving the JSON of the
+project-tables contract (docs: project-tables.md, "The result of a solve").
+Arrays are indexed like the Project's photos, points, cameras and marks;
+nan marks what is not determined.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .project import PARAM_KEYS, Project
+from . import rotation
+
+
+@dataclass
+class Result:
+    project: Project
+    camera_params: np.ndarray  # (ncam, 10)
+    R: np.ndarray  # (m, 3, 3)
+    X0: np.ndarray  # (m, 3)
+    xyz: np.ndarray  # (n, 3)
+    photo_ok: np.ndarray  # (m,) bool
+    point_ok: np.ndarray  # (n,) bool
+    method: list = field(default_factory=list)  # per photo: which method oriented it
+    unoriented: dict = field(default_factory=dict)  # photo id -> reason
+    unpositioned: dict = field(default_factory=dict)  # point id -> reason
+    stage: str = "approximation"  # or "adjustment"
+    converged: bool = False
+    iterations: int = 0
+    message: str = ""
+    datum: str = ""
+    sigma0: float = float("nan")
+    redundancy: int = 0
+    rms_px: float = float("nan")
+    camera_std: Optional[np.ndarray] = None  # (ncam, 10)
+    camera_corr: dict = field(default_factory=dict)  # camera index -> (names, matrix)
+    X0_std: Optional[np.ndarray] = None  # (m, 3)
+    angle_std: Optional[np.ndarray] = None  # (m, 3) radians, rotation-vector components
+    xyz_std: Optional[np.ndarray] = None  # (n, 3)
+    residuals_px: Optional[np.ndarray] = None  # (nmarks, 2) measured - computed, nan if unused
+    used_marks: Optional[np.ndarray] = None  # (nmarks,) bool
+    flagged: list = field(default_factory=list)  # dicts: photo, point, residual_px, mark index, w
+    screened: list = field(default_factory=list)  # marks rejected while approximating
+    warnings: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
+
+    # -- derived figures -------------------------------------------------------
+    def photo_rms_px(self) -> np.ndarray:
+        m = self.project.n_photos
+        out = np.full(m, np.nan)
+        if self.residuals_px is None:
+            return out
+        r2 = np.sum(self.residuals_px ** 2, axis=1)
+        ok = np.isfinite(r2)
+        ph = self.project.marks.photo[ok]
+        s = np.bincount(ph, r2[ok], minlength=m)
+        n = np.bincount(ph, minlength=m)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.sqrt(s / (2 * n))
+        out[n == 0] = np.nan
+        return out
+
+    def point_rays(self) -> np.ndarray:
+        used = self.used_marks if self.used_marks is not None else np.ones(len(self.project.marks), bool)
+        ok = used & self.photo_ok[self.project.marks.photo]
+        return np.bincount(self.project.marks.point[ok], minlength=self.project.n_points)
+
+    # -- the contract JSON ---------------------------------------------------------
+    def to_dict(self) -> dict:
+        P = self.project
+        f = _num
+        cams = {}
+        for k, cam in enumerate(P.cameras):
+            d = {key: f(self.camera_params[k, i]) for i, key in enumerate(PARAM_KEYS)}
+            if self.camera_std is not None:
+                d["std"] = {key: f(self.camera_std[k, i]) for i, key in enumerate(PARAM_KEYS)
+                            if np.isfinite(self.camera_std[k, i])}
+            if k in self.camera_corr:
+                names, corr = self.camera_corr[k]
+                d["correlation"] = {"parameters": list(names), "matrix": _list(corr)}
+            cams[cam.id] = d
+        rms = self.photo_rms_px()
+        photos = {}
+        for i, ph in enumerate(P.photos):
+            if not self.photo_ok[i]:
+                continue
+            d = {"center": _list(self.X0[i]), "R": _list(self.R[i]),
+                 "angles_deg": {k: f(v) if k != "order" else v for k, v in rotation.angles(self.R[i]).items()},
+                 "method": self.method[i] if i < len(self.method) else "", "rms_px": f(rms[i]),
+                 "camera": P.cameras[ph.camera].id}
+            if self.X0_std is not None:
+                d["std_center"] = _list(self.X0_std[i])
+            photos[ph.id] = d
+        rays = self.point_rays()
+        points = {}
+        for j, pid in enumerate(P.point_ids):
+            if not self.point_ok[j]:
+                continue
+            d = {"xyz": _list(self.xyz[j]), "rays": int(rays[j])}
+            if self.xyz_std is not None:
+                d["std"] = _list(self.xyz_std[j])
+            points[pid] = d
+        checks = {}
+        for q in range(len(P.checkpoints)):
+            j = P.checkpoints.point[q]
+            if self.point_ok[j]:
+                checks[P.point_ids[j]] = {"diff": _list(self.xyz[j] - P.checkpoints.xyz[q])}
+        return {
+            "stage": self.stage,
+            "converged": bool(self.converged),
+            "iterations": int(self.iterations),
+            "message": self.message,
+            "datum": self.datum,
+            "sigma0": f(self.sigma0),
+            "redundancy": int(self.redundancy),
+            "rms_px": f(self.rms_px),
+            "cameras": cams,
+            "photos": photos,
+            "unoriented": dict(self.unoriented),
+            "points": points,
+            "unpositioned": dict(self.unpositioned),
+            "checkpoints": checks,
+            "flagged": [{k: (_list(v) if isinstance(v, np.ndarray) else v) for k, v in fl.items()}
+                        for fl in self.flagged],
+            "screened": list(self.screened),
+            "warnings": list(self.warnings),
+            "timing_s": {k: f(v) for k, v in self.timing.items()},
+        }
+
+
+def _num(v):
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _list(a):
+    a = np.asarray(a, float)
+    return [_list(x) for x in a] if a.ndim > 1 else [_num(x) for x in a]
+
+
+def empty_result(project: Project) -> Result:
+    m, n = project.n_photos, project.n_points
+    return Result(project=project,
+                  camera_params=np.array([c.params for c in project.cameras], float).reshape(-1, 10),
+                  R=np.full((m, 3, 3), np.nan), X0=np.full((m, 3), np.nan), xyz=np.full((n, 3), np.nan),
+                  photo_ok=np.zeros(m, bool), point_ok=np.zeros(n, bool), method=[""] * m)
