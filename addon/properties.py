@@ -1,0 +1,295 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Everything the add-on keeps, saved in the .blend: ``bpy.types.Scene.crp``.
+
+Ids are the ``name`` of each item (cameras, photos, points), so that
+``crp.photos.get("IMG_0001")`` works and UI lists filter by name.  Marks and
+scale bars refer to points by name (text); a mark may name a point that is not
+(yet) in ``crp.points``: the bridge treats it as a tie point.
+
+Units and frames are those of the solver (solver/project.py): pixels with the
+origin at the top-left corner of the image, x right, y down (the centre of the
+top-left pixel is (0.5, 0.5)); image mm from the image centre, y up; object
+coordinates in object units.
+
+Blender stores float properties in single precision, which is not enough for
+map coordinates (5 000 000 m has a float32 step of 0.5 m).  Object
+coordinates in ``crp`` (control, check, solved points, camera centres) are
+therefore held *relative to* ``crp.offset`` (a whole-number shift, int32),
+which the bridge adds back before solving (in float64) and which the scene
+leaves out (the Blender scene is in the shifted frame, like any georeferenced
+scene).  ``crp.offset`` is (0, 0, 0) unless the imported control is large.
+"""
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, IntVectorProperty, PointerProperty, StringProperty)
+from bpy.types import PropertyGroup
+
+#: the camera parameters, in the solver's order (solver.project.PARAM_NAMES)
+PARAM_NAMES = ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
+PARAM_LABELS = {"c": "Principal distance c (mm)", "x0": "Principal point x0 (mm)",
+                "y0": "Principal point y0 (mm)", "k1": "Radial k1", "k2": "Radial k2", "k3": "Radial k3",
+                "p1": "Decentring p1", "p2": "Decentring p2", "b1": "Affinity b1", "b2": "Shear b2"}
+
+
+class CRP_Text(PropertyGroup):
+    """One line of text (warnings); the text is ``name``."""
+
+
+# -- cameras ----------------------------------------------------------------------
+def _param_props():
+    ann = {}
+    for n in PARAM_NAMES:
+        ann[n] = FloatProperty(name=n, description=PARAM_LABELS[n] + ": the known value, or the first guess when"
+                               " estimated", default=0.0, precision=6 if n in ("c", "x0", "y0") else 9)
+        ann["est_" + n] = BoolProperty(name="Estimate " + n, description="Estimate " + PARAM_LABELS[n]
+                                       + " in the adjustment (self-calibration)", default=False)
+        ann["prior_" + n] = FloatProperty(name="Prior sigma " + n, description="A-priori standard deviation of "
+                                          + n + " when estimated (0 = none)", default=0.0, min=0.0, precision=9)
+    return ann
+
+
+class CRP_Camera(PropertyGroup):
+    """A camera body and lens shared by photos (interior orientation).  Id: ``name``."""
+    __annotations__ = {
+        "width_px": IntProperty(name="Width", description="Image width in pixels", default=4000, min=1),
+        "height_px": IntProperty(name="Height", description="Image height in pixels", default=3000, min=1),
+        "pixel_mm": FloatProperty(name="Pixel size (mm)", description="Pixel pitch in mm (square pixels)",
+                                  default=0.005, min=1e-6, precision=6),
+        **_param_props(),
+        # what EXIF said (informative; the grouping key of imported photos)
+        "make": StringProperty(name="Make"),
+        "model": StringProperty(name="Model"),
+        "lens": StringProperty(name="Lens"),
+        "focal_35mm": FloatProperty(name="35 mm equivalent", description="EXIF FocalLengthIn35mmFilm", default=0.0),
+        # the last solve
+        "solved": BoolProperty(name="Solved", description="The values below come from the last solve",
+                               default=False),
+        "solved_params": FloatVectorProperty(name="Solved", size=10, precision=9,
+                                             description="Solved c x0 y0 k1 k2 k3 p1 p2 b1 b2"),
+        "solved_std": FloatVectorProperty(name="Std", size=10, precision=9,
+                                          description="Standard deviations of the solved parameters (0 = fixed)"),
+    }
+
+    def values(self):
+        """The known / first values as a list in PARAM_NAMES order."""
+        return [getattr(self, n) for n in PARAM_NAMES]
+
+    def estimate(self):
+        return tuple(n for n in PARAM_NAMES if getattr(self, "est_" + n))
+
+    def best_params(self):
+        """The solved values when there are any, else the known / first values."""
+        return list(self.solved_params) if self.solved else self.values()
+
+
+# -- photos and marks -----------------------------------------------------------------
+class CRP_Mark(PropertyGroup):
+    """A measurement of one point on one photo (pixel frame)."""
+    point: StringProperty(name="Point", description="Name of the point this mark measures")
+    x_px: FloatProperty(name="x", description="Column in pixels (0 = left edge)", precision=3)
+    y_px: FloatProperty(name="y", description="Row in pixels (0 = top edge)", precision=3)
+    sigma_px: FloatProperty(name="Sigma (px)", description="A-priori standard deviation of each coordinate",
+                            default=1.0, min=1e-4, precision=3)
+    use: BoolProperty(name="Use", description="Use this mark in the solve", default=True)
+    # from the last solve
+    residual: FloatVectorProperty(name="Residual (px)", size=2, precision=3,
+                                  description="Measured minus computed position, in pixels")
+    has_residual: BoolProperty(name="Has residual", default=False)
+    flagged: BoolProperty(name="Flagged", description="The last solve flagged this mark as a likely blunder",
+                          default=False)
+
+
+class CRP_Photo(PropertyGroup):
+    """A photo with its marks and its solved exterior orientation.  Id: ``name``."""
+    camera: StringProperty(name="Camera", description="Name of the camera (in the camera list) that took it")
+    image: PointerProperty(name="Image", type=bpy.types.Image)
+    filepath: StringProperty(name="File", subtype='FILE_PATH')
+    use: BoolProperty(name="Use", description="Use this photo in the solve", default=True)
+    marks: CollectionProperty(type=CRP_Mark)
+    active_mark_index: IntProperty(default=-1)
+    # from the last solve
+    oriented: BoolProperty(name="Oriented", default=False)
+    method: StringProperty(name="Method", description="How the photo was first oriented")
+    rms_px: FloatProperty(name="RMS (px)", precision=3)
+    reason: StringProperty(name="Why not oriented")
+    R: FloatVectorProperty(name="R", size=9, precision=9,
+                           description="Rotation object -> camera frame, row by row")
+    center: FloatVectorProperty(name="Centre", size=3, precision=4, subtype='XYZ',
+                                description="Projection centre (relative to the offset)")
+    center_std: FloatVectorProperty(name="Centre std", size=3, precision=5)
+    angles_deg: FloatVectorProperty(name="Angles (deg)", size=3, precision=4,
+                                    description="omega, phi, kappa in degrees")
+    angle_std_deg: FloatVectorProperty(name="Angle std (deg)", size=3, precision=5)
+    object: PointerProperty(name="Camera object", type=bpy.types.Object,
+                            description="The Blender camera built for this photo")
+
+    def find_mark(self, point):
+        for i, m in enumerate(self.marks):
+            if m.point == point:
+                return i
+        return -1
+
+
+# -- points --------------------------------------------------------------------------
+class CRP_Point(PropertyGroup):
+    """An object point: tie, control or check.  Id: ``name``."""
+    kind: EnumProperty(name="Kind", items=(
+        ('TIE', "Tie", "A point measured on photos only"),
+        ('CONTROL', "Control", "Known coordinates used in the solve"),
+        ('CHECK', "Check", "Known coordinates never used, compared with the solved point")), default='TIE')
+    control: FloatVectorProperty(name="Coordinates", size=3, precision=4, subtype='XYZ',
+                                 description="Known X, Y, Z (relative to the offset)")
+    control_use: EnumProperty(name="Use", items=(
+        ('FULL', "XYZ", "All three coordinates are known"),
+        ('XY', "Planimetric", "Only X and Y are known"),
+        ('Z', "Height", "Only Z is known")), default='FULL')
+    control_sigma: FloatVectorProperty(name="Sigma", size=3, precision=4, min=0.0,
+                                       description="Standard deviations of X, Y, Z; 0 = held fixed")
+    # from the last solve
+    solved: BoolProperty(name="Solved", default=False)
+    xyz: FloatVectorProperty(name="Solved", size=3, precision=4, subtype='XYZ',
+                             description="Solved X, Y, Z (relative to the offset)")
+    std: FloatVectorProperty(name="Std", size=3, precision=5)
+    rays: IntProperty(name="Rays", description="Photos that measured it in the solve")
+    check_diff: FloatVectorProperty(name="Check difference", size=3, precision=5,
+                                    description="Solved minus known, for check points")
+    reason: StringProperty(name="Why not solved")
+    object: PointerProperty(name="Empty", type=bpy.types.Object)
+
+    def used_axes(self):
+        return {'FULL': (True, True, True), 'XY': (True, True, False), 'Z': (False, False, True)}[self.control_use]
+
+
+class CRP_ScaleBar(PropertyGroup):
+    a: StringProperty(name="Point A")
+    b: StringProperty(name="Point B")
+    distance: FloatProperty(name="Distance", min=0.0, precision=5, default=1.0)
+    sigma: FloatProperty(name="Sigma", description="Standard deviation of the distance; 0 = fixed", min=0.0,
+                         precision=5)
+
+
+class CRP_Frame(PropertyGroup):
+    """A frame without control: origin, a point on +X, a point in the XY plane (or on +Z)."""
+    use: BoolProperty(name="Use a frame from points", default=False,
+                      description="Without control: set the frame from an origin, an axis and a plane point")
+    origin: StringProperty(name="Origin")
+    x_axis: StringProperty(name="X axis point")
+    plane: StringProperty(name="Plane point")
+    plane_is_z: BoolProperty(name="Vertical", default=False,
+                             description="The third point lies on +Z (a vertical line) instead of in the XY plane")
+    distance_a: StringProperty(name="Distance from")
+    distance_b: StringProperty(name="Distance to")
+    distance: FloatProperty(name="Distance", min=0.0, precision=5, default=0.0,
+                            description="Their distance in object units (0 = no scale)")
+
+
+class CRP_Settings(PropertyGroup):
+    no_control: BoolProperty(name="Ignore control", default=False,
+                             description="Solve a free network (or in the frame from points)")
+    drop_flagged: BoolProperty(name="Drop flagged marks", default=False,
+                               description="After the adjustment, drop the flagged marks and solve again")
+    approx_only: BoolProperty(name="Approximation only", default=False)
+    default_sigma_px: FloatProperty(name="Mark sigma (px)", default=0.5, min=1e-4, precision=3)
+    residual_scale: FloatProperty(name="Residual exaggeration", default=50.0, min=0.0, soft_max=1000.0)
+    point_size: FloatProperty(name="Mark size (px)", default=8.0, min=1.0, soft_max=50.0)
+    show_names: BoolProperty(name="Names", default=True)
+    show_predictions: BoolProperty(name="Predictions", default=True)
+    show_epipolar: BoolProperty(name="Epipolar lines", default=True)
+    show_residuals: BoolProperty(name="Residuals", default=True)
+    empty_size: FloatProperty(name="Point size", description="Size of the point empties (0 = automatic)",
+                              default=0.0, min=0.0, precision=4)
+    show_ellipsoids: BoolProperty(name="Precision ellipsoids", default=False)
+    ellipsoid_scale: FloatProperty(name="Ellipsoid scale", description="Ellipsoid radii = std times this",
+                                   default=100.0, min=0.0)
+    undistort_backgrounds: BoolProperty(name="Undistorted backgrounds", default=True,
+                                        description="Camera backgrounds show the photo undistorted by the"
+                                        " solved distortion")
+
+
+class CRP_Flag(PropertyGroup):
+    """A flagged mark of the last solve (for a UI list)."""
+    photo: StringProperty(name="Photo")
+    point: StringProperty(name="Point")
+    residual: FloatVectorProperty(name="Residual (px)", size=2, precision=3)
+    size: FloatProperty(name="|v| (px)", precision=3)
+    w: FloatProperty(name="Test value", precision=3)
+
+
+class CRP_Result(PropertyGroup):
+    """Summary of the last solve."""
+    valid: BoolProperty(name="Has a result", default=False)
+    stage: StringProperty(name="Stage")
+    converged: BoolProperty(name="Converged")
+    message: StringProperty(name="Message")
+    sigma0: FloatProperty(name="Sigma0", precision=4)
+    rms_px: FloatProperty(name="RMS (px)", precision=4)
+    redundancy: IntProperty(name="Redundancy")
+    iterations: IntProperty(name="Iterations")
+    datum: StringProperty(name="Datum")
+    n_oriented: IntProperty(name="Oriented photos")
+    n_points: IntProperty(name="Solved points")
+    time_s: FloatProperty(name="Time (s)", precision=2)
+    warnings: CollectionProperty(type=CRP_Text)
+    flagged: CollectionProperty(type=CRP_Flag)
+    active_flag_index: IntProperty(default=-1)
+    json: StringProperty(name="Result JSON", description="The full result of the last solve (contract JSON)")
+
+
+class CRP_Scene(PropertyGroup):
+    version: IntProperty(default=1)
+    cameras: CollectionProperty(type=CRP_Camera)
+    photos: CollectionProperty(type=CRP_Photo)
+    points: CollectionProperty(type=CRP_Point)
+    scalebars: CollectionProperty(type=CRP_ScaleBar)
+    frame: PointerProperty(type=CRP_Frame)
+    settings: PointerProperty(type=CRP_Settings)
+    result: PointerProperty(type=CRP_Result)
+    offset: IntVectorProperty(name="Offset", size=3,
+                              description="Whole-number shift of the object frame: object coordinates in the"
+                              " add-on and the scene are relative to it")
+    active_camera_index: IntProperty(default=-1)
+    active_photo_index: IntProperty(default=-1)
+    active_point_index: IntProperty(default=-1)
+    active_scalebar_index: IntProperty(default=-1)
+    project_dir: StringProperty(name="Project folder", subtype='DIR_PATH',
+                                description="Folder of the last imported/exported project tables")
+
+    # -- small lookups shared by operators and UI -------------------------------
+    @property
+    def active_photo(self):
+        i = self.active_photo_index
+        return self.photos[i] if 0 <= i < len(self.photos) else None
+
+    @property
+    def active_point(self):
+        i = self.active_point_index
+        return self.points[i] if 0 <= i < len(self.points) else None
+
+    def next_point_name(self):
+        """The next free numeric point name."""
+        used = {p.name for p in self.points}
+        for ph in self.photos:
+            used.update(m.point for m in ph.marks)
+        k = 1
+        nums = [int(n) for n in used if n.isdigit()]
+        if nums:
+            k = max(nums) + 1
+        while str(k) in used:
+            k += 1
+        return str(k)
+
+
+classes = (CRP_Text, CRP_Camera, CRP_Mark, CRP_Photo, CRP_Point, CRP_ScaleBar, CRP_Frame, CRP_Settings,
+           CRP_Flag, CRP_Result, CRP_Scene)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+    bpy.types.Scene.crp = PointerProperty(type=CRP_Scene)
+
+
+def unregister():
+    del bpy.types.Scene.crp
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)
