@@ -150,6 +150,9 @@ class CRP_Point(PropertyGroup):
     xyz: FloatVectorProperty(name="Solved", size=3, precision=4, subtype='XYZ',
                              description="Solved X, Y, Z (relative to the offset)")
     std: FloatVectorProperty(name="Std", size=3, precision=5)
+    cov: FloatVectorProperty(name="Covariance", size=6, precision=9,
+                             description="Covariance xx yy zz xy xz yz (when the solve gives it)")
+    has_cov: BoolProperty(default=False)
     rays: IntProperty(name="Rays", description="Photos that measured it in the solve")
     check_diff: FloatVectorProperty(name="Check difference", size=3, precision=5,
                                     description="Solved minus known, for check points")
