@@ -389,6 +389,18 @@ def apply_result(crp, result, index: Index) -> None:
     r.json = json.dumps(result.to_dict(), allow_nan=False, default=str)
 
 
+def check_result(result) -> None:
+    """Raise ValueError (the scene is then left alone) when a result has nothing usable."""
+    ok = np.asarray(result.photo_ok, bool)
+    if not ok.any():
+        why = "; ".join(f"{k}: {v}" for k, v in list(result.unoriented.items())[:5])
+        raise ValueError("no photo could be oriented" + (f" ({why})" if why else "")
+                         + (f": {result.message}" if result.message else ""))
+    bad = ~(np.all(np.isfinite(result.R[ok].reshape(-1, 9)), axis=1) & np.all(np.isfinite(result.X0[ok]), axis=1))
+    if bad.any():
+        raise ValueError("the solve returned non-finite orientations (it diverged)")
+
+
 def result_summary(crp) -> str:
     r = crp.result
     if not r.valid:

@@ -1,0 +1,595 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Operators: import photos, project tables in and out, solve, build the scene,
+look through a photo's camera, list editing.  Every operator that changes data
+has undo and a poll; the solver is reached only through the bridge."""
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import bpy
+from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
+from bpy.types import Operator, OperatorFileListElement
+
+from . import bridge, exif
+from . import scene as crp_scene
+
+IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
+
+
+def _crp(context):
+    return context.scene.crp
+
+
+def _has_marks(crp):
+    return any(len(ph.marks) for ph in crp.photos)
+
+
+# -- photos -------------------------------------------------------------------------------
+def add_photos(crp, paths, *, sigma_px=None):
+    """Add image files as photos, grouped into cameras by EXIF (body, lens, focal
+    length, size); returns (added photo names, new camera names, skipped messages)."""
+    added, new_cams, skipped = [], [], []
+    keys = {}
+    for cam in crp.cameras:
+        k = cam.get("crp_key")
+        if k:
+            keys[k] = cam.name
+    for path in paths:
+        path = os.path.abspath(path)
+        try:
+            img = bpy.data.images.load(path, check_existing=True)
+        except RuntimeError as e:
+            skipped.append(f"{os.path.basename(path)}: cannot be read ({e})")
+            continue
+        w, h = img.size
+        if w == 0 or h == 0:
+            skipped.append(f"{os.path.basename(path)}: not an image Blender can read")
+            continue
+        tags = exif.read_exif(path)
+        key = repr(exif.camera_key(tags, w, h))
+        cam_name = keys.get(key)
+        if cam_name is None:
+            guess = exif.first_camera(tags, w, h)
+            label = " ".join(v for v in (tags.get("Make", ""), tags.get("Model", "")) if v).strip()
+            f = tags.get("FocalLength")
+            base = (label or "Camera") + (f" {f:.0f}mm" if isinstance(f, float) and f > 0 else "") + f" {w}x{h}"
+            name, n = base, 2
+            while crp.cameras.get(name) is not None:
+                name, n = f"{base} ({n})", n + 1
+            cam = crp.cameras.add()
+            cam.name = name
+            cam.width_px, cam.height_px = w, h
+            cam.pixel_mm, cam.c = guess["pixel_mm"], guess["c"]
+            cam.est_c = True
+            cam.make, cam.model, cam.lens = tags.get("Make", ""), tags.get("Model", ""), tags.get("LensModel", "")
+            f35 = tags.get("FocalLengthIn35mmFilm")
+            cam.focal_35mm = float(f35) if isinstance(f35, int) else 0.0
+            cam["crp_key"] = key
+            cam["crp_first_guess"] = guess["source"]
+            keys[key] = cam_name = name
+            new_cams.append(name)
+        stem = os.path.splitext(os.path.basename(path))[0]
+        name, n = stem, 2
+        while crp.photos.get(name) is not None:
+            if crp.photos.get(name).image == img:
+                break
+            name, n = f"{stem}.{n}", n + 1
+        if crp.photos.get(name) is not None:
+            skipped.append(f"{os.path.basename(path)}: already a photo ({name})")
+            continue
+        ph = crp.photos.add()
+        ph.name = name
+        ph.camera = cam_name
+        ph.image = img
+        ph.filepath = bpy.path.relpath(path) if bpy.data.filepath else path
+        added.append(name)
+    if added:
+        crp.active_photo_index = len(crp.photos) - 1
+    return added, new_cams, skipped
+
+
+class CRP_OT_import_photos(Operator):
+    """Add photos (many at once); photos of the same camera body, lens and size share a camera"""
+    bl_idname = "crp.import_photos"
+    bl_label = "Add Photos"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    directory: StringProperty(subtype='DIR_PATH')
+    files: CollectionProperty(type=OperatorFileListElement)
+    filepath: StringProperty(subtype='FILE_PATH')
+    filter_image: BoolProperty(default=True, options={'HIDDEN'})
+    filter_folder: BoolProperty(default=True, options={'HIDDEN'})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        names = [f.name for f in self.files if f.name]
+        paths = [os.path.join(self.directory, n) for n in names] if names else [self.filepath]
+        paths = [p for p in paths if p and os.path.isfile(p) and p.lower().endswith(IMAGE_EXT)]
+        if not paths:
+            self.report({'ERROR'}, "No image files selected")
+            return {'CANCELLED'}
+        added, cams, skipped = add_photos(_crp(context), paths)
+        for s in skipped:
+            self.report({'WARNING'}, s)
+        if not added:
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Added {len(added)} photo(s)" + (f", new camera(s): {', '.join(cams)}" if cams
+                                                                 else ""))
+        return {'FINISHED'}
+
+
+class CRP_OT_remove_photo(Operator):
+    """Remove a photo, its marks and its camera object"""
+    bl_idname = "crp.remove_photo"
+    bl_label = "Remove Photo"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(default=-1, description="Photo index (-1 = the active photo)")
+
+    @classmethod
+    def poll(cls, context):
+        return len(_crp(context).photos) > 0
+
+    def execute(self, context):
+        crp = _crp(context)
+        i = self.index if self.index >= 0 else crp.active_photo_index
+        if not 0 <= i < len(crp.photos):
+            return {'CANCELLED'}
+        ph = crp.photos[i]
+        obj = ph.object
+        if obj is not None and obj.get("crp_photo") is not None:
+            crp_scene._remove_object(obj)
+        name = ph.name
+        crp.photos.remove(i)
+        crp.active_photo_index = min(i, len(crp.photos) - 1)
+        self.report({'INFO'}, f"Removed photo {name}")
+        return {'FINISHED'}
+
+
+class CRP_OT_look_through(Operator):
+    """Look through a photo's camera, with that photo's render resolution"""
+    bl_idname = "crp.look_through"
+    bl_label = "Look Through Photo"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    photo: StringProperty(description="Photo name (empty = the active photo)")
+
+    @classmethod
+    def poll(cls, context):
+        return any(ph.object is not None for ph in _crp(context).photos)
+
+    def execute(self, context):
+        crp = _crp(context)
+        ph = crp.photos.get(self.photo) if self.photo else crp.active_photo
+        if ph is None:
+            self.report({'ERROR'}, f"No photo {self.photo!r}")
+            return {'CANCELLED'}
+        try:
+            crp_scene.look_through(context.scene, ph)
+        except ValueError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        area = context.area
+        if area is not None and area.type == 'VIEW_3D':
+            area.spaces.active.region_3d.view_perspective = 'CAMERA'
+        return {'FINISHED'}
+
+
+# -- project tables -----------------------------------------------------------------------------
+def import_tables(crp, folder):
+    """Read project tables into crp (replacing its project); returns the Project."""
+    project = bridge.read_tables(folder)
+    bridge.scene_from_project(crp, project)
+    crp.project_dir = folder
+    for ph in crp.photos:  # attach the images that exist
+        if ph.filepath and os.path.exists(ph.filepath):
+            try:
+                ph.image = bpy.data.images.load(ph.filepath, check_existing=True)
+            except RuntimeError:
+                pass
+    return project
+
+
+class CRP_OT_import_tables(Operator):
+    """Read a project-tables folder (cameras.csv, photos.csv, marks.csv, ...), replacing the current project"""
+    bl_idname = "crp.import_tables"
+    bl_label = "Import Project Tables"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    directory: StringProperty(subtype='DIR_PATH')
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        crp = _crp(context)
+        try:
+            P = import_tables(crp, bpy.path.abspath(self.directory))
+        except bridge.ProjectError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Imported {len(P.cameras)} camera(s), {P.n_photos} photos, {P.n_points} points, "
+                    f"{len(P.marks)} marks")
+        return {'FINISHED'}
+
+
+class CRP_OT_export_tables(Operator):
+    """Write the project as project tables (CSV) into a folder"""
+    bl_idname = "crp.export_tables"
+    bl_label = "Export Project Tables"
+
+    directory: StringProperty(subtype='DIR_PATH')
+
+    @classmethod
+    def poll(cls, context):
+        return len(_crp(context).photos) > 0
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        crp = _crp(context)
+        try:
+            project, _ = bridge.project_from_scene(crp, no_control=False)
+            bridge.write_tables(project, bpy.path.abspath(self.directory))
+        except (bridge.ProjectError, OSError) as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Wrote the project tables to {self.directory}")
+        return {'FINISHED'}
+
+
+# -- solve ----------------------------------------------------------------------------------
+_running = {"op": None}
+
+
+def apply_and_build(context_scene, result, index, *, backgrounds=True):
+    """After a successful solve: write the result into crp and update the scene."""
+    crp = context_scene.crp
+    bridge.apply_result(crp, result, index)
+    return crp_scene.build_scene(context_scene, backgrounds=backgrounds)
+
+
+def solve_scene(scene, *, backgrounds=True, **options):
+    """Solve synchronously (scripts, headless): returns the Result; the scene is
+    changed only when the solve succeeds (else the exception propagates)."""
+    crp = scene.crp
+    project, index = bridge.project_from_scene(crp)
+    result = bridge.solve(project, crp.settings, **options)
+    bridge.check_result(result)
+    apply_and_build(scene, result, index, backgrounds=backgrounds)
+    return result
+
+
+def _report_result(op, crp):
+    r = crp.result
+    op.report({'INFO'}, bridge.result_summary(crp))
+    for w in list(r.warnings)[:5]:
+        op.report({'WARNING'}, w.name)
+
+
+class CRP_OT_solve(Operator):
+    """Orient the photos and position the points: approximation, then the bundle adjustment (Esc cancels)"""
+    bl_idname = "crp.solve"
+    bl_label = "Solve"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        crp = getattr(context.scene, "crp", None)
+        if crp is None or _running["op"] is not None:
+            return False
+        if not _has_marks(crp):
+            cls.poll_message_set("Mark points on the photos first")
+            return False
+        return True
+
+    def execute(self, context):  # synchronous (scripts, redo)
+        try:
+            solve_scene(context.scene)
+        except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
+            self.report({'ERROR'}, f"Solve failed: {e}")
+            return {'CANCELLED'}
+        _report_result(self, _crp(context))
+        return {'FINISHED'}
+
+    def invoke(self, context, event):
+        crp = _crp(context)
+        try:
+            project, self._index = bridge.project_from_scene(crp)
+        except bridge.ProjectError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self._stop = False
+        self._stage, self._fraction = "starting", 0.0
+        self._result = self._error = None
+        settings = {k: getattr(crp.settings, k) for k in ("no_control", "drop_flagged", "approx_only")}
+
+        def progress(stage, fraction):
+            self._stage, self._fraction = str(stage), float(fraction)
+
+        def work():
+            try:
+                self._result = bridge.solve(project, None, progress=progress, should_stop=lambda: self._stop,
+                                            **settings)
+            except Exception as e:  # noqa: BLE001 - reported to the user on the main thread
+                self._error = e
+
+        self._thread = threading.Thread(target=work, name="crp-solve", daemon=True)
+        self._t0 = time.perf_counter()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, 100)
+        _running["op"] = self
+        self._thread.start()
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _finish(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        _running["op"] = None
+
+    def modal(self, context, event):
+        if event.type == 'ESC' and event.value == 'PRESS':
+            self._stop = True
+        if event.type != 'TIMER':
+            return {'RUNNING_MODAL'} if self._thread.is_alive() else self._done(context)
+        if self._thread.is_alive():
+            context.window_manager.progress_update(int(100 * min(max(self._fraction, 0.0), 1.0)))
+            if context.workspace is not None:
+                msg = "cancelling..." if self._stop else f"{self._stage} {100 * self._fraction:.0f} %"
+                context.workspace.status_text_set(f"Photogrammetry: {msg} ({time.perf_counter() - self._t0:.0f} s)"
+                                                  "  Esc: cancel")
+            return {'RUNNING_MODAL'}
+        return self._done(context)
+
+    def _done(self, context):
+        self._finish(context)
+        if self._stop:
+            self.report({'WARNING'}, "Solve cancelled: nothing was changed")
+            return {'CANCELLED'}
+        if self._error is not None:
+            self.report({'ERROR'}, f"Solve failed: {self._error}")
+            return {'CANCELLED'}
+        try:
+            bridge.check_result(self._result)
+            apply_and_build(context.scene, self._result, self._index)
+        except (ValueError, RuntimeError, OSError) as e:
+            self.report({'ERROR'}, f"Building the scene failed: {e}")
+            return {'CANCELLED'}
+        _report_result(self, _crp(context))
+        return {'FINISHED'}
+
+    def cancel(self, context):
+        self._stop = True
+        self._finish(context)
+
+
+class CRP_OT_build_scene(Operator):
+    """Create or update the Photogrammetry collection (cameras, point empties) from the last solve"""
+    bl_idname = "crp.build_scene"
+    bl_label = "Update Scene"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        crp = _crp(context)
+        return any(ph.oriented for ph in crp.photos)
+
+    def execute(self, context):
+        try:
+            n = crp_scene.build_scene(context.scene)
+        except (ValueError, RuntimeError, OSError) as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"{n['cameras']} cameras, {n['points']} points")
+        return {'FINISHED'}
+
+
+# -- list editing --------------------------------------------------------------------------------
+class CRP_OT_camera_add(Operator):
+    """Add a camera (interior orientation)"""
+    bl_idname = "crp.camera_add"
+    bl_label = "Add Camera"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        crp = _crp(context)
+        base, n, name = "Camera", 2, "Camera"
+        while crp.cameras.get(name) is not None:
+            name, n = f"{base} {n}", n + 1
+        cam = crp.cameras.add()
+        cam.name = name
+        cam.c = 50.0
+        cam.pixel_mm = 36.0 / cam.width_px
+        cam.est_c = True
+        crp.active_camera_index = len(crp.cameras) - 1
+        return {'FINISHED'}
+
+
+class CRP_OT_camera_remove(Operator):
+    """Remove the active camera (only when no photo uses it)"""
+    bl_idname = "crp.camera_remove"
+    bl_label = "Remove Camera"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        crp = _crp(context)
+        return 0 <= crp.active_camera_index < len(crp.cameras)
+
+    def execute(self, context):
+        crp = _crp(context)
+        cam = crp.cameras[crp.active_camera_index]
+        users = [ph.name for ph in crp.photos if ph.camera == cam.name]
+        if users:
+            self.report({'ERROR'}, f"Camera {cam.name} is used by photo(s) {', '.join(users[:5])}")
+            return {'CANCELLED'}
+        crp.cameras.remove(crp.active_camera_index)
+        crp.active_camera_index = min(crp.active_camera_index, len(crp.cameras) - 1)
+        return {'FINISHED'}
+
+
+class CRP_OT_point_add(Operator):
+    """Add a point with the next free name"""
+    bl_idname = "crp.point_add"
+    bl_label = "Add Point"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    name: StringProperty(description="Name (empty = next free)")
+    kind: StringProperty(default='TIE', options={'HIDDEN'})
+
+    def execute(self, context):
+        crp = _crp(context)
+        name = self.name or crp.next_point_name()
+        if crp.points.get(name) is not None:
+            self.report({'ERROR'}, f"Point {name} exists")
+            return {'CANCELLED'}
+        p = crp.points.add()
+        p.name = name
+        if self.kind in ('TIE', 'CONTROL', 'CHECK'):
+            p.kind = self.kind
+        crp.active_point_index = len(crp.points) - 1
+        return {'FINISHED'}
+
+
+class CRP_OT_point_remove(Operator):
+    """Remove the active point and all its marks"""
+    bl_idname = "crp.point_remove"
+    bl_label = "Remove Point"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _crp(context).active_point is not None
+
+    def execute(self, context):
+        crp = _crp(context)
+        i = crp.active_point_index
+        pt = crp.points[i]
+        name = pt.name
+        n = 0
+        for ph in crp.photos:
+            for j in reversed(range(len(ph.marks))):
+                if ph.marks[j].point == name:
+                    ph.marks.remove(j)
+                    n += 1
+        if pt.object is not None and pt.object.get("crp_point") is not None:
+            crp_scene._remove_object(pt.object)
+        crp.points.remove(i)
+        crp.active_point_index = min(i, len(crp.points) - 1)
+        self.report({'INFO'}, f"Removed point {name} and {n} mark(s)")
+        return {'FINISHED'}
+
+
+class CRP_OT_point_rename(Operator):
+    """Rename a point and all its marks, scale bars and frame references"""
+    bl_idname = "crp.point_rename"
+    bl_label = "Rename Point"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    old: StringProperty()
+    new: StringProperty()
+
+    def execute(self, context):
+        crp = _crp(context)
+        pt = crp.points.get(self.old)
+        if not self.new or self.new == self.old:
+            return {'CANCELLED'}
+        if crp.points.get(self.new) is not None:
+            self.report({'ERROR'}, f"Point {self.new} exists: remove it or pick another name")
+            return {'CANCELLED'}
+        if pt is not None:
+            pt.name = self.new
+        for ph in crp.photos:
+            for m in ph.marks:
+                if m.point == self.old:
+                    m.point = self.new
+        for s in crp.scalebars:
+            s.a = self.new if s.a == self.old else s.a
+            s.b = self.new if s.b == self.old else s.b
+        f = crp.frame
+        for k in ("origin", "x_axis", "plane", "distance_a", "distance_b"):
+            if getattr(f, k) == self.old:
+                setattr(f, k, self.new)
+        return {'FINISHED'}
+
+
+class CRP_OT_control_from_object(Operator):
+    """Take the active point's known coordinates from the active object's location"""
+    bl_idname = "crp.control_from_object"
+    bl_label = "Coordinates from Object"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _crp(context).active_point is not None and context.active_object is not None
+
+    def execute(self, context):
+        crp = _crp(context)
+        pt = crp.active_point
+        pt.control = context.active_object.matrix_world.translation
+        if pt.kind == 'TIE':
+            pt.kind = 'CONTROL'
+        return {'FINISHED'}
+
+
+class CRP_OT_scalebar_add(Operator):
+    """Add a scale bar (a known distance between two points)"""
+    bl_idname = "crp.scalebar_add"
+    bl_label = "Add Scale Bar"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        crp = _crp(context)
+        s = crp.scalebars.add()
+        pts = [p.name for p in crp.points]
+        if len(pts) >= 2:
+            s.a, s.b = pts[0], pts[1]
+        crp.active_scalebar_index = len(crp.scalebars) - 1
+        return {'FINISHED'}
+
+
+class CRP_OT_scalebar_remove(Operator):
+    """Remove the active scale bar"""
+    bl_idname = "crp.scalebar_remove"
+    bl_label = "Remove Scale Bar"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        crp = _crp(context)
+        return 0 <= crp.active_scalebar_index < len(crp.scalebars)
+
+    def execute(self, context):
+        crp = _crp(context)
+        crp.scalebars.remove(crp.active_scalebar_index)
+        crp.active_scalebar_index = min(crp.active_scalebar_index, len(crp.scalebars) - 1)
+        return {'FINISHED'}
+
+
+classes = (CRP_OT_import_photos, CRP_OT_remove_photo, CRP_OT_look_through, CRP_OT_import_tables,
+           CRP_OT_export_tables, CRP_OT_solve, CRP_OT_build_scene, CRP_OT_camera_add, CRP_OT_camera_remove,
+           CRP_OT_point_add, CRP_OT_point_remove, CRP_OT_point_rename, CRP_OT_control_from_object,
+           CRP_OT_scalebar_add, CRP_OT_scalebar_remove)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+
+
+def unregister():
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

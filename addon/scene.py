@@ -1,0 +1,395 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The scene of a solve: the add-on's own collection "Photogrammetry" with a
+Blender camera per oriented photo (child collection "Cameras") and an empty
+per solved point (child collection "Points"), optional precision ellipsoids
+("Precision").  Built from ``scene.crp`` (the solved values saved there), so it
+can be rebuilt at any time; it touches no object outside these collections.
+
+How a photo becomes a Blender camera (frames: solver/project.py)
+-----------------------------------------------------------------
+The solver's camera frame is the Blender camera's local frame (x right, y up,
+looking along -z), and R turns object vectors into that frame, so the camera's
+``matrix_world`` is ``[R^T | X0]``.  A Blender camera is a pinhole without
+distortion: it matches the photo *undistorted* by the solved distortion (its
+ideal image), which is what the background shows.  Lens = c; the sensor is the
+photo's size in mm along its longer side (sensor fit horizontal or vertical);
+the principal point (x0, y0) is the lens shift, in units of that side, with
+the opposite sign (a positive Blender shift moves the frame, not the axis).
+Affinity and shear (b1, b2) are part of the correction, so the ideal image has
+square pixels and the render pixel aspect stays 1.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import tempfile
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from . import bridge
+
+ROOT_NAME = "Photogrammetry"
+ROLE = "crp_role"  # custom property on our collections: root / cameras / points / precision
+CHILDREN = (("cameras", "Cameras"), ("points", "Points"), ("precision", "Precision"))
+DISPLAY = {"TIE": 'PLAIN_AXES', "CONTROL": 'CUBE', "CHECK": 'SPHERE'}
+
+
+# -- collections --------------------------------------------------------------------------
+def _find_collection(role, parent=None):
+    pool = parent.children if parent is not None else bpy.data.collections
+    for c in pool:
+        if c.get(ROLE) == role:
+            return c
+    return None
+
+
+def collections(scene, create=True) -> dict:
+    """Our collections by role (root, cameras, points, precision), created and linked if missing."""
+    root = _find_collection("root")
+    if root is None:
+        if not create:
+            return {}
+        root = bpy.data.collections.new(ROOT_NAME)
+        root[ROLE] = "root"
+    if create and root.name not in scene.collection.children and not _in_tree(scene.collection, root):
+        scene.collection.children.link(root)
+    out = {"root": root}
+    for role, name in CHILDREN:
+        c = _find_collection(role, root)
+        if c is None and create:
+            c = bpy.data.collections.new(name)
+            c[ROLE] = role
+            root.children.link(c)
+        out[role] = c
+    return out
+
+
+def _in_tree(parent, coll):
+    return any(c == coll or _in_tree(c, coll) for c in parent.children)
+
+
+def _our_objects(coll, key):
+    return {o.get(key): o for o in coll.objects if o.get(key) is not None}
+
+
+def _remove_object(obj):
+    data = obj.data
+    bpy.data.objects.remove(obj, do_unlink=True)
+    if data is not None and data.users == 0:
+        if isinstance(data, bpy.types.Camera):
+            bpy.data.cameras.remove(data)
+        elif isinstance(data, bpy.types.Mesh) and data.get(ROLE) is None:
+            bpy.data.meshes.remove(data)
+
+
+# -- camera geometry -------------------------------------------------------------------------
+def photo_matrix(photo) -> Matrix:
+    """matrix_world of a photo's camera: rotation R^T (camera -> world), translation X0."""
+    R = np.array(photo.R, float).reshape(3, 3)
+    M = np.eye(4)
+    M[:3, :3] = R.T
+    M[:3, 3] = np.array(photo.center, float)
+    return Matrix(M.tolist())
+
+
+def set_camera_data(cam_data, cam_props):
+    """Lens, sensor and shift of a Blender camera from the crp camera's solved values."""
+    p = cam_props.best_params()
+    w_mm = cam_props.width_px * cam_props.pixel_mm
+    h_mm = cam_props.height_px * cam_props.pixel_mm
+    cam_data.type = 'PERSP'
+    cam_data.lens_unit = 'MILLIMETERS'
+    cam_data.lens = p[0]
+    if cam_props.width_px >= cam_props.height_px:
+        cam_data.sensor_fit = 'HORIZONTAL'
+        cam_data.sensor_width = w_mm
+        cam_data.sensor_height = h_mm
+        size = w_mm
+    else:
+        cam_data.sensor_fit = 'VERTICAL'
+        cam_data.sensor_height = h_mm
+        cam_data.sensor_width = w_mm
+        size = h_mm
+    cam_data.shift_x = -p[1] / size
+    cam_data.shift_y = -p[2] / size
+
+
+def look_through(scene, photo):
+    """Make a photo's camera the scene camera, with the photo's render resolution."""
+    crp = scene.crp
+    cam = crp.cameras.get(photo.camera)
+    obj = photo.object
+    if cam is None or obj is None or obj.name not in scene.objects:
+        raise ValueError(f"photo {photo.name!r} has no camera in the scene (solve and build the scene first)")
+    r = scene.render
+    r.resolution_x, r.resolution_y = cam.width_px, cam.height_px
+    r.resolution_percentage = 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    scene.camera = obj
+    return obj
+
+
+# -- undistorted backgrounds ---------------------------------------------------------------------
+def cache_dir() -> str:
+    """Where undistorted copies go: beside the .blend when saved, else the extension's
+    user folder, else the temp folder.  Never inside the add-on."""
+    if bpy.data.filepath:
+        d = os.path.join(os.path.dirname(bpy.data.filepath), "crp_undistorted")
+    else:
+        d = None
+        try:
+            from .preferences import ROOT_PACKAGE
+            d = bpy.utils.extension_path_user(ROOT_PACKAGE, path="undistorted", create=True)
+        except (ValueError, AttributeError, RuntimeError, TypeError, OSError):
+            d = None
+        d = d or os.path.join(tempfile.gettempdir(), "crp_undistorted")
+    os.makedirs(d, exist_ok=True)
+    return d
+
+
+def photo_image(photo):
+    """The photo's Blender image (loaded from its file if needed), or None."""
+    img = photo.image
+    if img is None and photo.filepath:
+        path = bpy.path.abspath(photo.filepath)
+        if os.path.exists(path):
+            img = bpy.data.images.load(path, check_existing=True)
+            photo.image = img
+    return img
+
+
+def _source_key(img) -> str:
+    path = bpy.path.abspath(img.filepath) if img.filepath else ""
+    if path and os.path.exists(path) and not img.packed_file:
+        st = os.stat(path)
+        return f"{os.path.abspath(path)}|{st.st_size}|{int(st.st_mtime)}"
+    buf = np.empty(len(img.pixels), np.float32)
+    img.pixels.foreach_get(buf)
+    return hashlib.sha1(buf.tobytes()).hexdigest()
+
+
+def undistorted_image(photo, cam_props, directory=None):
+    """The photo undistorted by its camera's solved distortion, as a Blender image;
+    made once per (photo, camera parameters) and cached on disk.  Without
+    distortion, the photo itself."""
+    img = photo_image(photo)
+    if img is None:
+        return None
+    if not bridge.has_distortion(cam_props):
+        return img
+    w, h = cam_props.width_px, cam_props.height_px
+    params = ",".join(f"{v:.9g}" for v in cam_props.best_params())
+    key = hashlib.sha1(f"{_source_key(img)}|{w}x{h}@{cam_props.pixel_mm:.9g}|{params}".encode()).hexdigest()[:16]
+    ext = ".jpg" if img.file_format == 'JPEG' else ".png"
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", photo.name)
+    path = os.path.join(directory or cache_dir(), f"{safe}_{key}{ext}")
+    if not os.path.exists(path):
+        if tuple(img.size) != (w, h):
+            raise ValueError(f"photo {photo.name!r} is {img.size[0]} x {img.size[1]} px, its camera "
+                             f"{cam_props.name!r} {w} x {h} px")
+        ch = img.channels
+        buf = np.empty(w * h * ch, np.float32)
+        img.pixels.foreach_get(buf)
+        top_down = buf.reshape(h, w, ch)[::-1]
+        out = bridge.undistort_image(top_down, cam_props)
+        if ch == 4:
+            out[..., 3] = 1.0
+        elif ch < 4:
+            rgba = np.ones((h, w, 4), np.float32)
+            rgba[..., :3] = out[..., :1] if ch == 1 else out[..., :3]
+            out = rgba
+        tmp = bpy.data.images.new("crp-undistort-tmp", w, h, alpha=True)
+        try:
+            tmp.colorspace_settings.name = img.colorspace_settings.name
+        except TypeError:
+            pass
+        tmp.pixels.foreach_set(np.ascontiguousarray(out[::-1]).ravel())
+        tmp.filepath_raw = path
+        tmp.file_format = 'JPEG' if ext == ".jpg" else 'PNG'
+        tmp.save()
+        bpy.data.images.remove(tmp)
+    und = bpy.data.images.load(path, check_existing=True)
+    und["crp_undistorted_of"] = photo.name
+    return und
+
+
+def _set_background(cam_data, image):
+    cam_data.show_background_images = image is not None
+    bgs = cam_data.background_images
+    while len(bgs) > 1:
+        bgs.remove(bgs[-1])
+    if image is None:
+        if len(bgs):
+            bgs.remove(bgs[0])
+        return
+    bg = bgs[0] if len(bgs) else bgs.new()
+    bg.source = 'IMAGE'
+    bg.image = image
+    bg.frame_method = 'STRETCH'
+    bg.alpha = 1.0
+    bg.display_depth = 'BACK'
+
+
+# -- the whole scene -----------------------------------------------------------------------
+def scene_extent(crp) -> float:
+    pts = [tuple(p.xyz) for p in crp.points if p.solved]
+    pts += [tuple(ph.center) for ph in crp.photos if ph.oriented]
+    if len(pts) < 2:
+        return 1.0
+    a = np.array(pts, float)
+    ext = float(np.max(np.ptp(a, axis=0)))
+    return ext if ext > 0 else 1.0
+
+
+def _unit_sphere():
+    for m in bpy.data.meshes:
+        if m.get(ROLE) == "ellipsoid":
+            return m
+    import bmesh
+    mesh = bpy.data.meshes.new("CRP ellipsoid")
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=24, v_segments=12, radius=1.0)
+    bm.to_mesh(mesh)
+    bm.free()
+    mesh[ROLE] = "ellipsoid"
+    return mesh
+
+
+def _ellipsoid_matrix(pt, scale) -> Matrix:
+    if pt.has_cov:
+        xx, yy, zz, xy, xz, yz = pt.cov
+        C = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]], float)
+        lam, V = np.linalg.eigh(C)
+        if np.linalg.det(V) < 0:
+            V[:, 0] = -V[:, 0]
+        A = V @ np.diag(np.sqrt(np.clip(lam, 0, None)) * scale)
+    else:
+        A = np.diag(np.array(pt.std, float) * scale)
+    M = np.eye(4)
+    M[:3, :3] = A
+    M[:3, 3] = np.array(pt.xyz, float)
+    return Matrix(M.tolist())
+
+
+def build_scene(scene, *, backgrounds=None) -> dict:
+    """Create or update the "Photogrammetry" collection from ``scene.crp``.
+    Returns counts {cameras, points, ellipsoids, removed}."""
+    crp = scene.crp
+    st = crp.settings
+    if backgrounds is None:
+        backgrounds = True
+    cols = collections(scene)
+    ext = scene_extent(crp)
+    counts = {"cameras": 0, "points": 0, "ellipsoids": 0, "removed": 0}
+
+    # cameras
+    have = _our_objects(cols["cameras"], "crp_photo")
+    wanted = set()
+    for ph in crp.photos:
+        cam_props = crp.cameras.get(ph.camera)
+        if not ph.oriented or cam_props is None:
+            continue
+        wanted.add(ph.name)
+        obj = have.get(ph.name)
+        if obj is None or obj.type != 'CAMERA':
+            if obj is not None:
+                _remove_object(obj)
+            data = bpy.data.cameras.new(ph.name)
+            obj = bpy.data.objects.new(ph.name, data)
+            obj["crp_photo"] = ph.name
+            cols["cameras"].objects.link(obj)
+        elif obj.name != ph.name and bpy.data.objects.get(ph.name) is None:
+            obj.name = ph.name
+        set_camera_data(obj.data, cam_props)
+        obj.data.display_size = 0.05 * ext
+        obj.data.clip_start = min(0.1, 1e-3 * ext)
+        obj.data.clip_end = max(100.0, 100.0 * ext)
+        obj.matrix_world = photo_matrix(ph)
+        if backgrounds:
+            img = undistorted_image(ph, cam_props) if st.undistort_backgrounds else photo_image(ph)
+            _set_background(obj.data, img)
+        ph.object = obj
+        counts["cameras"] += 1
+    for name, obj in have.items():
+        if name not in wanted:
+            _remove_object(obj)
+            counts["removed"] += 1
+    for ph in crp.photos:
+        if ph.name not in wanted:
+            ph.object = None
+
+    # points
+    size = st.empty_size if st.empty_size > 0 else 0.01 * ext
+    have = _our_objects(cols["points"], "crp_point")
+    wanted = set()
+    for pt in crp.points:
+        if not pt.solved:
+            continue
+        wanted.add(pt.name)
+        obj = have.get(pt.name)
+        if obj is None or obj.type != 'EMPTY':
+            if obj is not None:
+                _remove_object(obj)
+            obj = bpy.data.objects.new(pt.name, None)
+            obj["crp_point"] = pt.name
+            cols["points"].objects.link(obj)
+        elif obj.name != pt.name and bpy.data.objects.get(pt.name) is None:
+            obj.name = pt.name
+        obj.empty_display_type = DISPLAY[pt.kind]
+        obj.empty_display_size = size
+        obj["crp_kind"] = pt.kind
+        obj.matrix_world = Matrix.Translation(tuple(pt.xyz))
+        obj.show_name = True
+        pt.object = obj
+        counts["points"] += 1
+    for name, obj in have.items():
+        if name not in wanted:
+            _remove_object(obj)
+            counts["removed"] += 1
+    for pt in crp.points:
+        if pt.name not in wanted:
+            pt.object = None
+
+    # precision ellipsoids
+    have = _our_objects(cols["precision"], "crp_ellipsoid")
+    wanted = set()
+    if st.show_ellipsoids:
+        mesh = _unit_sphere()
+        for pt in crp.points:
+            if not pt.solved or not (pt.has_cov or any(s > 0 for s in pt.std)):
+                continue
+            wanted.add(pt.name)
+            obj = have.get(pt.name)
+            if obj is None:
+                obj = bpy.data.objects.new(pt.name + " precision", mesh)
+                obj["crp_ellipsoid"] = pt.name
+                obj.display_type = 'WIRE'
+                obj.hide_render = True
+                cols["precision"].objects.link(obj)
+            obj.matrix_world = _ellipsoid_matrix(pt, st.ellipsoid_scale)
+            counts["ellipsoids"] += 1
+    for name, obj in have.items():
+        if name not in wanted:
+            _remove_object(obj)
+            counts["removed"] += 1
+    return counts
+
+
+def remove_scene(scene):
+    """Remove our collections and their objects (only those we made)."""
+    cols = collections(scene, create=False)
+    for role in ("cameras", "points", "precision"):
+        c = cols.get(role)
+        if c is None:
+            continue
+        for o in list(c.objects):
+            if any(k in o for k in ("crp_photo", "crp_point", "crp_ellipsoid")):
+                _remove_object(o)
+        if not c.objects and not c.children:
+            bpy.data.collections.remove(c)
+    root = cols.get("root")
+    if root is not None and not root.objects and not root.children:
+        bpy.data.collections.remove(root)
