@@ -354,14 +354,14 @@ def _adjust_n(L, Xn, xn, kind="calibration", interior=None, weight=1e12, iterati
         cs = np.linalg.norm(A, axis=0)
         cs[cs == 0] = 1.0
         step = np.linalg.lstsq(A / cs, rhs, rcond=None)[0] / cs
-        # step halving keeps a bad start from running away
-        cost = r @ r + (scale * g) @ (scale * g)
+        # Gauss-Newton steps are taken in full (the start lies on the constraint
+        # surface); halving only guards against a step that runs away
+        cost = r @ r
         lam = 1.0
         for _ in range(30):
             Lt = L + lam * step
             rt, _ = _residuals(Lt, Xn, xn)
-            gt, _ = constraints(Lt, kind, interior)
-            if rt @ rt + (scale * gt) @ (scale * gt) <= cost * (1 + 1e-12) or lam < 1e-6:
+            if (np.isfinite(rt).all() and rt @ rt <= 100.0 * cost + 1e-24) or lam < 1e-6:
                 break
             lam *= 0.5
         L = Lt
