@@ -701,7 +701,7 @@ _KIND_TEXT = {"none": "11 parameters, no constraints", "skew": "10 parameters, 1
 
 
 def orient_photo(xyz, xy_mm, *, interior=None, distortion=False, photo=None, constraints="calibration",
-                 c_guess=None) -> dict:
+                 c_guess=None, robust=False) -> dict:
     """Orient (and, without ``interior``, calibrate) one photo from control points.
 
     xyz (n, 3) object coordinates of control points seen on the photo;
@@ -716,6 +716,10 @@ def orient_photo(xyz, xy_mm, *, interior=None, distortion=False, photo=None, con
         10-parameter camera, b1 free) or "none" (the 11-parameter DLT, b1 b2 free).
     photo: the photo's id, named in error messages.
     c_guess: for a planar object seen square-on, the c to use.
+    robust: screen wrong marks (a wrong id, a swapped mark) by data snooping:
+        the worst point beyond 4 robust standard deviations (from the median
+        residual) is dropped and the photo oriented again, while enough remain;
+        the dropped rows are listed under ``outliers``.
 
     A planar object (flatness < 1e-3) is oriented from the plane homography
     (c from its tilt when the interior is unknown, principal point at the image
@@ -724,9 +728,12 @@ def orient_photo(xyz, xy_mm, *, interior=None, distortion=False, photo=None, con
     Returns a dict: R, X0, c, x0, y0, params (10,) in PARAM_NAMES order (the
     estimated terms filled in, the rest 0 or as given), rms_mm, residuals_mm
     (n, 2: computed - measured, through solver.camera), method (text),
-    n_points, flatness, warnings (list), P (3, 4) and, where applicable,
-    iterations and converged.
+    n_points, flatness, warnings (list), outliers (row indices), P (3, 4) and,
+    where applicable, iterations and converged.
     """
+    if robust:
+        return _orient_robust(xyz, xy_mm, interior=interior, distortion=distortion, photo=photo,
+                              constraints=constraints, c_guess=c_guess)
     xyz = np.asarray(xyz, float)
     xy = np.asarray(xy_mm, float)
     known = None
@@ -760,7 +767,7 @@ def orient_photo(xyz, xy_mm, *, interior=None, distortion=False, photo=None, con
             out["rms_mm"] = float(np.sqrt(np.mean(out["residuals_mm"] ** 2)))
         if names:
             out["warnings"].append("distortion is not estimated from one photo of a plane")
-        out.update(n_points=len(xyz), flatness=f, P=compose(out["R"], out["X0"], out["c"], out["x0"], out["y0"]))
+        out.update(n_points=len(xyz), flatness=f, outliers=[], P=compose(out["R"], out["X0"], out["c"], out["x0"], out["y0"]))
         _check_front(out, xyz, photo)
         return out
     check_points(xyz, xy, need, photo,
@@ -817,10 +824,36 @@ def orient_photo(xyz, xy_mm, *, interior=None, distortion=False, photo=None, con
     result = {"R": out["R"], "X0": out["X0"], "c": float(params[0]), "x0": float(params[1]),
               "y0": float(params[2]), "params": params, "rms_mm": float(np.sqrt(np.mean(res ** 2))),
               "residuals_mm": res, "method": method, "n_points": len(xyz), "flatness": f,
-              "warnings": warnings, "P": out["P"], "iterations": out.get("iterations"),
+              "warnings": warnings, "outliers": [], "P": out["P"], "iterations": out.get("iterations"),
               "converged": out.get("converged")}
     _check_front(result, xyz, photo)
     return result
+
+
+def _orient_robust(xyz, xy_mm, **kw) -> dict:
+    xyz = np.asarray(xyz, float)
+    xy = np.asarray(xy_mm, float)
+    keep = np.ones(len(xyz), bool)
+    out = orient_photo(xyz, xy, **kw)
+    planar = out["method"].startswith("plane")
+    names = DISTORTION_NAMES if kw.get("distortion") is True else tuple(kw.get("distortion") or ())
+    need = 4 if planar else max(6, -(-(11 + len(names)) // 2))
+    while keep.sum() > need + 1:
+        e = np.linalg.norm(out["residuals_mm"], axis=1)
+        sigma = max(np.median(e) / 1.1774, 1e-9)  # median of a 2-D normal radius is 1.1774 sigma
+        worst = int(np.argmax(e))
+        if e[worst] <= 4.0 * sigma:
+            break
+        idx = np.flatnonzero(keep)
+        keep[idx[worst]] = False
+        out = orient_photo(xyz[keep], xy[keep], **kw)
+    full = out["params"]
+    res = _image_residuals(out["R"], out["X0"], full, xyz, xy)
+    out.update(residuals_mm=res, outliers=np.flatnonzero(~keep).tolist(), n_points=int(keep.sum()),
+               rms_mm=float(np.sqrt(np.mean(res[keep] ** 2))))
+    if not keep.all():
+        out["warnings"] = out["warnings"] + [f"{int((~keep).sum())} control mark(s) screened out as wrong"]
+    return out
 
 
 def _check_front(out, xyz, photo):

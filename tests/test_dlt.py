@@ -303,3 +303,17 @@ def test_calibrate_single_photo_from_project_control():
     empty = replace(proj, control=Control(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3))))
     with pytest.raises(dlt.DLTError, match="photo '2': no control points"):
         dlt.calibrate_single_photo(empty, 1)
+
+
+def test_robust_orientation_screens_wrong_marks():
+    xyz, xy, R, X0, cam = ring_photo(sigma_px=0.3, rng=3, **NO_DIST)
+    bad = xy.copy()
+    wrong = [4, 17, 30]
+    bad[wrong] += np.array([[20, -15], [-25, 5], [0, 30]]) * cam.pixel_mm  # 20-30 px off
+    plain = dlt.orient_photo(xyz, bad)
+    o = dlt.orient_photo(xyz, bad, robust=True, photo="7")
+    assert sorted(o["outliers"]) == wrong and o["n_points"] == len(xyz) - 3
+    assert o["rms_mm"] < 1.3 * 0.3 * cam.pixel_mm < plain["rms_mm"]
+    clean = dlt.orient_photo(np.delete(xyz, wrong, 0), np.delete(xy, wrong, 0))
+    assert np.abs(o["X0"] - clean["X0"]).max() < 1e-9
+    assert dlt.orient_photo(xyz, xy, robust=True)["outliers"] == []
