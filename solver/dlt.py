@@ -55,18 +55,18 @@ Okamoto's extension (his eq. 127, here in the correction form of
 linear in the 11 coefficients and the distortion terms once the denominator
 ``D`` and ``x0, y0, b1, b2`` are taken from the previous step; iterated.
 
-How many control points (not all on one plane) each case needs:
+How many control points (not all on one plane) each case needs; the linear
+start always needs 6:
 
-========================================  ======  =========================
-case                                       unknowns  points
-========================================  ======  =========================
-11-parameter DLT (c x0 y0 b1 b2 + EO)       11     6
-10-parameter camera (zero shear, b1 free)   10     6 (5 in theory; 6 for the linear start)
-exact DLT, 2 constraints (c x0 y0 + EO)      9     6 (5 in theory)
-exact DLT, known interior, 5 constraints     6     6 (3 in theory: use a resection)
-Okamoto + k1 (+k2 ...) (11 + n terms)      11+n    max(6, ceil((11+n)/2)): 8 for k1 k2 k3 p1 p2
-planar object: plane homography              8     4 (interior needed, or c from the tilt)
-========================================  ======  =========================
+* 11-parameter DLT (c x0 y0 b1 b2 + exterior orientation): 11 unknowns, 6 points;
+* 10-parameter camera (zero shear, different x and y scales, b1 free): 5 in theory;
+* exact DLT with 2 constraints (c x0 y0 + exterior orientation): 9 unknowns, 5 in theory;
+* exact DLT with known interior (5 constraints): 6 unknowns, 3 in theory
+  (use solver.resection for fewer than 6);
+* Okamoto with n distortion terms: 11 + n unknowns, max(6, ceil((11 + n)/2))
+  points: 6 for k1, 8 for k1 k2 k3 p1 p2;
+* a planar object (the 11-parameter DLT is singular): the plane homography,
+  8 unknowns, 4 points, with the interior known or c from the tilt of the plane.
 """
 from __future__ import annotations
 
@@ -552,15 +552,15 @@ def focal_from_homography(H: np.ndarray) -> float:
     h1, h2 = H[:, 0], H[:, 1]
     A = np.array([h1[0] * h2[0] + h1[1] * h2[1], h1[0] ** 2 + h1[1] ** 2 - h2[0] ** 2 - h2[1] ** 2])
     B = np.array([h1[2] * h2[2], h1[2] ** 2 - h2[2] ** 2])
-    # ||A|| / ||B|| scale: reject when the tilt terms vanish relative to the in-plane terms
-    if np.linalg.norm(B) * np.linalg.norm(A[:]) == 0:
+    if not (A @ A > 0):
         return float("nan")
     w = -(A @ B) / (A @ A)
     if not w > 0:
         return float("nan")
-    # relative strength of the tilt: B ~ 0 means square-on
-    tilt = np.linalg.norm(B) / (np.linalg.norm(A) * w)
-    if tilt < 1e-3:
+    # the tilt terms relative to lambda^2 = |K^-1 h1|^2 are about sin^2(tilt): refuse
+    # below about 4 degrees, where c is not determined by one photo
+    lam2 = w * (h1[0] ** 2 + h1[1] ** 2) + h1[2] ** 2
+    if np.linalg.norm(B) / lam2 < 5e-3:
         return float("nan")
     return float(1.0 / math.sqrt(w))
 
@@ -640,10 +640,15 @@ def intersect(P, photo, point, xy_mm, n_points=None, iterations=5, min_angle_deg
     point = np.asarray(point, int)
     xy = np.asarray(xy_mm, float)
     n = int(point.max()) + 1 if n_points is None else int(n_points)
+    # marks on photos without a (finite) P are not used
+    known = np.all(np.isfinite(P.reshape(len(P), -1)), axis=1)
+    use = known[photo] & np.all(np.isfinite(xy), axis=1)
+    photo, point, xy = photo[use], point[use], xy[use]
+    P = np.where(known[:, None, None], P, np.eye(3, 4))
     # rescale each P so the denominator is a depth, and move the origin near the cameras
     P = P / np.linalg.norm(P[:, 2, :3], axis=1)[:, None, None]
-    centres = np.array([-np.linalg.solve(Pi[:, :3], Pi[:, 3]) for Pi in P])
-    ref = centres.mean(axis=0)
+    centres = np.array([-np.linalg.solve(Pi[:, :3], Pi[:, 3]) for Pi in P[known]])
+    ref = centres.mean(axis=0) if len(centres) else np.zeros(3)
     P = P.copy()
     P[:, :, 3] = P[:, :, 3] + P[:, :, :3] @ ref
     Pm = P[photo]  # (k, 3, 4)

@@ -252,6 +252,11 @@ def test_planar_object_oriented_by_the_plane_homography():
         dlt.orient_photo(flat, xyv, photo="top")
     o = dlt.orient_photo(flat, xyv, photo="top", c_guess=12.0)
     assert np.abs(o["X0"] - [0, 0, 5.0]).max() < 1e-8 and o["warnings"]
+    for tilt, c in ((2.0, None), (10.0, 12.0)):  # c needs a tilt of more than about 4 degrees
+        C = 5.0 * np.array([0.0, -np.sin(np.radians(tilt)), np.cos(np.radians(tilt))])
+        H = dlt.homography(flat[:, :2], cm.project_ideal(simulate.look_at(C, [0, 0, 0]), C, flat, 12.0))
+        f = dlt.focal_from_homography(H)
+        assert (np.isnan(f) if c is None else abs(f - c) < 1e-9)
 
 
 def test_mirrored_image_is_refused():
@@ -273,6 +278,12 @@ def test_intersection_from_dlt_coefficients_of_several_photos():
     X, ok, rays = dlt.intersect(np.array(Ps), proj.marks.photo, proj.marks.point, xy, proj.n_points)
     assert ok.all() and (rays >= 2).all()
     assert np.sqrt(np.mean((X - truth["xyz"]) ** 2)) < 1e-3  # sub-millimetre at 3 m
+    # a photo without orientation (nan P) is left out, the others still intersect
+    Pn = np.array(Ps)
+    Pn[0] = np.nan
+    X2, ok2, rays2 = dlt.intersect(Pn, proj.marks.photo, proj.marks.point, xy, proj.n_points)
+    assert np.all(rays2 <= rays) and rays2.sum() < rays.sum()
+    assert np.sqrt(np.mean((X2[ok2] - truth["xyz"][ok2]) ** 2)) < 2e-3
     # exact with exact P, also in map coordinates; one-ray points are not positioned
     off = np.array([5e5, 5e6, 0.0])
     Pt = np.array([dlt.compose(truth["R"][i], truth["X0"][i] + off, *cam.params[:3])
