@@ -1,0 +1,798 @@
+"""Automatic approximations of every photo and point, with or without control
+(Hattori & Myint 1995, made robust and fast for large networks).
+
+The procedure
+-------------
+1. The marks are checked (non-finite, outside the image, marked twice) and
+   turned into reduced image vectors ``(x/c, y/c, -1)`` through the camera's
+   given parameters (c from the camera table; unknown distortion is 0).
+2. A start:
+   * with control, photos that see six or more control points are oriented
+     directly in the object frame (Bopp & Krauss's exact DLT when solver.dlt
+     is there, else a robust resection from the control); two or more of them
+     make the start;
+   * otherwise the datum model: the photo pairs with most common points (from
+     the sparse co-visibility matrix) are oriented by the linear coplanarity
+     condition and the strict relative orientation (solver.coplanarity,
+     solver.relative); the one with most agreeing points and the widest
+     intersection wins (solver.models).  A planar scene leaves two
+     solutions: each is grown by a few photos and the better one kept.
+3. Growth: the photos that see most of the points already intersected are
+   oriented by robust space resection (solver.resection), their points
+   intersected (solver.intersection), until no photo is left that sees
+   enough known points.  A photo that fails is connected through the
+   independent model with an oriented partner (coplanarity + scale from the
+   common points, solver.models) when it can be.
+4. Refinement: alternate resection of every photo and intersection of every
+   point; the radial distortion of cameras that estimate k1 gets a first
+   value from the residuals; marks whose residuals stay far beyond the rest
+   are screened out and reported.
+5. The frame (solver.frame): control, else the user frame, else a stated
+   arbitrary frame.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import camera as cm
+from . import rotation
+from .coplanarity import reduced_vectors, relative_orientation, model_points
+from .intersection import intersect, rays
+from .models import candidate_pairs, common_counts, connect_model, covisibility, pair_score
+from .project import PARAM_INDEX, Project
+from .resection import refine, resect
+from .result import Result, empty_result
+
+#: marks of known points a photo needs for a resection
+MIN_RESECT = 5
+#: common points a pair needs for a relative orientation
+MIN_PAIR = 8
+#: smallest angle of intersection (deg) for a point to count as positioned
+MIN_ANGLE_DEG = 1.0
+#: the generous residual threshold while growing, as a fraction of the image diagonal
+GROW_FRACTION = 0.02
+#: most points used in one relative orientation
+MAX_PAIR_POINTS = 300
+
+
+class _Net:
+    """The state of the growing network (model or object frame)."""
+
+    def __init__(self, m, n):
+        self.R = np.tile(np.eye(3), (m, 1, 1))
+        self.X0 = np.zeros((m, 3))
+        self.oriented = np.zeros(m, bool)
+        self.xyz = np.full((n, 3), np.nan)
+        self.known = np.zeros(n, bool)
+        self.angle = np.zeros(n)
+        self.ray_ok = None  # per mark: used in the last intersection
+        self.method = [""] * m
+        self.fail = {}  # photo -> (known count at the failed attempt, message)
+
+    def copy(self):
+        o = _Net.__new__(_Net)
+        for k, v in self.__dict__.items():
+            o.__dict__[k] = v.copy() if hasattr(v, "copy") else v
+        o.method = list(self.method)
+        o.fail = dict(self.fail)
+        return o
+
+
+class _Marks:
+    """Checked marks as reduced image vectors, with thresholds per mark."""
+
+    def __init__(self, project: Project, params: np.ndarray):
+        P = project
+        mk = P.marks
+        self.P = P
+        self.photo = np.asarray(mk.photo, int)
+        self.point = np.asarray(mk.point, int)
+        self.xy = np.asarray(mk.xy_px, float).reshape(-1, 2)
+        n = len(self.photo)
+        self.valid = np.ones(n, bool)
+        self.reason = {}  # mark index -> why it was dropped before any solution
+        cam_of_photo = P.photo_camera() if P.n_photos else np.zeros(0, int)
+        bad_ref = (self.photo < 0) | (self.photo >= P.n_photos) | (self.point < 0) | (self.point >= P.n_points)
+        for k in np.flatnonzero(bad_ref):
+            self.reason[int(k)] = "refers to a photo or point that does not exist"
+        self.valid &= ~bad_ref
+        self.cam = np.zeros(n, int)
+        self.cam[self.valid] = cam_of_photo[self.photo[self.valid]]
+        fin = np.all(np.isfinite(self.xy), 1)
+        for k in np.flatnonzero(self.valid & ~fin):
+            self.reason[int(k)] = "coordinates are not numbers"
+        self.valid &= fin
+        # outside the image (a pixel of tolerance)
+        W = np.array([c.width_px for c in P.cameras], float)
+        H = np.array([c.height_px for c in P.cameras], float)
+        with np.errstate(invalid="ignore"):
+            out = self.valid & ((self.xy[:, 0] < -1) | (self.xy[:, 1] < -1) | (self.xy[:, 0] > W[self.cam] + 1)
+                                | (self.xy[:, 1] > H[self.cam] + 1))
+        for k in np.flatnonzero(out):
+            self.reason[int(k)] = "outside the image"
+        self.valid &= ~out
+        # marked twice on one photo
+        v = np.flatnonzero(self.valid)
+        key = self.photo[v].astype(np.int64) * max(P.n_points, 1) + self.point[v]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        dup_start = np.flatnonzero(np.diff(ks) == 0)
+        if len(dup_start):
+            groups = {}
+            for a in dup_start:
+                groups.setdefault(ks[a], set()).update((v[order[a]], v[order[a + 1]]))
+            for _, idx in groups.items():
+                idx = sorted(idx)
+                spread = np.ptp(self.xy[idx], axis=0).max()
+                if spread <= 1.0:
+                    for k in idx[1:]:
+                        self.reason[int(k)] = "marked twice on the photo (the same place; one kept)"
+                        self.valid[k] = False
+                else:
+                    for k in idx:
+                        self.reason[int(k)] = f"marked twice on the photo, {spread:.0f} px apart"
+                        self.valid[k] = False
+        self.diag_px = np.array([np.hypot(c.width_px, c.height_px) for c in P.cameras], float)
+        self.set_params(params)
+
+    def set_params(self, params):
+        """Reduced image vectors through the camera parameters (ncam, 10)."""
+        self.params = np.array(params, float)
+        n = len(self.photo)
+        self.d = np.full((n, 3), np.nan)
+        self.ideal = np.full((n, 2), np.nan)
+        self.th = np.zeros(n)
+        for k, cam in enumerate(self.P.cameras):
+            sel = self.valid & (self.cam == k)
+            if not sel.any():
+                continue
+            p = self.params[k]
+            ideal = cm.undistort(cm.pixel_to_image(self.xy[sel], cam), p)
+            self.ideal[sel] = ideal
+            self.d[sel] = reduced_vectors(ideal, p[0])
+            # px -> reduced units
+            self.th[sel] = cam.pixel_mm / p[0]
+        self.px_to_red = self.th.copy()
+
+
+def _residuals_red(net: _Net, mk: _Marks, idx):
+    """Residuals (k,2) in reduced units, and in-front flags, of marks idx."""
+    R = net.R[mk.photo[idx]]
+    X = net.xyz[mk.point[idx]] - net.X0[mk.photo[idx]]
+    p = np.einsum("nij,nj->ni", R, X)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = -p[:, :2] / p[:, 2:3]
+    return mk.d[idx, :2] - proj, p[:, 2] < 0
+
+
+def _triangulate(net: _Net, mk: _Marks, use: np.ndarray, th_red: np.ndarray, points=None, passes: int = 3):
+    """Intersect (points or all) from the usable marks of oriented photos,
+    dropping the worst ray of a point while it exceeds the threshold."""
+    n_points = mk.P.n_points
+    sel = use & net.oriented[mk.photo]
+    if points is not None:
+        want = np.zeros(n_points, bool)
+        want[points] = True
+        sel &= want[mk.point]
+    idx = np.flatnonzero(sel)
+    if len(idx) == 0:
+        return
+    u = rays(net.R[mk.photo[idx]], mk.d[idx])
+    C = net.X0[mk.photo[idx]]
+    pt = mk.point[idx]
+    w = np.ones(len(idx))
+    for it in range(passes + 1):
+        xyz, nr, ang = intersect(pt, C, u, n_points, weights=w)
+        if it == passes:
+            break
+        tmp = net.xyz.copy()
+        good_pt = np.all(np.isfinite(xyz), 1)
+        tmp[good_pt] = xyz[good_pt]
+        saved = net.xyz
+        net.xyz = tmp
+        r, front = _residuals_red(net, mk, idx)
+        net.xyz = saved
+        e = np.linalg.norm(r, axis=1) / th_red[idx]
+        e[~front] = np.inf
+        e[~np.isfinite(e)] = np.inf
+        e[w == 0] = -1
+        worst = np.full(n_points, -1.0)
+        np.maximum.at(worst, pt, e)
+        drop = (e == worst[pt]) & (e > 1.0)
+        if not drop.any():
+            break
+        w[drop] = 0.0
+    ok = (nr >= 2) & np.all(np.isfinite(xyz), 1) & (ang >= np.radians(MIN_ANGLE_DEG))
+    touched = np.unique(pt)
+    net.known[touched] = False
+    net.xyz[touched] = np.nan
+    net.known[touched] = ok[touched]
+    net.xyz[touched[ok[touched]]] = xyz[touched[ok[touched]]]
+    net.angle[touched] = ang[touched]
+    if net.ray_ok is None:
+        net.ray_ok = np.zeros(len(mk.photo), bool)
+    net.ray_ok[idx] = w > 0
+
+
+def _resect_photo(net: _Net, mk: _Marks, use, i, th_red, start=None, rng=0):
+    sel = np.flatnonzero(use & (mk.photo == i) & net.known[mk.point])
+    if len(sel) < MIN_RESECT:
+        return None, sel, f"sees only {len(sel)} points positioned from other photos ({MIN_RESECT} needed)"
+    th = float(np.median(th_red[sel]))
+    r = resect(net.xyz[mk.point[sel]], mk.d[sel], th=th, start=start, rng=rng, min_points=MIN_RESECT)
+    if not r.ok:
+        return None, sel, r.message
+    return r, sel, ""
+
+
+def _pair_vectors(mk: _Marks, use, i, j, limit=MAX_PAIR_POINTS):
+    a = np.flatnonzero(use & (mk.photo == i))
+    b = np.flatnonzero(use & (mk.photo == j))
+    pa, ia = np.unique(mk.point[a], return_index=True)
+    pb, ib = np.unique(mk.point[b], return_index=True)
+    common, ca, cb = np.intersect1d(pa, pb, return_indices=True)
+    ma, mb = a[ia[ca]], b[ib[cb]]
+    if len(common) > limit:
+        g = np.random.default_rng(len(common))
+        s = np.sort(g.choice(len(common), limit, replace=False))
+        return common[s], ma[s], mb[s], common, ma, mb
+    return common, ma, mb, common, ma, mb
+
+
+def _seed_pair(net: _Net, mk: _Marks, use, th_red, i, j, sol):
+    net.R[i] = sol.M.T
+    net.X0[i] = 0.0
+    net.R[j] = sol.N.T
+    net.X0[j] = sol.B
+    net.oriented[[i, j]] = True
+    net.method[i] = net.method[j] = "relative orientation (linear coplanarity + strict), datum model"
+    _triangulate(net, mk, use, th_red)
+
+
+def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1):
+    """Orient photos by resection from the known points until none is left (or limit)."""
+    m = mk.P.n_photos
+    added = 0
+    rounds = 0
+    while True:
+        rounds += 1
+        kmask = use & net.known[mk.point] & ~net.oriented[mk.photo]
+        cnt = np.bincount(mk.photo[kmask], minlength=m)
+        last = np.array([net.fail.get(i, (0, ""))[0] for i in range(m)])
+        elig = (~net.oriented) & (cnt >= MIN_RESECT) & (cnt >= np.maximum(1.25 * last, last + 3))
+        if not elig.any():
+            break
+        cand = np.flatnonzero(elig)
+        best = cnt[cand].max()
+        batch = cand[cnt[cand] >= 0.7 * best]
+        batch = batch[np.argsort(-cnt[batch])]
+        if limit is not None:
+            batch = batch[: max(0, limit - added)]
+            if len(batch) == 0:
+                break
+        new = []
+        for i in batch:
+            r, sel, msg = _resect_photo(net, mk, use, int(i), th_red)
+            if r is None:
+                net.fail[int(i)] = (int(cnt[i]), msg)
+                continue
+            net.R[i], net.X0[i] = r.R, r.X0
+            net.oriented[i] = True
+            net.method[i] = "resection (P3P RANSAC + refinement)"
+            net.fail.pop(int(i), None)
+            new.append(int(i))
+        if new:
+            added += len(new)
+            pts = np.unique(mk.point[use & np.isin(mk.photo, new)])
+            _triangulate(net, mk, use, th_red, points=pts)
+            if progress:
+                progress("approximation", 0.2 + 0.5 * net.oriented.sum() / max(total, 1))
+    return added
+
+
+def _connect_by_models(net: _Net, mk: _Marks, use, th_red, C):
+    """Photos left over: connect the independent model with the oriented
+    partner of most common points (needs one known point for the scale)."""
+    m = mk.P.n_photos
+    added = []
+    Cc = C.tocsr()
+    for j in np.flatnonzero(~net.oriented):
+        row = Cc.getrow(j)
+        partners = row.indices[(row.data >= MIN_PAIR) & net.oriented[row.indices] & (row.indices != j)]
+        if len(partners) == 0:
+            continue
+        counts = np.array([Cc[j, p] for p in partners])
+        for i in partners[np.argsort(-counts)][:3]:
+            common, ma, mb, call, maa, mba = _pair_vectors(mk, use, int(i), int(j))
+            if len(common) < MIN_PAIR:
+                continue
+            th = float(np.median(th_red[ma]))
+            rep = relative_orientation(mk.d[ma], mk.d[mb], th_dy=th)
+            if not rep.solutions or rep.short_base:
+                continue
+            sol = rep.solutions[0]
+            kn = net.known[call]
+            if kn.sum() < 1:
+                continue
+            mp = model_points(sol.M, sol.N, sol.B, mk.d[maa[kn]], mk.d[mba[kn]])
+            con = connect_model(net.R[i], net.X0[i], sol.M, sol.N, sol.B, mp, net.xyz[call[kn]])
+            if not np.isfinite(con.scale):
+                continue
+            # verify on the known points of j
+            sel = np.flatnonzero(use & (mk.photo == j) & net.known[mk.point])
+            R0, X00 = con.R, con.X0
+            if len(sel) >= 3:
+                R0, X00, r, wt = refine(con.R, con.X0, net.xyz[mk.point[sel]], mk.d[sel], th=th)
+            net.R[j], net.X0[j] = R0, X00
+            net.oriented[j] = True
+            net.method[j] = (f"model connection: relative orientation with photo {mk.P.photos[i].id} "
+                             f"(coplanarity), scale from {con.n_common} common point(s)")
+            net.fail.pop(int(j), None)
+            added.append(int(j))
+            pts = np.unique(mk.point[use & (mk.photo == j)])
+            _triangulate(net, mk, use, th_red, points=pts)
+            break
+    return added
+
+
+def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2):
+    """Alternate resection (from the current pose) and intersection."""
+    for _ in range(passes):
+        for i in np.flatnonzero(net.oriented):
+            sel = np.flatnonzero(use & (mk.photo == i) & net.known[mk.point])
+            if len(sel) < 3:
+                continue
+            th = float(np.median(th_red[sel]))
+            R, X0, r, wt = refine(net.R[i], net.X0[i], net.xyz[mk.point[sel]], mk.d[sel], th=th, iterations=6)
+            if np.sum(wt > 0) >= 3 and np.all(np.isfinite(R)) and np.all(np.isfinite(X0)):
+                net.R[i], net.X0[i] = R, X0
+        _triangulate(net, mk, use, th_red)
+
+
+def _fit_radial(net: _Net, mk: _Marks, use, inl):
+    """First values of k1, k2 for cameras that estimate them, from the
+    residuals of the oriented network (linear least squares).  Returns new params."""
+    params = mk.params.copy()
+    changed = False
+    for k, cam in enumerate(mk.P.cameras):
+        names = [nm for nm in ("k1", "k2") if nm in cam.estimate]
+        if not names:
+            continue
+        sel = np.flatnonzero(inl & (mk.cam == k) & net.oriented[mk.photo] & net.known[mk.point])
+        if len(sel) < 20:
+            continue
+        p = params[k]
+        c = p[0]
+        Rm = net.R[mk.photo[sel]]
+        q = np.einsum("nij,nj->ni", Rm, net.xyz[mk.point[sel]] - net.X0[mk.photo[sel]])
+        pred = -c * q[:, :2] / q[:, 2:3]  # ideal (mm)
+        meas = cm.pixel_to_image(mk.xy[sel], cam)
+        xb = meas[:, 0] - p[PARAM_INDEX["x0"]]
+        yb = meas[:, 1] - p[PARAM_INDEX["y0"]]
+        dx, dy = cm.correction(xb, yb, p)
+        resid = np.concatenate([pred[:, 0] - (xb + dx), pred[:, 1] - (yb + dy)])
+        r2 = xb * xb + yb * yb
+        cols = {"k1": np.concatenate([xb * r2, yb * r2]), "k2": np.concatenate([xb * r2 ** 2, yb * r2 ** 2])}
+        A = np.column_stack([cols[nm] for nm in names])
+        # scale columns for conditioning
+        sc = np.linalg.norm(A, axis=0)
+        sc[sc == 0] = 1
+        sol, *_ = np.linalg.lstsq(A / sc, resid, rcond=None)
+        sol /= sc
+        new = resid - A @ sol
+        if np.sqrt(np.mean(new ** 2)) < 0.8 * np.sqrt(np.mean(resid ** 2)):
+            for nm, v in zip(names, sol):
+                params[k, PARAM_INDEX[nm]] += v
+            changed = True
+    return params, changed
+
+
+def _choose_datum(mk, use, th_red, C, allowed, warnings):
+    """Orient the candidate pairs and keep the best datum model."""
+    pairs = candidate_pairs(C, MIN_PAIR, limit=10, allowed=allowed)
+    best = None
+    report = {}
+    tried = 0
+    for i, j, n in pairs:
+        if best is not None and n < 0.3 * best[0] / 1.0 and tried >= 3:
+            break
+        common, ma, mb, *_ = _pair_vectors(mk, use, i, j)
+        if len(common) < MIN_PAIR:
+            continue
+        tried += 1
+        th = float(np.median(th_red[ma]))
+        rep = relative_orientation(mk.d[ma], mk.d[mb], th_dy=th)
+        report[(i, j)] = rep
+        if not rep.solutions or rep.short_base:
+            continue
+        sol = rep.solutions[0]
+        score = pair_score(int(sol.inliers.sum()), sol.angle, rep.near_planar)
+        if best is None or score > best[0]:
+            best = (score, i, j, rep)
+        if tried >= 6:
+            break
+    return best, report
+
+
+def approximate(project: Project, *, progress=None) -> Result:
+    """Approximations of every photo and point of the project (see the module docstring).
+
+    progress(stage, fraction): optional callback.
+    Returns a Result with stage "approximation"."""
+    t_start = time.perf_counter()
+    P = project
+    res = empty_result(P)
+    res.stage = "approximation"
+    m, n = P.n_photos, P.n_points
+    warnings = []
+    if progress:
+        progress("approximation", 0.0)
+    params = np.array([c.params for c in P.cameras], float).reshape(-1, 10)
+    mk = _Marks(P, params)
+    screened = {k: why for k, why in mk.reason.items()}
+    use = mk.valid.copy()
+    # thresholds (reduced units): generous while growing
+    th_grow = GROW_FRACTION * mk.diag_px[mk.cam] * mk.px_to_red
+
+    net = _Net(m, n)
+    A = covisibility(mk.photo[use], mk.point[use], m, n)
+    C = common_counts(A)
+    offset = np.zeros(3)
+    in_object_frame = False
+
+    # -- start by control (DLT or resection from control points) -----------------
+    ctrl_seed = _control_start(net, mk, use, th_grow, warnings)
+    if ctrl_seed:
+        in_object_frame = True
+        offset = ctrl_seed
+        _triangulate(net, mk, use, th_grow)
+    if progress:
+        progress("approximation", 0.1)
+
+    datum = None
+    if not in_object_frame:
+        best, report = _choose_datum(mk, use, th_grow, C, None, warnings)
+        if best is None:
+            msgs = [f"photos {P.photos[i].id}-{P.photos[j].id}: {rep.message}" for (i, j), rep in report.items()
+                    if rep.message]
+            res.message = ("no pair of photos gives a model (8 common points and a base are needed)"
+                           + (": " + "; ".join(msgs[:3]) if msgs else ""))
+            _fill_reasons(res, net, mk, use, screened, C, res.message)
+            res.warnings = warnings
+            res.timing = {"approximation": time.perf_counter() - t_start}
+            return res
+        score, i, j, rep = best
+        sols = rep.solutions[:2]
+        if len(sols) > 1 and m > 2:
+            # planar two-fold ambiguity: let a few more photos decide
+            trials = []
+            for sol in sols:
+                t = _Net(m, n)
+                _seed_pair(t, mk, use, th_grow, i, j, sol)
+                _grow(t, mk, use, th_grow, limit=3)
+                trials.append((_rms(t, mk, use), t, sol))
+            trials.sort(key=lambda x: x[0])
+            net = trials[0][1]
+        else:
+            _seed_pair(net, mk, use, th_grow, i, j, sols[0])
+        datum = (i, j, rep)
+        if rep.near_planar:
+            warnings.append(f"the datum model (photos {P.photos[i].id}, {P.photos[j].id}) is near-planar: "
+                            "its orientation came from a search of the near-null space of the coplanarity "
+                            "condition")
+    if progress:
+        progress("approximation", 0.2)
+
+    # -- growth ---------------------------------------------------------------------
+    for _ in range(5):
+        _grow(net, mk, use, th_grow, progress=progress, total=m)
+        if net.oriented.all():
+            break
+        added = _connect_by_models(net, mk, use, th_grow, C)
+        if not added:
+            break
+    if progress:
+        progress("approximation", 0.75)
+
+    # -- refinement, distortion, screening -------------------------------------------------
+    _refine_all(net, mk, use, th_grow, passes=2)
+    inl = use & _inliers(net, mk, use, th_grow)
+    new_params, changed = _fit_radial(net, mk, use, inl)
+    if changed:
+        mk.set_params(new_params)
+        th_grow = GROW_FRACTION * mk.diag_px[mk.cam] * mk.px_to_red
+        _refine_all(net, mk, use, th_grow, passes=2)
+        # the marks left out while growing may fit now
+        _grow(net, mk, use, th_grow)
+    th_fin = _final_threshold(net, mk, use, th_grow)
+    _refine_all(net, mk, use, th_fin, passes=2)
+    r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
+    e = np.linalg.norm(r, axis=1)
+    live = use & net.oriented[mk.photo] & net.known[mk.point]
+    bad = live & ((e > th_fin) | ~front)
+    for k in np.flatnonzero(bad):
+        screened[int(k)] = (f"residual {e[k] / mk.px_to_red[k]:.1f} px, far beyond the others "
+                            f"(threshold {th_fin[k] / mk.px_to_red[k]:.1f} px): probably a wrong mark")
+    if bad.any():
+        use2 = use & ~bad
+        _refine_all(net, mk, use2, th_fin, passes=1)
+        use = use2
+    if progress:
+        progress("approximation", 0.9)
+
+    # -- frame ------------------------------------------------------------------------------
+    from . import frame as fr
+
+    if in_object_frame:
+        net.X0 += offset
+        net.xyz += offset
+        s, Rf, t = 1.0, np.eye(3), np.zeros(3)
+        got = fr.from_control(P, net.xyz, net.known)
+        if got is not None:
+            s, Rf, t, sentence, rms = got
+            res.datum = sentence + "; start: photos oriented from the control"
+        else:
+            res.datum = "object frame of the control (photos oriented from the control)"
+    else:
+        got = fr.from_control(P, net.xyz, net.known)
+        if got is not None:
+            s, Rf, t, sentence, rms = got
+            res.datum = sentence
+        else:
+            uf = fr.from_user_frame(P, net.xyz, net.known)
+            i, j, _ = datum
+            base = float(np.linalg.norm(net.X0[j] - net.X0[i])) or 1.0
+            if uf is not None:
+                Rf, o, s, sentence = uf
+                if Rf is None:
+                    Rf = np.eye(3)
+                if s is None:
+                    s = 1.0 / base
+                    sentence += f"; scale: distance of photos {P.photos[i].id}-{P.photos[j].id} = 1 unit"
+                if o is None:
+                    o = np.zeros(3)
+                t = -s * Rf @ o
+                res.datum = sentence
+            else:
+                Rf, o, sentence = fr.arbitrary_frame(net.xyz, net.known, net.R[i], net.X0, net.oriented,
+                                                     P.photos[i].id, P.photos[j].id, 1.0)
+                s_bar, nb = fr.scale_from_bars(P, net.xyz, net.known)
+                if s_bar is not None:
+                    s = s_bar
+                    sentence = sentence.split("; scale:")[0].rsplit(", scale:", 1)[0] + f", scale by {nb} scale bar(s)"
+                else:
+                    s = 1.0 / base
+                t = -s * Rf @ o
+                res.datum = sentence
+    net.xyz = s * net.xyz @ Rf.T + t
+    net.X0 = s * net.X0 @ Rf.T + t
+    net.R = net.R @ Rf.T
+
+    # -- DLT for photos left over that see enough control ------------------------------------
+    if len(P.control) and not net.oriented.all():
+        _dlt_fallback(net, mk, use, th_fin, warnings)
+
+    # -- result ---------------------------------------------------------------------------------
+    res.camera_params = mk.params.copy()
+    res.R[net.oriented] = net.R[net.oriented]
+    res.X0[net.oriented] = net.X0[net.oriented]
+    res.photo_ok = net.oriented.copy()
+    res.point_ok = net.known.copy()
+    res.xyz[net.known] = net.xyz[net.known]
+    res.method = list(net.method)
+    used = use & net.oriented[mk.photo] & net.known[mk.point]
+    res.used_marks = used
+    resid = np.full((len(mk.photo), 2), np.nan)
+    for k, cam in enumerate(P.cameras):
+        sel = np.flatnonzero(used & (mk.cam == k))
+        for i in np.unique(mk.photo[sel]):
+            s_i = sel[mk.photo[sel] == i]
+            px = cm.project_to_pixel(cam, net.R[i], net.X0[i], net.xyz[mk.point[s_i]], res.camera_params[k])
+            resid[s_i] = mk.xy[s_i] - px
+    res.residuals_px = resid
+    rr = resid[used]
+    res.rms_px = float(np.sqrt(np.mean(rr ** 2))) if len(rr) else float("nan")
+    res.screened = [{"photo": P.photos[mk.photo[k]].id if 0 <= mk.photo[k] < m else str(mk.photo[k]),
+                     "point": P.point_ids[mk.point[k]] if 0 <= mk.point[k] < n else str(mk.point[k]),
+                     "mark": int(k), "reason": why} for k, why in sorted(screened.items())]
+    _fill_reasons(res, net, mk, use, screened, C, "")
+    res.warnings = warnings
+    n_ok = int(net.oriented.sum())
+    res.converged = n_ok >= 2 or (n_ok >= 1 and len(P.control) > 0)
+    res.message = (f"approximation: {n_ok} of {m} photos oriented, {int(net.known.sum())} of {n} points "
+                   f"positioned, {len(res.screened)} marks screened out")
+    res.timing = {"approximation": time.perf_counter() - t_start}
+    if progress:
+        progress("approximation", 1.0)
+    return res
+
+
+def _rms(net, mk, use):
+    live = np.flatnonzero(use & net.oriented[mk.photo] & net.known[mk.point])
+    if len(live) == 0:
+        return np.inf
+    r, _ = _residuals_red(net, mk, live)
+    e = np.linalg.norm(r, axis=1) / mk.px_to_red[live]
+    return float(np.median(e)) * (1 + 1.0 / max(1, net.oriented.sum()))
+
+
+def _inliers(net, mk, use, th):
+    r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
+    e = np.linalg.norm(r, axis=1)
+    with np.errstate(invalid="ignore"):
+        return front & (e < th) & net.oriented[mk.photo] & net.known[mk.point]
+
+
+def _final_threshold(net, mk, use, th_grow):
+    """Screening threshold per mark: 6 robust standard deviations of the
+    residuals of its photo (at least 3 px, at most the growth threshold)."""
+    live = use & net.oriented[mk.photo] & net.known[mk.point]
+    r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
+    e_px = np.linalg.norm(r, axis=1) / np.where(mk.px_to_red > 0, mk.px_to_red, 1)
+    m = mk.P.n_photos
+    med = np.zeros(m)
+    for i in np.unique(mk.photo[live]):
+        ei = e_px[live & (mk.photo == i)]
+        med[i] = np.median(ei) if len(ei) else 0
+    glob = np.median(e_px[live]) if live.any() else 0
+    # rms-like scale of a 2-D residual from its median norm (Rayleigh: median = 1.177 sigma)
+    sig = np.maximum(med, glob) / 1.177
+    sig_mark = np.maximum(6 * sig[np.clip(mk.photo, 0, m - 1)], 3.0)
+    sigma_px = np.asarray(mk.P.marks.sigma_px, float)
+    sigma_px = np.where(np.isfinite(sigma_px), sigma_px, 0)
+    sig_mark = np.maximum(sig_mark, 6 * sigma_px)
+    return np.minimum(sig_mark * mk.px_to_red, th_grow)
+
+
+def _control_start(net, mk, use, th, warnings):
+    """Orient photos that see >= 6 full control points in the object frame.
+    Returns the offset (centroid of the control) when two or more were oriented, else None."""
+    P = mk.P
+    Cn = P.control
+    if len(Cn) == 0:
+        return None
+    full = np.all(np.isfinite(Cn.xyz), 1)
+    if full.sum() < 4:
+        return None
+    cxyz = np.full((P.n_points, 3), np.nan)
+    cxyz[Cn.point[full]] = Cn.xyz[full]
+    offset = np.nanmean(Cn.xyz[full], 0)
+    has = np.all(np.isfinite(cxyz), 1)
+    sel_all = use & has[mk.point]
+    cnt = np.bincount(mk.photo[sel_all], minlength=P.n_photos)
+    cand = np.flatnonzero(cnt >= 6)
+    if len(cand) < 2:
+        return None
+    oriented = []
+    for i in cand:
+        sel = np.flatnonzero(sel_all & (mk.photo == i))
+        X = cxyz[mk.point[sel]] - offset
+        how, R, X0 = _orient_from_control(X, mk, sel, float(np.median(th[sel])), P.photos[i].id)
+        if R is None:
+            continue
+        net.R[i], net.X0[i] = R, X0
+        net.method[i] = how
+        oriented.append(int(i))
+    if len(oriented) < 2:
+        for i in oriented:
+            net.method[i] = ""
+        return None
+    net.oriented[oriented] = True
+    return offset
+
+
+def _orient_from_control(X, mk, sel, th, photo_id):
+    """(method, R, X0) of one photo from control points (centred coordinates),
+    by the exact DLT when solver.dlt exists and the points are not coplanar,
+    checked against (and else replaced by) the robust resection."""
+    r = resect(X, mk.d[sel], th=th, min_points=4)
+    cand = []
+    if r.ok:
+        cand.append((r.rms, "resection from control points (P3P RANSAC + refinement)", r.R, r.X0, r.inliers))
+    try:
+        from . import dlt
+    except ImportError:
+        dlt = None
+    if dlt is not None:
+        ideal = mk.ideal[sel]
+        c = mk.params[mk.cam[sel[0]], 0]
+        inl = r.inliers if r.ok and r.inliers.sum() >= 6 else np.ones(len(sel), bool)
+        try:
+            if dlt.flatness(X[inl]) > dlt.WEAK_FLATNESS:
+                o = dlt.exact_dlt(X[inl], ideal[inl], kind="interior", interior=(c, 0.0, 0.0), photo=photo_id)
+                how = "dlt (Bopp & Krauss, exact, 5 constraints: known interior orientation)"
+            else:
+                o = dlt.orient_planar(X[inl], ideal[inl], interior=(c, 0.0, 0.0), photo=photo_id)
+                how = "dlt (plane homography, known interior orientation)"
+            Rd, X0d = np.asarray(o["R"], float), np.asarray(o["X0"], float)
+            from .resection import reprojection
+            rr, front = reprojection(Rd, X0d, X, mk.d[sel])
+            en = np.linalg.norm(rr, axis=1)
+            ok = front & (en < th)
+            if ok.sum() >= max(6, 0.5 * len(sel)):
+                cand.append((float(np.sqrt(np.mean(en[ok] ** 2))) * 0.999, how, Rd, X0d, ok))
+        except (dlt.DLTError, ValueError, np.linalg.LinAlgError, KeyError):
+            pass
+    if not cand:
+        return None, None, None
+    # the DLT is preferred unless the resection fits clearly better
+    cand.sort(key=lambda c_: c_[0])
+    dl = [c_ for c_ in cand if c_[1].startswith("dlt")]
+    pick = dl[0] if dl and dl[0][0] <= 1.5 * cand[0][0] else cand[0]
+    return pick[1], pick[2], pick[3]
+
+
+def _dlt_fallback(net, mk, use, th, warnings):
+    """Photos still unoriented that see >= 6 control points: orient them by the DLT (object frame)."""
+    P = mk.P
+    Cn = P.control
+    full = np.all(np.isfinite(Cn.xyz), 1)
+    if full.sum() < 4:
+        return
+    cxyz = np.full((P.n_points, 3), np.nan)
+    cxyz[Cn.point[full]] = Cn.xyz[full]
+    has = np.all(np.isfinite(cxyz), 1)
+    offset = np.nanmean(Cn.xyz[full], 0)
+    for i in np.flatnonzero(~net.oriented):
+        sel = np.flatnonzero(use & (mk.photo == i) & has[mk.point])
+        if len(sel) < 6:
+            continue
+        how, R, X0 = _orient_from_control(cxyz[mk.point[sel]] - offset, mk, sel, float(np.median(th[sel])),
+                                          P.photos[i].id)
+        if R is None:
+            continue
+        net.R[i], net.X0[i] = R, X0 + offset
+        net.oriented[i] = True
+        net.method[i] = how
+        net.fail.pop(int(i), None)
+
+
+def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general: str):
+    P = mk.P
+    m, n = P.n_photos, P.n_points
+    nm = np.bincount(mk.photo[use], minlength=m) if m else np.zeros(0, int)
+    for i in range(m):
+        if net.oriented[i]:
+            continue
+        pid = P.photos[i].id
+        if nm[i] == 0:
+            why = "no usable marks"
+            nbad = sum(1 for k in screened if mk.photo[k] == i)
+            if nbad:
+                why += f" ({nbad} marks screened out)"
+        elif nm[i] < MIN_RESECT:
+            why = f"too few marks: {nm[i]} ({MIN_RESECT} or more needed, 8 to pair with another photo)"
+        elif i in net.fail:
+            why = net.fail[i][1]
+        else:
+            kn = int(np.sum(use & (mk.photo == i) & net.known[mk.point]))
+            row = C.getrow(i)
+            others = row.data[row.indices != i]
+            if len(others) == 0 or others.max() == 0:
+                why = f"none of its {nm[i]} points is seen on another photo"
+            elif kn < MIN_RESECT:
+                why = (f"only {kn} of its {nm[i]} points are positioned from the oriented photos "
+                       f"({MIN_RESECT} needed), and no model with an oriented photo could be connected")
+            else:
+                why = general or "could not be oriented (degenerate geometry)"
+        res.unoriented[pid] = why
+    rays_all = np.bincount(mk.point[use], minlength=n)
+    rays_or = np.bincount(mk.point[use & net.oriented[mk.photo]], minlength=n)
+    for j in range(n):
+        if net.known[j]:
+            continue
+        if rays_all[j] == 0:
+            why = "not marked on any photo" if not any(mk.point[k] == j for k in screened) else \
+                "all its marks were screened out"
+        elif rays_all[j] == 1:
+            k = np.flatnonzero(use & (mk.point == j))[0]
+            why = f"seen on only one photo ({P.photos[mk.photo[k]].id})"
+        elif rays_or[j] < 2:
+            why = f"seen on {rays_all[j]} photos, but only {rays_or[j]} of them could be oriented"
+        elif net.angle[j] < np.radians(MIN_ANGLE_DEG):
+            why = f"its rays intersect at {np.degrees(net.angle[j]):.2f} deg (too narrow to position it)"
+        else:
+            why = "its rays do not agree (wrong marks?)"
+        res.unpositioned[P.point_ids[j]] = why
