@@ -1,0 +1,347 @@
+"""The reduced normal equations of the bundle adjustment.
+
+The unknowns are split into the object points, each a 3x3 block of the normal
+matrix, and the *reduced* unknowns: 6 per photo (rotation increment, centre),
+the estimated parameters of every camera, and the few points that are coupled
+to other points (the ends of scale bars), 3 each.  With
+
+    N = [[V, W], [W^T, U]],   U = diag(U_j)  (3x3 blocks)
+
+the points are eliminated (Schur complement):
+
+    S = V - W U^-1 W^T,   S d_red = g_red - W U^-1 g_pt,   d_j = U_j^-1 (g_j - W_j^T d_red)
+
+Everything is built from per-mark products with numpy: point blocks by
+``np.add.reduceat`` over the marks sorted by point, and the blocks of S by a
+:class:`Scatter`, which adds many small dense blocks into the matrix after
+summing the ones that land on the same place (the pair lists and their sorting
+are computed once per adjustment, since the structure does not change).  The
+elimination of point j couples every pair of its marks (photo-photo blocks),
+every mark with the point's camera units (photo-camera blocks) and the camera
+units among themselves; a camera unit is the sum over the marks of one point
+made with one camera.  No Python loop runs over marks or points; the loops run
+over the ray count (pair offsets) and over chunks of pairs.
+
+Conventions: per-mark arrays are in structure order (the eliminated-point
+marks first, sorted by point, camera, photo; then the marks of reduced
+points).  Residuals ``e`` and Jacobians are already weighted (divided by the
+mark's sigma), the step solves ``N d = g`` with ``g = -J^T e``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
+
+
+class Scatter:
+    """Adds blocks ``blocks[p]`` at rows ``rows[p]`` x cols ``cols[p]`` of a dense
+    matrix, summing blocks with the same target first (one fancy-index add per
+    chunk).  ``rows (P, Lr)``, ``cols (P, Lc)`` index an ``n1 x n1`` matrix; the
+    last index ``n1 - 1`` is a sink for padded columns."""
+
+    def __init__(self, rows, cols, n1, chunk=CHUNK):
+        self.P = int(rows.shape[0])
+        key = rows[:, 0].astype(np.int64) * n1 + cols[:, 0]
+        order = np.argsort(key, kind="stable")
+        self.order = order
+        self.chunks = []
+        for s in range(0, self.P, chunk):
+            o = order[s:s + chunk]
+            k = key[o]
+            starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+            first = o[starts]
+            flat = (rows[first][:, :, None].astype(np.int64) * n1 + cols[first][:, None, :]).ravel()
+            self.chunks.append((o, starts, flat))
+
+    def add(self, T, blocks_of, scale=1.0):
+        if self.P == 0:
+            return
+        Tf = T.reshape(-1)
+        for items, starts, flat in self.chunks:
+            blk = blocks_of(items)
+            red = np.add.reduceat(blk, starts, axis=0) if len(starts) < len(items) else blk
+            Tf[flat] += scale * red.reshape(-1)
+
+
+def _pairs_within(seg_start, seg_len, upper=True):
+    """All index pairs (a, b), a <= b (or all ordered pairs when not ``upper``)
+    of items in the same segment; items of a segment are contiguous."""
+    n = int(seg_start[-1] + seg_len[-1]) if len(seg_start) else 0
+    seg_of = np.repeat(np.arange(len(seg_start)), seg_len)
+    pos = np.arange(n) - seg_start[seg_of]
+    A, B = [], []
+    maxlen = int(seg_len.max(initial=0))
+    for d in range(0, maxlen):
+        ok = np.flatnonzero(pos + d < seg_len[seg_of])
+        A.append(ok)
+        B.append(ok + d)
+        if not upper and d > 0:
+            A.append(ok + d)
+            B.append(ok)
+    if not A:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(A), np.concatenate(B)
+
+
+class Structure:
+    """The fixed sparsity structure of one adjustment.
+
+    photo_col (m,): first reduced column of each photo (-1 when not adjusted)
+    cam_cols (ncam, K): reduced columns of each camera's estimated parameters,
+        padded with the sink column; cam_sel (ncam, K) the parameter indices.
+    rpt_col (npts,): first reduced column of each reduced point (-1 otherwise)
+    mk_photo, mk_point, mk_cam: per mark (structure order); n_e marks of
+        eliminated points first, sorted by point, camera, photo.
+    """
+
+    def __init__(self, n_red, photo_col, cam_cols, cam_sel, rpt_col, mk_photo, mk_point, mk_cam, n_e):
+        self.n_red = int(n_red)
+        self.n1 = self.n_red + 1
+        sink = self.n_red
+        self.photo_col, self.cam_cols, self.cam_sel, self.rpt_col = photo_col, cam_cols, cam_sel, rpt_col
+        self.K = cam_cols.shape[1]
+        self.mk_photo, self.mk_point, self.mk_cam, self.n_e = mk_photo, mk_point, mk_cam, int(n_e)
+        n = len(mk_photo)
+        ne = self.n_e
+        six = np.arange(6)
+        self.pidx = photo_col[mk_photo][:, None] + six  # (n, 6)
+        self.cidx = cam_cols[mk_cam]  # (n, K)
+        self.cam_valid = self.cidx != sink
+        # eliminated points: segments of marks
+        pe = mk_point[:ne]
+        brk = np.flatnonzero(np.r_[True, pe[1:] != pe[:-1]]) if ne else np.zeros(0, int)
+        self.seg_start = brk
+        self.seg_len = np.diff(np.r_[brk, ne]).astype(np.int64)
+        self.e_points = pe[brk] if ne else np.zeros(0, int)  # global point index of each local point
+        self.mk_lp = np.repeat(np.arange(len(brk)), self.seg_len)  # local point of each elim mark
+        # camera units: (point, camera) runs within the eliminated marks
+        ce = mk_cam[:ne]
+        ubrk = np.flatnonzero(np.r_[True, (pe[1:] != pe[:-1]) | (ce[1:] != ce[:-1])]) if ne else np.zeros(0, int)
+        self.unit_start = ubrk
+        self.unit_len = np.diff(np.r_[ubrk, ne]).astype(np.int64)
+        self.unit_lp = self.mk_lp[ubrk] if ne else np.zeros(0, int)
+        self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
+        self.mk_unit = np.repeat(np.arange(len(ubrk)), self.unit_len)
+        pu = np.flatnonzero(np.r_[True, self.unit_lp[1:] != self.unit_lp[:-1]]) if len(ubrk) else np.zeros(0, int)
+        self.pu_start = pu
+        self.pu_len = np.diff(np.r_[pu, len(ubrk)]).astype(np.int64)
+        uidx = cam_cols[self.unit_cam]  # (nu, K)
+        self.uidx = uidx
+        # reduced points: marks after n_e
+        self.rp_marks = np.arange(ne, n)
+        self.ridx = rpt_col[mk_point[ne:]][:, None] + np.arange(3) if n > ne else np.zeros((0, 3), int)
+        n1 = self.n1
+        # direct (J^T J of the reduced unknowns), all marks
+        self.s_AA = Scatter(self.pidx, self.pidx, n1)
+        self.s_AC = Scatter(self.pidx, self.cidx, n1)
+        self.s_CC = Scatter(self.cidx, self.cidx, n1)
+        rp = self.rp_marks
+        self.s_AB = Scatter(self.pidx[rp], self.ridx, n1)
+        self.s_CB = Scatter(self.cidx[rp], self.ridx, n1)
+        self.s_BB = Scatter(self.ridx, self.ridx, n1)
+        # Schur pairs
+        a, b = _pairs_within(self.seg_start, self.seg_len)
+        eq = a == b
+        self.pp_eq = a[eq]
+        self.pp_a, self.pp_b = a[~eq], b[~eq]
+        self.s_PPeq = Scatter(self.pidx[self.pp_eq], self.pidx[self.pp_eq], n1)
+        self.s_PPlt = Scatter(self.pidx[self.pp_a], self.pidx[self.pp_b], n1)
+        # photo unit (mark) x camera unit of the same point
+        cnt = self.pu_len[self.mk_lp] if ne else np.zeros(0, int)
+        A, U = [], []
+        for t in range(int(self.pu_len.max(initial=0))):
+            ok = np.flatnonzero(cnt > t)
+            A.append(ok)
+            U.append(self.pu_start[self.mk_lp[ok]] + t)
+        self.pc_a = np.concatenate(A) if A else np.zeros(0, int)
+        self.pc_u = np.concatenate(U) if U else np.zeros(0, int)
+        self.s_PC = Scatter(self.pidx[self.pc_a], uidx[self.pc_u], n1)
+        ua, ub = _pairs_within(self.pu_start, self.pu_len)
+        eq = ua == ub
+        self.cc_eq = ua[eq]
+        self.cc_a, self.cc_b = ua[~eq], ub[~eq]
+        self.s_CCeq = Scatter(uidx[self.cc_eq], uidx[self.cc_eq], n1)
+        self.s_CClt = Scatter(uidx[self.cc_a], uidx[self.cc_b], n1)
+
+    @property
+    def n_e_points(self):
+        return len(self.seg_start)
+
+
+def _tdot(X, Y):
+    """X^T Y for stacks: (n,k,i),(n,k,j) -> (n,i,j)."""
+    return np.matmul(X.transpose(0, 2, 1), Y)
+
+
+def _tvec(X, y):
+    """X^T y for stacks: (n,k,i),(n,k) -> (n,i)."""
+    return np.matmul(X.transpose(0, 2, 1), y[:, :, None])[:, :, 0]
+
+
+def _mvec(X, y):
+    """X y for stacks: (n,i,k),(n,k) -> (n,i)."""
+    return np.matmul(X, y[:, :, None])[:, :, 0]
+
+
+class Linearisation:
+    """The products of one linearisation (Jacobians fixed), from which the
+    reduced system is formed for any damping."""
+
+    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None):
+        self.st = st
+        ne = st.n_e
+        n1 = st.n1
+        self.e = e
+        # direct part
+        T = np.zeros((n1, n1))
+        AA = _tdot(A, A)
+        AC = _tdot(A, C)
+        CC = _tdot(C, C)
+        st.s_AA.add(T, lambda it: AA[it], 0.5)
+        st.s_AC.add(T, lambda it: AC[it])
+        st.s_CC.add(T, lambda it: CC[it], 0.5)
+        rp = st.rp_marks
+        if len(rp):
+            Ar, Cr, Br = A[rp], C[rp], B[rp]
+            AB, CB, BB = _tdot(Ar, Br), _tdot(Cr, Br), _tdot(Br, Br)
+            st.s_AB.add(T, lambda it: AB[it])
+            st.s_CB.add(T, lambda it: CB[it])
+            st.s_BB.add(T, lambda it: BB[it], 0.5)
+        self.T_direct = T
+        self.V_diag = 2.0 * np.diag(T)[: st.n_red].copy()
+        g = -_tvec(A, e)
+        rhs = np.bincount(st.pidx.ravel(), g.ravel(), minlength=n1)
+        gc = -_tvec(C, e)
+        rhs += np.bincount(st.cidx.ravel(), gc.ravel(), minlength=n1)
+        if len(rp):
+            gb = -_tvec(B[rp], e[rp])
+            rhs += np.bincount(st.ridx.ravel(), gb.ravel(), minlength=n1)
+        self.g_red = rhs
+        # point part
+        Be, Ae, Ce, ee = B[:ne], A[:ne], C[:ne], e[:ne]
+        npt = st.n_e_points
+        if ne:
+            U = np.add.reduceat(_tdot(Be, Be), st.seg_start, axis=0)
+            gp = -np.add.reduceat(_tvec(Be, ee), st.seg_start, axis=0)
+        else:
+            U = np.zeros((0, 3, 3))
+            gp = np.zeros((0, 3))
+        di = np.arange(3)
+        if pt_prior_w is not None:
+            U[:, di, di] += pt_prior_w
+            gp += pt_prior_g
+        if pt_fixed is not None and pt_fixed.any():
+            U[:, di, di] += pt_fixed
+            gp[pt_fixed] = 0.0
+        self.U, self.g_pt = U, gp
+        self.U_diag = U[:, di, di].copy()
+        self.Wp = _tdot(Ae, Be)  # (ne, 6, 3)
+        WcM = _tdot(Ce, Be)  # (ne, K, 3)
+        self.Wc = np.add.reduceat(WcM, st.unit_start, axis=0) if ne else np.zeros((0, st.K, 3))
+        self.extra = []  # (matrix, rhs) pairs added to the reduced system by the caller (priors, scale bars)
+        self.n_points = npt
+
+    # -- the reduced system for a damping lam ---------------------------------------
+    def reduce(self, lam=0.0, extra_S=None, extra_g=None):
+        st = self.st
+        di = np.arange(3)
+        U = self.U
+        if lam > 0:
+            U = U.copy()
+            U[:, di, di] += lam * np.maximum(self.U_diag, 1e-12)
+        Uinv = np.linalg.inv(U) if len(U) else U
+        Yp = self.Wp @ Uinv[st.mk_lp] if len(U) else self.Wp
+        Yc = self.Wc @ Uinv[st.unit_lp] if len(U) else self.Wc
+        T = self.T_direct.copy()
+        Wp, Wc = self.Wp, self.Wc
+        PE, PA, PB = st.pp_eq, st.pp_a, st.pp_b
+        st.s_PPeq.add(T, lambda it: _abT(Yp[PE[it]], Wp[PE[it]]), -0.5)
+        st.s_PPlt.add(T, lambda it: _abT(Yp[PA[it]], Wp[PB[it]]), -1.0)
+        CA, CU = st.pc_a, st.pc_u
+        st.s_PC.add(T, lambda it: _abT(Yp[CA[it]], Wc[CU[it]]), -1.0)
+        QE, QA, QB = st.cc_eq, st.cc_a, st.cc_b
+        st.s_CCeq.add(T, lambda it: _abT(Yc[QE[it]], Wc[QE[it]]), -0.5)
+        st.s_CClt.add(T, lambda it: _abT(Yc[QA[it]], Wc[QB[it]]), -1.0)
+        n = st.n_red
+        S = T[:n, :n] + T[:n, :n].T
+        g = self.g_red.copy()
+        if len(U):
+            gp = self.g_pt
+            g -= np.bincount(st.pidx[: st.n_e].ravel(), _mvec(Yp, gp[st.mk_lp]).ravel(),
+                             minlength=st.n1)
+            g -= np.bincount(st.uidx.ravel(), _mvec(Yc, gp[st.unit_lp]).ravel(),
+                             minlength=st.n1)
+        g = g[:n]
+        if extra_S is not None:
+            S += extra_S
+        if extra_g is not None:
+            g += extra_g
+        if lam > 0:
+            vd = self.V_diag if extra_S is None else self.V_diag + np.diag(extra_S)
+            S[np.diag_indices(n)] += lam * np.maximum(vd, 1e-12)
+        return S, g, Uinv, Yp, Yc
+
+    def back_substitute(self, d_red, Uinv):
+        """Point increments (n_e_points, 3) from the reduced increments."""
+        st = self.st
+        if not len(Uinv):
+            return np.zeros((0, 3))
+        dr = np.r_[d_red, 0.0]
+        t = _tvec(self.Wp, dr[st.pidx[: st.n_e]])
+        s = np.add.reduceat(t, st.seg_start, axis=0)
+        tu = _tvec(self.Wc, dr[st.uidx])
+        s += np.add.reduceat(tu, st.pu_start, axis=0)
+        return _mvec(Uinv, self.g_pt - s)
+
+
+def _abT(X, Y):
+    """X Y^T for stacks: (n,i,k),(n,j,k) -> (n,i,j)."""
+    return np.matmul(X, Y.transpose(0, 2, 1))
+
+
+# -- solving the reduced system ------------------------------------------------------
+class Factor:
+    """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix
+    (dense LAPACK, or SuperLU for large sparse systems)."""
+
+    def __init__(self, S, sparse_above=3000):
+        n = S.shape[0]
+        d = np.diag(S).copy()
+        bad = ~(d > 0)
+        d[bad] = 1.0
+        self.scale = 1.0 / np.sqrt(d)
+        Ss = S * self.scale[:, None] * self.scale[None, :]
+        self.sparse = False
+        self.n = n
+        if n > sparse_above:
+            nnz = np.count_nonzero(Ss)
+            if nnz < 0.08 * n * n:
+                self.sparse = True
+                A = sp.csc_matrix(Ss)
+                self.lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                    options={"SymmetricMode": True})
+                dU = self.lu.U.diagonal()
+                if np.any(~(dU > 1e-13 * np.abs(dU).max(initial=1.0))):
+                    raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
+                self.min_pivot = float(np.min(np.abs(dU))) if n else 1.0
+                return
+        self.cf = sla.cho_factor(Ss, lower=False, check_finite=False)
+        dg = np.diag(self.cf[0])
+        self.min_pivot = float(np.min(dg) ** 2) if n else 1.0
+
+    def solve(self, b):
+        bs = b * (self.scale if b.ndim == 1 else self.scale[:, None])
+        x = self.lu.solve(bs) if self.sparse else sla.cho_solve(self.cf, bs, check_finite=False)
+        return x * (self.scale if b.ndim == 1 else self.scale[:, None])
+
+    def inverse(self):
+        """The full inverse (dense), for the covariance of the reduced unknowns."""
+        if self.sparse:
+            X = self.lu.solve(np.eye(self.n))
+        else:
+            X = sla.cho_solve(self.cf, np.eye(self.n), check_finite=False)
+        return X * self.scale[:, None] * self.scale[None, :]
