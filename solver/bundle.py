@@ -39,7 +39,7 @@ from .project import PARAM_NAMES
 from .result import Result
 from .rotation import exp_so3
 
-DEFAULTS = dict(max_iterations=50, tolerance=1e-5, lambda0=1e-6, precision=False, blunders=False,
+DEFAULTS = dict(max_iterations=50, tolerance=1e-5, lambda0=1e-6, precision=True, blunders=False,
                 datum=None, datum_points=None, critical_value=4.0, mark_weights=None)
 
 
@@ -336,13 +336,24 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
     prob = Problem(project, start, mark_mask, opt["datum"], opt["datum_points"], opt["mark_weights"])
     state = (start.camera_params.copy(), start.R.copy(), start.X0.copy(), prob.xyz0.copy())
     res = _iterate(prob, state, opt, progress, should_stop)
+    factor = None
+    if res.converged:
+        from . import precision
+        S = prob.reduced_system(res.lin, 0.0)[0]
+        msg, factor = precision.rank_check(prob, S)
+        weak = precision.weak_points(prob, res.lin)
+        if weak:
+            msg = (msg + "; " if msg else "rank deficient: ") + (
+                "points whose rays do not intersect (nearly parallel): " + ", ".join(weak[:10]))
+        if msg:
+            res.converged = False
+            res.message = msg
     t1 = time.perf_counter()
     result = _make_result(project, start, prob, res)
     result.timing = {"adjustment": t1 - t0}
     if result.converged and opt["precision"]:
-        from . import precision
         t2 = time.perf_counter()
-        precision.compute(prob, res, result)
+        res.cov = precision.compute(prob, res, result, factor)
         result.timing["precision"] = time.perf_counter() - t2
     if result.converged and opt["blunders"] and opt["mark_weights"] is None:
         from . import blunders

@@ -285,17 +285,19 @@ class Linearisation:
             S[np.diag_indices(n)] += lam * np.maximum(vd, 1e-12)
         return S, g, Uinv, Yp, Yc
 
-    def back_substitute(self, d_red, Uinv):
-        """Point increments (n_e_points, 3) from the reduced increments."""
+    def back_substitute(self, d_red, Uinv, g_pt=None):
+        """Point increments (n_e_points, 3) from the reduced increments
+        (``g_pt``: the points' right-hand side, default the linearisation's)."""
         st = self.st
         if not len(Uinv):
             return np.zeros((0, 3))
+        g_pt = self.g_pt if g_pt is None else g_pt
         dr = np.r_[d_red, 0.0]
         t = _tvec(self.Wp, dr[st.pidx[: st.n_e]])
         s = np.add.reduceat(t, st.seg_start, axis=0)
         tu = _tvec(self.Wc, dr[st.uidx])
         s += np.add.reduceat(tu, st.pu_start, axis=0)
-        return _mvec(Uinv, self.g_pt - s)
+        return _mvec(Uinv, g_pt - s)
 
 
 def _abT(X, Y):
