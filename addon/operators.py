@@ -250,21 +250,21 @@ class CRP_OT_export_tables(Operator):
 _running = {"op": None}
 
 
-def apply_and_build(context_scene, result, index, *, backgrounds=True):
+def apply_and_build(context_scene, result, index, *, backgrounds=True, cache=None):
     """After a successful solve: write the result into crp and update the scene."""
     crp = context_scene.crp
     bridge.apply_result(crp, result, index)
-    return crp_scene.build_scene(context_scene, backgrounds=backgrounds)
+    return crp_scene.build_scene(context_scene, backgrounds=backgrounds, cache=cache)
 
 
-def solve_scene(scene, *, backgrounds=True, **options):
+def solve_scene(scene, *, backgrounds=True, cache=None, **options):
     """Solve synchronously (scripts, headless): returns the Result; the scene is
     changed only when the solve succeeds (else the exception propagates)."""
     crp = scene.crp
     project, index = bridge.project_from_scene(crp)
     result = bridge.solve(project, crp.settings, **options)
     bridge.check_result(result)
-    apply_and_build(scene, result, index, backgrounds=backgrounds)
+    apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
     return result
 
 

@@ -274,8 +274,9 @@ def _ellipsoid_matrix(pt, scale) -> Matrix:
     return Matrix(M.tolist())
 
 
-def build_scene(scene, *, backgrounds=None) -> dict:
+def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
     """Create or update the "Photogrammetry" collection from ``scene.crp``.
+    ``cache``: folder for the undistorted photos (default: :func:`cache_dir`).
     Returns counts {cameras, points, ellipsoids, removed}."""
     crp = scene.crp
     st = crp.settings
@@ -309,7 +310,7 @@ def build_scene(scene, *, backgrounds=None) -> dict:
         obj.data.clip_end = max(100.0, 100.0 * ext)
         obj.matrix_world = photo_matrix(ph)
         if backgrounds:
-            img = undistorted_image(ph, cam_props) if st.undistort_backgrounds else photo_image(ph)
+            img = undistorted_image(ph, cam_props, cache) if st.undistort_backgrounds else photo_image(ph)
             _set_background(obj.data, img)
         ph.object = obj
         counts["cameras"] += 1

@@ -1,0 +1,353 @@
+"""The add-on headless (bpy module): tables in, scene out; the scene lines up with the photos.
+
+Runs on the synthetic network of tests/addon_support.py (two cameras with
+distortion, one portrait) with its true orientation as the Result, and, when
+the solver's approximation and adjustment exist, on a real solve of the
+sample project (``sample/``) or of the synthetic one.
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy", reason="needs the bpy module (pip install bpy) or Blender")
+
+from addon_support import REPO, synthetic_project, truth_result, write_images  # noqa: E402
+
+from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
+from mathutils import Vector  # noqa: E402
+
+import addon  # noqa: E402
+from addon import bridge, operators  # noqa: E402
+from addon import scene as crp_scene  # noqa: E402
+from solver import tables  # noqa: E402
+
+HAVE_SOLVER = all(importlib.util.find_spec(f"solver.{m}") is not None for m in ("approximation", "bundle"))
+SAMPLE = os.path.join(REPO, "sample")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon.register()
+    yield
+    addon.unregister()
+
+
+@pytest.fixture
+def scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+@pytest.fixture(scope="module")
+def project_dir(tmp_path_factory):
+    """The synthetic project as tables with grey checker photos; and its truth."""
+    d = str(tmp_path_factory.mktemp("synthetic"))
+    P, truth = synthetic_project()
+    tables.write_project(P, d)
+    write_images(P, d)
+    return d, truth
+
+
+def load_with_truth(scene, project_dir, cache, backgrounds=False):
+    """Import the tables and apply the true orientation as if solved."""
+    d, truth = project_dir
+    P0 = tables.read_project(d)
+    operators.import_tables(scene.crp, d)
+    P, index = bridge.project_from_scene(scene.crp)
+    order = [P0.point_ids.index(p) for p in P.point_ids]
+    r = truth_result(P, {**truth, "xyz": truth["xyz"][order]})
+    operators.apply_and_build(scene, r, index, cache=cache, backgrounds=backgrounds)
+    return r
+
+
+def projection_errors(scene):
+    """Per photo: |Blender projection - undistorted mark| (px) of every marked solved point,
+    with the scene's resolution set to that photo's."""
+    crp = scene.crp
+    out = {}
+    for ph in crp.photos:
+        if ph.object is None:
+            continue
+        cam = crp.cameras[ph.camera]
+        obj = crp_scene.look_through(scene, ph)
+        assert (scene.render.resolution_x, scene.render.resolution_y) == (cam.width_px, cam.height_px)
+        marks = [m for m in ph.marks if crp.points[m.point].solved]
+        und = bridge.undistort_marks_px(cam, [(m.x_px, m.y_px) for m in marks])
+        err = []
+        for m, u in zip(marks, und):
+            v = world_to_camera_view(scene, obj, Vector(crp.points[m.point].xyz))
+            err.append(np.hypot(v.x * cam.width_px - u[0], (1 - v.y) * cam.height_px - u[1]))
+        out[ph.name] = np.array(err)
+    return out
+
+
+def snapshot_marks(crp):
+    return [(ph.name, m.point, round(m.x_px, 4), round(m.y_px, 4), round(m.sigma_px, 4), m.use)
+            for ph in crp.photos for m in ph.marks]
+
+
+# -- the scene from a known orientation ---------------------------------------------------------
+def test_every_point_projects_onto_its_undistorted_mark(scene, project_dir, tmp_path):
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    assert crp.cameras["portrait"].height_px > crp.cameras["portrait"].width_px  # both sensor fits are used
+    err = projection_errors(scene)
+    assert len(err) == len(crp.photos) == 8
+    worst = max(e.max() for e in err.values())
+    assert sum(len(e) for e in err.values()) > 300
+    # noise-free marks and the true orientation: only float32 storage separates them
+    assert worst < 0.01, f"worst projection error {worst:.4f} px"
+    # and the distortion is large enough that ignoring it would fail this test
+    raw = max(np.hypot(*(np.array([(m.x_px, m.y_px) for m in ph.marks])
+                         - bridge.undistort_marks_px(crp.cameras[ph.camera], [(m.x_px, m.y_px) for m in ph.marks])
+                         ).T).max() for ph in crp.photos)
+    assert raw > 1.0  # 100 times the tolerance
+
+
+def test_scene_objects_and_collections(scene, project_dir, tmp_path):
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    root = bpy.data.collections["Photogrammetry"]
+    assert root.name in scene.collection.children
+    names = sorted(c.name for c in root.children)
+    assert names == ["Cameras", "Points", "Precision"]
+    cams = bpy.data.collections["Cameras"].objects
+    assert sorted(o.name for o in cams) == sorted(ph.name for ph in crp.photos)
+    pts = bpy.data.collections["Points"].objects
+    assert len(pts) == len(crp.points)
+    kinds = {crp.points[o["crp_point"]].kind: o.empty_display_type for o in pts}
+    assert kinds["CONTROL"] != kinds["TIE"] != kinds["CHECK"] != kinds["CONTROL"]
+    # lens and sensor from the camera
+    ph = crp.photos[0]
+    cam = crp.cameras[ph.camera]
+    data = ph.object.data
+    assert data.lens == pytest.approx(cam.solved_params[0], rel=1e-6)
+    assert data.sensor_width == pytest.approx(cam.width_px * cam.pixel_mm, rel=1e-6)
+    assert scene.render.pixel_aspect_x == scene.render.pixel_aspect_y == 1.0
+    # empties are sized to the scene (about 1 % of its extent)
+    size = pts[0].empty_display_size
+    assert 0.001 * crp_scene.scene_extent(crp) < size < 0.05 * crp_scene.scene_extent(crp)
+
+
+def test_background_is_the_undistorted_photo_made_once(scene, project_dir, tmp_path):
+    load_with_truth(scene, project_dir, str(tmp_path), backgrounds=True)
+    crp = scene.crp
+    ph = crp.photos[0]
+    cam = crp.cameras[ph.camera]
+    bg = ph.object.data.background_images[0].image
+    path = bpy.path.abspath(bg.filepath)
+    assert os.path.dirname(path) == str(tmp_path)  # the cache folder, not the add-on folder
+    assert not path.startswith(os.path.join(REPO, "addon"))
+    # its pixels are the source resampled through the camera model
+    w, h = cam.width_px, cam.height_px
+    src = np.empty(w * h * 4, np.float32)
+    ph.image.pixels.foreach_get(src)
+    src = src.reshape(h, w, 4)[::-1]
+    got = np.empty(w * h * 4, np.float32)
+    bg.pixels.foreach_get(got)
+    got = got.reshape(h, w, 4)[::-1]
+    want = bridge.undistort_image(src, cam)
+    inner = (slice(40, h - 40), slice(40, w - 40))
+    assert np.mean(np.abs(got[inner][..., :3] - want[inner][..., :3])) < 2.0 / 255
+    assert np.mean(np.abs(got[inner][..., :3] - src[inner][..., :3])) > 0.02  # it is not the photo itself
+    # building again reuses the file
+    mtime = os.path.getmtime(path)
+    files = sorted(os.listdir(tmp_path))
+    crp_scene.build_scene(scene, cache=str(tmp_path))
+    assert sorted(os.listdir(tmp_path)) == files and os.path.getmtime(path) == mtime
+
+
+def test_workbench_render_puts_spheres_where_the_marks_are(scene, project_dir, tmp_path):
+    from scipy import ndimage
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    ext = crp_scene.scene_extent(crp)
+    for p in crp.points:  # small spheres at the points (render-only helpers of this test)
+        bpy.ops.mesh.primitive_uv_sphere_add(radius=0.0025 * ext, location=p.xyz, segments=24, ring_count=12)
+    r = scene.render
+    r.engine = 'BLENDER_WORKBENCH'
+    r.film_transparent = True
+    r.image_settings.file_format = 'PNG'
+    r.image_settings.color_mode = 'RGBA'
+    scene.display.render_aa = '16'
+    for ph in (crp.photos["1"], crp.photos["2"]):  # a landscape and a portrait photo
+        cam = crp.cameras[ph.camera]
+        crp_scene.look_through(scene, ph)
+        r.resolution_percentage = 100
+        r.filepath = str(tmp_path / f"render_{ph.name}.png")
+        bpy.ops.render.render(write_still=True)
+        img = bpy.data.images.load(r.filepath)
+        w, h = img.size
+        assert (w, h) == (cam.width_px, cam.height_px)
+        a = np.empty(w * h * 4, np.float32)
+        img.pixels.foreach_get(a)
+        alpha = a.reshape(h, w, 4)[::-1, :, 3]
+        lab, n = ndimage.label(alpha > 0.02)
+        cy, cx = np.array(ndimage.center_of_mass(alpha, lab, range(1, n + 1))).T
+        blobs = np.column_stack([cx + 0.5, cy + 0.5]) 
+        und = bridge.undistort_marks_px(cam, [(m.x_px, m.y_px) for m in ph.marks])
+        # marks well inside and far from every other mark (so that their spheres stand alone)
+        gap = np.linalg.norm(und[:, None] - und[None, :], axis=2) + 1e9 * np.eye(len(und))
+        alone = (gap.min(axis=1) > 12) & (und[:, 0] > 10) & (und[:, 0] < cam.width_px - 10) \
+            & (und[:, 1] > 10) & (und[:, 1] < cam.height_px - 10)
+        assert alone.sum() >= 10
+        d = np.linalg.norm(und[alone][:, None, :] - blobs[None, :, :], axis=2)
+        err = d.min(axis=1)
+        assert n >= alone.sum()
+        assert np.max(err) < 0.5, f"photo {ph.name}: sphere centres {np.max(err):.2f} px from the marks"
+        assert np.median(err) < 0.25
+
+
+def test_save_reload_keeps_marks_and_result(scene, project_dir, tmp_path):
+    load_with_truth(scene, project_dir, str(tmp_path), backgrounds=True)
+    crp = scene.crp
+    before = snapshot_marks(crp)
+    solved = [tuple(round(v, 5) for v in p.xyz) for p in crp.points]
+    sigma0, json_text = crp.result.sigma0, crp.result.json
+    path = str(tmp_path / "saved.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert len(bpy.context.scene.crp.photos) == 0
+    bpy.ops.wm.open_mainfile(filepath=path)
+    crp = bpy.context.scene.crp
+    assert snapshot_marks(crp) == before
+    assert [tuple(round(v, 5) for v in p.xyz) for p in crp.points] == solved
+    assert crp.result.sigma0 == sigma0 and crp.result.json == json_text
+    assert all(ph.object is not None and ph.object.name == ph.name for ph in crp.photos)
+    assert all(ph.image is not None for ph in crp.photos)
+    # the reloaded scene still lines up
+    assert max(e.max() for e in projection_errors(bpy.context.scene).values()) < 0.01
+
+
+def test_solving_again_touches_only_our_collection(scene, project_dir, tmp_path):
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    user = bpy.data.objects.new("user empty", None)
+    scene.collection.objects.link(user)
+    user_cam = bpy.data.objects.new("1", bpy.data.cameras.new("user camera"))  # takes a photo's name
+    scene.collection.objects.link(user_cam)
+    user_name = user_cam.name
+    ph = crp.photos["3"]
+    ph.use = False  # a photo left out of the next solve
+    P, index = bridge.project_from_scene(crp)
+    d, truth = project_dir
+    keep = [i for i, p in enumerate(tables.read_project(d).photos) if p.id != "3"]
+    P0 = tables.read_project(d)
+    order = [P0.point_ids.index(p) for p in P.point_ids]
+    t = {**truth, "R": truth["R"][keep], "X0": truth["X0"][keep], "xyz": truth["xyz"][order]}
+    operators.apply_and_build(scene, truth_result(P, t), index, cache=str(tmp_path))
+    assert crp.photos["3"].object is None and "3" not in bpy.data.collections["Cameras"].objects
+    assert bpy.data.objects["user empty"] == user and user.users_collection[0] == scene.collection
+    assert user_cam.name == user_name and user_cam.data.name == "user camera"
+    assert crp.photos["1"].object.name == "1"
+    assert len(bpy.data.collections["Cameras"].objects) == 7
+    assert max(e.max() for e in projection_errors(scene).values()) < 0.01
+
+
+def test_bad_input_names_the_photo_and_leaves_everything(scene, project_dir, tmp_path):
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    before = snapshot_marks(crp)
+    objs = sorted(o.name for o in bpy.data.objects)
+    m = crp.photos["2"].marks[0]
+    m.x_px = 5000.0
+    with pytest.raises(bridge.ProjectError, match=r"photo '2'.*outside"):
+        bridge.project_from_scene(crp)
+    m.x_px = before[[b[0] for b in before].index("2")][2]
+    crp.photos["4"].camera = "nonexistent"
+    with pytest.raises(RuntimeError, match="photo '4' names camera 'nonexistent'"):
+        bpy.ops.crp.solve()
+    assert sorted(o.name for o in bpy.data.objects) == objs
+    crp.photos["4"].camera = "landscape"
+    assert snapshot_marks(crp) == before
+
+
+def test_failed_solve_leaves_the_scene_untouched(scene, project_dir, tmp_path, monkeypatch):
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    state = (snapshot_marks(crp), crp.result.json, sorted(o.name for o in bpy.data.objects),
+             [tuple(o.matrix_world.translation) for o in bpy.data.objects])
+
+    def diverging(project, settings=None, **kw):
+        r = truth_result(project, {"R": np.full((project.n_photos, 3, 3), np.nan),
+                                   "X0": np.full((project.n_photos, 3), np.nan),
+                                   "xyz": np.zeros((project.n_points, 3)),
+                                   "camera_params": np.array([c.params for c in project.cameras])})
+        return r
+
+    monkeypatch.setattr(bridge, "solve", diverging)
+    with pytest.raises(RuntimeError, match="no photo could be oriented|diverged"):
+        bpy.ops.crp.solve()
+    assert state == (snapshot_marks(crp), crp.result.json, sorted(o.name for o in bpy.data.objects),
+                     [tuple(o.matrix_world.translation) for o in bpy.data.objects])
+
+
+def test_map_coordinates_keep_their_precision(scene, tmp_path):
+    """Control in UTM-like coordinates: crp holds them relative to a whole-number offset."""
+    P, truth = synthetic_project()
+    shift = np.array([500000.0, 5000000.0, 300.0])
+    P.control.xyz += shift
+    P.checkpoints.xyz += shift
+    d = str(tmp_path / "utm")
+    tables.write_project(P, d)
+    operators.import_tables(scene.crp, d)
+    crp = scene.crp
+    assert tuple(crp.offset)[:2] != (0, 0)
+    Q, _ = bridge.project_from_scene(crp)
+    # float32 alone would be off by up to 0.25 m at 5 000 000 m; with the offset, 0.1 mm at worst
+    assert np.max(np.abs(Q.control.xyz - P.control.xyz)) < 1e-4
+    assert np.max(np.abs(np.float32(P.control.xyz) - P.control.xyz)) > 0.01
+
+
+# -- a real solve ---------------------------------------------------------------------------
+def _sample_or_synthetic(project_dir):
+    if os.path.exists(os.path.join(SAMPLE, "marks.csv")):
+        return SAMPLE
+    return project_dir[0]
+
+
+@pytest.mark.skipif(not HAVE_SOLVER, reason="solver.approximation / solver.bundle not there yet")
+def test_solve_builds_a_scene_that_lines_up(scene, project_dir, tmp_path):
+    d = _sample_or_synthetic(project_dir)
+    operators.import_tables(scene.crp, d)
+    before = snapshot_marks(scene.crp)
+    result = operators.solve_scene(scene, cache=str(tmp_path))
+    crp = scene.crp
+    assert crp.result.valid and result.photo_ok.all()
+    err = projection_errors(scene)
+    worst = max(e.max() for e in err.values())
+    # marks carry noise: compare with the solved model's own projection, which the residuals give
+    res = max(np.hypot(*m.residual) for ph in crp.photos for m in ph.marks if m.has_residual)
+    assert worst < 0.3 + res, f"worst {worst:.3f} px (largest residual {res:.3f} px)"
+    assert snapshot_marks(crp) == before
+
+
+@pytest.mark.skipif(not HAVE_SOLVER, reason="solver.approximation / solver.bundle not there yet")
+def test_reconstruct_script_with_the_bpy_module(project_dir, tmp_path):
+    d = _sample_or_synthetic(project_dir)
+    out = tmp_path / "out.blend"
+    p = subprocess.run([sys.executable, os.path.join(REPO, "scripts", "reconstruct.py"), d, str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    assert out.exists() and "sigma0" in p.stdout
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    crp = bpy.context.scene.crp
+    assert crp.result.valid and len(bpy.data.collections["Cameras"].objects) == len(crp.photos)
+
+
+def test_reconstruct_script_reports_bad_tables(tmp_path):
+    (tmp_path / "cameras.csv").write_text("camera,width_px,height_px,pixel_mm,focal_mm\nA,100,100,0.01,-5\n")
+    (tmp_path / "photos.csv").write_text("photo,camera\n1,A\n")
+    (tmp_path / "marks.csv").write_text("photo,point,x_px,y_px\n")
+    out = tmp_path / "out.blend"
+    p = subprocess.run([sys.executable, os.path.join(REPO, "scripts", "reconstruct.py"), str(tmp_path), str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert p.returncode == 2 and "cameras.csv, line 2, column focal_mm" in p.stderr
+    assert not out.exists()
