@@ -53,6 +53,10 @@ MIN_PAIR = 8
 MIN_ANGLE_DEG = 1.0
 #: the generous residual threshold while growing, as a fraction of the image diagonal
 GROW_FRACTION = 0.02
+#: the least screening threshold, as a fraction of the image diagonal, for a
+#: camera with known distortion and for one whose distortion is still unknown
+KNOWN_DISTORTION_FLOOR = 0.002
+UNKNOWN_DISTORTION_FLOOR = 0.01
 #: most points used in one relative orientation
 MAX_PAIR_POINTS = 300
 
@@ -337,9 +341,13 @@ def _connect_by_models(net: _Net, mk: _Marks, use, th_red, C):
     return added
 
 
-def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2):
-    """Alternate resection (from the current pose) and intersection."""
-    for _ in range(passes):
+def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2, max_passes=None, tol=0.02):
+    """Alternate resection (from the current pose) and intersection: at least
+    ``passes`` rounds, and more (up to ``max_passes``) while the median
+    residual still falls by more than ``tol``."""
+    max_passes = passes if max_passes is None else max(passes, max_passes)
+    last = np.inf
+    for it in range(max_passes):
         for i in np.flatnonzero(net.oriented):
             sel = np.flatnonzero(use & (mk.photo == i) & net.known[mk.point])
             if len(sel) < 3:
@@ -349,6 +357,11 @@ def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2):
             if np.sum(wt > 0) >= 3 and np.all(np.isfinite(R)) and np.all(np.isfinite(X0)):
                 net.R[i], net.X0[i] = R, X0
         _triangulate(net, mk, use, th_red)
+        if it + 1 >= passes:
+            now = _rms(net, mk, use)
+            if now > (1 - tol) * last:
+                break
+            last = now
 
 
 def _fit_radial(net: _Net, mk: _Marks, use, inl):
@@ -444,7 +457,7 @@ def approximate(project: Project, *, progress=None) -> Result:
 
     # -- start by control (DLT or resection from control points) -----------------
     ctrl_seed = _control_start(net, mk, use, th_grow, warnings)
-    if ctrl_seed:
+    if ctrl_seed is not None:
         in_object_frame = True
         offset = ctrl_seed
         _triangulate(net, mk, use, th_grow)
@@ -506,8 +519,9 @@ def approximate(project: Project, *, progress=None) -> Result:
         _refine_all(net, mk, use, th_grow, passes=2)
         # the marks left out while growing may fit now
         _grow(net, mk, use, th_grow)
+    _refine_all(net, mk, use, th_grow, passes=1, max_passes=12)
     th_fin = _final_threshold(net, mk, use, th_grow)
-    _refine_all(net, mk, use, th_fin, passes=2)
+    _refine_all(net, mk, use, th_fin, passes=1)
     r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
     e = np.linalg.norm(r, axis=1)
     live = use & net.oriented[mk.photo] & net.known[mk.point]
@@ -639,7 +653,12 @@ def _final_threshold(net, mk, use, th_grow):
     glob = np.median(e_px[live]) if live.any() else 0
     # rms-like scale of a 2-D residual from its median norm (Rayleigh: median = 1.177 sigma)
     sig = np.maximum(med, glob) / 1.177
-    sig_mark = np.maximum(6 * sig[np.clip(mk.photo, 0, m - 1)], 3.0)
+    # a camera whose distortion is to be estimated but given as 0 leaves its
+    # distortion in the residuals: screen only what lies far beyond that
+    unknown = np.array([("k1" in c.estimate) and not np.any(mk.params[k, 3:6]) for k, c in enumerate(mk.P.cameras)])
+    floor_frac = np.where(unknown, UNKNOWN_DISTORTION_FLOOR, KNOWN_DISTORTION_FLOOR)
+    floor = np.maximum(3.0, floor_frac[mk.cam] * mk.diag_px[mk.cam])
+    sig_mark = np.maximum(6 * sig[np.clip(mk.photo, 0, m - 1)], floor)
     sigma_px = np.asarray(mk.P.marks.sigma_px, float)
     sigma_px = np.where(np.isfinite(sigma_px), sigma_px, 0)
     sig_mark = np.maximum(sig_mark, 6 * sigma_px)

@@ -106,7 +106,7 @@ def essential_residual(a: np.ndarray) -> np.ndarray:
     return (2 * AAt @ A - tr * A).reshape(np.shape(a))
 
 
-def null_space_search(V: np.ndarray, k: int, n_start: int = 400) -> list:
+def null_space_search(V: np.ndarray, k: int, n_start: int = 400, n_refine: int = 6) -> list:
     """Search the span of the k eigenvectors (columns of V, each with a^T a = 2)
     of the smallest eigenvalues for vectors that are essential matrices.
 
@@ -128,7 +128,7 @@ def null_space_search(V: np.ndarray, k: int, n_start: int = 400) -> list:
         al = al / np.linalg.norm(al)
         return essential_residual(np.sqrt(2.0) * B @ al)
 
-    for idx in order[:12]:
+    for idx in order[:n_refine]:
         sol = least_squares(fun, alpha[idx], method="lm", xtol=1e-12, ftol=1e-12)
         al = sol.x / np.linalg.norm(sol.x)
         if np.sum(sol.fun ** 2) > 1e-6:
@@ -347,28 +347,37 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
         for a in null_space_search(V, k):
             candidates.append((a, np.nan, f"null-space search ({k} small eigenvalues)"))
 
-    sols = []
+    # every decomposition of every candidate, judged first by its linear residuals
+    lin = []
     for a, ev, src in candidates:
         for M, N in rotations_from_a(a):
             sign, front = choose_base_sign(M, N, d1, d2)
             if front < 0.5:
                 continue
             B = sign * BASE
-            if strict:
-                M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
-                if not ok:
-                    continue
-                M, N = to_paper_form(M, N)
-                sign2, front = choose_base_sign(M, N, d1, d2)
-                B = sign2 * BASE
             res = sampson_residuals(M, N, B, d1, d2)
             rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
-            l1, l2, ang = ray_depths(M, N, B, d1, d2)
-            infront = (l1 > 0) & (l2 > 0)
-            front = float(np.mean(infront))
-            inl = infront & (np.abs(res) < max(3 * rms, th_dy))
-            sols.append(PairSolution(M, N, B, decompose_m(M) + decompose_n(N), rms, front,
-                                     float(np.median(ang[infront])) if infront.any() else 0.0, ev, src, inl))
+            lin.append((rms / front, M, N, B, ev, src))
+    lin.sort(key=lambda t: t[0])
+    sols = []
+    for _, M, N, B, ev, src in lin[:max_candidates]:
+        if strict:
+            M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
+            if not ok:
+                continue
+            M, N = to_paper_form(M, N)
+            sign2, _ = choose_base_sign(M, N, d1, d2)
+            B = sign2 * BASE
+        res = sampson_residuals(M, N, B, d1, d2)
+        rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
+        l1, l2, ang = ray_depths(M, N, B, d1, d2)
+        infront = (l1 > 0) & (l2 > 0)
+        front = float(np.mean(infront))
+        inl = infront & (np.abs(res) < max(3 * rms, th_dy))
+        sol = PairSolution(M, N, B, decompose_m(M) + decompose_n(N), rms, front,
+                           float(np.median(ang[infront])) if infront.any() else 0.0, ev, src, inl)
+        if not any(_same(sol, s_) for s_ in sols):
+            sols.append(sol)
     if not sols:
         return PairReport([], u, th, near_planar, False, "no decomposition of the coplanarity vector puts the "
                           "points in front of both photos")

@@ -9,8 +9,9 @@ rotation about the base X is the datum) and the full rotation of photo 2
 
 The elements are updated as small rotations about the model axes, so the
 solution is not singular for any attitude; the result is decomposed into the
-paper's angles afterwards (coplanarity.decompose_m / decompose_n).  A robust
-loss keeps a few wrong marks from pulling the solution.
+paper's angles afterwards (coplanarity.decompose_m / decompose_n).  Huber
+weights (iteratively reweighted Gauss-Newton) keep a few wrong marks from
+pulling the solution.
 """
 from __future__ import annotations
 
@@ -20,50 +21,61 @@ from . import rotation
 from .coplanarity import sampson_residuals
 
 
+def _rot(w):
+    """Rodrigues for one rotation vector (fast path of rotation.exp_so3)."""
+    th = float(np.sqrt(w @ w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
 def _apply(M, N, x):
-    Mx = rotation.exp_so3(np.array([0.0, x[0], x[1]])) @ M
-    Nx = rotation.exp_so3(x[2:5]) @ N
-    return Mx, Nx
+    return _rot(np.array([0.0, x[0], x[1]])) @ M, _rot(x[2:5]) @ N
 
 
-def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, max_nfev: int = 50):
+def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15):
     """Refine (M, N) of a pair with base B from the reduced image vectors d1, d2.
 
-    th: residual (reduced units, mm / c) beyond which a point counts as
-        doubtful (the scale of the robust loss is a fraction of it).
+    th: residual (reduced units, mm / c) beyond which a point is left out;
+        the Huber constant follows the robust scale of the residuals.
     Returns (M, N, B, ok)."""
-    from scipy.optimize import least_squares
-
     d1 = np.asarray(d1, float)
     d2 = np.asarray(d2, float)
     B = np.asarray(B, float)
-    r0 = sampson_residuals(M, N, B, d1, d2)
-    scale = max(1.4826 * float(np.median(np.abs(r0))), 1e-6 * th, 1e-9)
-    f_scale = min(max(2.0 * scale, 1e-7), th)
-
-    def fun(x):
-        Mx, Nx = _apply(M, N, x)
-        return sampson_residuals(Mx, Nx, B, d1, d2)
-
-    try:
-        sol = least_squares(fun, np.zeros(5), loss="soft_l1", f_scale=f_scale, method="trf",
-                            x_scale=1.0, max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
-    except (ValueError, np.linalg.LinAlgError):
-        return M, N, B, False
-    if not np.all(np.isfinite(sol.x)):
-        return M, N, B, False
-    # a second pass with the scale of the refined residuals
-    Mx, Nx = _apply(M, N, sol.x)
-    r = sampson_residuals(Mx, Nx, B, d1, d2)
-    scale = max(1.4826 * float(np.median(np.abs(r))), 1e-9)
-    if scale < 0.5 * f_scale:
-        M2, N2 = Mx, Nx
-
-        def fun2(x):
-            Mi, Ni = _apply(M2, N2, x)
-            return sampson_residuals(Mi, Ni, B, d1, d2)
-
-        sol = least_squares(fun2, np.zeros(5), loss="soft_l1", f_scale=max(2.0 * scale, 1e-9), method="trf",
-                            max_nfev=max_nfev, xtol=1e-12, ftol=1e-12)
-        Mx, Nx = _apply(M2, N2, sol.x)
-    return rotation.orthonormalise(Mx), rotation.orthonormalise(Nx), B, True
+    h = 1e-7
+    for it in range(iterations):
+        r = sampson_residuals(M, N, B, d1, d2)
+        a = np.abs(r)
+        scale = max(1.4826 * float(np.median(a)), 1e-12)
+        k = min(max(1.5 * scale, 1e-9), th)
+        w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+        w[a > 3 * max(th, 3 * scale)] = 0.0
+        J = np.empty((len(r), 5))
+        for q in range(5):
+            e = np.zeros(5)
+            e[q] = h
+            Mq, Nq = _apply(M, N, e)
+            J[:, q] = (sampson_residuals(Mq, Nq, B, d1, d2) - r) / h
+        Jw = J * w[:, None]
+        A = Jw.T @ J
+        g = Jw.T @ r
+        try:
+            dx = -np.linalg.solve(A + 1e-12 * np.trace(A) * np.eye(5), g)
+        except np.linalg.LinAlgError:
+            return M, N, B, False
+        if not np.all(np.isfinite(dx)):
+            return M, N, B, False
+        # step halving if the robust cost goes up
+        cost0 = np.sum(w * r * r)
+        for _ in range(6):
+            M1, N1 = _apply(M, N, dx)
+            r1 = sampson_residuals(M1, N1, B, d1, d2)
+            if np.sum(w * r1 * r1) <= cost0 * (1 + 1e-12):
+                break
+            dx = dx / 2
+        M, N = M1, N1
+        if np.max(np.abs(dx)) < 1e-10:
+            break
+    return rotation.orthonormalise(M), rotation.orthonormalise(N), B, True
