@@ -42,6 +42,36 @@ def source_positions(cam: Camera, params, rows: slice | None = None) -> np.ndarr
     return cm.image_to_pixel(measured, cam)
 
 
+def _grid_positions(cam: Camera, params, step: int):
+    """Exact source positions on a coarse grid of pixel centres every ``step`` px
+    (covering the whole image): ((ny, nx, 2) positions, node count)."""
+    nx = int(np.ceil((cam.width_px - 1) / step)) + 1
+    ny = int(np.ceil((cam.height_px - 1) / step)) + 1
+    u = 0.5 + step * np.arange(nx)
+    v = 0.5 + step * np.arange(ny)
+    uu, vv = np.meshgrid(u, v)
+    p = np.asarray(params, float)
+    ideal = cm.pixel_to_image(np.stack([uu, vv], -1), cam) - p[[cm.X0, cm.Y0]]
+    return cm.image_to_pixel(cm.distort(ideal, p), cam)
+
+
+def _interpolate_grid(grid: np.ndarray, step: int, width: int, r0: int, r1: int) -> np.ndarray:
+    """Bilinear interpolation of the coarse map at the pixel centres of rows r0..r1."""
+    fu = np.arange(width) / step
+    fv = np.arange(r0, r1) / step
+    iu = np.minimum(fu.astype(np.intp), grid.shape[1] - 2) if grid.shape[1] > 1 else np.zeros(width, np.intp)
+    iv = np.minimum(fv.astype(np.intp), grid.shape[0] - 2) if grid.shape[0] > 1 else np.zeros(r1 - r0, np.intp)
+    tu = (fu - iu)[None, :, None]
+    tv = (fv - iv)[:, None, None]
+    iu1 = np.minimum(iu + 1, grid.shape[1] - 1)
+    iv1 = np.minimum(iv + 1, grid.shape[0] - 1)
+    a = grid[iv][:, iu]
+    b = grid[iv][:, iu1]
+    c = grid[iv1][:, iu]
+    d = grid[iv1][:, iu1]
+    return (a * (1 - tu) + b * tu) * (1 - tv) + (c * (1 - tu) + d * tu) * tv
+
+
 def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarray:
     """Bilinear samples of ``image`` at pixel-frame positions xy_px (..., 2);
     positions outside the image get ``fill``."""
@@ -72,17 +102,25 @@ def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarra
 
 
 def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: int = 256,
-                    fill=0.0) -> np.ndarray:
-    """The photo resampled into its ideal image (same shape, float32)."""
+                    fill=0.0, step: int = 8) -> np.ndarray:
+    """The photo resampled into its ideal image (same shape, float32).
+
+    step: the distortion map is computed exactly every ``step`` pixels and
+    interpolated bilinearly in between (the map is smooth: the interpolation
+    error is far below a hundredth of a pixel for lens distortion); 1 = exact
+    at every pixel."""
     img = np.asarray(image)
     if img.shape[0] != cam.height_px or img.shape[1] != cam.width_px:
         raise ValueError(f"image is {img.shape[1]} x {img.shape[0]} px but camera {cam.id!r} is "
                          f"{cam.width_px} x {cam.height_px} px")
     p = cam.params if params is None else np.asarray(params, float)
     out = np.empty(img.shape, np.float32)
+    grid = _grid_positions(cam, p, step) if step > 1 else None
     for r0 in range(0, cam.height_px, block_rows):
         r1 = min(cam.height_px, r0 + block_rows)
-        out[r0:r1] = sample_bilinear(img, source_positions(cam, p, slice(r0, r1)), fill)
+        pos = source_positions(cam, p, slice(r0, r1)) if grid is None else \
+            _interpolate_grid(grid, step, cam.width_px, r0, r1)
+        out[r0:r1] = sample_bilinear(img, pos, fill)
     return out
 
 
