@@ -89,7 +89,7 @@ def test_points_table_and_report():
 
 
 def test_camera_conversion():
-    """PhotoModeler's camera (y down, format in mm) in our model."""
+    """PhotoModeler's camera (principal point from the top-left, y down; format in mm) in our model."""
     cam = pm.read_pm_export_camera(EXPORT)
     assert (cam.width_px, cam.height_px) == (2272, 1704)
     assert cam.pixel_mm == pytest.approx(5.43764 / 1704)
@@ -98,14 +98,15 @@ def test_camera_conversion():
     pp_px = (3.6173 / (7.25319 / 2272), 2.6128 / (5.43764 / 1704))
     from solver.camera import image_to_pixel
     assert np.allclose(image_to_pixel(cam.params[1:3], cam), pp_px)
-    assert cam.params[3] == 0.00498 and cam.params[6] == -0.00006 and cam.params[7] == 0.00004
+    # the coefficients carry over with their signs (see the module and test_pm_solve)
+    assert cam.params[3] == 0.00498 and cam.params[6] == -0.00006 and cam.params[7] == -0.00004
     assert cam.params[8] == pytest.approx(7.25319 / 2272 / (5.43764 / 1704) - 1)
-    # a point 2 mm right and 1.5 mm below the principal point: PhotoModeler's correction,
-    # computed in its own frame, equals ours
+    # a point 2 mm right of and 1.5 mm below the principal point: the correction
+    # with PhotoModeler's values (y up) equals ours
     from solver.camera import pixel_to_image, undistort
     xpm, ypm = 3.6173 + 2.0, 2.6128 + 1.5
     K1, K2, P1, P2 = 0.00498, -0.0001, -0.00006, -0.00004
-    xb, yb = xpm - 3.6173, ypm - 2.6128
+    xb, yb = 2.0, -1.5
     r2 = xb * xb + yb * yb
     ix = xb + xb * (K1 * r2 + K2 * r2 * r2) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb
     iy = yb + yb * (K1 * r2 + K2 * r2 * r2) + P2 * (r2 + 2 * yb * yb) + 2 * P1 * xb * yb
@@ -113,12 +114,12 @@ def test_camera_conversion():
     ours = undistort(pixel_to_image(np.array(px), cam), cam.params)
     # x differs by the aspect approximation (see the module): b1 * xb * d(dx)/dxb = 5.7e-5 mm here
     assert ours[0] == pytest.approx(ix, abs=6e-5)
-    assert ours[1] == pytest.approx(-iy, abs=3e-5)
-    # with square pixels the conversion is exact: signs of P1, P2 and the principal point
+    assert ours[1] == pytest.approx(iy, abs=3e-5)
+    # with square pixels the conversion is exact
     sq = pm.pm_camera(2272, 1704, 7.4653, (3.6173, 2.6128), (5.43764 / 1704 * 2272, 5.43764), (K1, K2), (P1, P2))
     px = (xpm / (5.43764 / 1704), ypm / (5.43764 / 1704))
     ours = undistort(pixel_to_image(np.array(px), sq), sq.params)
-    assert np.allclose(ours, [ix, -iy], atol=1e-12, rtol=0)
+    assert np.allclose(ours, [ix, iy], atol=1e-12, rtol=0)
 
 
 def test_dbat_report_calibration():
@@ -190,3 +191,43 @@ def test_corrupt_3d_and_control(tmp_path):
 def test_no_camera_is_a_clear_error():
     with pytest.raises(ProjectError, match="carry no camera .the report lists no calibration"):
         pm.read_photomodeler(F2D, F3D, CTRL, REPORT)
+
+
+# -- the sample solved ----------------------------------------------------------------------------
+def test_pm_sample_solved_within_photomodelers_precisions():
+    """Imported with PhotoModeler's calibration (held fixed, as in its project) and
+    solved: the points agree with PhotoModeler's coordinates within its stated
+    precisions, and the residuals are PhotoModeler's (RMS 0.229 px in its report)."""
+    pytest.importorskip("solver.bundle")
+    from solver.pipeline import solve
+    P = _project()
+    r = solve(P)
+    assert r.converged
+    v = np.linalg.norm(r.residuals_px[r.used_marks], axis=1)
+    assert np.sqrt(np.mean(v ** 2)) == pytest.approx(0.229, abs=0.001)  # "Overall RMS: 0.229 pixels"
+    pts = pm.read_points_table(F3D)
+    free = [j for j, pid in enumerate(P.point_ids) if pts[pid]["type"] != "Control"]
+    assert len(free) == 96
+    d = np.array([r.xyz[j] - pts[P.point_ids[j]]["xyz"] for j in free])
+    prec = np.array([pts[P.point_ids[j]]["precision"] for j in free])
+    z = d / prec
+    assert np.all(np.abs(z) < 2.0), np.abs(z).max(axis=0)  # every coordinate within 2 of PM's sigmas
+    assert np.all(np.mean(np.abs(z) <= 1, axis=0) >= 0.9)  # at least 90 % within one sigma
+    assert np.all(np.sqrt(np.mean(z ** 2, axis=0)) < 0.6)
+    # our precisions are PhotoModeler's, within 10 %
+    if r.xyz_std is not None:
+        ratio = np.median(np.array([r.xyz_std[j] for j in free]) / prec, axis=0)
+        assert np.all(np.abs(ratio - 1) < 0.1), ratio
+
+
+def test_decentring_signs_match_dbat_and_photomodeler():
+    """Our self-calibration of camcal (y up) finds DBAT's P1, P2 with their signs,
+    so PhotoModeler's/DBAT's coefficients carry over unchanged."""
+    pytest.importorskip("solver.bundle")
+    from solver.pipeline import solve
+    from solver.tables import read_project
+    r = solve(read_project(CAMCAL))
+    dbat = pm.report_camera(pm.read_report(CAMCAL / "dbat" / "camcal-dbat-report.txt"))
+    for k in (6, 7):  # p1, p2
+        assert r.camera_params[0, k] == pytest.approx(dbat.params[k], rel=0.05)
+    assert r.camera_params[0, 0] == pytest.approx(7.457, abs=0.002)  # DBAT: 7.457 +- 0.00105 mm

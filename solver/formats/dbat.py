@@ -9,7 +9,8 @@ millimetres from the top-left corner, x right, y down, ``<sensor>`` the format
 in mm (``auto`` for the side that follows from the pixel aspect),
 ``<image>`` the size in pixels, and the correction ``ideal = measured + radial
 + decentring`` with our formula; see :mod:`.photomodeler` for the conversion
-(P2 changes sign with y up; the aspect term is our b1).
+(the principal point is given from the top-left corner, y down; the aspect
+term is our b1).
 
 Only what a project needs is read (cameras, images, marks, control, check
 points and the estimated parameters); plots, output files and the damping

@@ -17,16 +17,18 @@ The tables carry neither the image size nor the camera: those come from the
 report, from :func:`read_pm_export_camera` (DBAT's PhotoModeler export
 template) or from the caller (:func:`pm_camera`).
 
-PhotoModeler's camera (as DBAT reproduces it): image millimetres from the
-top-left corner, x right, y DOWN, ``pixel = mm * (width_px/format_w,
-height_px/format_h)``, principal point (xp, yp) in that frame, and the
-correction ``ideal = measured + radial + decentring`` with the same formula as
-ours.  Turning y up changes the sign of P2 only; a format whose pixel is not
-square becomes the affinity term ``b1 = pixel_w/pixel_h - 1`` with
-``pixel_mm = pixel_h`` (exact for the affine part; the distortion is then
-evaluated at x scaled by ``1 + b1``, a difference of ``b1 * xb * d(dx)/dxb``:
-0.02 px at mid-radius and 0.1 px in the corners for the 0.04 % aspect and 8 %
-distortion of the sample camera).
+PhotoModeler's camera (as DBAT reproduces it): image millimetres, the format
+``(format_w, format_h)`` over ``(width_px, height_px)``, the principal point
+(xp, yp) given from the top-left corner with y DOWN, and the correction
+``ideal = measured + radial + decentring`` with our formula and coefficients
+of the same signs (K1-K3, P1, P2 carry over unchanged: our self-calibration
+of the camcal photos, y up, finds p1 = -6.124e-5 and p2 = -4.423e-5 where
+DBAT reports P1 = -6.128e-5 and P2 = -4.412e-5 and PhotoModeler -6e-5 and
+-4e-5).  A format whose pixel is not square becomes the affinity term
+``b1 = pixel_w/pixel_h - 1`` with ``pixel_mm = pixel_h`` (exact for the
+affine part; the distortion is then evaluated at x scaled by ``1 + b1``, a
+difference of ``b1 * xb * d(dx)/dxb``: 0.02 px at mid-radius and 0.1 px in
+the corners for the 0.04 % aspect and 8 % distortion of the sample camera).
 """
 from __future__ import annotations
 
@@ -75,7 +77,7 @@ def pm_camera(width_px: int, height_px: int, focal_mm: float, principal_point_mm
     p[1] = (xp / pix_x - W / 2) * pix_y
     p[2] = fh / 2 - yp
     p[3:6] = K[:3]
-    p[6], p[7] = P[0], -P[1]
+    p[6], p[7] = P[0], P[1]
     p[8] = pix_x / pix_y - 1.0
     return Camera(str(id), W, H, pix_y, p, tuple(estimate))
 
