@@ -39,7 +39,7 @@ from .project import PARAM_NAMES
 from .result import Result
 from .rotation import exp_so3
 
-DEFAULTS = dict(max_iterations=50, tolerance=1e-5, lambda0=1e-6, precision=True, blunders=False,
+DEFAULTS = dict(max_iterations=50, tolerance=1e-5, lambda0=1e-6, precision=True, blunders=True,
                 datum=None, datum_points=None, critical_value=4.0, mark_weights=None)
 
 
@@ -351,6 +351,7 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
     t1 = time.perf_counter()
     result = _make_result(project, start, prob, res)
     result.timing = {"adjustment": t1 - t0}
+    result._problem, result._run = prob, res  # for blunder detection and diagnostics
     if result.converged and opt["precision"]:
         t2 = time.perf_counter()
         res.cov = precision.compute(prob, res, result, factor)

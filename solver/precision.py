@@ -114,6 +114,54 @@ def weak_points(prob, lin):
     return [prob.project.point_ids[prob.e_points[k]] for k in bad]
 
 
+def _coupling_matrix(st, Yp, Yc):
+    """M (n1 x 3 n_points, sparse CSC): column block j is Y_j = W_j U_j^-1 of point j,
+    so that cov(reduced, point j) = -Q M_j and Q_jj = U_j^-1 + M_j^T Q M_j."""
+    import scipy.sparse as sp
+    ne = st.n_e
+    npts = st.n_e_points
+    three = np.arange(3)
+    r1 = np.broadcast_to(st.pidx[:ne][:, :, None], (ne, 6, 3))
+    c1 = np.broadcast_to((3 * st.mk_lp)[:, None, None] + three, (ne, 6, 3))
+    nu = len(st.unit_lp)
+    r2 = np.broadcast_to(st.uidx[:, :, None], (nu, st.K, 3))
+    c2 = np.broadcast_to((3 * st.unit_lp)[:, None, None] + three, (nu, st.K, 3))
+    rows = np.concatenate([r1.ravel(), r2.ravel()])
+    cols = np.concatenate([c1.ravel(), c2.ravel()])
+    vals = np.concatenate([Yp.ravel(), Yc.ravel()])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(st.n1, 3 * npts))
+
+
+def coupled_blocks(st, Q1, M, want_marks=False, max_elems=2 ** 24):
+    """Point blocks M_j^T Q M_j (npts,3,3) and, with ``want_marks``, for every
+    eliminated mark a the rows of Q M_j(a) at the mark's reduced columns
+    (photo 6 + camera K): (n_e, 6+K, 3).  Chunked over points."""
+    npts = st.n_e_points
+    out = np.zeros((npts, 3, 3))
+    Rm = None
+    if want_marks:
+        idx = np.concatenate([st.pidx[: st.n_e], st.cidx[: st.n_e]], axis=1)
+        Rm = np.zeros((st.n_e, idx.shape[1], 3))
+    step = max(1, max_elems // (3 * st.n1))
+    for p0 in range(0, npts, step):
+        p1 = min(npts, p0 + step)
+        Mc = M[:, 3 * p0:3 * p1]
+        QM = np.asarray((Mc.T @ Q1).T)  # (n1, 3 (p1-p0))
+        co = Mc.tocoo()
+        # (M^T Q M)_j[a, b] = sum_i M[i, 3j+a] QM[i, 3j+b]
+        jl = co.col // 3
+        a = co.col % 3
+        for b in range(3):
+            v = co.data * QM[co.row, 3 * jl + b]
+            out[p0:p1, :, b] += np.bincount(jl * 3 + a, v, minlength=3 * (p1 - p0)).reshape(-1, 3)
+        if want_marks:
+            s0, s1 = st.seg_start[p0], (st.seg_start[p1] if p1 < npts else st.n_e)
+            lp = st.mk_lp[s0:s1] - p0
+            ix = idx[s0:s1]
+            Rm[s0:s1] = QM[ix[:, :, None], 3 * lp[:, None, None] + np.arange(3)]
+    return out, Rm
+
+
 def _pair_sum(Q1, ia, Ya, ib, Yb, lp, npts, sym):
     """sum over pairs of Ya^T Q[ia, ib] Yb (3x3), accumulated by point lp."""
     out = np.zeros(npts * 9)
@@ -143,18 +191,14 @@ def covariance(prob, run, factor=None):
     Q1[: st.n_red, : st.n_red] = Q
     npts = st.n_e_points
     Qp = Uinv.copy()
+    cov = Covariance()
+    cov.M = None
     if npts:
-        pe = st.pidx[: st.n_e]
-        Qp += _pair_sum(Q1, pe[st.pp_eq], Yp[st.pp_eq], pe[st.pp_eq], Yp[st.pp_eq], st.mk_lp[st.pp_eq], npts, False)
-        Qp += _pair_sum(Q1, pe[st.pp_a], Yp[st.pp_a], pe[st.pp_b], Yp[st.pp_b], st.mk_lp[st.pp_a], npts, True)
-        Qp += _pair_sum(Q1, pe[st.pc_a], Yp[st.pc_a], st.uidx[st.pc_u], Yc[st.pc_u], st.mk_lp[st.pc_a], npts, True)
-        Qp += _pair_sum(Q1, st.uidx[st.cc_eq], Yc[st.cc_eq], st.uidx[st.cc_eq], Yc[st.cc_eq],
-                        st.unit_lp[st.cc_eq], npts, False)
-        Qp += _pair_sum(Q1, st.uidx[st.cc_a], Yc[st.cc_a], st.uidx[st.cc_b], Yc[st.cc_b],
-                        st.unit_lp[st.cc_a], npts, True)
+        cov.M = _coupling_matrix(st, Yp, Yc)
+        extra, _ = coupled_blocks(st, Q1, cov.M)
+        Qp += extra
         fx = prob.pt_fixed_e
         Qp[:, np.arange(3), np.arange(3)] *= ~fx
-    cov = Covariance()
     cov.Q, cov.Q1, cov.Qp, cov.Uinv, cov.Yp, cov.Yc, cov.factor = Q, Q1, Qp, Uinv, Yp, Yc, f
     cov.inner = None
     if prob.datum.inner:

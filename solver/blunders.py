@@ -1,0 +1,277 @@
+"""Blunder detection: normalised residuals with redundancy numbers, robust
+reweighting, and a clean least-squares pass.
+
+For every used mark the cofactor of its residuals is
+``Q_vv = I - J Q_xx J^T`` (2x2, in units of the a-priori sigma); its diagonal
+holds the redundancy numbers r (how much of an error in that coordinate shows
+in its own residual; they sum to the redundancy).  The normalised residual of
+a coordinate (Baarda's w, or Pope's tau when divided by an estimated sigma0)
+is ``w = v / (sigma * sqrt(r))``.  ``J Q_xx J^T`` is formed block by block:
+the reduced part from ``Q_rr``, the point part from the point's 3x3 block and
+the cross terms from the mark's pairs with the other units of its point.
+
+A single least-squares pass spreads a gross error over its neighbours
+(masking and swamping), so :func:`detect` does:
+
+1. normalised residuals of the least-squares solution, scaled by a robust
+   sigma0 (1.4826 x median |w|); nothing more if none exceeds the critical value;
+2. robust reweighting (weights min(1, (2.5/|w|)^2), three to six passes)
+   from that solution;
+3. a clean least-squares pass without the marks whose robust |w| exceeds the
+   critical value, then a final check: excluded marks whose standardised
+   predicted residual ``v / (sigma0 sigma sqrt(1 + J Q J^T))`` falls below the
+   critical value are taken back (false alarms), used marks that now exceed it
+   are added.
+
+The flagged marks are reported with the residual against the clean solution
+(the size of the blunder, in pixels, measured minus computed), so the solution
+returned by ``adjust`` still uses every mark; ``pipeline.solve(drop_flagged=True)``
+(or ``adjust(mark_mask=...)``) solves again without them.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import collinearity as col
+from .normal import CHUNK
+
+ROBUST_C = 2.5
+
+
+def mark_cofactors(prob, lin, cov):
+    """(n_used, 2, 2) cofactors J Q_xx J^T of the adjusted observations
+    (normalised by the a-priori sigmas), in structure order."""
+    st = prob.st
+    n = len(st.mk_photo)
+    ne = st.n_e
+    K = st.K
+    A, B, C = lin.A, lin.B, lin.C
+    Q1 = cov.Q1
+    Jr = np.concatenate([A, C], axis=2)  # (n, 2, 6+K)
+    idx = np.concatenate([st.pidx, st.cidx], axis=1)  # (n, 6+K)
+    out = np.empty((n, 2, 2))
+    for s in range(0, n, CHUNK):
+        sl = slice(s, s + CHUNK)
+        Qb = Q1[idx[sl][:, :, None], idx[sl][:, None, :]]
+        out[sl] = Jr[sl] @ Qb @ Jr[sl].transpose(0, 2, 1)
+    if ne:
+        from .precision import coupled_blocks
+        _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
+        Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
+        Be = B[:ne]
+        T2 = Kx @ Be.transpose(0, 2, 1)
+        out[:ne] += -(T2 + T2.transpose(0, 2, 1)) + Be @ cov.Qp[st.mk_lp] @ Be.transpose(0, 2, 1)
+    rp = st.rp_marks
+    if len(rp):
+        ridx = st.ridx
+        Br = B[rp]
+        Qrr = Q1[ridx[:, :, None], ridx[:, None, :]]
+        Qxr = Q1[idx[rp][:, :, None], ridx[:, None, :]]
+        T2 = Jr[rp] @ Qxr @ Br.transpose(0, 2, 1)
+        out[rp] += T2 + T2.transpose(0, 2, 1) + Br @ Qrr @ Br.transpose(0, 2, 1)
+    return out
+
+
+def normalised_residuals(prob, lin, cov):
+    """Normalised residuals w (n_used, 2) in units of the a-priori sigma and the
+    redundancy numbers r (n_used, 2), in structure order."""
+    JQJ = mark_cofactors(prob, lin, cov)
+    r = 1.0 - np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+    r = np.clip(r, 1e-12, 1.0)
+    return lin.e / np.sqrt(r), r
+
+
+def robust_sigma(w):
+    a = np.abs(w[np.isfinite(w)])
+    return max(1.4826 * float(np.median(a)), 1e-12) if len(a) else 1.0
+
+
+def detect(project, start, prob, run, result, opt, mark_mask):
+    """Flag blunders (see the module docstring); fills result.flagged."""
+    from .bundle import adjust
+    from .precision import covariance
+
+    crit = float(opt["critical_value"])
+    cov = getattr(run, "cov", None) or covariance(prob, run)
+    w, r = normalised_residuals(prob, run.lin, cov)
+    result.redundancy_numbers = _to_marks(prob, r, len(project.marks))
+    s_rob = robust_sigma(w)
+    tau = np.max(np.abs(w), axis=1) / s_rob
+    if not np.any(tau > crit):
+        result.flagged = []
+        return
+    n_marks = len(project.marks)
+    base = result.used_marks.copy()
+    sub = {k: v for k, v in opt.items() if k not in ("blunders", "precision", "mark_weights")}
+    # robust reweighting on the same problem: weights from the normalised residuals
+    # (redundancy numbers of the least-squares solution, robust sigma0), a few
+    # Gauss-Newton/LM iterations per reweighting
+    from .bundle import _iterate
+    wt0 = prob.wt.copy()
+    sq_r = np.sqrt(r)
+    state = run.state
+    weights = np.ones(len(tau))
+    ropt = {**opt, "max_iterations": 4}
+    for _ in range(8):
+        new_w = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
+        if np.max(np.abs(new_w - weights)) < 1e-3:
+            break
+        weights = new_w
+        prob.wt = wt0 * np.sqrt(weights)
+        rr = _iterate(prob, state, ropt, None, None)
+        state = rr.state
+        e = rr.lin.e / np.sqrt(weights)[:, None]  # unweighted normalised residuals
+        wu = e / sq_r
+        tau = np.max(np.abs(wu), axis=1) / robust_sigma(wu)
+    prob.wt = wt0
+    tau_m = np.zeros(n_marks)
+    tau_m[prob.mark_idx] = tau
+    cur = _with_state(result, prob, state)
+    cand = base & (tau_m > crit)
+    # clean least-squares pass and the final check
+    for _ in range(3):
+        keep = base & ~cand
+        clean = adjust(project, cur, mark_mask=keep, precision=True, blunders=False, **sub)
+        if not clean.converged:
+            break
+        cp, cl = clean._problem, clean._run
+        wc, rc = normalised_residuals(cp, cl.lin, cl.cov)
+        s0 = clean.sigma0 if np.isfinite(clean.sigma0) else 1.0
+        t_used = np.zeros(n_marks)
+        t_used[cp.mark_idx] = np.max(np.abs(wc), axis=1) / s0
+        t_out = _predicted_tau(project, clean, cand, s0)
+        new_cand = (cand & (t_out > crit)) | (keep & (t_used > crit))
+        cur = clean
+        if np.array_equal(new_cand, cand):
+            break
+        cand = new_cand
+    tau_all = np.zeros(n_marks)
+    if cur is not result and getattr(cur, "_problem", None) is not None:
+        cp = cur._problem
+        wc, _ = normalised_residuals(cp, cur._run.lin, cur._run.cov)
+        s0 = cur.sigma0
+        tau_all[cp.mark_idx] = np.max(np.abs(wc), axis=1) / s0
+        tau_all = np.where(cand, _predicted_tau(project, cur, cand, s0), tau_all)
+    res_px = _residuals_px(project, cur, cand)
+    P = project
+    result.flagged = [{"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]],
+                       "residual_px": [float(res_px[k, 0]), float(res_px[k, 1])], "mark": int(k),
+                       "w": float(tau_all[k])} for k in np.flatnonzero(cand)]
+    result.flagged.sort(key=lambda f: -f["w"])
+    # a point most of whose marks are flagged: its control coordinates (or identity) are suspect
+    nfl = np.bincount(P.marks.point[cand], minlength=P.n_points)
+    nus = np.bincount(P.marks.point[base], minlength=P.n_points)
+    ctrl = set(P.control.point.tolist())
+    for j in np.flatnonzero((nfl >= 3) & (nfl > nus / 2)):
+        what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
+        result.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")
+    result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above {crit})")
+
+
+def _with_state(result, prob, state):
+    """A shallow copy of ``result`` holding another state (for starting and evaluating)."""
+    from dataclasses import replace
+    cam_params, R, X0, xyz = state
+    ok_ph = result.photo_ok
+    return replace(result, camera_params=cam_params.copy(), R=np.where(ok_ph[:, None, None], R, np.nan),
+                   X0=np.where(ok_ph[:, None], X0, np.nan),
+                   xyz=np.where(result.point_ok[:, None], xyz, np.nan), flagged=[], warnings=[])
+
+
+def _to_marks(prob, a, n_marks):
+    out = np.full((n_marks,) + a.shape[1:], np.nan)
+    out[prob.mark_idx] = a
+    return out
+
+
+def _obs_terms(project, res, marks):
+    """Residuals v (mm) of the given marks against a result's state, and per-mark data."""
+    P = project
+    mk = P.marks
+    cams = P.cameras
+    camof = P.photo_camera()[mk.photo[marks]]
+    pix = np.array([c.pixel_mm for c in cams])[camof]
+    wpx = np.array([c.width_px for c in cams], float)[camof]
+    hpx = np.array([c.height_px for c in cams], float)[camof]
+    xy = mk.xy_px[marks]
+    obs = np.stack([(xy[:, 0] - wpx / 2) * pix, (hpx / 2 - xy[:, 1]) * pix], axis=-1)
+    ph = mk.photo[marks]
+    pt = mk.point[marks]
+    out = col.jacobians(obs, res.camera_params[camof], res.R[ph], res.X0[ph], res.xyz[pt])
+    return out, pix, mk.sigma_px[marks] * pix
+
+
+def _norm_res(project, res, marks_mask):
+    e = np.full((len(project.marks), 2), np.nan)
+    idx = np.flatnonzero(marks_mask)
+    (v, *_), pix, sig = _obs_terms(project, res, idx)
+    e[idx] = v / sig[:, None]
+    return e
+
+
+def _residuals_px(project, res, mask):
+    out = np.full((len(project.marks), 2), np.nan)
+    idx = np.flatnonzero(mask)
+    if len(idx):
+        (v, *_), pix, _ = _obs_terms(project, res, idx)
+        out[idx] = col.residuals_px(v, pix)
+    return out
+
+
+def _predicted_tau(project, clean, mask, s0):
+    """Standardised predicted residuals of marks left out of ``clean``:
+    v / (s0 sigma sqrt(1 + J Q J^T)), the larger coordinate."""
+    out = np.zeros(len(project.marks))
+    idx = np.flatnonzero(mask)
+    if not len(idx):
+        return out
+    prob, run = clean._problem, clean._run
+    st = prob.st
+    ok = clean.photo_ok[project.marks.photo[idx]] & clean.point_ok[project.marks.point[idx]]
+    (v, uvw, Jp, Jx, Jc), pix, sig = _obs_terms(project, clean, idx)
+    e = v / sig[:, None]
+    cov = run.cov
+    # J Q J^T of the left-out marks: photo, camera and point blocks of Q (cross terms
+    # between the point and the reduced unknowns through the point's units)
+    qd = np.ones((len(idx), 2))
+    mk = project.marks
+    camof = project.photo_camera()[mk.photo[idx]]
+    pos = np.full(project.n_points, -1)
+    pos[prob.e_points] = np.arange(len(prob.e_points))
+    for t, k in enumerate(idx):
+        if not ok[t]:
+            continue
+        i, j, q = mk.photo[k], mk.point[k], camof[t]
+        cols = list(st.photo_col[i] + np.arange(6))
+        Jr = [Jp[t] / sig[t]]
+        ccols = st.cam_cols[q]
+        valid = ccols != prob.n_red
+        cols += list(ccols[valid])
+        Jr.append(Jc[t][:, st.cam_sel[q][valid]] / sig[t])
+        Jr = np.concatenate(Jr, axis=1)
+        cols = np.array(cols)
+        Jx_t = Jx[t] / sig[t] * ~prob.fixed_all[j]
+        if prob.red_pt[j]:
+            rc = st.rpt_col[j] + np.arange(3)
+            cols = np.r_[cols, rc]
+            Jr = np.concatenate([Jr, Jx_t], axis=1)
+            JQJ = Jr @ cov.Q[np.ix_(cols, cols)] @ Jr.T
+        elif pos[j] >= 0:
+            lp = pos[j]
+            # the point's units: its marks (photo blocks) and camera units
+            a = np.arange(st.seg_start[lp], st.seg_start[lp] + st.seg_len[lp])
+            u = np.arange(st.pu_start[lp], st.pu_start[lp] + st.pu_len[lp])
+            ucols = np.concatenate([st.pidx[a].ravel(), st.uidx[u].ravel()])
+            Yj = np.concatenate([cov.Yp[a].reshape(-1, 3), cov.Yc[u].reshape(-1, 3)])
+            okc = ucols != prob.n_red
+            ucols, Yj = ucols[okc], Yj[okc]
+            Qxp = -cov.Q[np.ix_(cols, ucols)] @ Yj  # cov(reduced of the mark, point)
+            JQJ = Jr @ cov.Q[np.ix_(cols, cols)] @ Jr.T + Jx_t @ cov.Qp[lp] @ Jx_t.T
+            T2 = Jr @ Qxp @ Jx_t.T
+            JQJ += T2 + T2.T
+        else:
+            continue
+        qd[t] = 1.0 + np.diag(JQJ)
+    out[idx] = np.max(np.abs(e) / np.sqrt(qd), axis=1) / s0
+    out[idx[~ok]] = np.inf
+    return out
