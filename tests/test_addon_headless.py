@@ -164,7 +164,29 @@ def test_background_is_the_undistorted_photo_made_once(scene, project_dir, tmp_p
     assert sorted(os.listdir(tmp_path)) == files and os.path.getmtime(path) == mtime
 
 
-def test_workbench_render_puts_spheres_where_the_marks_are(scene, project_dir, tmp_path):
+_PROBE = """
+import bpy
+s = bpy.context.scene
+s.render.engine = 'BLENDER_WORKBENCH'
+s.render.resolution_x = s.render.resolution_y = 16
+s.render.filepath = {path!r}
+bpy.ops.render.render(write_still=True)
+"""
+
+
+@pytest.fixture(scope="module")
+def can_render(tmp_path_factory):
+    """Workbench needs a GPU context (EGL for the bpy module): probe it in a child
+    process, since a missing libEGL aborts the process."""
+    path = str(tmp_path_factory.mktemp("probe") / "probe.png")
+    p = subprocess.run([sys.executable, "-c", _PROBE.format(path=path)], capture_output=True, text=True,
+                       timeout=120)
+    if p.returncode != 0 or not os.path.exists(path):
+        why = [ln for ln in (p.stdout + p.stderr).splitlines() if "EGL" in ln or "GPU" in ln or "GL" in ln]
+        pytest.skip("Workbench cannot render here (no GPU context): " + (why[-1] if why else f"exit {p.returncode}"))
+
+
+def test_workbench_render_puts_spheres_where_the_marks_are(scene, project_dir, tmp_path, can_render):
     from scipy import ndimage
     load_with_truth(scene, project_dir, str(tmp_path))
     crp = scene.crp
