@@ -1,15 +1,52 @@
-"""Shared pytest fixtures."""
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Fixtures shared by the whole test suite.
+
+Sections are owned by different parts of the project; add yours in its own
+section at the end and leave the others alone.
+"""
+from __future__ import annotations
+
+import json
 from pathlib import Path
 
 import pytest
 
-#: the shared read-only material, beside the repository (../shared)
-SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
+REPO = Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture
+# -- foundation: the repository, the shared material, the bundled sample ----------
+@pytest.fixture(scope="session")
+def repo() -> Path:
+    """The repository root (the extension's source folder)."""
+    return REPO
+
+
+@pytest.fixture(scope="session")
 def shared() -> Path:
-    """Path of ../shared (resolved relative to the repository); skips when missing."""
-    if not SHARED.is_dir():
-        pytest.skip(f"shared material not found at {SHARED.resolve()} (expected ../shared beside the repository)")
-    return SHARED
+    """The shared read-only material beside the repository (``../shared``):
+    papers, the project-tables contract and real data sets.  Tests that need it
+    are skipped, with a message saying so, when it is not there."""
+    path = (REPO / ".." / "shared").resolve()
+    if not path.is_dir():
+        pytest.skip(f"shared material not found at {path} (clone the repository beside it, as /work/<name>)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def sample_dir() -> Path:
+    """The bundled sample project (made by scripts/make_sample.py)."""
+    return REPO / "sample"
+
+
+@pytest.fixture()
+def sample_project(sample_dir):
+    """The sample as a fresh ``solver.Project`` (safe to modify)."""
+    from solver.tables import read_project
+
+    return read_project(sample_dir)
+
+
+@pytest.fixture(scope="session")
+def sample_truth(sample_dir) -> dict:
+    """The true cameras and points of the sample (``sample/truth.json``)."""
+    return json.loads((sample_dir / "truth.json").read_text(encoding="utf-8"))
