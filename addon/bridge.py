@@ -494,3 +494,74 @@ def project_points_px(crp, photo, xyz_rel) -> np.ndarray:
     if front.any():
         out[front] = _cm.project_to_pixel(model, R, X0, X[front])
     return out
+
+
+# -- interchange (added by the interchange helper: addon/interchange.py) ---------------------------------
+def solver_module(name: str):
+    """A solver module by name (e.g. ``"formats.photomodeler"``, ``"report"``), for the
+    interchange operators, which reach the solver only through this bridge."""
+    from importlib import import_module
+    return import_module(solver.__name__ + "." + name)
+
+
+def result_from_scene(crp):
+    """The last solve of ``crp`` as a solver Result (for the exports and the report):
+    the project rebuilt from the properties, the solved values from the result JSON,
+    the residuals and flags from the marks.  Raises ProjectError without a result."""
+    if not crp.result.valid or not crp.result.json:
+        raise ProjectError("there is no solve result yet: solve first")
+    project, index = project_from_scene(crp, no_control=False)
+    data = json.loads(crp.result.json)
+    res_mod = solver_module("result")
+    r = res_mod.empty_result(project)
+    keys = solver_module("project").PARAM_KEYS
+    val = lambda v: np.nan if v is None else float(v)  # noqa: E731
+    r.camera_std = np.full((len(project.cameras), 10), np.nan)
+    for k, cam in enumerate(project.cameras):
+        d = data.get("cameras", {}).get(cam.id)
+        if d is None:
+            continue
+        r.camera_params[k] = [val(d.get(key)) for key in keys]
+        r.camera_std[k] = [val(d.get("std", {}).get(key)) for key in keys]
+        if "correlation" in d:
+            c = d["correlation"]
+            r.camera_corr[k] = (list(c["parameters"]), np.array([[val(v) for v in row] for row in c["matrix"]]))
+    r.X0_std = np.full((project.n_photos, 3), np.nan)
+    for i, ph in enumerate(project.photos):
+        d = data.get("photos", {}).get(ph.id)
+        if d is None:
+            continue
+        r.photo_ok[i] = True
+        r.R[i] = np.array(d["R"], float)
+        r.X0[i] = np.array(d["center"], float)
+        if d.get("std_center"):
+            r.X0_std[i] = [val(v) for v in d["std_center"]]
+        r.method[i] = d.get("method", "")
+    r.xyz_std = np.full((project.n_points, 3), np.nan)
+    for j, pid in enumerate(project.point_ids):
+        d = data.get("points", {}).get(pid)
+        if d is None:
+            continue
+        r.point_ok[j] = True
+        r.xyz[j] = np.array(d["xyz"], float)
+        if d.get("std"):
+            r.xyz_std[j] = [val(v) for v in d["std"]]
+    n = len(project.marks)
+    r.residuals_px = np.full((n, 2), np.nan)
+    r.used_marks = np.zeros(n, bool)
+    for t, (pi, mi) in enumerate(index.marks):
+        m = crp.photos[pi].marks[mi]
+        if m.has_residual:
+            r.residuals_px[t] = tuple(m.residual)
+            r.used_marks[t] = True
+        if m.flagged:
+            r.flagged.append({"photo": crp.photos[pi].name, "point": m.point, "residual_px": np.array(m.residual),
+                              "mark": t})
+    for key in ("stage", "message", "datum"):
+        setattr(r, key, data.get(key, getattr(r, key)) or "")
+    r.converged, r.iterations = bool(data.get("converged")), int(data.get("iterations") or 0)
+    r.sigma0, r.rms_px, r.redundancy = val(data.get("sigma0")), val(data.get("rms_px")), int(data.get("redundancy") or 0)
+    r.unoriented, r.unpositioned = dict(data.get("unoriented", {})), dict(data.get("unpositioned", {}))
+    r.screened, r.warnings = list(data.get("screened", [])), list(data.get("warnings", []))
+    r.timing = {k: val(v) for k, v in data.get("timing_s", {}).items()}
+    return r

@@ -81,14 +81,15 @@ def _image_name(photo, write_images: bool) -> str:
     return base or stem + ".png"
 
 
-def write_colmap(result, folder, *, images: bool = True, reader=None, writer=None, used_only: bool = True) -> dict:
+def write_colmap(result, folder, *, images: bool = True, reader=None, writer=None, used_only: bool = True,
+                 progress=None) -> dict:
     """Write the COLMAP model (and, with ``images``, the undistorted photos).
 
     reader(path) -> array (h, w[, c]) reads a photo (default: PNG/PPM here,
     other formats with Pillow); writer(path, array) writes one (default PNG;
     the file name always ends in .png).  Photos that are not oriented are left
     out; points need to be solved and marks used by the adjustment
-    (``used_only``).  Returns ``{"images": n written, "skipped": {photo id:
+    (``used_only``).  progress(fraction) is called after each photo.  Returns ``{"images": n written, "skipped": {photo id:
     reason}, "points": n, "cameras": n, "folder": path}``.
     """
     P = result.project
@@ -141,7 +142,9 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
     coloured = np.zeros(P.n_points, bool)
     if images:
         os.makedirs(img_dir, exist_ok=True)
-        for i in oriented:
+        for n_done, i in enumerate(oriented):
+            if progress is not None:
+                progress(n_done / len(oriented))
             ph = P.photos[i]
             cam = cams[ph.camera]
             if not ph.path:
