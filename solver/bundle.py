@@ -407,7 +407,11 @@ def _iterate(prob, state, opt, progress, should_stop):
                 dvd = prob_vdiag(prob, lin)
                 pred = float(d_red @ (lin.g_full_red) + np.sum(d_pt * lin.g_pt)) + lam * (
                     float(np.sum(dvd * d_red ** 2)) + float(np.sum(lin.U_diag * d_pt ** 2)))
-                if np.isfinite(c_new) and behind <= behind0 and c_new < lin.cost:
+                dvd = prob_vdiag(prob, lin)
+                step_sig = max(float(np.max(np.abs(d_red) * np.sqrt(dvd), initial=0.0)),
+                               float(np.max(np.abs(d_pt) * np.sqrt(lin.U_diag), initial=0.0)))
+                tiny = step_sig < tol and np.isfinite(c_new) and c_new <= lin.cost * (1 + 1e-10)
+                if tiny or (np.isfinite(c_new) and behind <= behind0 and c_new < lin.cost):
                     rho = (lin.cost - c_new) / max(pred, 1e-300)
                     lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                     nu = 2.0
@@ -422,15 +426,12 @@ def _iterate(prob, state, opt, progress, should_stop):
                            f"{it} iterations; the approximations may be wrong")
             break
         # convergence test: changes in units of conditional standard deviations
-        dvd = prob_vdiag(prob, lin)
-        step_sig = max(float(np.max(np.abs(d_red) * np.sqrt(dvd), initial=0.0)),
-                       float(np.max(np.abs(d_pt) * np.sqrt(lin.U_diag), initial=0.0)))
         rel = (lin.cost - c_new) / max(lin.cost, 1e-300)
         state = new
         lin = prob.linearise(*state)
         if progress is not None:
             progress("adjustment", min(0.95, it / maxit))
-        if step_sig < tol or rel < 1e-12:
+        if step_sig < tol or 0 <= rel < 1e-12:
             out.converged = True
             out.message = f"converged after {it} iterations"
             break

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-FIXED_SCALEBAR_REL_SIGMA = 1e-8
+FIXED_SCALEBAR_REL_SIGMA = 1e-6
 HELMERT_NAMES = ("translation X", "translation Y", "translation Z", "rotation about X", "rotation about Y",
                  "rotation about Z", "scale")
 
