@@ -337,17 +337,21 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
     state = (start.camera_params.copy(), start.R.copy(), start.X0.copy(), prob.xyz0.copy())
     res = _iterate(prob, state, opt, progress, should_stop)
     factor = None
-    if res.converged:
-        from . import precision
-        S = prob.reduced_system(res.lin, 0.0)[0]
-        msg, factor = precision.rank_check(prob, S)
+    from . import precision
+    if not res.message.startswith("cancelled"):
+        try:
+            S = prob.reduced_system(res.lin, 0.0)[0]
+            msg, factor = precision.rank_check(prob, S)
+        except np.linalg.LinAlgError:
+            msg = "rank deficient: singular point blocks"
         weak = precision.weak_points(prob, res.lin)
         if weak:
             msg = (msg + "; " if msg else "rank deficient: ") + (
-                "points whose rays do not intersect (nearly parallel): " + ", ".join(weak[:10]))
+                "points whose rays do not intersect (nearly parallel): " + ", ".join(weak[:10])
+                + (" ..." if len(weak) > 10 else ""))
         if msg:
+            res.message = msg if res.converged else f"{res.message}; {msg}"
             res.converged = False
-            res.message = msg
     t1 = time.perf_counter()
     result = _make_result(project, start, prob, res)
     result.timing = {"adjustment": t1 - t0}

@@ -110,7 +110,7 @@ def weak_points(prob, lin):
     d = np.sqrt(np.maximum(np.einsum("nii->ni", U), 1e-300))
     Us = U / d[:, :, None] / d[:, None, :]
     ev = np.linalg.eigvalsh(Us)
-    bad = np.flatnonzero(ev[:, 0] < 1e-10 * ev[:, 2])
+    bad = np.flatnonzero(ev[:, 0] < 1e-6 * ev[:, 2])  # intersection angle below ~0.06 deg
     return [prob.project.point_ids[prob.e_points[k]] for k in bad]
 
 

@@ -334,4 +334,4 @@ def test_rank_deficiency_is_named():
     Q, T2 = simulate.build(P.cameras, [0] * 16, R, X0, T["xyz"], sigma_px=0.3, rng=1)
     r = adjust(Q, truth_start(Q, T2, pos=0.0), datum="inner", blunders=False, max_iterations=5)
     assert not r.converged
-    assert "rank deficient" in r.message or "did not converge" in r.message or "diverged" in r.message
+    assert "rank deficient" in r.message and "rays do not intersect" in r.message
