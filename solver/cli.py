@@ -25,6 +25,8 @@ def _solve(args) -> int:
     if args.report:
         from .report import write_report
         write_report(result, args.report)
+    from .formats.convert import export_after_solve
+    export_after_solve(result, args)
     s0 = data["sigma0"]
     print(f"{data['stage']}: {'converged' if data['converged'] else 'NOT converged'}"
           f" after {data['iterations']} iterations; sigma0 {s0 if s0 is None else round(s0, 4)},"
@@ -48,7 +50,10 @@ def main(argv=None) -> int:
     s.add_argument("--approx-only", action="store_true", help="only the automatic approximation")
     s.add_argument("--drop-flagged", action="store_true", help="remove flagged marks and solve again")
     s.add_argument("--report", metavar="HTML", help="also write a readable HTML report")
+    from .formats.convert import add_export_options, add_import_parser
+    add_export_options(s)
     s.set_defaults(func=_solve)
+    add_import_parser(sub)
     args = ap.parse_args(argv)
     try:
         return args.func(args)

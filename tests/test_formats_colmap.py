@@ -179,3 +179,45 @@ def test_unreadable_photo_is_skipped_not_fatal(tmp_path):
     assert set(info["skipped"]) == {P.photos[i].id for i in range(P.n_photos)}
     assert "missing.png" in info["skipped"][P.photos[0].id]
     assert (tmp_path / "out" / "sparse" / "0" / "points3D.txt").exists()
+
+
+CAMCAL = __import__("pathlib").Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "camcal"
+
+
+@pytest.mark.skipif(not (CAMCAL / "marks.csv").exists(), reason=f"shared data not found at {CAMCAL}")
+def test_camcal_export(tmp_path):
+    """The real calibration: each mark's pinhole reprojection misses its undistorted
+    mark by the adjustment's residual (0.16 px sigma0, 87 % of the marks within
+    0.3 px); two JPEG photos undistorted through Blender's image reader."""
+    pytest.importorskip("solver.bundle")
+    from solver.pipeline import solve
+    from solver.tables import read_project
+    r = solve(read_project(CAMCAL))
+    reader = None
+    try:
+        import bpy
+
+        def reader(path):
+            if not path.endswith(("21.JPG", "37.JPG")):
+                raise ValueError("not read in this test (time)")
+            img = bpy.data.images.load(path)
+            w, h = img.size
+            px = np.empty(w * h * img.channels, np.float32)
+            img.pixels.foreach_get(px)
+            bpy.data.images.remove(img)
+            return (px.reshape(h, w, -1)[::-1, :, :3] * 255).astype(np.uint8)
+    except ImportError:
+        pass
+    info = colmap.write_colmap(r, tmp_path, images=reader is not None, reader=reader)
+    cams, images, points = parse_colmap(tmp_path)
+    assert len(images) == 21 and len(points) == 100
+    d = reproject(cams, images, points)
+    v = np.linalg.norm(r.residuals_px[r.used_marks], axis=1)
+    assert len(d) == len(v) == 2074
+    assert abs(np.sqrt(np.mean(d ** 2)) - np.sqrt(np.mean(v ** 2))) < 0.005
+    assert abs(d.max() - v.max()) < 0.02 and d.max() < 1.0
+    assert np.mean(d < 0.3) > 0.85
+    if reader is not None:
+        assert info["images"] == 2
+        pix = read_image(tmp_path / "images" / "P8250021.png")
+        assert pix.shape == (1704, 2272, 3) and pix.mean() > 40
