@@ -57,6 +57,8 @@ GROW_FRACTION = 0.02
 #: camera with known distortion and for one whose distortion is still unknown
 KNOWN_DISTORTION_FLOOR = 0.002
 UNKNOWN_DISTORTION_FLOOR = 0.01
+#: polish the whole network whenever the number of oriented photos has grown by this factor
+POLISH_GROWTH = 1.3
 #: most points used in one relative orientation
 MAX_PAIR_POINTS = 300
 
@@ -74,6 +76,7 @@ class _Net:
         self.ray_ok = None  # per mark: used in the last intersection
         self.method = [""] * m
         self.fail = {}  # photo -> (known count at the failed attempt, message)
+        self.polished = 0  # photos oriented at the last polish
 
     def copy(self):
         o = _Net.__new__(_Net)
@@ -139,7 +142,17 @@ class _Marks:
                         self.reason[int(k)] = f"marked twice on the photo, {spread:.0f} px apart"
                         self.valid[k] = False
         self.diag_px = np.array([np.hypot(c.width_px, c.height_px) for c in P.cameras], float)
+        # the marks of each photo (indices), for per-photo work without scanning all marks
+        ph = np.where(self.valid, self.photo, -1)
+        order = np.argsort(ph, kind="stable")
+        bounds = np.searchsorted(ph[order], np.arange(P.n_photos + 1))
+        self._of_photo = [order[bounds[i]:bounds[i + 1]] for i in range(P.n_photos)]
         self.set_params(params)
+
+    def on(self, i, mask=None):
+        """Indices of the (valid) marks of photo i, optionally where mask (per mark) holds."""
+        idx = self._of_photo[i]
+        return idx if mask is None else idx[mask[idx]]
 
     def set_params(self, params):
         """Reduced image vectors through the camera parameters (ncam, 10)."""
@@ -221,7 +234,7 @@ def _triangulate(net: _Net, mk: _Marks, use: np.ndarray, th_red: np.ndarray, poi
 
 
 def _resect_photo(net: _Net, mk: _Marks, use, i, th_red, start=None, rng=0):
-    sel = np.flatnonzero(use & (mk.photo == i) & net.known[mk.point])
+    sel = mk.on(i, use & net.known[mk.point])
     if len(sel) < MIN_RESECT:
         return None, sel, f"sees only {len(sel)} points positioned from other photos ({MIN_RESECT} needed)"
     th = float(np.median(th_red[sel]))
@@ -232,8 +245,8 @@ def _resect_photo(net: _Net, mk: _Marks, use, i, th_red, start=None, rng=0):
 
 
 def _pair_vectors(mk: _Marks, use, i, j, limit=MAX_PAIR_POINTS):
-    a = np.flatnonzero(use & (mk.photo == i))
-    b = np.flatnonzero(use & (mk.photo == j))
+    a = mk.on(i, use)
+    b = mk.on(j, use)
     pa, ia = np.unique(mk.point[a], return_index=True)
     pb, ib = np.unique(mk.point[b], return_index=True)
     common, ca, cb = np.intersect1d(pa, pb, return_indices=True)
@@ -255,7 +268,7 @@ def _seed_pair(net: _Net, mk: _Marks, use, th_red, i, j, sol):
     _triangulate(net, mk, use, th_red)
 
 
-def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1):
+def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1, polish=True):
     """Orient photos by resection from the known points until none is left (or limit)."""
     m = mk.P.n_photos
     added = 0
@@ -291,6 +304,10 @@ def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1
             added += len(new)
             pts = np.unique(mk.point[use & np.isin(mk.photo, new)])
             _triangulate(net, mk, use, th_red, points=pts)
+            n_or = int(net.oriented.sum())
+            if polish and n_or >= 4 and n_or >= POLISH_GROWTH * net.polished:
+                _polish(net, mk, use, th_red, iterations=2)
+                net.polished = n_or
             if progress:
                 progress("approximation", 0.2 + 0.5 * net.oriented.sum() / max(total, 1))
     return added
@@ -325,7 +342,7 @@ def _connect_by_models(net: _Net, mk: _Marks, use, th_red, C):
             if not np.isfinite(con.scale):
                 continue
             # verify on the known points of j
-            sel = np.flatnonzero(use & (mk.photo == j) & net.known[mk.point])
+            sel = mk.on(j, use & net.known[mk.point])
             R0, X00 = con.R, con.X0
             if len(sel) >= 3:
                 R0, X00, r, wt = refine(con.R, con.X0, net.xyz[mk.point[sel]], mk.d[sel], th=th)
@@ -335,7 +352,7 @@ def _connect_by_models(net: _Net, mk: _Marks, use, th_red, C):
                              f"(coplanarity), scale from {con.n_common} common point(s)")
             net.fail.pop(int(j), None)
             added.append(int(j))
-            pts = np.unique(mk.point[use & (mk.photo == j)])
+            pts = np.unique(mk.point[mk.on(j, use)])
             _triangulate(net, mk, use, th_red, points=pts)
             break
     return added
@@ -348,8 +365,9 @@ def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2, max_passes=None, t
     max_passes = passes if max_passes is None else max(passes, max_passes)
     last = np.inf
     for it in range(max_passes):
+        usable = use & net.known[mk.point]
         for i in np.flatnonzero(net.oriented):
-            sel = np.flatnonzero(use & (mk.photo == i) & net.known[mk.point])
+            sel = mk.on(i, usable)
             if len(sel) < 3:
                 continue
             th = float(np.median(th_red[sel]))
@@ -362,6 +380,127 @@ def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2, max_passes=None, t
             if now > (1 - tol) * last:
                 break
             last = now
+
+
+def _robust_cost(net: _Net, mk: _Marks, use, th_red):
+    """Huber cost (reduced units) of the live marks, and what the linearisation needs."""
+    live = np.flatnonzero(use & net.oriented[mk.photo] & net.known[mk.point])
+    ph, pt = mk.photo[live], mk.point[live]
+    R = net.R[ph]
+    p = np.einsum("nij,nj->ni", R, net.xyz[pt] - net.X0[ph])
+    w = p[:, 2]
+    good = w < 0
+    w = np.where(good, w, -1.0)
+    r = mk.d[live, :2] + p[:, :2] / w[:, None]  # d - (-p/w)
+    rn = np.linalg.norm(r, axis=1)
+    th = th_red[live]
+    k = th / 3.0
+    wt = np.where(rn <= k, 1.0, k / np.maximum(rn, 1e-300))
+    wt[(rn > 3 * th) | ~good] = 0.0
+    cost = float(np.sum(np.where(wt > 0, np.where(rn <= k, rn ** 2, 2 * k * rn - k * k), 0.0)))
+    return cost, (live, ph, pt, R, p, w, r, wt)
+
+
+def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
+    """A few Levenberg-Marquardt steps on all oriented photos and known points
+    at once (interior orientation fixed, Huber weights): removes the drift a
+    long chain of resections leaves in large blocks.
+
+    The points are eliminated (the reduced camera system, Schur complement)
+    and the free datum is held by the damping."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    cams = np.flatnonzero(net.oriented)
+    if len(cams) < 3:
+        return
+    lam = 1e-3
+    for it in range(iterations):
+        cost0, lin = _robust_cost(net, mk, use, th_red)
+        live, ph, pt, R, p, w, r, wt = lin
+        sel = wt > 0
+        live, ph, pt, R, p, w, r, wt = live[sel], ph[sel], pt[sel], R[sel], p[sel], w[sel], r[sel], wt[sel]
+        n = len(live)
+        if n < 10:
+            return
+        J_p = np.zeros((n, 2, 3))
+        J_p[:, 0, 0] = -1 / w
+        J_p[:, 1, 1] = -1 / w
+        J_p[:, 0, 2] = p[:, 0] / w ** 2
+        J_p[:, 1, 2] = p[:, 1] / w ** 2
+        negskew = np.zeros((n, 3, 3))
+        negskew[:, 0, 1], negskew[:, 0, 2] = p[:, 2], -p[:, 1]
+        negskew[:, 1, 0], negskew[:, 1, 2] = -p[:, 2], p[:, 0]
+        negskew[:, 2, 0], negskew[:, 2, 1] = p[:, 1], -p[:, 0]
+        Jc = np.concatenate([J_p @ negskew, -(J_p @ R)], axis=2)  # (n,2,6) d proj / d (rotation, X0)
+        Jx = J_p @ R  # (n,2,3) d proj / d X
+        # r = d - proj; linearised r - J delta: normal equations (J^T W J) delta = J^T W r
+        ci = np.searchsorted(cams, ph)
+        pts, pj = np.unique(pt, return_inverse=True)
+        mc, npt = len(cams), len(pts)
+        Wc = Jc * wt[:, None, None]
+        Wx = Jx * wt[:, None, None]
+        Uk = np.einsum("nai,naj->nij", Wc, Jc).reshape(n, 36)
+        U0 = np.column_stack([np.bincount(ci, Uk[:, q], minlength=mc) for q in range(36)]).reshape(mc, 6, 6)
+        Vk = np.einsum("nai,naj->nij", Wx, Jx).reshape(n, 9)
+        V0 = np.column_stack([np.bincount(pj, Vk[:, q], minlength=npt) for q in range(9)]).reshape(npt, 3, 3)
+        Wk = np.einsum("nai,naj->nij", Wc, Jx)  # (n,6,3)
+        gck = np.einsum("nai,na->ni", Wc, r)
+        gxk = np.einsum("nai,na->ni", Wx, r)
+        gc = np.column_stack([np.bincount(ci, gck[:, q], minlength=mc) for q in range(6)])
+        gx = np.column_stack([np.bincount(pj, gxk[:, q], minlength=npt) for q in range(3)])
+        order = np.argsort(pj, kind="stable")
+        cnt = np.bincount(pj, minlength=npt)
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        groups = []  # (mark index array (P, nr)) per ray count, in chunks
+        for nr in np.unique(cnt):
+            pp = np.flatnonzero(cnt == nr)
+            step = max(1, 200000 // (nr * nr))
+            for c0 in range(0, len(pp), step):
+                chunk = pp[c0:c0 + step]
+                groups.append(order[start[chunk][:, None] + np.arange(nr)[None, :]])
+        keys = np.concatenate([(ci[g][:, :, None] * mc + ci[g][:, None, :]).reshape(-1) for g in groups])
+        ukey, inv = np.unique(keys, return_inverse=True)
+        bi, bj = ukey // mc, ukey % mc
+        e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
+        rows = np.concatenate([(bi[:, None] * 6 + e6r).ravel(), (np.arange(mc)[:, None] * 6 + e6r).ravel()])
+        cols = np.concatenate([(bj[:, None] * 6 + e6c).ravel(), (np.arange(mc)[:, None] * 6 + e6c).ravel()])
+        dU = np.einsum("nii->ni", U0)
+        dV = np.einsum("nii->ni", V0)
+        saved = (net.R.copy(), net.X0.copy(), net.xyz.copy())
+        accepted = False
+        for _ in range(6):
+            U = U0 + (lam * dU + 1e-12 * (dU.max() + 1e-30))[:, :, None] * np.eye(6)
+            V = V0 + (lam * dV + 1e-12 * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
+            Vinv = np.linalg.inv(V)
+            Y = Wk @ Vinv[pj]  # (n,6,3)
+            rhs = gc - np.column_stack([np.bincount(ci, (Y @ gx[pj][:, :, None])[:, q, 0], minlength=mc)
+                                        for q in range(6)])
+            blk = np.concatenate([np.einsum("pkab,plcb->pklac", Y[g], Wk[g]).reshape(-1, 36) for g in groups])
+            S_off = np.column_stack([np.bincount(inv, blk[:, q], minlength=len(ukey)) for q in range(36)])
+            S = sp.coo_matrix((np.concatenate([-S_off.ravel(), U.reshape(-1)]), (rows, cols)),
+                              shape=(6 * mc, 6 * mc)).tocsc()
+            try:
+                dc = spl.spsolve(S, rhs.ravel()).reshape(mc, 6)
+            except Exception:
+                dc = np.full((mc, 6), np.nan)
+            if np.all(np.isfinite(dc)):
+                t = gx - np.column_stack([np.bincount(pj, np.einsum("nij,ni->nj", Wk, dc[ci])[:, q],
+                                                      minlength=npt) for q in range(3)])
+                dx = np.einsum("nij,nj->ni", Vinv, t)
+                net.R[cams] = rotation.orthonormalise(
+                    np.einsum("nij,njk->nik", rotation.exp_so3(dc[:, :3]), saved[0][cams]))
+                net.X0[cams] = saved[1][cams] + dc[:, 3:]
+                net.xyz[pts] = saved[2][pts] + dx
+                cost1, _ = _robust_cost(net, mk, use, th_red)
+                if cost1 < cost0:
+                    accepted = True
+                    lam = max(lam / 5, 1e-7)
+                    break
+            net.R, net.X0, net.xyz = (a.copy() for a in saved)
+            lam *= 10
+        if not accepted or cost1 > (1 - 1e-3) * cost0:
+            break
 
 
 def _fit_radial(net: _Net, mk: _Marks, use, inl):
@@ -424,7 +563,8 @@ def _choose_datum(mk, use, th_red, C, allowed, warnings):
         score = pair_score(int(sol.inliers.sum()), sol.angle, rep.near_planar)
         if best is None or score > best[0]:
             best = (score, i, j, rep)
-        if tried >= 6:
+        # a wide, well-filled pair ends the search early
+        if tried >= 6 or (best[0] >= 0.5 * n and tried >= 2):
             break
     return best, report
 
@@ -519,7 +659,8 @@ def approximate(project: Project, *, progress=None) -> Result:
         _refine_all(net, mk, use, th_grow, passes=2)
         # the marks left out while growing may fit now
         _grow(net, mk, use, th_grow)
-    _refine_all(net, mk, use, th_grow, passes=1, max_passes=12)
+    _polish(net, mk, use, th_grow, iterations=6)
+    _refine_all(net, mk, use, th_grow, passes=1)
     th_fin = _final_threshold(net, mk, use, th_grow)
     _refine_all(net, mk, use, th_fin, passes=1)
     r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
@@ -648,7 +789,7 @@ def _final_threshold(net, mk, use, th_grow):
     m = mk.P.n_photos
     med = np.zeros(m)
     for i in np.unique(mk.photo[live]):
-        ei = e_px[live & (mk.photo == i)]
+        ei = e_px[mk.on(i, live)]
         med[i] = np.median(ei) if len(ei) else 0
     glob = np.median(e_px[live]) if live.any() else 0
     # rms-like scale of a 2-D residual from its median norm (Rayleigh: median = 1.177 sigma)
@@ -686,7 +827,7 @@ def _control_start(net, mk, use, th, warnings):
         return None
     oriented = []
     for i in cand:
-        sel = np.flatnonzero(sel_all & (mk.photo == i))
+        sel = mk.on(i, sel_all)
         X = cxyz[mk.point[sel]] - offset
         how, R, X0 = _orient_from_control(X, mk, sel, float(np.median(th[sel])), P.photos[i].id)
         if R is None:
@@ -755,7 +896,7 @@ def _dlt_fallback(net, mk, use, th, warnings):
     has = np.all(np.isfinite(cxyz), 1)
     offset = np.nanmean(Cn.xyz[full], 0)
     for i in np.flatnonzero(~net.oriented):
-        sel = np.flatnonzero(use & (mk.photo == i) & has[mk.point])
+        sel = mk.on(i, use & has[mk.point])
         if len(sel) < 6:
             continue
         how, R, X0 = _orient_from_control(cxyz[mk.point[sel]] - offset, mk, sel, float(np.median(th[sel])),
@@ -772,42 +913,50 @@ def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general:
     P = mk.P
     m, n = P.n_photos, P.n_points
     nm = np.bincount(mk.photo[use], minlength=m) if m else np.zeros(0, int)
+    scr = np.array(sorted(screened), int)
+    scr_ok = scr[(mk.photo[scr] >= 0) & (mk.photo[scr] < m) & (mk.point[scr] >= 0) & (mk.point[scr] < n)] \
+        if len(scr) else scr
+    nbad_photo = np.bincount(mk.photo[scr_ok], minlength=m) if m else np.zeros(0, int)
+    nbad_point = np.bincount(mk.point[scr_ok], minlength=n) if n else np.zeros(0, int)
+    kn_photo = np.bincount(mk.photo[use & net.known[mk.point]], minlength=m) if m else np.zeros(0, int)
+    diag = C.diagonal() if m else np.zeros(0)
+    rowmax = np.zeros(m)
+    if m:
+        Co = C.tocsr().copy()
+        Co.setdiag(0)
+        Co.eliminate_zeros()
+        if Co.nnz:
+            rowmax = Co.max(axis=1).toarray().ravel()
     for i in range(m):
         if net.oriented[i]:
             continue
-        pid = P.photos[i].id
         if nm[i] == 0:
             why = "no usable marks"
-            nbad = sum(1 for k in screened if mk.photo[k] == i)
-            if nbad:
-                why += f" ({nbad} marks screened out)"
+            if nbad_photo[i]:
+                why += f" ({nbad_photo[i]} marks screened out)"
         elif nm[i] < MIN_RESECT:
             why = f"too few marks: {nm[i]} ({MIN_RESECT} or more needed, 8 to pair with another photo)"
         elif i in net.fail:
             why = net.fail[i][1]
+        elif rowmax[i] == 0:
+            why = f"none of its {nm[i]} points is seen on another photo"
+        elif kn_photo[i] < MIN_RESECT:
+            why = (f"only {kn_photo[i]} of its {nm[i]} points are positioned from the oriented photos "
+                   f"({MIN_RESECT} needed), and no model with an oriented photo could be connected")
         else:
-            kn = int(np.sum(use & (mk.photo == i) & net.known[mk.point]))
-            row = C.getrow(i)
-            others = row.data[row.indices != i]
-            if len(others) == 0 or others.max() == 0:
-                why = f"none of its {nm[i]} points is seen on another photo"
-            elif kn < MIN_RESECT:
-                why = (f"only {kn} of its {nm[i]} points are positioned from the oriented photos "
-                       f"({MIN_RESECT} needed), and no model with an oriented photo could be connected")
-            else:
-                why = general or "could not be oriented (degenerate geometry)"
-        res.unoriented[pid] = why
+            why = general or "could not be oriented (degenerate geometry)"
+        res.unoriented[P.photos[i].id] = why
     rays_all = np.bincount(mk.point[use], minlength=n)
     rays_or = np.bincount(mk.point[use & net.oriented[mk.photo]], minlength=n)
-    for j in range(n):
-        if net.known[j]:
-            continue
+    one = np.flatnonzero(~net.known & (rays_all == 1))
+    first_photo = np.full(n, -1)
+    uk = np.flatnonzero(use)
+    first_photo[mk.point[uk[::-1]]] = mk.photo[uk[::-1]]
+    for j in np.flatnonzero(~net.known):
         if rays_all[j] == 0:
-            why = "not marked on any photo" if not any(mk.point[k] == j for k in screened) else \
-                "all its marks were screened out"
+            why = "all its marks were screened out" if nbad_point[j] else "not marked on any photo"
         elif rays_all[j] == 1:
-            k = np.flatnonzero(use & (mk.point == j))[0]
-            why = f"seen on only one photo ({P.photos[mk.photo[k]].id})"
+            why = f"seen on only one photo ({P.photos[first_photo[j]].id})"
         elif rays_or[j] < 2:
             why = f"seen on {rays_all[j]} photos, but only {rays_or[j]} of them could be oriented"
         elif net.angle[j] < np.radians(MIN_ANGLE_DEG):
@@ -815,3 +964,4 @@ def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general:
         else:
             why = "its rays do not agree (wrong marks?)"
         res.unpositioned[P.point_ids[j]] = why
+    del one, diag

@@ -62,6 +62,8 @@ import numpy as np
 
 from . import rotation
 
+#: an eigenvector whose essential residual (of a^T a = 2) is below this is taken as it is
+ESSENTIAL_TOL = 0.03
 #: the model base for B = +1
 BASE = np.array([1.0, 0.0, 0.0])
 
@@ -342,7 +344,10 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
     candidates = []  # (a, eigenvalue, source)
     for k in range(min(max(1, len(small)), max_candidates)):
         candidates.append((V[:, k], float(u[k]), f"eigenvector {k + 1}"))
-    if near_planar or len(small) >= 2:
+    # the null space is searched when no small eigenvector is itself (nearly)
+    # an essential matrix, or when more than one eigenvalue is tiny
+    ess = min(float(np.linalg.norm(essential_residual(V[:, k]))) for k in range(min(2, len(small) or 1)))
+    if ess > ESSENTIAL_TOL or u[1] < 1e-3 * u[3]:
         k = min(max(2, n_null, len(small)), 4)
         for a in null_space_search(V, k):
             candidates.append((a, np.nan, f"null-space search ({k} small eigenvalues)"))

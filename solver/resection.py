@@ -133,8 +133,12 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
         J_p[:, 0, 2] = p[:, 0] / w ** 2
         J_p[:, 1, 2] = p[:, 1] / w ** 2
         # p' = exp([om]) p  -> dp/dom = -[p]x ; p = R (X - X0) -> dp/dX0 = -R
-        J = np.concatenate([np.einsum("nij,njk->nik", J_p, -rotation.skew(p)),
-                            np.einsum("nij,jk->nik", J_p, -R)], axis=2)  # (n,2,6)
+        # -[p]x = [[0, p2, -p1], [-p2, 0, p0], [p1, -p0, 0]]
+        negskew = np.zeros((n, 3, 3))
+        negskew[:, 0, 1], negskew[:, 0, 2] = p[:, 2], -p[:, 1]
+        negskew[:, 1, 0], negskew[:, 1, 2] = -p[:, 2], p[:, 0]
+        negskew[:, 2, 0], negskew[:, 2, 1] = p[:, 1], -p[:, 0]
+        J = np.concatenate([J_p @ negskew, J_p @ -R], axis=2)  # (n,2,6)
         Jw = J * wt[:, None, None]
         Nm = np.einsum("nij,nik->jk", Jw, J)
         g = np.einsum("nij,ni->j", Jw, r)
