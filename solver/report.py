@@ -57,7 +57,8 @@ figure figcaption { font-size: 12px; color: var(--mute); }
 .row { display: flex; flex-wrap: wrap; gap: 24px; align-items: flex-start; }
 .row figure { margin: 0; max-width: 440px; }
 table.photos { font-size: 12px; }
-table.photos td, table.photos th { padding: 2px 5px; }
+table.photos td, table.photos th { padding: 2px 5px; white-space: nowrap; }
+table.photos td.t:last-child { white-space: normal; min-width: 160px; }
 section#photos figure { margin: 8px 0; }
 svg { font: 11px system-ui, sans-serif; }
 svg text { fill: var(--ink); }
@@ -292,9 +293,11 @@ def _camera(result, k) -> str:
     dx, dy = cm.correction(corners[:, 0] - p[1], corners[:, 1] - p[2], p)
     largest = float(np.max(np.hypot(dx, dy))) / cam.pixel_mm
     half_diag_px = 0.5 * math.hypot(cam.width_px, cam.height_px)
-    facts = (f"{cam.width_px} × {cam.height_px} px, pixel {_g(cam.pixel_mm, 5)} mm, sensor {_g(W, 4)} × {_g(H, 4)} mm;"
-             f" {len(photos)} photos. Focal length {_g(f_px, 6)} px, principal point ({_f(pp_px[0], 2)},"
-             f" {_f(pp_px[1], 2)}) px from the top-left corner; angle of view {_f(hfov, 1)}° × {_f(vfov, 1)}°."
+    pp_mm = pp_px * cam.pixel_mm
+    facts = (f"{cam.width_px} × {cam.height_px} px, pixel {_g(cam.pixel_mm, 5)} mm, sensor {_g(W, 4)} × {_g(H, 4)}"
+             f" mm; {len(photos)} photos. Focal length {_g(f_px, 6)} px, principal point ({_f(pp_px[0], 2)},"
+             f" {_f(pp_px[1], 2)}) px = ({_f(pp_mm[0], 4)}, {_f(pp_mm[1], 4)}) mm from the top-left corner (y down,"
+             f" as PhotoModeler and DBAT give it); angle of view {_f(hfov, 1)}° × {_f(vfov, 1)}°."
              f" Largest correction {_g(largest, 3)} px in the corners"
              f" ({_f(100 * largest / half_diag_px, 1)} % of the half-diagonal).")
     table = ("<table><tr><th>parameter</th><th>value</th><th>σ</th><th>unit</th><th></th><th>|value|/σ</th></tr>"
@@ -437,7 +440,8 @@ def _residual_plots(result) -> str:
     return (f"<section id='residuals'><h2>Residuals per photo</h2><p class='sub'>Each mark (dot) with its residual"
             f" (measured minus computed), exaggerated: a residual of {_g(ref, 3)} px (the 99th percentile) is drawn"
             f" as 7 % of the image width; colour by length: green up to"
-            f" the RMS length {_g(typical, 3)} px, red from three times it; red rings: flagged marks; grey crosses: marks not used.</p>"
+            f" the RMS length {_g(typical, 3)} px, red from three times it; red rings: flagged marks; grey crosses:"
+            " marks not used.</p>"
             f"{legend}<div class='grid'>{''.join(figs)}</div></section>")
 
 

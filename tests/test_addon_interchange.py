@@ -43,8 +43,8 @@ def _marks(crp):
 
 
 def _same_marks(a, b):
-    return [k[:2] for k in a] == [k[:2] for k in b] and \
-        np.abs(np.array([k[2:] for k in a]) - np.array([k[2:] for k in b])).max() < 3e-4  # DBAT: 4 decimals; Blender: float32
+    d = np.abs(np.array([k[2:] for k in a]) - np.array([k[2:] for k in b]))
+    return [k[:2] for k in a] == [k[:2] for k in b] and d.max() < 3e-4  # DBAT: 4 decimals; Blender: float32
 
 
 @need_shared

@@ -4,7 +4,7 @@ pinhole cameras put them."""
 import numpy as np
 import pytest
 
-from solver import camera as cm, simulate
+from solver import simulate
 from solver.formats import colmap
 from solver.formats.imageio import read_image, write_png
 from solver.result import empty_result

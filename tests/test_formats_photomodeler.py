@@ -1,6 +1,4 @@
 """PhotoModeler's table exports: import the sample, refuse corrupt files whole."""
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np

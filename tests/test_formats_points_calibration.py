@@ -1,5 +1,4 @@
 """Points CSV and camera calibration files: round trips and refusals."""
-import json
 
 import numpy as np
 import pytest

@@ -89,7 +89,8 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
     other formats with Pillow); writer(path, array) writes one (default PNG;
     the file name always ends in .png).  Photos that are not oriented are left
     out; points need to be solved and marks used by the adjustment
-    (``used_only``).  progress(fraction) is called after each photo.  Returns ``{"images": n written, "skipped": {photo id:
+    (``used_only``).  progress(fraction) is called after each photo.
+    Returns ``{"images": n written, "skipped": {photo id:
     reason}, "points": n, "cameras": n, "folder": path}``.
     """
     P = result.project
