@@ -305,7 +305,7 @@ def draw_photo_overlay(context):
     n_pred = len(geo["pred_names"]) if geo else 0
     state = "oriented" if photo.oriented else "not oriented"
     rms = f", RMS {photo.rms_px:.2f} px" if photo.oriented and photo.rms_px > 0 else ""
-    line = f"{photo.name}: {len(marks)} marks, {state}{rms}"
+    line = f"Photo {photo.name}: {len(marks)} marks, {state}{rms}"
     if n_pred:
         line += f", {n_pred} predicted"
     if active:

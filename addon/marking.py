@@ -96,9 +96,14 @@ def _settings(context):
 _grey_cache = {}
 
 
+@bpy.app.handlers.persistent
+def _clear_grey_cache(*_args):
+    _grey_cache.clear()
+
+
 def grey_image(image):
     """The image as a (h, w) float32 grey array, rows top-down (pixel frame), cached."""
-    key = (image.name, image.filepath, tuple(image.size), image.is_dirty)
+    key = (image.as_pointer(), image.name, image.filepath, tuple(image.size), image.is_dirty)
     hit = _grey_cache.get(image.name)
     if hit is not None and hit[0] == key:
         return hit[1]
@@ -435,21 +440,25 @@ def find_image_editor(context):
 
 
 def centre_view_on(context, area, crp, photo, xy_px, zoom):
-    """Zoom the Image Editor to ``zoom`` and centre it on a pixel-frame position
-    (through the 2D cursor: it is in UV, 0..1 over the image)."""
+    """Zoom the Image Editor to ``zoom`` (screen pixels per photo pixel) and
+    centre it on a pixel-frame position.  (image.view_center_cursor would do
+    the centring, but it polls only in UV editing.)  The Image Editor keeps
+    its view as a zoom and an offset of the view centre from the image centre
+    in image pixels (y up): View All resets the offset, view_pan adds to it."""
     space = area.spaces.active
     region = next((r for r in area.regions if r.type == 'WINDOW'), None)
-    if region is None:
+    image = space.image
+    if region is None or image is None or image.size[0] == 0:
         return
-    size = drawing.photo_size(crp, photo, space.image)
+    size = drawing.photo_size(crp, photo, image)
+    iw, ih = image.size
+    x_img, y_img = xy_px[0] * iw / size[0], xy_px[1] * ih / size[1]
     u, v = viewmath.px_to_uv(np.array(xy_px, float), size)
-    space.cursor_location = (float(u), float(v))
+    space.cursor_location = (float(u), float(v))  # the 2D cursor marks the spot too
     with context.temp_override(window=context.window, area=area, region=region):
-        if space.image is not None and space.image.size[0] > 0:
-            # image.view_zoom_ratio is relative to the image's own pixels
-            ratio = zoom * size[0] / space.image.size[0]
-            bpy.ops.image.view_zoom_ratio(ratio=ratio)
-        bpy.ops.image.view_center_cursor()
+        bpy.ops.image.view_all(fit_view=False)
+        bpy.ops.image.view_zoom_ratio(ratio=zoom * size[0] / iw)  # relative to the image's own pixels
+        bpy.ops.image.view_pan(offset=(x_img - iw / 2.0, ih / 2.0 - y_img))
     area.tag_redraw()
 
 
@@ -567,7 +576,7 @@ class CRP_MarkTool(WorkSpaceTool):
     bl_label = "Mark Points"
     bl_description = ("Photogrammetry: click to mark a point, click a mark to drag it, click a prediction to"
                       " accept it; Ctrl+click a new point; X delete, F2 rename, R refine")
-    bl_icon = "ops.gpencil.primitive_point"
+    bl_icon = "ops.generic.cursor"
     bl_widget = None
     bl_keymap = (
         ("crp.mark_click", {"type": 'LEFTMOUSE', "value": 'PRESS'}, {"properties": [("new_point", False)]}),
@@ -600,6 +609,7 @@ def register():
     for c in classes:
         bpy.utils.register_class(c)
     bpy.types.Scene.crp_marking = PointerProperty(type=CRP_MarkingSettings)
+    bpy.app.handlers.load_post.append(_clear_grey_cache)
     try:
         bpy.utils.register_tool(CRP_MarkTool, separator=True)
         _tool_registered = True
@@ -612,6 +622,8 @@ def unregister():
     if _tool_registered:
         bpy.utils.unregister_tool(CRP_MarkTool)
         _tool_registered = False
+    if _clear_grey_cache in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_clear_grey_cache)
     del bpy.types.Scene.crp_marking
     for c in reversed(classes):
         bpy.utils.unregister_class(c)

@@ -78,17 +78,15 @@ class CRP_UL_points(UIList):
     kind_icon = {'TIE': 'DOT', 'CONTROL': 'PIVOT_CURSOR', 'CHECK': 'CHECKBOX_HLT'}
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
-        row = layout.row(align=True)
-        row.label(text=item.name, icon=self.kind_icon.get(item.kind, 'DOT'))
-        sub = row.row()
-        sub.alignment = 'RIGHT'
+        split = layout.split(factor=0.4, align=True)
+        split.label(text=item.name, icon=self.kind_icon.get(item.kind, 'DOT'))
         crp = data
         n = sum(1 for ph in crp.photos for m in ph.marks if m.point == item.name)
         if item.solved:
             s = math.sqrt(sum(v * v for v in item.std))
-            sub.label(text=f"{n} marks, ±{s:.4g}" if s > 0 else f"{n} marks", icon='CHECKMARK')
+            split.label(text=f"{n}  ±{s:.2g}" if s > 0 else f"{n}", icon='CHECKMARK')
         else:
-            sub.label(text=f"{n} marks", icon='ERROR' if item.reason else 'BLANK1')
+            split.label(text=f"{n}", icon='ERROR' if item.reason else 'BLANK1')
 
 
 class CRP_UL_control(UIList):
@@ -122,10 +120,11 @@ class CRP_UL_marks(UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
         row.prop(item, "use", text="")
-        row.label(text=item.point, icon='ERROR' if item.flagged else 'DOT')
-        row.label(text=f"{item.x_px:.2f}, {item.y_px:.2f}")
-        if item.has_residual:
-            row.label(text=f"v {math.hypot(*item.residual):.2f}")
+        split = row.split(factor=0.3, align=True)
+        split.label(text=item.point, icon='ERROR' if item.flagged else 'DOT')
+        split = split.split(factor=0.65, align=True)
+        split.label(text=f"{item.x_px:.1f}, {item.y_px:.1f}")
+        split.label(text=f"{math.hypot(*item.residual):.2f}" if item.has_residual else "")
 
 
 class CRP_UL_flags(UIList):
@@ -235,18 +234,22 @@ class CRP_PT_photos(_Base):
         row.operator("crp.look_through", text="Look Through", icon='VIEW_CAMERA').photo = ph.name
         if ph.oriented:
             box = layout.box()
-            box.label(text=f"Oriented ({ph.method or 'solve'}), RMS {ph.rms_px:.3f} px", icon='CHECKMARK')
+            box.label(text=f"Oriented, RMS {ph.rms_px:.3f} px", icon='CHECKMARK')
+            if ph.method:
+                box.label(text=f"First by {ph.method}")
+            col = box.column(align=True)
             c, s = ph.center, ph.center_std
-            box.label(text="Centre " + "  ".join(_fmt(c[i], s[i], 4) for i in range(3)))
+            for i, axis in enumerate("XYZ"):
+                col.label(text=f"{axis}0  {_fmt(c[i], s[i], 4)}")
             a, sa = ph.angles_deg, ph.angle_std_deg
-            box.label(text="ω φ κ " + "  ".join(_fmt(a[i], sa[i], 3) for i in range(3)) + " °")
+            for i, axis in enumerate(("ω", "φ", "κ")):
+                col.label(text=f"{axis}  {_fmt(a[i], sa[i], 3)} °")
         elif ph.reason:
             layout.label(text=f"Not oriented: {ph.reason}", icon='ERROR')
 
 
 class CRP_PT_cameras(_Base):
     bl_label = "Cameras"
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
         crp = _crp(context)
@@ -467,8 +470,8 @@ class CRP_PT_scene(_Base):
             col.prop(st, "ellipsoid_scale")
 
 
-_BASES = (CRP_PT_project, CRP_PT_marking, CRP_PT_photos, CRP_PT_cameras, CRP_PT_points, CRP_PT_control,
-          CRP_PT_frame, CRP_PT_solve, CRP_PT_flagged, CRP_PT_display, CRP_PT_scene)
+_BASES = (CRP_PT_project, CRP_PT_marking, CRP_PT_photos, CRP_PT_points, CRP_PT_control, CRP_PT_frame,
+          CRP_PT_solve, CRP_PT_flagged, CRP_PT_cameras, CRP_PT_display, CRP_PT_scene)
 _LISTS = (CRP_UL_photos, CRP_UL_cameras, CRP_UL_points, CRP_UL_control, CRP_UL_scalebars, CRP_UL_marks,
           CRP_UL_flags)
 
