@@ -55,8 +55,29 @@ def mark_cofactors(prob, lin, cov):
         Qb = Q1[idx[sl][:, :, None], idx[sl][:, None, :]]
         out[sl] = Jr[sl] @ Qb @ Jr[sl].transpose(0, 2, 1)
     if ne:
-        from .precision import coupled_blocks
-        _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
+        from .precision import coupled_blocks, use_pairs
+        if use_pairs(st, cov.M):
+            L = 6 + K
+            Rm = np.zeros(ne * L * 3)
+            base = (np.arange(L)[:, None] * 3 + np.arange(3)).ravel()
+
+            def acc(a, ia, ib, Yb):
+                nonlocal Rm
+                for s in range(0, len(a), CHUNK):
+                    sl = slice(s, s + CHUNK)
+                    M = Q1[ia[sl][:, :, None], ib[sl][:, None, :]] @ Yb[sl]  # (p, L, 3)
+                    Rm += np.bincount((a[sl][:, None] * (L * 3) + base).ravel(), M.reshape(-1),
+                                      minlength=ne * L * 3)
+
+            pe = st.pidx[:ne]
+            ie = idx[:ne]
+            acc(st.pp_eq, ie[st.pp_eq], pe[st.pp_eq], cov.Yp[st.pp_eq])
+            acc(st.pp_a, ie[st.pp_a], pe[st.pp_b], cov.Yp[st.pp_b])
+            acc(st.pp_b, ie[st.pp_b], pe[st.pp_a], cov.Yp[st.pp_a])
+            acc(st.pc_a, ie[st.pc_a], st.uidx[st.pc_u], cov.Yc[st.pc_u])
+            Rm = Rm.reshape(ne, L, 3)
+        else:
+            _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
         Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
         Be = B[:ne]
         T2 = Kx @ Be.transpose(0, 2, 1)

@@ -55,16 +55,32 @@ class Scatter:
             starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
             first = o[starts]
             flat = (rows[first][:, :, None].astype(np.int64) * n1 + cols[first][:, None, :]).ravel()
-            self.chunks.append((o, starts, flat))
+            summ = None
+            if len(starts) < len(o):
+                grp = np.cumsum(np.r_[True, k[1:] != k[:-1]]) - 1
+                summ = segment_sum_matrix(grp, len(starts))
+            self.chunks.append((o, summ, flat))
 
     def add(self, T, blocks_of, scale=1.0):
         if self.P == 0:
             return
         Tf = T.reshape(-1)
-        for items, starts, flat in self.chunks:
+        for items, summ, flat in self.chunks:
             blk = blocks_of(items)
-            red = np.add.reduceat(blk, starts, axis=0) if len(starts) < len(items) else blk
+            red = blk.reshape(len(items), -1) if summ is None else summ @ blk.reshape(len(items), -1)
             Tf[flat] += scale * red.reshape(-1)
+
+
+def segment_sum_matrix(group, n_groups):
+    """Sparse (n_groups x n) matrix summing the rows of each group: ``M @ X``
+    sums X (n, ...) by group, much faster than np.add.reduceat on small blocks."""
+    n = len(group)
+    return sp.csr_matrix((np.ones(n), (group, np.arange(n))), shape=(n_groups, n))
+
+
+def seg_sum(M, X):
+    """Sum of the rows of X (n, a, b...) by the groups of summation matrix M."""
+    return (M @ X.reshape(X.shape[0], -1)).reshape((M.shape[0],) + X.shape[1:])
 
 
 def _pairs_within(seg_start, seg_len, upper=True):
@@ -118,6 +134,7 @@ class Structure:
         self.seg_len = np.diff(np.r_[brk, ne]).astype(np.int64)
         self.e_points = pe[brk] if ne else np.zeros(0, int)  # global point index of each local point
         self.mk_lp = np.repeat(np.arange(len(brk)), self.seg_len)  # local point of each elim mark
+        self.sum_pt = segment_sum_matrix(self.mk_lp, len(brk))
         # camera units: (point, camera) runs within the eliminated marks
         ce = mk_cam[:ne]
         ubrk = np.flatnonzero(np.r_[True, (pe[1:] != pe[:-1]) | (ce[1:] != ce[:-1])]) if ne else np.zeros(0, int)
@@ -126,19 +143,24 @@ class Structure:
         self.unit_lp = self.mk_lp[ubrk] if ne else np.zeros(0, int)
         self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
         self.mk_unit = np.repeat(np.arange(len(ubrk)), self.unit_len)
+        self.sum_unit = segment_sum_matrix(self.mk_unit, len(ubrk))
         pu = np.flatnonzero(np.r_[True, self.unit_lp[1:] != self.unit_lp[:-1]]) if len(ubrk) else np.zeros(0, int)
         self.pu_start = pu
         self.pu_len = np.diff(np.r_[pu, len(ubrk)]).astype(np.int64)
+        self.sum_pu = segment_sum_matrix(self.unit_lp, len(brk))
         uidx = cam_cols[self.unit_cam]  # (nu, K)
         self.uidx = uidx
         # reduced points: marks after n_e
         self.rp_marks = np.arange(ne, n)
         self.ridx = rpt_col[mk_point[ne:]][:, None] + np.arange(3) if n > ne else np.zeros((0, 3), int)
         n1 = self.n1
-        # direct (J^T J of the reduced unknowns), all marks
-        self.s_AA = Scatter(self.pidx, self.pidx, n1)
-        self.s_AC = Scatter(self.pidx, self.cidx, n1)
-        self.s_CC = Scatter(self.cidx, self.cidx, n1)
+        # direct (J^T J of the reduced unknowns): marks grouped by photo (one camera per photo)
+        self.by_photo = np.argsort(mk_photo, kind="stable")
+        sp_ = mk_photo[self.by_photo]
+        b = np.flatnonzero(np.r_[True, sp_[1:] != sp_[:-1]]) if n else np.zeros(0, int)
+        e = np.r_[b[1:], n]
+        self.photo_runs = [(int(i0), int(i1), np.r_[self.pidx[self.by_photo[i0]], self.cidx[self.by_photo[i0]]])
+                           for i0, i1 in zip(b, e)]
         rp = self.rp_marks
         self.s_AB = Scatter(self.pidx[rp], self.ridx, n1)
         self.s_CB = Scatter(self.cidx[rp], self.ridx, n1)
@@ -198,12 +220,13 @@ class Linearisation:
         self.e = e
         # direct part
         T = np.zeros((n1, n1))
-        AA = _tdot(A, A)
-        AC = _tdot(A, C)
-        CC = _tdot(C, C)
-        st.s_AA.add(T, lambda it: AA[it], 0.5)
-        st.s_AC.add(T, lambda it: AC[it])
-        st.s_CC.add(T, lambda it: CC[it], 0.5)
+        # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
+        Jr = np.concatenate([A, C], axis=2)[st.by_photo]
+        L = Jr.shape[2]
+        Jr = Jr.reshape(-1, L)
+        for i0, i1, idx in st.photo_runs:
+            Js = Jr[2 * i0:2 * i1]
+            T[np.ix_(idx, idx)] += 0.5 * (Js.T @ Js)
         rp = st.rp_marks
         if len(rp):
             Ar, Cr, Br = A[rp], C[rp], B[rp]
@@ -225,8 +248,8 @@ class Linearisation:
         Be, Ae, Ce, ee = B[:ne], A[:ne], C[:ne], e[:ne]
         npt = st.n_e_points
         if ne:
-            U = np.add.reduceat(_tdot(Be, Be), st.seg_start, axis=0)
-            gp = -np.add.reduceat(_tvec(Be, ee), st.seg_start, axis=0)
+            U = seg_sum(st.sum_pt, _tdot(Be, Be))
+            gp = -seg_sum(st.sum_pt, _tvec(Be, ee))
         else:
             U = np.zeros((0, 3, 3))
             gp = np.zeros((0, 3))
@@ -241,7 +264,7 @@ class Linearisation:
         self.U_diag = U[:, di, di].copy()
         self.Wp = _tdot(Ae, Be)  # (ne, 6, 3)
         WcM = _tdot(Ce, Be)  # (ne, K, 3)
-        self.Wc = np.add.reduceat(WcM, st.unit_start, axis=0) if ne else np.zeros((0, st.K, 3))
+        self.Wc = seg_sum(st.sum_unit, WcM) if ne else np.zeros((0, st.K, 3))
         self.extra = []  # (matrix, rhs) pairs added to the reduced system by the caller (priors, scale bars)
         self.n_points = npt
 
@@ -294,9 +317,9 @@ class Linearisation:
         g_pt = self.g_pt if g_pt is None else g_pt
         dr = np.r_[d_red, 0.0]
         t = _tvec(self.Wp, dr[st.pidx[: st.n_e]])
-        s = np.add.reduceat(t, st.seg_start, axis=0)
+        s = seg_sum(st.sum_pt, t)
         tu = _tvec(self.Wc, dr[st.uidx])
-        s += np.add.reduceat(tu, st.pu_start, axis=0)
+        s += seg_sum(st.sum_pu, tu)
         return _mvec(Uinv, g_pt - s)
 
 

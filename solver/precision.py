@@ -162,6 +162,13 @@ def coupled_blocks(st, Q1, M, want_marks=False, max_elems=2 ** 24):
     return out, Rm
 
 
+def use_pairs(st, M):
+    """Sum over the pairs of marks of each point (cost ~ pairs x 36) rather than
+    the sparse product Q M (cost ~ n_red x nnz(M)), when that is cheaper."""
+    pairs = len(st.pp_a) + len(st.pp_eq) + len(st.pc_a)
+    return st.n_red * M.nnz > 20 * 36 * pairs
+
+
 def _pair_sum(Q1, ia, Ya, ib, Yb, lp, npts, sym):
     """sum over pairs of Ya^T Q[ia, ib] Yb (3x3), accumulated by point lp."""
     out = np.zeros(npts * 9)
@@ -195,7 +202,18 @@ def covariance(prob, run, factor=None):
     cov.M = None
     if npts:
         cov.M = _coupling_matrix(st, Yp, Yc)
-        extra, _ = coupled_blocks(st, Q1, cov.M)
+        if use_pairs(st, cov.M):
+            pe = st.pidx[: st.n_e]
+            extra = _pair_sum(Q1, pe[st.pp_eq], Yp[st.pp_eq], pe[st.pp_eq], Yp[st.pp_eq], st.mk_lp[st.pp_eq], npts, False)
+            extra += _pair_sum(Q1, pe[st.pp_a], Yp[st.pp_a], pe[st.pp_b], Yp[st.pp_b], st.mk_lp[st.pp_a], npts, True)
+            extra += _pair_sum(Q1, pe[st.pc_a], Yp[st.pc_a], st.uidx[st.pc_u], Yc[st.pc_u], st.mk_lp[st.pc_a],
+                               npts, True)
+            extra += _pair_sum(Q1, st.uidx[st.cc_eq], Yc[st.cc_eq], st.uidx[st.cc_eq], Yc[st.cc_eq],
+                               st.unit_lp[st.cc_eq], npts, False)
+            extra += _pair_sum(Q1, st.uidx[st.cc_a], Yc[st.cc_a], st.uidx[st.cc_b], Yc[st.cc_b],
+                               st.unit_lp[st.cc_a], npts, True)
+        else:
+            extra, _ = coupled_blocks(st, Q1, cov.M)
         Qp += extra
         fx = prob.pt_fixed_e
         Qp[:, np.arange(3), np.arange(3)] *= ~fx

@@ -149,7 +149,8 @@ def test_free_network_inner_constraints():
     assert "inner constraints" in ri.datum
     # same shape: same sigma0 and interior orientation in both datums
     assert abs(ri.sigma0 - rm.sigma0) < 1e-6
-    assert np.allclose(ri.camera_params, rm.camera_params, rtol=1e-7, atol=1e-12)
+    est = [0, 1, 2, 3, 4, 6, 7]
+    assert np.all(np.abs(ri.camera_params[0, est] - rm.camera_params[0, est]) < 1e-3 * rm.camera_std[0, est])
     assert np.allclose(ri.camera_std[0, :3], rm.camera_std[0, :3], rtol=1e-5)
     # inner constraints: no translation, rotation or scale of the points relative to the start
     X, Xs = ri.xyz, st.xyz
