@@ -66,11 +66,15 @@ def _sibling(path, words):
     return best or ""
 
 
+_ENUM_CACHE = {}  # Blender needs the strings of dynamic enum items to stay alive
+
+
 def _library_items(self, context):
     p = prefs(context)
     items = [("", "(none)", "No library camera")]
     if p is not None:
         items += [(c.name, c.name, f"{c.width_px} x {c.height_px} px, c = {c.c:.4f} mm") for c in p.cameras]
+    _ENUM_CACHE["library"] = items
     return items
 
 
@@ -324,7 +328,9 @@ class CRP_OT_export_points_csv(_ExportFile, Operator):
 
 
 def _camera_items(self, context):
-    return [(c.name, c.name, "") for c in _crp(context).cameras] or [("", "(no camera)", "")]
+    items = [(c.name, c.name, "") for c in _crp(context).cameras] or [("", "(no camera)", "")]
+    _ENUM_CACHE["cameras"] = items
+    return items
 
 
 class CRP_OT_export_calibration(_ExportFile, Operator):

@@ -179,7 +179,7 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
              f"# Number of cameras: {len(cams)}"]
     for k, cam in enumerate(cams):
         fx, fy, cx, cy = pinhole(cam, params[k])
-        lines.append(f"{k + 1} PINHOLE {cam.width_px} {cam.height_px} {fx!r} {fy!r} {cx!r} {cy!r}")
+        lines.append(f"{k + 1} PINHOLE {cam.width_px} {cam.height_px} {_n(fx)} {_n(fy)} {_n(cx)} {_n(cy)}")
     _write(os.path.join(model, "cameras.txt"), lines)
 
     # images.txt: every mark of the photo is a POINT2D; its index is used by the tracks
@@ -192,13 +192,13 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
     for i in oriented:
         Rc, t = world_to_camera(result.R[i], result.X0[i])
         q = quaternion(Rc)
-        lines.append(f"{i + 1} {' '.join(repr(float(v)) for v in q)} {' '.join(repr(float(v)) for v in t)} "
+        lines.append(f"{i + 1} {' '.join(_n(v) for v in q)} {' '.join(_n(v) for v in t)} "
                      f"{P.photos[i].camera + 1} {names[i]}")
         sel = np.flatnonzero((m.photo == i) & np.all(np.isfinite(und), axis=1))
         pts = []
         for n, s in enumerate(sel):
             pid = int(point_id[m.point[s]]) if keep[s] else -1
-            pts.append(f"{und[s, 0]!r} {und[s, 1]!r} {pid}")
+            pts.append(f"{_n(und[s, 0])} {_n(und[s, 1])} {pid}")
             if pid > 0:
                 track[int(m.point[s])].append((i + 1, n))
         lines.append(" ".join(pts))
@@ -215,12 +215,17 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
         e = err[(m.point == j) & keep]
         e = float(np.nanmean(e)) if np.isfinite(e).any() else 0.0
         X = result.xyz[j]
-        body.append(f"{j + 1} {X[0]!r} {X[1]!r} {X[2]!r} {colour[j, 0]} {colour[j, 1]} {colour[j, 2]} {e!r} "
+        body.append(f"{j + 1} {_n(X[0])} {_n(X[1])} {_n(X[2])} {colour[j, 0]} {colour[j, 1]} {colour[j, 2]} {_n(e)} "
                     + " ".join(f"{a} {b}" for a, b in track[j]))
         n_points += 1
     lines.append(f"# Number of points: {n_points}")
     _write(os.path.join(model, "points3D.txt"), lines + body)
     return {"images": written, "skipped": skipped, "points": n_points, "cameras": len(cams), "folder": folder}
+
+
+def _n(v) -> str:
+    """A number in full precision, also for numpy 2 scalars (whose repr names the type)."""
+    return repr(float(v))
 
 
 def _write(path, lines):
