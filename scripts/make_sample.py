@@ -51,7 +51,8 @@ ESTIMATE = ("c", "x0", "y0", "k1", "k2")
 MARGIN_PX = 48                                       # overscan of the ideal render (distortion)
 JPEG_QUALITY = 90
 NOISE = 1.5 / 255                                    # image noise before JPEG
-SIGMA_PX = 0.2                                       # a-priori sigma of a mark
+SIGMA_PX = 0.1                                       # a-priori sigma of a mark
+MAX_INCIDENCE_DEG = 70                               # steeper views of a target are not marked
 
 # -- the object (metres; plate top at z = 0) ----------------------------------------
 PLATE = ((-0.50, -0.37, -0.02), (0.50, 0.37, 0.0))
@@ -268,7 +269,7 @@ def visible(scene, centre, X, n):
 
     d = centre - X
     dist = np.linalg.norm(d)
-    if np.dot(n, d / dist) < np.cos(np.radians(75)):
+    if np.dot(n, d / dist) < np.cos(np.radians(MAX_INCIDENCE_DEG)):
         return False
     u = np.cross(n, (0, 0, 1) if abs(n[2]) < 0.9 else (1, 0, 0))
     u /= np.linalg.norm(u)
