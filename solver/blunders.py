@@ -15,7 +15,7 @@ A single least-squares pass spreads a gross error over its neighbours
 
 1. normalised residuals of the least-squares solution, scaled by a robust
    sigma0 (1.4826 x median |w|); nothing more if none exceeds the critical value;
-2. robust reweighting (weights min(1, (2.5/|w|)^2), three to six passes)
+2. robust reweighting (weights min(1, (2.5/|w|)^2), up to five passes of three iterations)
    from that solution;
 3. a clean least-squares pass without the marks whose robust |w| exceeds the
    critical value, then a final check: excluded marks whose standardised
@@ -132,8 +132,8 @@ def detect(project, start, prob, run, result, opt, mark_mask):
     sq_r = np.sqrt(r)
     state = run.state
     weights = np.ones(len(tau))
-    ropt = {**opt, "max_iterations": 4}
-    for _ in range(8):
+    ropt = {**opt, "max_iterations": 3}
+    for _ in range(5):
         new_w = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
         if np.max(np.abs(new_w - weights)) < 1e-3:
             break
@@ -150,7 +150,7 @@ def detect(project, start, prob, run, result, opt, mark_mask):
     cur = _with_state(result, prob, state)
     cand = base & (tau_m > crit)
     # clean least-squares pass and the final check
-    for _ in range(3):
+    for _ in range(2):
         keep = base & ~cand
         clean = adjust(project, cur, mark_mask=keep, precision=True, blunders=False, **sub)
         if not clean.converged:
