@@ -58,7 +58,7 @@ GROW_FRACTION = 0.02
 KNOWN_DISTORTION_FLOOR = 0.002
 UNKNOWN_DISTORTION_FLOOR = 0.01
 #: polish the whole network whenever the number of oriented photos has grown by this factor
-POLISH_GROWTH = 1.3
+POLISH_GROWTH = 1.6
 #: most points used in one relative orientation
 MAX_PAIR_POINTS = 300
 
@@ -306,7 +306,7 @@ def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1
             _triangulate(net, mk, use, th_red, points=pts)
             n_or = int(net.oriented.sum())
             if polish and n_or >= 4 and n_or >= POLISH_GROWTH * net.polished:
-                _polish(net, mk, use, th_red, iterations=2)
+                _polish(net, mk, use, th_red, iterations=1)
                 net.polished = n_or
             if progress:
                 progress("approximation", 0.2 + 0.5 * net.oriented.sum() / max(total, 1))
@@ -412,7 +412,7 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
     import scipy.sparse.linalg as spl
 
     cams = np.flatnonzero(net.oriented)
-    if len(cams) < 3:
+    if len(cams) < 2:
         return
     lam = 1e-3
     for it in range(iterations):
@@ -440,31 +440,29 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
         mc, npt = len(cams), len(pts)
         Wc = Jc * wt[:, None, None]
         Wx = Jx * wt[:, None, None]
-        Uk = np.einsum("nai,naj->nij", Wc, Jc).reshape(n, 36)
+        WcT = Wc.transpose(0, 2, 1)
+        Uk = (WcT @ Jc).reshape(n, 36)
         U0 = np.column_stack([np.bincount(ci, Uk[:, q], minlength=mc) for q in range(36)]).reshape(mc, 6, 6)
-        Vk = np.einsum("nai,naj->nij", Wx, Jx).reshape(n, 9)
+        Vk = (Wx.transpose(0, 2, 1) @ Jx).reshape(n, 9)
         V0 = np.column_stack([np.bincount(pj, Vk[:, q], minlength=npt) for q in range(9)]).reshape(npt, 3, 3)
-        Wk = np.einsum("nai,naj->nij", Wc, Jx)  # (n,6,3)
-        gck = np.einsum("nai,na->ni", Wc, r)
-        gxk = np.einsum("nai,na->ni", Wx, r)
+        Wk = WcT @ Jx  # (n,6,3)
+        gck = (WcT @ r[:, :, None])[:, :, 0]
+        gxk = (Wx.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0]
         gc = np.column_stack([np.bincount(ci, gck[:, q], minlength=mc) for q in range(6)])
         gx = np.column_stack([np.bincount(pj, gxk[:, q], minlength=npt) for q in range(3)])
-        order = np.argsort(pj, kind="stable")
-        cnt = np.bincount(pj, minlength=npt)
-        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-        groups = []  # (mark index array (P, nr)) per ray count, in chunks
-        for nr in np.unique(cnt):
-            pp = np.flatnonzero(cnt == nr)
-            step = max(1, 200000 // (nr * nr))
-            for c0 in range(0, len(pp), step):
-                chunk = pp[c0:c0 + step]
-                groups.append(order[start[chunk][:, None] + np.arange(nr)[None, :]])
-        keys = np.concatenate([(ci[g][:, :, None] * mc + ci[g][:, None, :]).reshape(-1) for g in groups])
-        ukey, inv = np.unique(keys, return_inverse=True)
-        bi, bj = ukey // mc, ukey % mc
-        e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
-        rows = np.concatenate([(bi[:, None] * 6 + e6r).ravel(), (np.arange(mc)[:, None] * 6 + e6r).ravel()])
-        cols = np.concatenate([(bj[:, None] * 6 + e6c).ravel(), (np.arange(mc)[:, None] * 6 + e6c).ravel()])
+        # sparse (6 mc x 3 npt) pattern of the camera-point blocks, one 6x3 block per mark
+        # one CSR structure (entries sorted by row, then column) shared by W and Y
+        rr = ((ci[:, None, None] * 6 + np.arange(6)[None, :, None]) + np.zeros((1, 1, 3), int)).ravel()
+        cc = ((pj[:, None, None] * 3 + np.arange(3)[None, None, :]) + np.zeros((1, 6, 1), int)).ravel()
+        perm = np.lexsort((cc, rr))
+        indices = cc[perm].astype(np.int32)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(rr, minlength=6 * mc))]).astype(np.int32)
+
+        def csr(vals):
+            return sp.csr_matrix((vals.ravel()[perm], indices, indptr), shape=(6 * mc, 3 * npt))
+
+        Wsp = csr(Wk)
+        WspT = Wsp.T.tocsr()
         dU = np.einsum("nii->ni", U0)
         dV = np.einsum("nii->ni", V0)
         saved = (net.R.copy(), net.X0.copy(), net.xyz.copy())
@@ -474,20 +472,21 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
             V = V0 + (lam * dV + 1e-12 * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
             Vinv = np.linalg.inv(V)
             Y = Wk @ Vinv[pj]  # (n,6,3)
-            rhs = gc - np.column_stack([np.bincount(ci, (Y @ gx[pj][:, :, None])[:, q, 0], minlength=mc)
-                                        for q in range(6)])
-            blk = np.concatenate([np.einsum("pkab,plcb->pklac", Y[g], Wk[g]).reshape(-1, 36) for g in groups])
-            S_off = np.column_stack([np.bincount(inv, blk[:, q], minlength=len(ukey)) for q in range(36)])
-            S = sp.coo_matrix((np.concatenate([-S_off.ravel(), U.reshape(-1)]), (rows, cols)),
-                              shape=(6 * mc, 6 * mc)).tocsc()
+            Ysp = csr(Y)
+            e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
+            Usp = sp.csr_matrix((U.reshape(-1), ((np.arange(mc)[:, None] * 6 + e6r).ravel(),
+                                                  (np.arange(mc)[:, None] * 6 + e6c).ravel())),
+                                shape=(6 * mc, 6 * mc))
+            S = Usp - Ysp @ WspT  # symmetric: its CSR is the CSC the solver wants
+            S = sp.csc_matrix((S.data, S.indices, S.indptr), shape=S.shape)
+            rhs = gc.ravel() - Ysp @ gx.ravel()
             try:
-                dc = spl.spsolve(S, rhs.ravel()).reshape(mc, 6)
+                dc = spl.spsolve(S, rhs).reshape(mc, 6)
             except Exception:
                 dc = np.full((mc, 6), np.nan)
             if np.all(np.isfinite(dc)):
-                t = gx - np.column_stack([np.bincount(pj, np.einsum("nij,ni->nj", Wk, dc[ci])[:, q],
-                                                      minlength=npt) for q in range(3)])
-                dx = np.einsum("nij,nj->ni", Vinv, t)
+                t = gx.ravel() - Wsp.T @ dc.ravel()
+                dx = (Vinv @ t.reshape(npt, 3, 1))[:, :, 0]
                 net.R[cams] = rotation.orthonormalise(
                     np.einsum("nij,njk->nik", rotation.exp_so3(dc[:, :3]), saved[0][cams]))
                 net.X0[cams] = saved[1][cams] + dc[:, 3:]
@@ -497,7 +496,7 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
                     accepted = True
                     lam = max(lam / 5, 1e-7)
                     break
-            net.R, net.X0, net.xyz = (a.copy() for a in saved)
+            net.R, net.X0, net.xyz = (a_.copy() for a_ in saved)
             lam *= 10
         if not accepted or cost1 > (1 - 1e-3) * cost0:
             break
@@ -650,19 +649,20 @@ def approximate(project: Project, *, progress=None) -> Result:
         progress("approximation", 0.75)
 
     # -- refinement, distortion, screening -------------------------------------------------
-    _refine_all(net, mk, use, th_grow, passes=2)
+    _polish(net, mk, use, th_grow, iterations=6)
+    _triangulate(net, mk, use, th_grow)
     inl = use & _inliers(net, mk, use, th_grow)
     new_params, changed = _fit_radial(net, mk, use, inl)
     if changed:
         mk.set_params(new_params)
         th_grow = GROW_FRACTION * mk.diag_px[mk.cam] * mk.px_to_red
-        _refine_all(net, mk, use, th_grow, passes=2)
+        _polish(net, mk, use, th_grow, iterations=4)
+        _triangulate(net, mk, use, th_grow)
         # the marks left out while growing may fit now
         _grow(net, mk, use, th_grow)
-    _polish(net, mk, use, th_grow, iterations=6)
-    _refine_all(net, mk, use, th_grow, passes=1)
     th_fin = _final_threshold(net, mk, use, th_grow)
-    _refine_all(net, mk, use, th_fin, passes=1)
+    _triangulate(net, mk, use, th_fin)
+    _polish(net, mk, use, th_fin, iterations=2)
     r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
     e = np.linalg.norm(r, axis=1)
     live = use & net.oriented[mk.photo] & net.known[mk.point]
@@ -671,9 +671,9 @@ def approximate(project: Project, *, progress=None) -> Result:
         screened[int(k)] = (f"residual {e[k] / mk.px_to_red[k]:.1f} px, far beyond the others "
                             f"(threshold {th_fin[k] / mk.px_to_red[k]:.1f} px): probably a wrong mark")
     if bad.any():
-        use2 = use & ~bad
-        _refine_all(net, mk, use2, th_fin, passes=1)
-        use = use2
+        use = use & ~bad
+        _triangulate(net, mk, use, th_fin)
+        _polish(net, mk, use, th_fin, iterations=2)
     if progress:
         progress("approximation", 0.9)
 

@@ -108,7 +108,7 @@ def essential_residual(a: np.ndarray) -> np.ndarray:
     return (2 * AAt @ A - tr * A).reshape(np.shape(a))
 
 
-def null_space_search(V: np.ndarray, k: int, n_start: int = 400, n_refine: int = 6) -> list:
+def null_space_search(V: np.ndarray, k: int, n_start: int = 400, n_refine: int = 4) -> list:
     """Search the span of the k eigenvectors (columns of V, each with a^T a = 2)
     of the smallest eigenvalues for vectors that are essential matrices.
 

@@ -158,7 +158,7 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
     return R, X0, r, wt
 
 
-def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 60, start=None,
+def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 40, start=None,
            min_points: int = 4) -> Resection:
     """Robust space resection of one photo.
 
@@ -196,7 +196,9 @@ def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 60,
     score = np.sum(np.minimum(rn, th) ** 2, 1)  # MSAC
     order = np.argsort(score)
     best = None
-    for k in order[:3]:
+    # the second-best hypothesis is refined too only when it is not the same as the best
+    tops = [order[0]] + [k for k in order[1:3] if np.linalg.norm(Rs[k] - Rs[order[0]]) > 1e-2]
+    for k in tops[:2]:
         R, X0, r, wt = refine(Rs[k], X0s[k], X, d, th=th)
         rn_k = np.linalg.norm(r, axis=1)
         inl = (wt > 0) & (rn_k < th)
