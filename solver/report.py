@@ -58,7 +58,7 @@ figure figcaption { font-size: 12px; color: var(--mute); }
 .row figure { margin: 0; max-width: 440px; }
 table.photos { font-size: 12px; }
 table.photos td, table.photos th { padding: 2px 5px; white-space: nowrap; }
-table.photos td.t:last-child { white-space: normal; min-width: 160px; }
+table.photos td.method { white-space: normal; min-width: 160px; text-align: left; }
 section#photos figure { margin: 8px 0; }
 svg { font: 11px system-ui, sans-serif; }
 svg text { fill: var(--ink); }
@@ -68,6 +68,10 @@ svg text { fill: var(--ink); }
   h2 { break-after: avoid; }
   section, figure, table { break-inside: avoid; }
   .grid figure { width: 31%; }
+  svg { max-width: 100%; height: auto; }
+  table.photos { font-size: 8.5px; }
+  table.photos td, table.photos th { padding: 1px 3px; }
+  table.photos .method { display: none; }
 }
 """
 
@@ -358,7 +362,7 @@ def _photos(result) -> str:
             spos = "".join(f"<td>{_g(v, 2)}</td>" for v in s) if has_std else ""
             rows.append(f"<tr><td>{_e(ph.id)}</td><td class='t'>{_e(os.path.basename(ph.path))}</td><td>{n}</td>"
                         f"<td>{_f(rms[i], 3)}</td><td>{_f(mx, 3)}</td>{pos}{spos}"
-                        f"{ang}<td class='t'>{_e(result.method[i] if i < len(result.method) else '')}"
+                        f"{ang}<td class='method'>{_e(result.method[i] if i < len(result.method) else '')}"
                         "</td></tr>")
         else:
             why = result.unoriented.get(ph.id, "not oriented")
@@ -367,7 +371,7 @@ def _photos(result) -> str:
     order_note = "ω, φ, κ (or φ, ω, κ, marked *, when φ is near ±90°)"
     head = ("<tr><th>photo</th><th>file</th><th>marks</th><th>RMS px</th><th>max px</th><th>X0</th><th>Y0</th>"
             "<th>Z0</th>" + ("<th>σX0</th><th>σY0</th><th>σZ0</th>" if has_std else "")
-            + "<th>ω / φ*</th><th>φ / ω*</th><th>κ</th><th>method</th></tr>")
+            + "<th>ω / φ*</th><th>φ / ω*</th><th>κ</th><th class='method'>method</th></tr>")
     table = ("<table class='photos'>" + head + "".join(rows)
              + f"</table><p class='note'>Angles in degrees, {order_note}; RMS and largest residual of the marks used"
              " by the adjustment.</p>")
