@@ -101,3 +101,12 @@ def test_empty_and_missing(tmp_path):
     (d / "camcaldemo.xml").write_text("")
     with pytest.raises(ProjectError, match="camcaldemo.xml: the file is empty"):
         read_dbat(d / "camcaldemo.xml")
+
+
+def test_check_points(tmp_path):
+    d = _copy(tmp_path)
+    _edit(d / "camcaldemo.xml", "<images image_base_dir", '<check_pts><file format="id,label,x,y,z">'
+          "reference/camcal-fixed.txt</file></check_pts>\n    <images image_base_dir")
+    P = read_dbat(d / "camcaldemo.xml")
+    assert len(P.checkpoints) == 4 and len(P.control) == 4
+    assert sorted(P.point_ids[j] for j in P.checkpoints.point) == ["1001", "1002", "1003", "1004"]
