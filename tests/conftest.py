@@ -7,6 +7,9 @@ section at the end and leave the others alone.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -50,3 +53,23 @@ def sample_project(sample_dir):
 def sample_truth(sample_dir) -> dict:
     """The true cameras and points of the sample (``sample/truth.json``)."""
     return json.loads((sample_dir / "truth.json").read_text(encoding="utf-8"))
+
+
+@pytest.fixture(scope="session")
+def extension_zip(tmp_path_factory) -> Path:
+    """The built Linux extension zip, as a user downloads it.
+
+    Built once per test session by scripts/build_extension.py (which downloads
+    the bundled scipy wheels into wheels/ the first time) into a temporary
+    folder, so that concurrent runs never share an output; or the zip named by
+    the environment variable CRP_EXTENSION_ZIP (a CI that built it already)."""
+    given = os.environ.get("CRP_EXTENSION_ZIP")
+    if given:
+        return Path(given).resolve()
+    out = tmp_path_factory.mktemp("dist")
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "build_extension.py"), "--output-dir", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    if proc.returncode != 0:
+        pytest.fail("scripts/build_extension.py failed:\n" + proc.stdout[-3000:] + proc.stderr[-3000:])
+    (zip_path,) = out.glob("cr_photogrammetry-*-linux_x64.zip")
+    return zip_path
