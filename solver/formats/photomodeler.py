@@ -293,7 +293,9 @@ def read_photomodeler(points2d, points3d=None, control=None, report=None, camera
     size, calibration if listed).  camera: the camera (overrides the report);
     one camera is used for all photos.  images_dir: where the photo files
     are (photo paths are relative to the 2D table's folder).
-    Control points that are never marked are left out.
+    Control points that are never marked are left out.  A weighted control
+    point of the 3D table brings PhotoModeler's adjusted coordinates and
+    precisions; give the control file for the a-priori values.
     """
     marks = read_marks_table(points2d, sigma_px)
     rep = read_report(report) if report is not None else None
