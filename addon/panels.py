@@ -42,6 +42,23 @@ def _fmt(v, std=None, digits=4):
     return s
 
 
+def _wrap(layout, context, text, icon='NONE'):
+    """Labels of ``text`` wrapped to the region's width (the sidebar is narrow)."""
+    region = getattr(context, "region", None)
+    ui = (context.preferences.system.ui_scale if context.preferences else 1.0) or 1.0
+    width = max(20, int((region.width if region is not None and region.width > 1 else 300) / (6.5 * ui)) - 4)
+    words, line, first = text.split(), "", True
+    col = layout.column(align=True)
+    for w in words:
+        if line and len(line) + 1 + len(w) > width:
+            col.label(text=line, icon=icon if first else 'BLANK1')
+            line, first = w, False
+        else:
+            line = f"{line} {w}" if line else w
+    if line or first:
+        col.label(text=line, icon=icon if first else ('BLANK1' if icon != 'NONE' else 'NONE'))
+
+
 # -- lists ----------------------------------------------------------------------------------------
 class CRP_UL_photos(UIList):
     """Photos: name, camera, marks, oriented, RMS."""
@@ -65,12 +82,10 @@ class CRP_UL_cameras(UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         crp = data
         n = sum(1 for ph in crp.photos if ph.camera == item.name)
-        row = layout.row(align=True)
-        row.prop(item, "name", text="", emboss=False, icon='CAMERA_DATA')
-        sub = row.row()
-        sub.alignment = 'RIGHT'
+        split = layout.split(factor=0.45, align=True)
+        split.prop(item, "name", text="", emboss=False, icon='CAMERA_DATA')
         c = item.solved_params[0] if item.solved else item.c
-        sub.label(text=f"{n} photo(s), c {c:.2f} mm" + (" ✓" if item.solved else ""))
+        split.label(text=f"{n} ph, c {c:.2f}", icon='CHECKMARK' if item.solved else 'NONE')
 
 
 class CRP_UL_points(UIList):
@@ -140,13 +155,22 @@ class CRP_UL_flags(UIList):
 
 
 # -- panels (made for both editors) ---------------------------------------------------------------------
+#: names of panels (base class names, e.g. "CRP_PT_photos") not to show: lets a
+#: script (tests/gui/look.py) bring the lower panels into a screenshot
+HIDDEN = set()
+
+
+def _shown(cls):
+    return not any(b.__name__ in HIDDEN for b in cls.__mro__)
+
+
 class _Base:
     bl_region_type = 'UI'
     bl_category = CATEGORY
 
     @classmethod
     def poll(cls, context):
-        return _crp(context) is not None
+        return _crp(context) is not None and _shown(cls)
 
 
 class CRP_PT_project(_Base):
@@ -236,7 +260,7 @@ class CRP_PT_photos(_Base):
             box = layout.box()
             box.label(text=f"Oriented, RMS {ph.rms_px:.3f} px", icon='CHECKMARK')
             if ph.method:
-                box.label(text=f"First by {ph.method}")
+                _wrap(box, context, f"First by {ph.method}")
             col = box.column(align=True)
             c, s = ph.center, ph.center_std
             for i, axis in enumerate("XYZ"):
@@ -270,21 +294,24 @@ class CRP_PT_cameras(_Base):
         col.prop(cam, "pixel_mm")
         if cam.make or cam.model or cam.lens:
             layout.label(text=" ".join(v for v in (cam.make, cam.model, cam.lens) if v), icon='INFO')
-        box = layout.box()
-        head = box.row()
-        head.label(text="Estimate / value")
         if cam.solved:
-            head.label(text="Solved ± std")
+            box = layout.box()
+            box.label(text="Solved calibration (± std)", icon='CHECKMARK')
+            col = box.column(align=True)
+            for k, n in enumerate(PARAM_NAMES):
+                est = getattr(cam, "est_" + n)
+                v, sd = cam.solved_params[k], cam.solved_std[k]
+                if est or v != 0.0:
+                    split = col.split(factor=0.22, align=True)
+                    split.label(text=n + (f" ({UNITS[n]})" if n in UNITS else ""))
+                    split.label(text=_fmt(v, sd if est and sd > 0 else None, 4) + ("" if est else "  fixed"))
+        box = layout.box()
+        box.label(text="Estimate  |  known value or first guess")
+        col = box.column(align=True)
         for n in PARAM_NAMES:
-            row = box.row(align=True)
-            split = row.split(factor=0.55, align=True)
-            left = split.row(align=True)
-            left.prop(cam, "est_" + n, text="")
-            left.prop(cam, n, text=n + (f" ({UNITS[n]})" if n in UNITS else ""))
-            if cam.solved:
-                k = PARAM_NAMES.index(n)
-                v, s = cam.solved_params[k], cam.solved_std[k]
-                split.label(text=_fmt(v, s if getattr(cam, "est_" + n) else None, 5))
+            row = col.row(align=True)
+            row.prop(cam, "est_" + n, text="")
+            row.prop(cam, n, text=n + (f" ({UNITS[n]})" if n in UNITS else ""))
 
 
 class CRP_PT_points(_Base):
@@ -399,8 +426,8 @@ class CRP_PT_solve(_Base):
             return
         box = layout.box()
         ok = r.converged or r.stage != "adjustment"
-        box.label(text=f"{r.stage}: " + ("converged" if r.converged else "NOT converged") +
-                  f" in {r.iterations} iterations", icon='CHECKMARK' if ok else 'ERROR')
+        box.label(text=f"{r.stage.capitalize()}: " + ("converged" if r.converged else "NOT converged") +
+                  f", {r.iterations} it.", icon='CHECKMARK' if ok else 'ERROR')
         grid = box.grid_flow(columns=2, even_columns=True, align=True)
         grid.label(text=f"σ0 {r.sigma0:.3f}")
         grid.label(text=f"RMS {r.rms_px:.3f} px")
@@ -409,13 +436,13 @@ class CRP_PT_solve(_Base):
         grid.label(text=f"Redundancy {r.redundancy}")
         grid.label(text=f"{r.time_s:.1f} s")
         if r.datum:
-            box.label(text=f"Datum: {r.datum}")
+            _wrap(box, context, f"Datum: {r.datum}")
         if r.message:
-            box.label(text=r.message[:120])
+            _wrap(box, context, r.message[:300])
         if len(r.warnings):
             wb = layout.box()
             for w in list(r.warnings)[:8]:
-                wb.label(text=w.name[:140], icon='ERROR')
+                _wrap(wb, context, w.name[:300], icon='ERROR')
             if len(r.warnings) > 8:
                 wb.label(text=f"... and {len(r.warnings) - 8} more")
 
@@ -426,7 +453,7 @@ class CRP_PT_flagged(_Base):
     @classmethod
     def poll(cls, context):
         crp = _crp(context)
-        return crp is not None and crp.result.valid
+        return crp is not None and crp.result.valid and _shown(cls)
 
     def draw_header(self, context):
         self.layout.label(text=f"({len(_crp(context).result.flagged)})")

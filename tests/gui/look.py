@@ -93,11 +93,16 @@ def widen_sidebar(area, by=160):
 
 
 def scroll_sidebar(area, clicks):
+    """Wheel over the sidebar (placed from the area's right edge: the sidebar overlaps
+    the main region, whose x it reports)."""
     ui = region_of(area, 'UI')
-    x, y = screen_xy(ui, ui.width // 2, ui.height // 2)
-    xdo("mousemove", x, y)
-    for _ in range(abs(clicks)):
-        xdo("click", 5 if clicks > 0 else 4)
+    w = window()
+    log("window", w.width, w.height, "area", area.x, area.y, area.width, area.height, "ui", ui.x, ui.y, ui.width,
+        ui.height)
+    x = area.x + area.width - ui.width // 2
+    y = w.height - (area.y + area.height // 2)
+    xdo("mousemove", "--sync", x, y)
+    xdo("click", "--repeat", abs(clicks), "--delay", 30, 5 if clicks > 0 else 4)
 
 
 def override(area, region=None):
@@ -152,7 +157,6 @@ def step_setup():
 def step_overview():
     area = STATE["area"]
     sidebar_tab(area)
-    widen_sidebar(area)
     return 1.0
 
 
@@ -244,7 +248,6 @@ def step_after_click():
 def step_view3d():
     area = STATE["area"]
     sidebar_tab(area)
-    widen_sidebar(area)
     # frame the add-on's collection
     for ob in bpy.context.view_layer.objects:
         ob.select_set(False)
@@ -258,15 +261,30 @@ def step_view3d():
     return 1.5
 
 
+def panels_to_bottom(bases):
+    """Re-register the 3D View's panels made from ``bases`` so that they move to the
+    bottom of the sidebar (panels are listed in registration order; a script cannot
+    collapse them), bringing the ones below them into view."""
+    from addon import panels
+    for cls in list(panels._registered):
+        if cls.bl_space_type == 'VIEW_3D' and any(issubclass(cls, b) for b in bases):
+            bpy.utils.unregister_class(cls)
+            bpy.utils.register_class(cls)
+
+
 def step_view3d_shot():
+    from addon import panels
     shot("view3d_panels_scene.png", crop="1300x880+0+30")
-    scroll_sidebar(STATE["area"], 25)
+    panels.HIDDEN.update({"CRP_PT_project", "CRP_PT_photos", "CRP_PT_points", "CRP_PT_control", "CRP_PT_frame"})
+    STATE["area"].tag_redraw()
     return 1.5
 
 
 def step_view3d_solve_shot():
+    from addon import panels
     shot("view3d_solve_flagged_cameras.png", crop="560x880+740+30")
-    scroll_sidebar(STATE["area"], 25)
+    panels.HIDDEN.update({"CRP_PT_solve", "CRP_PT_flagged"})
+    STATE["area"].tag_redraw()
     return 1.5
 
 
