@@ -53,7 +53,7 @@ def render_photo(cam, R, X0, xyz, params, radius_px=6.0, seed=0):
     w, h = cam.width_px, cam.height_px
     yy, xx = np.mgrid[0:h, 0:w]
     img = 0.25 + 0.12 * (xx / w) + 0.08 * (yy / h)
-    img = img + np.random.default_rng(seed).normal(0, 0.01, img.shape)
+    img = img + np.random.default_rng(seed).normal(0, 0.004, img.shape)
     uvw = cm.camera_coordinates(R, X0, xyz)
     front = uvw[:, 2] < 0
     px = cm.project_to_pixel(cam, R, X0, xyz[front], params)

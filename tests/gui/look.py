@@ -67,7 +67,7 @@ def shot(name, crop=None, docs=True):
     if docs:
         os.makedirs(DOCS, exist_ok=True)
         args = ["convert", path] + (["-crop", crop, "+repage"] if crop else []) + [
-            "-colors", "256", "-define", "png:compression-level=9", "PNG8:" + os.path.join(DOCS, name)]
+            "-colors", "128", "-define", "png:compression-level=9", "PNG8:" + os.path.join(DOCS, name)]
         subprocess.run(args, check=False)
 
 
