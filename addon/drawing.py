@@ -314,11 +314,17 @@ def draw_photo_overlay(context):
     gpu.state.blend_set('NONE')
 
 
+_reported = set()
+
+
 def _draw_callback():
     try:
         draw_photo_overlay(bpy.context)
-    except Exception as e:  # never break the editor's redraw
-        print("Photogrammetry overlay:", e)
+    except Exception as e:  # never break the editor's redraw; say it once (no operator to report to)
+        msg = f"{type(e).__name__}: {e}"
+        if msg not in _reported:
+            _reported.add(msg)
+            print("Photogrammetry overlay:", msg)
 
 
 def tag_redraw_image_editors(context=None):

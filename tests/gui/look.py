@@ -81,30 +81,6 @@ def screen_xy(region, rx, ry):
     return int(region.x + rx), int(window().height - (region.y + ry))
 
 
-def widen_sidebar(area, by=160):
-    ui = region_of(area, 'UI')
-    x, y = screen_xy(ui, 1, ui.height // 2)
-    xdo("mousemove", x, y)
-    xdo("mousedown", 1)
-    for k in range(1, 9):
-        xdo("mousemove", x - by * k // 8, y)
-    xdo("mouseup", 1)
-    log("sidebar widened from", ui.width)
-
-
-def scroll_sidebar(area, clicks):
-    """Wheel over the sidebar (placed from the area's right edge: the sidebar overlaps
-    the main region, whose x it reports)."""
-    ui = region_of(area, 'UI')
-    w = window()
-    log("window", w.width, w.height, "area", area.x, area.y, area.width, area.height, "ui", ui.x, ui.y, ui.width,
-        ui.height)
-    x = area.x + area.width - ui.width // 2
-    y = w.height - (area.y + area.height // 2)
-    xdo("mousemove", "--sync", x, y)
-    xdo("click", "--repeat", abs(clicks), "--delay", 30, 5 if clicks > 0 else 4)
-
-
 def override(area, region=None):
     return bpy.context.temp_override(window=window(), area=area, region=region or region_of(area))
 
@@ -259,17 +235,6 @@ def step_view3d():
     with override(area):
         bpy.ops.view3d.view_selected()
     return 1.5
-
-
-def panels_to_bottom(bases):
-    """Re-register the 3D View's panels made from ``bases`` so that they move to the
-    bottom of the sidebar (panels are listed in registration order; a script cannot
-    collapse them), bringing the ones below them into view."""
-    from addon import panels
-    for cls in list(panels._registered):
-        if cls.bl_space_type == 'VIEW_3D' and any(issubclass(cls, b) for b in bases):
-            bpy.utils.unregister_class(cls)
-            bpy.utils.register_class(cls)
 
 
 def step_view3d_shot():
