@@ -172,6 +172,26 @@ class _Marks:
             # px -> reduced units
             self.th[sel] = cam.pixel_mm / p[0]
         self.px_to_red = self.th.copy()
+        # the least threshold (reduced units): larger where the distortion is still unknown
+        unknown = np.array([("k1" in c.estimate) and not np.any(self.params[k, 3:6])
+                            for k, c in enumerate(self.P.cameras)], bool)
+        frac = np.where(unknown, UNKNOWN_DISTORTION_FLOOR, KNOWN_DISTORTION_FLOOR)
+        self.floor_px = np.maximum(3.0, frac[self.cam] * self.diag_px[self.cam]) if len(self.cam) else np.zeros(0)
+        self.floor_red = self.floor_px * self.px_to_red
+
+
+def _adaptive_threshold(net: _Net, mk: _Marks, use, th_max):
+    """The working threshold (reduced units, per mark): ten robust standard
+    deviations of the residuals of the network so far, at least the floor
+    (3 px, or a fraction of the image diagonal that is larger for a camera of
+    unknown distortion), at most th_max."""
+    live = np.flatnonzero(use & net.oriented[mk.photo] & net.known[mk.point])
+    if len(live) < 20:
+        return th_max
+    r, front = _residuals_red(net, mk, live)
+    e_px = np.linalg.norm(r, axis=1) / mk.px_to_red[live]
+    sig = float(np.median(e_px[front])) / 1.177 if front.any() else np.inf
+    return np.clip(10 * sig * mk.px_to_red, mk.floor_red, th_max)
 
 
 def _residuals_red(net: _Net, mk: _Marks, idx):
@@ -233,7 +253,7 @@ def _triangulate(net: _Net, mk: _Marks, use: np.ndarray, th_red: np.ndarray, poi
     net.ray_ok[idx] = w > 0
 
 
-def _resect_photo(net: _Net, mk: _Marks, use, i, th_red, start=None, rng=0):
+def _resect_photo(net: _Net, mk: _Marks, use, i, th_red, start=None, rng=0, min_share=0.5):
     sel = mk.on(i, use & net.known[mk.point])
     if len(sel) < MIN_RESECT:
         return None, sel, f"sees only {len(sel)} points positioned from other photos ({MIN_RESECT} needed)"
@@ -241,6 +261,9 @@ def _resect_photo(net: _Net, mk: _Marks, use, i, th_red, start=None, rng=0):
     r = resect(net.xyz[mk.point[sel]], mk.d[sel], th=th, start=start, rng=rng, min_points=MIN_RESECT)
     if not r.ok:
         return None, sel, r.message
+    if r.inliers.sum() < min_share * len(sel):
+        return None, sel, (f"only {int(r.inliers.sum())} of its {len(sel)} marks of positioned points agree "
+                           f"with any orientation (wrong marks or a wrong camera?)")
     return r, sel, ""
 
 
@@ -268,11 +291,15 @@ def _seed_pair(net: _Net, mk: _Marks, use, th_red, i, j, sol):
     _triangulate(net, mk, use, th_red)
 
 
-def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1, polish=True):
-    """Orient photos by resection from the known points until none is left (or limit)."""
+def _grow(net: _Net, mk: _Marks, use, th_max, limit=None, progress=None, total=1, polish=True):
+    """Orient photos by resection from the known points until none is left (or
+    limit).  A resection that leaves many marks out waits until the photo sees
+    more known points; at the end it is accepted with a weaker majority."""
     m = mk.P.n_photos
     added = 0
     rounds = 0
+    th_red = _adaptive_threshold(net, mk, use, th_max)
+    min_share = 0.75
     while True:
         rounds += 1
         kmask = use & net.known[mk.point] & ~net.oriented[mk.photo]
@@ -280,6 +307,11 @@ def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1
         last = np.array([net.fail.get(i, (0, ""))[0] for i in range(m)])
         elig = (~net.oriented) & (cnt >= MIN_RESECT) & (cnt >= np.maximum(1.25 * last, last + 3))
         if not elig.any():
+            if min_share > 0.5 and net.fail:
+                # the last photos: accept a weaker majority of agreeing marks
+                min_share = 0.5
+                net.fail = {}
+                continue
             break
         cand = np.flatnonzero(elig)
         best = cnt[cand].max()
@@ -291,7 +323,7 @@ def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1
                 break
         new = []
         for i in batch:
-            r, sel, msg = _resect_photo(net, mk, use, int(i), th_red)
+            r, sel, msg = _resect_photo(net, mk, use, int(i), th_red, min_share=min_share)
             if r is None:
                 net.fail[int(i)] = (int(cnt[i]), msg)
                 continue
@@ -306,8 +338,9 @@ def _grow(net: _Net, mk: _Marks, use, th_red, limit=None, progress=None, total=1
             _triangulate(net, mk, use, th_red, points=pts)
             n_or = int(net.oriented.sum())
             if polish and n_or >= 4 and n_or >= POLISH_GROWTH * net.polished:
-                _polish(net, mk, use, th_red, iterations=1)
+                _polish(net, mk, use, th_red, iterations=2)
                 net.polished = n_or
+                th_red = _adaptive_threshold(net, mk, use, th_max)
             if progress:
                 progress("approximation", 0.2 + 0.5 * net.oriented.sum() / max(total, 1))
     return added
@@ -638,6 +671,7 @@ def approximate(project: Project, *, progress=None) -> Result:
         progress("approximation", 0.2)
 
     # -- growth ---------------------------------------------------------------------
+    _polish(net, mk, use, th_grow, iterations=3)
     for _ in range(5):
         _grow(net, mk, use, th_grow, progress=progress, total=m)
         if net.oriented.all():
@@ -649,15 +683,18 @@ def approximate(project: Project, *, progress=None) -> Result:
         progress("approximation", 0.75)
 
     # -- refinement, distortion, screening -------------------------------------------------
-    _polish(net, mk, use, th_grow, iterations=6)
-    _triangulate(net, mk, use, th_grow)
-    inl = use & _inliers(net, mk, use, th_grow)
+    th_work = _adaptive_threshold(net, mk, use, th_grow)
+    _polish(net, mk, use, th_work, iterations=6)
+    th_work = _adaptive_threshold(net, mk, use, th_grow)
+    _triangulate(net, mk, use, th_work)
+    inl = use & _inliers(net, mk, use, th_work)
     new_params, changed = _fit_radial(net, mk, use, inl)
     if changed:
         mk.set_params(new_params)
         th_grow = GROW_FRACTION * mk.diag_px[mk.cam] * mk.px_to_red
-        _polish(net, mk, use, th_grow, iterations=4)
-        _triangulate(net, mk, use, th_grow)
+        th_work = _adaptive_threshold(net, mk, use, th_grow)
+        _polish(net, mk, use, th_work, iterations=4)
+        _triangulate(net, mk, use, th_work)
         # the marks left out while growing may fit now
         _grow(net, mk, use, th_grow)
     th_fin = _final_threshold(net, mk, use, th_grow)
@@ -796,9 +833,7 @@ def _final_threshold(net, mk, use, th_grow):
     sig = np.maximum(med, glob) / 1.177
     # a camera whose distortion is to be estimated but given as 0 leaves its
     # distortion in the residuals: screen only what lies far beyond that
-    unknown = np.array([("k1" in c.estimate) and not np.any(mk.params[k, 3:6]) for k, c in enumerate(mk.P.cameras)])
-    floor_frac = np.where(unknown, UNKNOWN_DISTORTION_FLOOR, KNOWN_DISTORTION_FLOOR)
-    floor = np.maximum(3.0, floor_frac[mk.cam] * mk.diag_px[mk.cam])
+    floor = mk.floor_px
     sig_mark = np.maximum(6 * sig[np.clip(mk.photo, 0, m - 1)], floor)
     sigma_px = np.asarray(mk.P.marks.sigma_px, float)
     sigma_px = np.where(np.isfinite(sigma_px), sigma_px, 0)

@@ -39,6 +39,11 @@ def observe(project_cameras, photo_camera, R, X0, xyz, sigma_px=0.0, rng=None, m
         cam = project_cameras[photo_camera[i]]
         uvw = cm.camera_coordinates(R[i], X0[i], xyz)
         front = uvw[:, 2] < 0
+        # only points whose pinhole image falls near the frame go through the (slow) distortion
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ideal = -cam.c * uvw[:, :2] / uvw[:, 2:3]
+        half = 0.75 * np.array(cam.sensor_mm)
+        front &= np.all(np.abs(ideal) < half, axis=1)
         px = np.full((len(xyz), 2), np.nan)
         if front.any():
             px[front] = cm.project_to_pixel(cam, R[i], X0[i], xyz[front])
