@@ -193,14 +193,10 @@ def undistorted_image(photo, cam_props, directory=None):
         ch = img.channels
         buf = np.empty(w * h * ch, np.float32)
         img.pixels.foreach_get(buf)
-        top_down = buf.reshape(h, w, ch)[::-1]
-        out = bridge.undistort_image(top_down, cam_props)
-        if ch == 4:
-            out[..., 3] = 1.0
-        elif ch < 4:
-            rgba = np.ones((h, w, 4), np.float32)
-            rgba[..., :3] = out[..., :1] if ch == 1 else out[..., :3]
-            out = rgba
+        top_down = buf.reshape(h, w, ch)[::-1, :, :min(ch, 3)]  # colour only: the copy is opaque
+        und = bridge.undistort_image(top_down, cam_props)
+        out = np.ones((h, w, 4), np.float32)
+        out[..., :3] = und[..., :1] if und.shape[2] == 1 else und[..., :3]
         tmp = bpy.data.images.new("crp-undistort-tmp", w, h, alpha=True)
         try:
             tmp.colorspace_settings.name = img.colorspace_settings.name

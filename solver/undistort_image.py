@@ -55,21 +55,25 @@ def _grid_positions(cam: Camera, params, step: int):
     return cm.image_to_pixel(cm.distort(ideal, p), cam)
 
 
+def _grid_columns(grid: np.ndarray, step: int, width: int) -> np.ndarray:
+    """The coarse map interpolated along every grid row to all pixel columns: (ny, width, 2)."""
+    fu = np.arange(width) / step
+    iu = np.minimum(fu.astype(np.intp), max(grid.shape[1] - 2, 0))
+    tu = (fu - iu)[None, :, None]
+    return grid[:, iu] * (1 - tu) + grid[:, np.minimum(iu + 1, grid.shape[1] - 1)] * tu
+
+
+def _grid_rows(cols: np.ndarray, step: int, r0: int, r1: int) -> np.ndarray:
+    """Then between grid rows, for the pixel rows r0..r1: (r1 - r0, width, 2)."""
+    fv = np.arange(r0, r1) / step
+    iv = np.minimum(fv.astype(np.intp), max(cols.shape[0] - 2, 0))
+    tv = (fv - iv)[:, None, None]
+    return cols[iv] * (1 - tv) + cols[np.minimum(iv + 1, cols.shape[0] - 1)] * tv
+
+
 def _interpolate_grid(grid: np.ndarray, step: int, width: int, r0: int, r1: int) -> np.ndarray:
     """Bilinear interpolation of the coarse map at the pixel centres of rows r0..r1."""
-    fu = np.arange(width) / step
-    fv = np.arange(r0, r1) / step
-    iu = np.minimum(fu.astype(np.intp), grid.shape[1] - 2) if grid.shape[1] > 1 else np.zeros(width, np.intp)
-    iv = np.minimum(fv.astype(np.intp), grid.shape[0] - 2) if grid.shape[0] > 1 else np.zeros(r1 - r0, np.intp)
-    tu = (fu - iu)[None, :, None]
-    tv = (fv - iv)[:, None, None]
-    iu1 = np.minimum(iu + 1, grid.shape[1] - 1)
-    iv1 = np.minimum(iv + 1, grid.shape[0] - 1)
-    a = grid[iv][:, iu]
-    b = grid[iv][:, iu1]
-    c = grid[iv1][:, iu]
-    d = grid[iv1][:, iu1]
-    return (a * (1 - tu) + b * tu) * (1 - tv) + (c * (1 - tu) + d * tu) * tv
+    return _grid_rows(_grid_columns(grid, step, width), step, r0, r1)
 
 
 def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarray:
@@ -77,28 +81,27 @@ def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarra
     positions outside the image get ``fill``."""
     img = np.asarray(image)
     h, w = img.shape[:2]
-    x = xy_px[..., 0] - 0.5  # to pixel-centre indices
-    y = xy_px[..., 1] - 0.5
+    flat = img.reshape(h * w, -1)
+    shape = xy_px.shape[:-1]
+    x = xy_px[..., 0].ravel() - 0.5  # to pixel-centre indices
+    y = xy_px[..., 1].ravel() - 0.5
     inside = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
-    x = np.clip(x, 0, w - 1)
-    y = np.clip(y, 0, h - 1)
-    x0 = np.minimum(np.floor(x).astype(np.intp), w - 2) if w > 1 else np.zeros(x.shape, np.intp)
-    y0 = np.minimum(np.floor(y).astype(np.intp), h - 2) if h > 1 else np.zeros(y.shape, np.intp)
-    x1 = np.minimum(x0 + 1, w - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    fx = (x - x0).astype(np.float32)
-    fy = (y - y0).astype(np.float32)
-    if img.ndim == 3:
-        fx, fy = fx[..., None], fy[..., None]
-        inside = inside[..., None]
-    a = img[y0, x0].astype(np.float32)
-    b = img[y0, x1].astype(np.float32)
-    c = img[y1, x0].astype(np.float32)
-    d = img[y1, x1].astype(np.float32)
-    top = a + (b - a) * fx
-    bottom = c + (d - c) * fx
+    np.clip(x, 0, w - 1, out=x)
+    np.clip(y, 0, h - 1, out=y)
+    x0 = np.minimum(x.astype(np.intp), max(w - 2, 0))
+    y0 = np.minimum(y.astype(np.intp), max(h - 2, 0))
+    fx = (x - x0).astype(np.float32)[:, None]
+    fy = (y - y0).astype(np.float32)[:, None]
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
+    i = y0 * w + x0
+    a = flat[i].astype(np.float32)
+    top = a + (flat[i + dx] - a) * fx
+    c = flat[i + dy].astype(np.float32)
+    bottom = c + (flat[i + dy + dx] - c) * fx
     out = top + (bottom - top) * fy
-    return np.where(inside, out, np.float32(fill))
+    out[~inside] = fill
+    return out.reshape(shape + img.shape[2:])
 
 
 def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: int = 256,
@@ -115,11 +118,10 @@ def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: 
                          f"{cam.width_px} x {cam.height_px} px")
     p = cam.params if params is None else np.asarray(params, float)
     out = np.empty(img.shape, np.float32)
-    grid = _grid_positions(cam, p, step) if step > 1 else None
+    cols = _grid_columns(_grid_positions(cam, p, step), step, cam.width_px) if step > 1 else None
     for r0 in range(0, cam.height_px, block_rows):
         r1 = min(cam.height_px, r0 + block_rows)
-        pos = source_positions(cam, p, slice(r0, r1)) if grid is None else \
-            _interpolate_grid(grid, step, cam.width_px, r0, r1)
+        pos = source_positions(cam, p, slice(r0, r1)) if cols is None else _grid_rows(cols, step, r0, r1)
         out[r0:r1] = sample_bilinear(img, pos, fill)
     return out
 

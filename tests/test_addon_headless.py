@@ -186,45 +186,70 @@ def can_render(tmp_path_factory):
         pytest.skip("Workbench cannot render here (no GPU context): " + (why[-1] if why else f"exit {p.returncode}"))
 
 
-def test_workbench_render_puts_spheres_where_the_marks_are(scene, project_dir, tmp_path, can_render):
-    from scipy import ndimage
-    load_with_truth(scene, project_dir, str(tmp_path))
+def render_through(scene, ph, tmp_path, radius):
+    """Workbench render (transparent film, 16x AA) through a photo's camera with a
+    sphere of ``radius`` at every solved point; returns, for every mark standing
+    alone in the photo, (distance of the sphere's centre of mass to the
+    undistorted mark, to the projected point, the mark's residual), in photo px."""
     crp = scene.crp
-    ext = crp_scene.scene_extent(crp)
-    for p in crp.points:  # small spheres at the points (render-only helpers of this test)
-        bpy.ops.mesh.primitive_uv_sphere_add(radius=0.0025 * ext, location=p.xyz, segments=24, ring_count=12)
+    for o in [o for o in bpy.data.objects if o.get("crp_test_sphere")]:
+        bpy.data.objects.remove(o)
+    import bmesh
+    mesh = bpy.data.meshes.new("test sphere")
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=24, v_segments=12, radius=radius)
+    bm.to_mesh(mesh)
+    bm.free()
+    for p in crp.points:
+        if p.solved:
+            o = bpy.data.objects.new("test sphere", mesh)
+            o.location = p.xyz
+            o["crp_test_sphere"] = True
+            scene.collection.objects.link(o)
+    cam = crp.cameras[ph.camera]
+    obj = crp_scene.look_through(scene, ph)
     r = scene.render
     r.engine = 'BLENDER_WORKBENCH'
     r.film_transparent = True
     r.image_settings.file_format = 'PNG'
     r.image_settings.color_mode = 'RGBA'
     scene.display.render_aa = '16'
+    r.filepath = str(tmp_path / f"render_{ph.name}.png")
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(r.filepath)
+    w, h = img.size
+    assert (w, h) == (cam.width_px, cam.height_px)
+    a = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(a)
+    alpha = a.reshape(h, w, 4)[::-1, :, 3]
+    marks = [m for m in ph.marks if crp.points[m.point].solved]
+    und = bridge.undistort_marks_px(cam, [(m.x_px, m.y_px) for m in marks])
+    proj = np.array([(v.x * w, (1 - v.y) * h) for v in
+                     (world_to_camera_view(scene, obj, Vector(crp.points[m.point].xyz)) for m in marks)])
+    # marks well inside and far from every other mark, so that their spheres stand alone
+    gap = np.linalg.norm(und[:, None] - und[None, :], axis=2) + 1e9 * np.eye(len(und))
+    alone = (gap.min(axis=1) > 12) & np.all((und > 10) & (und < (w - 10, h - 10)), axis=1)
+    from scipy import ndimage
+    lab, n = ndimage.label(alpha > 0.004)
+    centres = np.array(ndimage.center_of_mass(alpha, lab, range(1, n + 1)))[:, ::-1] + 0.5  # (x, y)
+    out = []
+    for k in np.flatnonzero(alone):
+        blob = lab[int(und[k, 1]), int(und[k, 0])]
+        assert blob > 0, f"photo {ph.name}: no sphere at point {marks[k].point}"
+        c = centres[blob - 1]
+        out.append((np.hypot(*(c - und[k])), np.hypot(*(c - proj[k])), np.hypot(*marks[k].residual)))
+    return np.array(out).reshape(-1, 3)
+
+
+def test_workbench_render_puts_spheres_where_the_marks_are(scene, project_dir, tmp_path, can_render):
+    load_with_truth(scene, project_dir, str(tmp_path))
+    crp = scene.crp
+    ext = crp_scene.scene_extent(crp)
     for ph in (crp.photos["1"], crp.photos["2"]):  # a landscape and a portrait photo
-        cam = crp.cameras[ph.camera]
-        crp_scene.look_through(scene, ph)
-        r.resolution_percentage = 100
-        r.filepath = str(tmp_path / f"render_{ph.name}.png")
-        bpy.ops.render.render(write_still=True)
-        img = bpy.data.images.load(r.filepath)
-        w, h = img.size
-        assert (w, h) == (cam.width_px, cam.height_px)
-        a = np.empty(w * h * 4, np.float32)
-        img.pixels.foreach_get(a)
-        alpha = a.reshape(h, w, 4)[::-1, :, 3]
-        lab, n = ndimage.label(alpha > 0.02)
-        cy, cx = np.array(ndimage.center_of_mass(alpha, lab, range(1, n + 1))).T
-        blobs = np.column_stack([cx + 0.5, cy + 0.5]) 
-        und = bridge.undistort_marks_px(cam, [(m.x_px, m.y_px) for m in ph.marks])
-        # marks well inside and far from every other mark (so that their spheres stand alone)
-        gap = np.linalg.norm(und[:, None] - und[None, :], axis=2) + 1e9 * np.eye(len(und))
-        alone = (gap.min(axis=1) > 12) & (und[:, 0] > 10) & (und[:, 0] < cam.width_px - 10) \
-            & (und[:, 1] > 10) & (und[:, 1] < cam.height_px - 10)
-        assert alone.sum() >= 10
-        d = np.linalg.norm(und[alone][:, None, :] - blobs[None, :, :], axis=2)
-        err = d.min(axis=1)
-        assert n >= alone.sum()
-        assert np.max(err) < 0.5, f"photo {ph.name}: sphere centres {np.max(err):.2f} px from the marks"
-        assert np.median(err) < 0.25
+        e = render_through(scene, ph, tmp_path, 0.0025 * ext)
+        assert len(e) >= 10
+        assert e[:, 0].max() < 0.5, f"photo {ph.name}: sphere centres {e[:, 0].max():.2f} px from the marks"
+        assert np.median(e[:, 0]) < 0.15
 
 
 def test_save_reload_keeps_marks_and_result(scene, project_dir, tmp_path):
@@ -335,33 +360,57 @@ def _sample_or_synthetic(project_dir):
     return project_dir[0]
 
 
-@pytest.mark.skipif(not HAVE_SOLVER, reason="solver.approximation / solver.bundle not there yet")
-def test_solve_builds_a_scene_that_lines_up(scene, project_dir, tmp_path):
+@pytest.fixture(scope="module")
+def solved_blend(project_dir, tmp_path_factory):
+    """The sample solved by scripts/reconstruct.py with the bpy module: (blend path, stdout, project dir)."""
+    if not HAVE_SOLVER:
+        pytest.skip("solver.approximation / solver.bundle not there yet")
     d = _sample_or_synthetic(project_dir)
-    operators.import_tables(scene.crp, d)
-    before = snapshot_marks(scene.crp)
-    result = operators.solve_scene(scene, cache=str(tmp_path))
-    crp = scene.crp
-    assert crp.result.valid and result.photo_ok.all()
-    err = projection_errors(scene)
-    worst = max(e.max() for e in err.values())
-    # marks carry noise: compare with the solved model's own projection, which the residuals give
-    res = max(np.hypot(*m.residual) for ph in crp.photos for m in ph.marks if m.has_residual)
-    assert worst < 0.3 + res, f"worst {worst:.3f} px (largest residual {res:.3f} px)"
-    assert snapshot_marks(crp) == before
-
-
-@pytest.mark.skipif(not HAVE_SOLVER, reason="solver.approximation / solver.bundle not there yet")
-def test_reconstruct_script_with_the_bpy_module(project_dir, tmp_path):
-    d = _sample_or_synthetic(project_dir)
-    out = tmp_path / "out.blend"
+    out = tmp_path_factory.mktemp("reconstruct") / "out.blend"
     p = subprocess.run([sys.executable, os.path.join(REPO, "scripts", "reconstruct.py"), d, str(out)],
                        capture_output=True, text=True, timeout=300, cwd=REPO)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    assert out.exists() and "sigma0" in p.stdout
-    bpy.ops.wm.open_mainfile(filepath=str(out))
-    crp = bpy.context.scene.crp
-    assert crp.result.valid and len(bpy.data.collections["Cameras"].objects) == len(crp.photos)
+    return str(out), p.stdout, d
+
+
+def test_reconstruct_script_writes_a_blend_that_lines_up(solved_blend):
+    path, stdout, d = solved_blend
+    assert "sigma0" in stdout
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    crp = scene.crp
+    P = tables.read_project(d)
+    assert crp.result.valid and crp.result.converged and len(crp.photos) == P.n_photos
+    assert len(bpy.data.collections["Cameras"].objects) == P.n_photos
+    f = lambda v: round(float(np.float32(v)), 4)  # noqa: E731  (stored in single precision)
+    assert sorted(snapshot_marks(crp)) == sorted(
+        (P.photos[P.marks.photo[t]].id, P.point_ids[P.marks.point[t]], f(P.marks.xy_px[t, 0]),
+         f(P.marks.xy_px[t, 1]), f(P.marks.sigma_px[t]), True) for t in range(len(P.marks)))
+    # every camera has its (undistorted) background, saved beside the .blend
+    for ph in crp.photos:
+        bg = ph.object.data.background_images[0].image
+        assert os.path.dirname(bpy.path.abspath(bg.filepath)) == \
+            os.path.join(os.path.dirname(path), "crp_undistorted")
+    err = projection_errors(scene)
+    worst = max(e.max() for e in err.values())
+    # marks carry noise: the projection is the undistorted mark minus its residual
+    res = max(np.hypot(*m.residual) for ph in crp.photos for m in ph.marks if m.has_residual)
+    assert worst < 0.3 + res, f"worst {worst:.3f} px (largest residual {res:.3f} px)"
+    d_res = max(abs(e - np.hypot(*m.residual)) for ph in crp.photos
+                for e, m in zip(err[ph.name], [m for m in ph.marks if crp.points[m.point].solved]))
+    assert d_res < 0.3, f"|projection - mark| differs from the residual by {d_res:.3f} px"
+
+
+def test_render_of_the_solved_sample_puts_spheres_on_the_marks(solved_blend, tmp_path, can_render):
+    bpy.ops.wm.open_mainfile(filepath=solved_blend[0])
+    scene = bpy.context.scene
+    crp = scene.crp
+    ph = max(crp.photos, key=lambda p: len(p.marks))
+    e = render_through(scene, ph, tmp_path, 0.0025 * crp_scene.scene_extent(crp))
+    assert len(e) >= 8
+    # the sphere is where the solved point projects, and that is the mark within its residual
+    assert e[:, 1].max() < 0.3, f"photo {ph.name}: sphere {e[:, 1].max():.2f} px from the projected point"
+    assert np.max(e[:, 0] - e[:, 2]) < 0.3, f"photo {ph.name}: sphere {np.max(e[:, 0]):.2f} px from a mark"
 
 
 def test_reconstruct_script_reports_bad_tables(tmp_path):
