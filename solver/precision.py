@@ -324,6 +324,12 @@ def compute(prob, run, result, factor=None):
         xs[rp] = np.sqrt(np.maximum(np.einsum("nii->ni", Qr), 0.0)) * s0
     xs[prob.fixed_all & ~prob.datum.temp_fixed] = 0.0
     result.xyz_std = xs
+    xc = np.full((n, 3, 3), np.nan)  # the 3x3 blocks, for error ellipsoids
+    xc[prob.e_points] = Qpt * s0 ** 2
+    if len(rp):
+        xc[rp] = Qr * s0 ** 2
+    xc[prob.fixed_all & ~prob.datum.temp_fixed] = 0.0
+    result.xyz_cov = xc
     ncam = len(P.cameras)
     cstd = np.full((ncam, 10), np.nan)
     for q in range(ncam):

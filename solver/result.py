@@ -42,6 +42,7 @@ class Result:
     X0_std: Optional[np.ndarray] = None  # (m, 3)
     angle_std: Optional[np.ndarray] = None  # (m, 3) radians, rotation-vector components
     xyz_std: Optional[np.ndarray] = None  # (n, 3)
+    xyz_cov: Optional[np.ndarray] = None  # (n, 3, 3) covariance of each point (nan if unknown)
     residuals_px: Optional[np.ndarray] = None  # (nmarks, 2) measured - computed, nan if unused
     used_marks: Optional[np.ndarray] = None  # (nmarks,) bool
     flagged: list = field(default_factory=list)  # dicts: photo, point, residual_px, mark index, w
