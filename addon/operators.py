@@ -219,6 +219,29 @@ class CRP_OT_import_tables(Operator):
         return {'FINISHED'}
 
 
+SAMPLE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sample")
+
+
+class CRP_OT_load_sample(Operator):
+    """Load the bundled sample project (12 rendered photos of a target field), replacing the current project"""
+    bl_idname = "crp.load_sample"
+    bl_label = "Load Sample Project"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return os.path.exists(os.path.join(SAMPLE_DIR, "marks.csv"))
+
+    def execute(self, context):
+        try:
+            P = import_tables(_crp(context), SAMPLE_DIR)  # read only: nothing is written there
+        except bridge.ProjectError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Sample: {P.n_photos} photos, {P.n_points} points; press Solve")
+        return {'FINISHED'}
+
+
 class CRP_OT_export_tables(Operator):
     """Write the project as project tables (CSV) into a folder"""
     bl_idname = "crp.export_tables"
@@ -264,15 +287,15 @@ def solve_scene(scene, *, backgrounds=True, cache=None, **options):
     project, index = bridge.project_from_scene(crp)
     result = bridge.solve(project, crp.settings, **options)
     bridge.check_result(result)
-    apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
+    result.scene_counts = apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
     return result
 
 
-def _report_result(op, crp):
+def _report_result(op, crp, built=None):
     r = crp.result
     op.report({'INFO'}, bridge.result_summary(crp))
-    for w in list(r.warnings)[:5]:
-        op.report({'WARNING'}, w.name)
+    for w in list(r.warnings)[:5] + list((built or {}).get("warnings", []))[:5]:
+        op.report({'WARNING'}, w if isinstance(w, str) else w.name)
 
 
 class CRP_OT_solve(Operator):
@@ -293,11 +316,11 @@ class CRP_OT_solve(Operator):
 
     def execute(self, context):  # synchronous (scripts, redo)
         try:
-            solve_scene(context.scene)
+            result = solve_scene(context.scene)
         except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
             self.report({'ERROR'}, f"Solve failed: {e}")
             return {'CANCELLED'}
-        _report_result(self, _crp(context))
+        _report_result(self, _crp(context), result.scene_counts)
         return {'FINISHED'}
 
     def invoke(self, context, event):
@@ -364,11 +387,11 @@ class CRP_OT_solve(Operator):
             return {'CANCELLED'}
         try:
             bridge.check_result(self._result)
-            apply_and_build(context.scene, self._result, self._index)
+            built = apply_and_build(context.scene, self._result, self._index)
         except (ValueError, RuntimeError, OSError) as e:
-            self.report({'ERROR'}, f"Building the scene failed: {e}")
+            self.report({'ERROR'}, f"Solve failed: {e}")
             return {'CANCELLED'}
-        _report_result(self, _crp(context))
+        _report_result(self, _crp(context), built)
         return {'FINISHED'}
 
     def cancel(self, context):
@@ -394,6 +417,8 @@ class CRP_OT_build_scene(Operator):
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"{n['cameras']} cameras, {n['points']} points")
+        for w in n["warnings"][:5]:
+            self.report({'WARNING'}, w)
         return {'FINISHED'}
 
 
@@ -580,7 +605,7 @@ class CRP_OT_scalebar_remove(Operator):
 
 
 classes = (CRP_OT_import_photos, CRP_OT_remove_photo, CRP_OT_look_through, CRP_OT_import_tables,
-           CRP_OT_export_tables, CRP_OT_solve, CRP_OT_build_scene, CRP_OT_camera_add, CRP_OT_camera_remove,
+           CRP_OT_load_sample, CRP_OT_export_tables, CRP_OT_solve, CRP_OT_build_scene, CRP_OT_camera_add, CRP_OT_camera_remove,
            CRP_OT_point_add, CRP_OT_point_remove, CRP_OT_point_rename, CRP_OT_control_from_object,
            CRP_OT_scalebar_add, CRP_OT_scalebar_remove)
 

@@ -273,14 +273,14 @@ def _ellipsoid_matrix(pt, scale) -> Matrix:
 def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
     """Create or update the "Photogrammetry" collection from ``scene.crp``.
     ``cache``: folder for the undistorted photos (default: :func:`cache_dir`).
-    Returns counts {cameras, points, ellipsoids, removed}."""
+    Returns counts {cameras, points, ellipsoids, removed} and warnings (list of text)."""
     crp = scene.crp
     st = crp.settings
     if backgrounds is None:
         backgrounds = True
     cols = collections(scene)
     ext = scene_extent(crp)
-    counts = {"cameras": 0, "points": 0, "ellipsoids": 0, "removed": 0}
+    counts = {"cameras": 0, "points": 0, "ellipsoids": 0, "removed": 0, "warnings": []}
 
     # cameras
     have = _our_objects(cols["cameras"], "crp_photo")
@@ -306,7 +306,11 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
         obj.data.clip_end = max(100.0, 100.0 * ext)
         obj.matrix_world = photo_matrix(ph)
         if backgrounds:
-            img = undistorted_image(ph, cam_props, cache) if st.undistort_backgrounds else photo_image(ph)
+            try:
+                img = undistorted_image(ph, cam_props, cache) if st.undistort_backgrounds else photo_image(ph)
+            except (ValueError, RuntimeError, OSError) as e:  # a background never stops the scene
+                counts["warnings"].append(f"photo {ph.name}: no undistorted background ({e})")
+                img = photo_image(ph) if not isinstance(e, ValueError) else None
             _set_background(obj.data, img)
         ph.object = obj
         counts["cameras"] += 1

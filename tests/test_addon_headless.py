@@ -422,3 +422,54 @@ def test_reconstruct_script_reports_bad_tables(tmp_path):
                        capture_output=True, text=True, timeout=120, cwd=REPO)
     assert p.returncode == 2 and "cameras.csv, line 2, column focal_mm" in p.stderr
     assert not out.exists()
+
+
+def test_precision_ellipsoids_follow_the_point_covariance(solved_blend):
+    bpy.ops.wm.open_mainfile(filepath=solved_blend[0])
+    scene = bpy.context.scene
+    crp = scene.crp
+    crp.settings.show_ellipsoids = True
+    crp.settings.ellipsoid_scale = 100.0
+    n = crp_scene.build_scene(scene, backgrounds=False)
+    free = [p for p in crp.points if p.solved and p.has_cov and max(p.std) > 0]
+    assert n["ellipsoids"] >= len(free) > 10
+    objs = {o["crp_ellipsoid"]: o for o in bpy.data.collections["Precision"].objects}
+    for p in free:
+        A = np.array(objs[p.name].matrix_world)[:3, :3] / 100.0
+        xx, yy, zz, xy, xz, yz = p.cov
+        C = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+        assert np.allclose(A @ A.T, C, rtol=1e-3, atol=1e-6 * np.trace(C)), p.name
+        assert np.allclose(np.sqrt(np.diag(C)), p.std, rtol=1e-3)
+        assert np.allclose(objs[p.name].matrix_world.translation, p.xyz)
+    assert all(o.hide_render for o in objs.values())
+    # switched off again: the ellipsoids go, nothing else does
+    crp.settings.show_ellipsoids = False
+    before = sorted(o.name for o in bpy.data.objects if "crp_ellipsoid" not in o)
+    crp_scene.build_scene(scene, backgrounds=False)
+    assert len(bpy.data.collections["Precision"].objects) == 0
+    assert sorted(o.name for o in bpy.data.objects) == before
+
+
+def test_load_sample_and_export_tables_round_trip(scene, tmp_path):
+    if not os.path.exists(os.path.join(SAMPLE, "marks.csv")):
+        pytest.skip("no bundled sample")
+    assert bpy.ops.crp.load_sample() == {'FINISHED'}
+    crp = scene.crp
+    P = tables.read_project(SAMPLE)
+    assert len(crp.photos) == P.n_photos and all(ph.image is not None for ph in crp.photos)
+    out = tmp_path / "exported"
+    assert bpy.ops.crp.export_tables(directory=str(out)) == {'FINISHED'}
+    Q = tables.read_project(str(out))
+    assert [p.id for p in Q.photos] == [p.id for p in P.photos]
+    assert len(Q.marks) == len(P.marks) and len(Q.control) == len(P.control)
+    assert len(Q.scalebars) == len(P.scalebars) and len(Q.checkpoints) == len(P.checkpoints)
+    # photo paths are relative to the exported folder and point at the same files
+    for a, b in zip(Q.photos, P.photos):
+        assert not os.path.isabs(a.path)
+        assert os.path.samefile(os.path.join(str(out), a.path), os.path.join(SAMPLE, b.path))
+    key = lambda M, R: sorted((R.photos[M.photo[t]].id, R.point_ids[M.point[t]]) for t in range(len(M)))  # noqa
+    assert key(Q.marks, Q) == key(P.marks, P)
+    ctl = lambda R: {R.point_ids[R.control.point[q]]: R.control.xyz[q] for q in range(len(R.control))}  # noqa
+    cq, cp = ctl(Q), ctl(P)
+    assert cq.keys() == cp.keys()
+    assert all(np.allclose(cq[k], cp[k], atol=1e-6, equal_nan=True) for k in cp)
