@@ -55,10 +55,12 @@ MIN_ANGLE_DEG = 1.0
 GROW_FRACTION = 0.02
 #: the least screening threshold, as a fraction of the image diagonal, for a
 #: camera with known distortion and for one whose distortion is still unknown
-KNOWN_DISTORTION_FLOOR = 0.002
+KNOWN_DISTORTION_FLOOR = 0.001
 UNKNOWN_DISTORTION_FLOOR = 0.01
 #: polish the whole network whenever the number of oriented photos has grown by this factor
-POLISH_GROWTH = 1.6
+POLISH_GROWTH = 2.0
+#: points per photo (at least) that the polish of a large network works on
+POLISH_POINTS = 120
 #: most points used in one relative orientation
 MAX_PAIR_POINTS = 300
 
@@ -77,6 +79,7 @@ class _Net:
         self.method = [""] * m
         self.fail = {}  # photo -> (known count at the failed attempt, message)
         self.polished = 0  # photos oriented at the last polish
+        self.lam = 1e-3  # Levenberg-Marquardt damping of the last polish
 
     def copy(self):
         o = _Net.__new__(_Net)
@@ -434,6 +437,52 @@ def _robust_cost(net: _Net, mk: _Marks, use, th_red):
     return cost, (live, ph, pt, R, p, w, r, wt)
 
 
+def _thin(net: _Net, mk: _Marks, use, per_photo: int = POLISH_POINTS):
+    """Marks of a subset of the known points in which every oriented photo
+    keeps up to ``per_photo`` points, those with most rays first (they tie
+    the network together); all marks of a chosen point are kept."""
+    live = np.flatnonzero(use & net.oriented[mk.photo] & net.known[mk.point])
+    if len(live) == 0:
+        return use
+    rays = np.bincount(mk.point[live], minlength=mk.P.n_points)
+    g = np.random.default_rng(7)
+    prio = rays + g.random(mk.P.n_points)
+    ph = mk.photo[live]
+    order = np.lexsort((-prio[mk.point[live]], ph))
+    phs = ph[order]
+    first = np.searchsorted(phs, phs, side="left")
+    rank = np.arange(len(order)) - first
+    chosen = np.zeros(mk.P.n_points, bool)
+    chosen[mk.point[live[order[rank < per_photo]]]] = True
+    return use & chosen[mk.point]
+
+
+def _block_csr(rows, cols, n_rows, n_cols, a, b):
+    """CSR layout of a sparse matrix of a x b blocks, one block per mark at
+    block row ``rows[k]``, block column ``cols[k]`` (no two marks share a
+    block).  Returns (perm, indices, indptr): the CSR data is
+    ``blocks.reshape(-1)[perm]`` for blocks of shape (n, a, b)."""
+    order = np.lexsort((cols, rows))
+    counts = np.bincount(rows, minlength=n_rows)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    ia = np.arange(a)
+    ib = np.arange(b)
+    perm = np.empty(len(rows) * a * b, np.int64)
+    indices = np.empty(len(rows) * a * b, np.int32)
+    pos = 0
+    for r in np.flatnonzero(counts):
+        mk_ = order[starts[r]:starts[r + 1]]
+        k = len(mk_)
+        blk = (mk_[None, :, None] * (a * b) + ia[:, None, None] * b + ib[None, None, :]).ravel()
+        col = np.broadcast_to(cols[mk_][None, :, None] * b + ib[None, None, :], (a, k, b)).ravel()
+        perm[pos:pos + blk.size] = blk
+        indices[pos:pos + blk.size] = col
+        pos += blk.size
+    row_len = np.repeat(counts * b, a)
+    indptr = np.concatenate([[0], np.cumsum(row_len)]).astype(np.int64)
+    return perm, indices, indptr
+
+
 def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
     """A few Levenberg-Marquardt steps on all oriented photos and known points
     at once (interior orientation fixed, Huber weights): removes the drift a
@@ -447,7 +496,10 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
     cams = np.flatnonzero(net.oriented)
     if len(cams) < 2:
         return
-    lam = 1e-3
+    lam = net.lam
+    full_use = use
+    use = _thin(net, mk, use)
+    thinned = int(use.sum()) < int(full_use.sum())
     for it in range(iterations):
         cost0, lin = _robust_cost(net, mk, use, th_red)
         live, ph, pt, R, p, w, r, wt = lin
@@ -456,17 +508,19 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
         n = len(live)
         if n < 10:
             return
-        J_p = np.zeros((n, 2, 3))
-        J_p[:, 0, 0] = -1 / w
-        J_p[:, 1, 1] = -1 / w
-        J_p[:, 0, 2] = p[:, 0] / w ** 2
-        J_p[:, 1, 2] = p[:, 1] / w ** 2
-        negskew = np.zeros((n, 3, 3))
-        negskew[:, 0, 1], negskew[:, 0, 2] = p[:, 2], -p[:, 1]
-        negskew[:, 1, 0], negskew[:, 1, 2] = -p[:, 2], p[:, 0]
-        negskew[:, 2, 0], negskew[:, 2, 1] = p[:, 1], -p[:, 0]
-        Jc = np.concatenate([J_p @ negskew, -(J_p @ R)], axis=2)  # (n,2,6) d proj / d (rotation, X0)
-        Jx = J_p @ R  # (n,2,3) d proj / d X
+        # proj = -(p0, p1)/w; with x = p0/w, y = p1/w:
+        #   d proj / d X    = (-R[0] + x R[2]) / w,  (-R[1] + y R[2]) / w
+        #   d proj / d omega = (x y, -(1 + x^2), y),  (1 + y^2, -x y, -x)   (p' = p + omega x p)
+        #   d proj / d X0   = -d proj / d X
+        x = p[:, 0] / w
+        y = p[:, 1] / w
+        Jx = np.empty((n, 2, 3))
+        Jx[:, 0] = (x[:, None] * R[:, 2] - R[:, 0]) / w[:, None]
+        Jx[:, 1] = (y[:, None] * R[:, 2] - R[:, 1]) / w[:, None]
+        Jc = np.empty((n, 2, 6))
+        Jc[:, 0, 0], Jc[:, 0, 1], Jc[:, 0, 2] = x * y, -(1 + x * x), y
+        Jc[:, 1, 0], Jc[:, 1, 1], Jc[:, 1, 2] = 1 + y * y, -x * y, -x
+        Jc[:, :, 3:] = -Jx
         # r = d - proj; linearised r - J delta: normal equations (J^T W J) delta = J^T W r
         ci = np.searchsorted(cams, ph)
         pts, pj = np.unique(pt, return_inverse=True)
@@ -475,7 +529,12 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
         Wx = Jx * wt[:, None, None]
         WcT = Wc.transpose(0, 2, 1)
         Uk = (WcT @ Jc).reshape(n, 36)
-        U0 = np.column_stack([np.bincount(ci, Uk[:, q], minlength=mc) for q in range(36)]).reshape(mc, 6, 6)
+        iu = np.flatnonzero(np.triu(np.ones((6, 6), bool)).ravel())
+        U0 = np.zeros((mc, 36))
+        for q in iu:
+            U0[:, q] = np.bincount(ci, Uk[:, q], minlength=mc)
+        U0 = U0.reshape(mc, 6, 6)
+        U0 = np.triu(U0) + np.swapaxes(np.triu(U0, 1), 1, 2)
         Vk = (Wx.transpose(0, 2, 1) @ Jx).reshape(n, 9)
         V0 = np.column_stack([np.bincount(pj, Vk[:, q], minlength=npt) for q in range(9)]).reshape(npt, 3, 3)
         Wk = WcT @ Jx  # (n,6,3)
@@ -484,18 +543,16 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
         gc = np.column_stack([np.bincount(ci, gck[:, q], minlength=mc) for q in range(6)])
         gx = np.column_stack([np.bincount(pj, gxk[:, q], minlength=npt) for q in range(3)])
         # sparse (6 mc x 3 npt) pattern of the camera-point blocks, one 6x3 block per mark
-        # one CSR structure (entries sorted by row, then column) shared by W and Y
-        rr = ((ci[:, None, None] * 6 + np.arange(6)[None, :, None]) + np.zeros((1, 1, 3), int)).ravel()
-        cc = ((pj[:, None, None] * 3 + np.arange(3)[None, None, :]) + np.zeros((1, 6, 1), int)).ravel()
-        perm = np.lexsort((cc, rr))
-        indices = cc[perm].astype(np.int32)
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(rr, minlength=6 * mc))]).astype(np.int32)
+        # CSR structures of the (6 mc x 3 npt) camera-point blocks (one 6x3 block per
+        # mark) and of their transpose, shared by W and Y
+        perm, indices, indptr = _block_csr(ci, pj, mc, npt, 6, 3)
+        permT, indicesT, indptrT = _block_csr(pj, ci, npt, mc, 3, 6)
 
         def csr(vals):
             return sp.csr_matrix((vals.ravel()[perm], indices, indptr), shape=(6 * mc, 3 * npt))
 
         Wsp = csr(Wk)
-        WspT = Wsp.T.tocsr()
+        WspT = sp.csr_matrix((np.swapaxes(Wk, 1, 2).ravel()[permT], indicesT, indptrT), shape=(3 * npt, 6 * mc))
         dU = np.einsum("nii->ni", U0)
         dV = np.einsum("nii->ni", V0)
         saved = (net.R.copy(), net.X0.copy(), net.xyz.copy())
@@ -531,8 +588,13 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
                     break
             net.R, net.X0, net.xyz = (a_.copy() for a_ in saved)
             lam *= 10
+        net.lam = lam
         if not accepted or cost1 > (1 - 1e-3) * cost0:
             break
+    if thinned:  # the points left out follow the polished photos
+        rest = np.flatnonzero(net.known & ~np.isin(np.arange(mk.P.n_points), np.unique(mk.point[use])))
+        if len(rest):
+            _triangulate(net, mk, full_use, th_red, points=rest)
 
 
 def _fit_radial(net: _Net, mk: _Marks, use, inl):
@@ -711,6 +773,10 @@ def approximate(project: Project, *, progress=None) -> Result:
         use = use & ~bad
         _triangulate(net, mk, use, th_fin)
         _polish(net, mk, use, th_fin, iterations=2)
+    # points of two rays that miss each other: one of the two marks is wrong
+    for k, why in _disagreeing_pairs(net, mk, use, th_fin).items():
+        screened[k] = why
+        use[k] = False
     if progress:
         progress("approximation", 0.9)
 
@@ -799,6 +865,38 @@ def approximate(project: Project, *, progress=None) -> Result:
     if progress:
         progress("approximation", 1.0)
     return res
+
+
+def _disagreeing_pairs(net, mk, use, th):
+    """Marks of unpositioned points seen on exactly two oriented photos whose
+    rays miss each other by more than the threshold: {mark: reason}."""
+    sel = use & net.oriented[mk.photo] & ~net.known[mk.point]
+    nray = np.bincount(mk.point[sel], minlength=mk.P.n_points)
+    sel &= nray[mk.point] == 2
+    idx = np.flatnonzero(sel)
+    if len(idx) == 0:
+        return {}
+    idx = idx[np.argsort(mk.point[idx], kind="stable")]  # the two marks of a point side by side
+    u = rays(net.R[mk.photo[idx]], mk.d[idx])
+    xyz, nr, ang = intersect(mk.point[idx], net.X0[mk.photo[idx]], u, mk.P.n_points)
+    tmp = _Net.__new__(_Net)
+    tmp.R, tmp.X0, tmp.xyz = net.R, net.X0, xyz
+    r, front = _residuals_red(tmp, mk, idx)
+    e = np.linalg.norm(r, axis=1) / th[idx]
+    e = np.where(front & np.isfinite(e), e, np.inf)
+    a, b = idx[0::2], idx[1::2]
+    ea, eb = e[0::2], e[1::2]
+    pt = mk.point[a]
+    wide = ang[pt] >= np.radians(MIN_ANGLE_DEG)
+    bad = wide & (np.maximum(ea, eb) > 1.0)
+    out = {}
+    for ka, kb, j, x in zip(a[bad], b[bad], pt[bad], np.maximum(ea, eb)[bad]):
+        miss = x * th[ka] / mk.px_to_red[ka] * 2
+        for k, other in ((ka, kb), (kb, ka)):
+            out[int(k)] = (f"point {mk.P.point_ids[j]} is seen on two photos whose rays miss each other "
+                           f"(about {miss:.0f} px): this mark or the one on photo "
+                           f"{mk.P.photos[mk.photo[other]].id} is wrong")
+    return out
 
 
 def _rms(net, mk, use):
