@@ -254,6 +254,7 @@ def scene_from_project(crp, project: Project) -> None:
         s = crp.scalebars.add()
         s.a, s.b = P.point_ids[P.scalebars.a[b]], P.point_ids[P.scalebars.b[b]]
         s.distance, s.sigma = float(P.scalebars.distance[b]), float(P.scalebars.sigma[b])
+    crp.frame.use = P.frame is not None
     if P.frame is not None:
         f = crp.frame
         name = lambda j: P.point_ids[j] if j is not None else ""  # noqa: E731

@@ -8,6 +8,7 @@ sample project (``sample/``) or of the synthetic one.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -351,6 +352,14 @@ def test_map_coordinates_keep_their_precision(scene, tmp_path):
     # float32 alone would be off by up to 0.25 m at 5 000 000 m; with the offset, 0.1 mm at worst
     assert np.max(np.abs(Q.control.xyz - P.control.xyz)) < 1e-4
     assert np.max(np.abs(np.float32(P.control.xyz) - P.control.xyz)) > 0.01
+    # a solve in map coordinates: the scene is built relative to the offset and lines up
+    order = [P.point_ids.index(p) for p in Q.point_ids]
+    t = {**truth, "X0": truth["X0"] + shift, "xyz": truth["xyz"][order] + shift}
+    _, index = bridge.project_from_scene(crp)
+    operators.apply_and_build(scene, truth_result(Q, t), index, backgrounds=False)
+    assert max(e.max() for e in projection_errors(scene).values()) < 0.01
+    assert np.max(np.abs(np.array(crp.photos[0].object.matrix_world.translation))) < 1000
+    assert json.loads(crp.result.json)["points"][Q.point_ids[0]]["xyz"][1] > 4.9e6  # the report keeps them
 
 
 # -- a real solve ---------------------------------------------------------------------------
