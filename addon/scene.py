@@ -86,6 +86,12 @@ def _remove_object(obj):
 
 
 # -- camera geometry -------------------------------------------------------------------------
+def camera_name(photo_id: str) -> str:
+    """The camera object of a photo is "Photo <id>", so that it never takes the
+    name of a point's empty (photos and points are often both numbered)."""
+    return f"Photo {photo_id}"
+
+
 def photo_matrix(photo) -> Matrix:
     """matrix_world of a photo's camera: rotation R^T (camera -> world), translation X0."""
     R = np.array(photo.R, float).reshape(3, 3)
@@ -291,15 +297,16 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
             continue
         wanted.add(ph.name)
         obj = have.get(ph.name)
+        name = camera_name(ph.name)
         if obj is None or obj.type != 'CAMERA':
             if obj is not None:
                 _remove_object(obj)
-            data = bpy.data.cameras.new(ph.name)
-            obj = bpy.data.objects.new(ph.name, data)
+            data = bpy.data.cameras.new(name)
+            obj = bpy.data.objects.new(name, data)
             obj["crp_photo"] = ph.name
             cols["cameras"].objects.link(obj)
-        elif obj.name != ph.name and bpy.data.objects.get(ph.name) is None:
-            obj.name = ph.name
+        elif obj.name != name and bpy.data.objects.get(name) is None:
+            obj.name = name
         set_camera_data(obj.data, cam_props)
         obj.data.display_size = 0.05 * ext
         obj.data.clip_start = min(0.1, 1e-3 * ext)

@@ -120,9 +120,10 @@ def test_scene_objects_and_collections(scene, project_dir, tmp_path):
     names = sorted(c.name for c in root.children)
     assert names == ["Cameras", "Points", "Precision"]
     cams = bpy.data.collections["Cameras"].objects
-    assert sorted(o.name for o in cams) == sorted(ph.name for ph in crp.photos)
+    assert sorted(o.name for o in cams) == sorted(crp_scene.camera_name(ph.name) for ph in crp.photos)
     pts = bpy.data.collections["Points"].objects
     assert len(pts) == len(crp.points)
+    assert sorted(o.name for o in pts) == sorted(p.name for p in crp.points)  # no ".001" suffixes
     kinds = {crp.points[o["crp_point"]].kind: o.empty_display_type for o in pts}
     assert kinds["CONTROL"] != kinds["TIE"] != kinds["CHECK"] != kinds["CONTROL"]
     # lens and sensor from the camera
@@ -268,7 +269,7 @@ def test_save_reload_keeps_marks_and_result(scene, project_dir, tmp_path):
     assert snapshot_marks(crp) == before
     assert [tuple(round(v, 5) for v in p.xyz) for p in crp.points] == solved
     assert crp.result.sigma0 == sigma0 and crp.result.json == json_text
-    assert all(ph.object is not None and ph.object.name == ph.name for ph in crp.photos)
+    assert all(ph.object is not None and ph.object.name == crp_scene.camera_name(ph.name) for ph in crp.photos)
     assert all(ph.image is not None for ph in crp.photos)
     # the reloaded scene still lines up
     assert max(e.max() for e in projection_errors(bpy.context.scene).values()) < 0.01
@@ -279,7 +280,7 @@ def test_solving_again_touches_only_our_collection(scene, project_dir, tmp_path)
     crp = scene.crp
     user = bpy.data.objects.new("user empty", None)
     scene.collection.objects.link(user)
-    user_cam = bpy.data.objects.new("1", bpy.data.cameras.new("user camera"))  # takes a photo's name
+    user_cam = bpy.data.objects.new("Photo 1", bpy.data.cameras.new("user camera"))  # takes a photo's name
     scene.collection.objects.link(user_cam)
     user_name = user_cam.name
     ph = crp.photos["3"]
@@ -291,11 +292,14 @@ def test_solving_again_touches_only_our_collection(scene, project_dir, tmp_path)
     order = [P0.point_ids.index(p) for p in P.point_ids]
     t = {**truth, "R": truth["R"][keep], "X0": truth["X0"][keep], "xyz": truth["xyz"][order]}
     operators.apply_and_build(scene, truth_result(P, t), index, cache=str(tmp_path))
-    assert crp.photos["3"].object is None and "3" not in bpy.data.collections["Cameras"].objects
+    assert crp.photos["3"].object is None and "Photo 3" not in bpy.data.collections["Cameras"].objects
     assert bpy.data.objects["user empty"] == user and user.users_collection[0] == scene.collection
     assert user_cam.name == user_name and user_cam.data.name == "user camera"
-    assert crp.photos["1"].object.name == "1"
+    assert crp.photos["1"].object.name == "Photo 1"  # ours keeps its name, the user's object was renamed by Blender
     assert len(bpy.data.collections["Cameras"].objects) == 7
+    # photos and points are both numbered here: every empty still bears its point's bare id
+    assert sorted(o.name for o in bpy.data.collections["Points"].objects) == sorted(
+        p.name for p in crp.points if p.solved)
     assert max(e.max() for e in projection_errors(scene).values()) < 0.01
 
 
