@@ -186,6 +186,8 @@ class CRP_PT_project(_Base):
         row.operator("crp.export_tables", text="Export Tables", icon='EXPORT')
         n_marks = sum(len(ph.marks) for ph in crp.photos)
         layout.label(text=f"{len(crp.photos)} photos, {len(crp.points)} points, {n_marks} marks")
+        if not crp.photos:  # a first try without photos of one's own
+            layout.operator("crp.load_sample", icon='FILE_FOLDER')
 
 
 class CRP_PT_marking(_Base):

@@ -43,7 +43,9 @@ def _headless():
 def main(argv=None):
     a = _args(sys.argv if argv is None else argv)
     import bpy
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    # an empty scene, but keep the preferences: read_factory_settings would
+    # disable an installed and enabled extension (and its camera library)
+    bpy.ops.wm.read_homefile(use_empty=True)
     headless = _headless()
     crp_scene = bpy.context.scene
     crp_scene.crp.settings.no_control = a.no_control
