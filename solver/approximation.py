@@ -209,7 +209,8 @@ def _residuals_red(net: _Net, mk: _Marks, idx):
 
 def _triangulate(net: _Net, mk: _Marks, use: np.ndarray, th_red: np.ndarray, points=None, passes: int = 3):
     """Intersect (points or all) from the usable marks of oriented photos,
-    dropping the worst ray of a point while it exceeds the threshold."""
+    dropping the worst ray of a point while it exceeds the threshold (each
+    pass re-intersects only the points that lost a ray)."""
     n_points = mk.P.n_points
     sel = use & net.oriented[mk.photo]
     if points is not None:
@@ -219,36 +220,41 @@ def _triangulate(net: _Net, mk: _Marks, use: np.ndarray, th_red: np.ndarray, poi
     idx = np.flatnonzero(sel)
     if len(idx) == 0:
         return
+    idx = idx[np.argsort(mk.point[idx], kind="stable")]  # grouped by point
     u = rays(net.R[mk.photo[idx]], mk.d[idx])
     C = net.X0[mk.photo[idx]]
     pt = mk.point[idx]
+    starts = np.flatnonzero(np.r_[True, pt[1:] != pt[:-1]])
     w = np.ones(len(idx))
-    for it in range(passes + 1):
-        xyz, nr, ang = intersect(pt, C, u, n_points, weights=w)
-        if it == passes:
-            break
-        tmp = net.xyz.copy()
-        good_pt = np.all(np.isfinite(xyz), 1)
-        tmp[good_pt] = xyz[good_pt]
-        saved = net.xyz
-        net.xyz = tmp
-        r, front = _residuals_red(net, mk, idx)
-        net.xyz = saved
-        e = np.linalg.norm(r, axis=1) / th_red[idx]
-        e[~front] = np.inf
-        e[~np.isfinite(e)] = np.inf
+    xyz, nr, ang = intersect(pt, C, u, n_points, weights=w)
+    redo = np.ones(len(idx), bool)  # rays of the points to check in this pass
+    for it in range(passes):
+        sub = np.flatnonzero(redo)
+        tmp = _Net.__new__(_Net)
+        tmp.R, tmp.X0, tmp.xyz = net.R, net.X0, xyz
+        r, front = _residuals_red(tmp, mk, idx[sub])
+        e = np.full(len(idx), -1.0)
+        es = np.linalg.norm(r, axis=1) / th_red[idx[sub]]
+        es[~front | ~np.isfinite(es)] = np.inf
+        e[sub] = es
         e[w == 0] = -1
-        worst = np.full(n_points, -1.0)
-        np.maximum.at(worst, pt, e)
-        drop = (e == worst[pt]) & (e > 1.0)
+        worst = np.maximum.reduceat(e, starts)
+        gmax = np.repeat(worst, np.diff(np.r_[starts, len(idx)]))
+        drop = (e == gmax) & (e > 1.0)
         if not drop.any():
             break
         w[drop] = 0.0
+        hit = np.zeros(n_points, bool)
+        hit[pt[drop]] = True
+        redo = hit[pt]
+        ridx = np.flatnonzero(redo)
+        x2, n2, a2 = intersect(pt[ridx], C[ridx], u[ridx], n_points, weights=w[ridx])
+        hp = np.flatnonzero(hit)
+        xyz[hp], nr[hp], ang[hp] = x2[hp], n2[hp], a2[hp]
     ok = (nr >= 2) & np.all(np.isfinite(xyz), 1) & (ang >= np.radians(MIN_ANGLE_DEG))
-    touched = np.unique(pt)
-    net.known[touched] = False
-    net.xyz[touched] = np.nan
+    touched = pt[starts]
     net.known[touched] = ok[touched]
+    net.xyz[touched] = np.nan
     net.xyz[touched[ok[touched]]] = xyz[touched[ok[touched]]]
     net.angle[touched] = ang[touched]
     if net.ray_ok is None:
@@ -311,9 +317,12 @@ def _grow(net: _Net, mk: _Marks, use, th_max, limit=None, progress=None, total=1
         elig = (~net.oriented) & (cnt >= MIN_RESECT) & (cnt >= np.maximum(1.25 * last, last + 3))
         if not elig.any():
             if min_share > 0.5 and net.fail:
-                # the last photos: accept a weaker majority of agreeing marks
+                # the last photos: polish, then accept a weaker majority of agreeing marks
                 min_share = 0.5
                 net.fail = {}
+                if polish:
+                    _polish(net, mk, use, th_red, iterations=2)
+                    th_red = _adaptive_threshold(net, mk, use, th_max)
                 continue
             break
         cand = np.flatnonzero(elig)
@@ -344,6 +353,7 @@ def _grow(net: _Net, mk: _Marks, use, th_max, limit=None, progress=None, total=1
                 _polish(net, mk, use, th_red, iterations=2)
                 net.polished = n_or
                 th_red = _adaptive_threshold(net, mk, use, th_max)
+                net.fail = {}  # what failed may work in the polished network
             if progress:
                 progress("approximation", 0.2 + 0.5 * net.oriented.sum() / max(total, 1))
     return added
@@ -465,19 +475,18 @@ def _block_csr(rows, cols, n_rows, n_cols, a, b):
     order = np.lexsort((cols, rows))
     counts = np.bincount(rows, minlength=n_rows)
     starts = np.concatenate([[0], np.cumsum(counts)])
-    ia = np.arange(a)
-    ib = np.arange(b)
-    perm = np.empty(len(rows) * a * b, np.int64)
-    indices = np.empty(len(rows) * a * b, np.int32)
-    pos = 0
-    for r in np.flatnonzero(counts):
-        mk_ = order[starts[r]:starts[r + 1]]
-        k = len(mk_)
-        blk = (mk_[None, :, None] * (a * b) + ia[:, None, None] * b + ib[None, None, :]).ravel()
-        col = np.broadcast_to(cols[mk_][None, :, None] * b + ib[None, None, :], (a, k, b)).ravel()
-        perm[pos:pos + blk.size] = blk
-        indices[pos:pos + blk.size] = col
-        pos += blk.size
+    n = len(rows)
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n) - starts[rows[order]]  # place of each mark within its block row
+    k = counts[rows]  # marks in the block row of each mark
+    base = starts[rows] * a * b  # first entry of the block row
+    ia = np.arange(a)[None, :, None]
+    ib = np.arange(b)[None, None, :]
+    pos = (base[:, None, None] + ia * (k[:, None, None] * b) + rank[:, None, None] * b + ib).ravel()
+    perm = np.empty(n * a * b, np.int64)
+    indices = np.empty(n * a * b, np.int32)
+    perm[pos] = (np.arange(n)[:, None, None] * (a * b) + ia * b + ib).ravel()
+    indices[pos] = np.broadcast_to(cols[:, None, None] * b + ib, (n, a, b)).ravel()
     row_len = np.repeat(counts * b, a)
     indptr = np.concatenate([[0], np.cumsum(row_len)]).astype(np.int64)
     return perm, indices, indptr
