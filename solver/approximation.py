@@ -327,7 +327,7 @@ def _grow(net: _Net, mk: _Marks, use, th_max, limit=None, progress=None, total=1
             break
         cand = np.flatnonzero(elig)
         best = cnt[cand].max()
-        batch = cand[cnt[cand] >= 0.7 * best]
+        batch = cand[cnt[cand] >= 0.5 * best]
         batch = batch[np.argsort(-cnt[batch])]
         if limit is not None:
             batch = batch[: max(0, limit - added)]

@@ -33,18 +33,19 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
     Returns (xyz (n_points,3), n_rays (n_points,), angle (n_points,) radians),
     nan where a point has fewer than two rays or the rays are parallel."""
     w = np.ones(len(point)) if weights is None else np.asarray(weights, float)
-    P = np.eye(3)[None] - u[:, :, None] * u[:, None, :]  # (k,3,3) projectors
-    P *= w[:, None, None]
-    A = np.zeros((n_points, 9))
-    b = np.zeros((n_points, 3))
-    Pc = np.einsum("kij,kj->ki", P, centre)
-    for i in range(9):
-        A[:, i] = np.bincount(point, P.reshape(-1, 9)[:, i], minlength=n_points)
-    for i in range(3):
-        b[:, i] = np.bincount(point, Pc[:, i], minlength=n_points)
-    n = np.bincount(point, w > 0, minlength=n_points)
+    # A = sum w (I - u u^T) = (sum w) I - sum w u u^T (symmetric: six sums), b = sum w (C - u (u.C))
     wsum = np.bincount(point, w, minlength=n_points)
-    A = A.reshape(n_points, 3, 3)
+    n = np.bincount(point, w > 0, minlength=n_points)
+    A = np.zeros((n_points, 3, 3))
+    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+        v = -np.bincount(point, w * u[:, i] * u[:, j], minlength=n_points)
+        A[:, i, j] = v
+        A[:, j, i] = v
+    for i in range(3):
+        A[:, i, i] += wsum
+    uc = np.sum(u * centre, axis=1) * w
+    b = np.column_stack([np.bincount(point, w * centre[:, i] - uc * u[:, i], minlength=n_points)
+                         for i in range(3)])
     xyz = np.full((n_points, 3), np.nan)
     angle = np.zeros(n_points)
     ok = n >= 2
