@@ -23,10 +23,15 @@ The procedure
    enough known points.  A photo that fails is connected through the
    independent model with an oriented partner (coplanarity + scale from the
    common points, solver.models) when it can be.
-4. Refinement: alternate resection of every photo and intersection of every
-   point; the radial distortion of cameras that estimate k1 gets a first
-   value from the residuals; marks whose residuals stay far beyond the rest
-   are screened out and reported.
+4. Refinement: whenever the number of oriented photos has doubled, and at
+   the end, a few Levenberg-Marquardt steps on all photos and points at once
+   (interior fixed, Huber weights, the points eliminated: the reduced camera
+   system, on a thinned set of points) remove the drift a chain of
+   resections leaves in large blocks; the working threshold follows the
+   network's residuals.  The radial distortion of cameras that estimate k1
+   gets a first value from the residuals; marks whose residuals stay far
+   beyond the rest are screened out and reported (both marks of a two-ray
+   point whose rays miss each other).
 5. The frame (solver.frame): control, else the user frame, else a stated
    arbitrary frame.
 """
@@ -402,30 +407,6 @@ def _connect_by_models(net: _Net, mk: _Marks, use, th_red, C):
             _triangulate(net, mk, use, th_red, points=pts)
             break
     return added
-
-
-def _refine_all(net: _Net, mk: _Marks, use, th_red, passes=2, max_passes=None, tol=0.02):
-    """Alternate resection (from the current pose) and intersection: at least
-    ``passes`` rounds, and more (up to ``max_passes``) while the median
-    residual still falls by more than ``tol``."""
-    max_passes = passes if max_passes is None else max(passes, max_passes)
-    last = np.inf
-    for it in range(max_passes):
-        usable = use & net.known[mk.point]
-        for i in np.flatnonzero(net.oriented):
-            sel = mk.on(i, usable)
-            if len(sel) < 3:
-                continue
-            th = float(np.median(th_red[sel]))
-            R, X0, r, wt = refine(net.R[i], net.X0[i], net.xyz[mk.point[sel]], mk.d[sel], th=th, iterations=6)
-            if np.sum(wt > 0) >= 3 and np.all(np.isfinite(R)) and np.all(np.isfinite(X0)):
-                net.R[i], net.X0[i] = R, X0
-        _triangulate(net, mk, use, th_red)
-        if it + 1 >= passes:
-            now = _rms(net, mk, use)
-            if now > (1 - tol) * last:
-                break
-            last = now
 
 
 def _robust_cost(net: _Net, mk: _Marks, use, th_red):
@@ -1061,7 +1042,6 @@ def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general:
     nbad_photo = np.bincount(mk.photo[scr_ok], minlength=m) if m else np.zeros(0, int)
     nbad_point = np.bincount(mk.point[scr_ok], minlength=n) if n else np.zeros(0, int)
     kn_photo = np.bincount(mk.photo[use & net.known[mk.point]], minlength=m) if m else np.zeros(0, int)
-    diag = C.diagonal() if m else np.zeros(0)
     rowmax = np.zeros(m)
     if m:
         Co = C.tocsr().copy()
@@ -1090,7 +1070,6 @@ def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general:
         res.unoriented[P.photos[i].id] = why
     rays_all = np.bincount(mk.point[use], minlength=n)
     rays_or = np.bincount(mk.point[use & net.oriented[mk.photo]], minlength=n)
-    one = np.flatnonzero(~net.known & (rays_all == 1))
     first_photo = np.full(n, -1)
     uk = np.flatnonzero(use)
     first_photo[mk.point[uk[::-1]]] = mk.photo[uk[::-1]]
@@ -1106,4 +1085,3 @@ def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general:
         else:
             why = "its rays do not agree (wrong marks?)"
         res.unpositioned[P.point_ids[j]] = why
-    del one, diag

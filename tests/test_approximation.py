@@ -263,3 +263,16 @@ def test_cli_approx_only_no_control(shared, tmp_path):
     assert d["stage"] == "approximation" and len(d["photos"]) == 21 and not d["unoriented"]
     assert all(ph["method"] for ph in d["photos"].values())
     assert d["datum"]
+
+
+def test_adjustment_converges_from_c_15_percent_off():
+    pytest.importorskip("solver.bundle")
+    from solver.pipeline import solve
+    project, truth = simulate.hattori_convergent(estimate=("c", "x0", "y0", "k1"))
+    cam = project.cameras[0]
+    for f in (0.85, 1.15):
+        p = cam.params.copy()
+        p[0] *= f
+        r = solve(replace(project, cameras=[replace(cam, params=p)]))
+        assert r.converged
+        assert r.camera_params[0, 0] == pytest.approx(truth["camera_params"][0, 0], abs=0.01)
