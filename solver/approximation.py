@@ -66,6 +66,8 @@ UNKNOWN_DISTORTION_FLOOR = 0.01
 POLISH_GROWTH = 2.0
 #: points per photo (at least) that the polish of a large network works on
 POLISH_POINTS = 120
+#: most rays of one point that the polish works on
+POLISH_RAYS = 16
 #: most points used in one relative orientation
 MAX_PAIR_POINTS = 300
 
@@ -409,6 +411,21 @@ def _connect_by_models(net: _Net, mk: _Marks, use, th_red, C):
     return added
 
 
+def _refine_poses(net: _Net, mk: _Marks, use, th_red, iterations: int = 5):
+    """Resection of every oriented photo from its current pose with all its
+    marks of known points (after a polish on a thinned set), then intersection."""
+    usable = use & net.known[mk.point]
+    for i in np.flatnonzero(net.oriented):
+        sel = mk.on(i, usable)
+        if len(sel) < 3:
+            continue
+        th = float(np.median(th_red[sel]))
+        R, X0, r, wt = refine(net.R[i], net.X0[i], net.xyz[mk.point[sel]], mk.d[sel], th=th, iterations=iterations)
+        if np.sum(wt > 0) >= 3 and np.all(np.isfinite(R)) and np.all(np.isfinite(X0)):
+            net.R[i], net.X0[i] = R, X0
+    _triangulate(net, mk, use, th_red)
+
+
 def _robust_cost(net: _Net, mk: _Marks, use, th_red):
     """Huber cost (reduced units) of the live marks, and what the linearisation needs."""
     live = np.flatnonzero(use & net.oriented[mk.photo] & net.known[mk.point])
@@ -445,7 +462,17 @@ def _thin(net: _Net, mk: _Marks, use, per_photo: int = POLISH_POINTS):
     rank = np.arange(len(order)) - first
     chosen = np.zeros(mk.P.n_points, bool)
     chosen[mk.point[live[order[rank < per_photo]]]] = True
-    return use & chosen[mk.point]
+    keep = use & chosen[mk.point]
+    # points seen on very many photos (a dense calibration network) keep a random
+    # sample of their rays: the reduced system grows with the square of the rays
+    many = np.flatnonzero(keep & (rays[mk.point] > POLISH_RAYS))
+    if len(many):
+        pr = g.random(len(many))
+        o2 = np.lexsort((pr, mk.point[many]))
+        pts = mk.point[many][o2]
+        first2 = np.searchsorted(pts, pts, side="left")
+        keep[many[o2[(np.arange(len(o2)) - first2) >= POLISH_RAYS]]] = False
+    return keep
 
 
 def _block_csr(rows, cols, n_rows, n_cols, a, b):
@@ -752,6 +779,7 @@ def approximate(project: Project, *, progress=None) -> Result:
     th_fin = _final_threshold(net, mk, use, th_grow)
     _triangulate(net, mk, use, th_fin)
     _polish(net, mk, use, th_fin, iterations=2)
+    _refine_poses(net, mk, use, th_fin)
     r, front = _residuals_red(net, mk, np.arange(len(mk.photo)))
     e = np.linalg.norm(r, axis=1)
     live = use & net.oriented[mk.photo] & net.known[mk.point]
@@ -763,6 +791,7 @@ def approximate(project: Project, *, progress=None) -> Result:
         use = use & ~bad
         _triangulate(net, mk, use, th_fin)
         _polish(net, mk, use, th_fin, iterations=2)
+        _refine_poses(net, mk, use, th_fin)
     # points of two rays that miss each other: one of the two marks is wrong
     for k, why in _disagreeing_pairs(net, mk, use, th_fin).items():
         screened[k] = why
@@ -789,6 +818,10 @@ def approximate(project: Project, *, progress=None) -> Result:
             s, Rf, t, sentence, rms = got
             res.datum = sentence
         else:
+            if len(P.control):
+                warnings.append(f"the control ({len(P.control)} points) does not fix the frame: fewer than "
+                                "seven controlled coordinates are positioned (e.g. three full points, or two "
+                                "planimetric and three height points); the frame below is used instead")
             uf = fr.from_user_frame(P, net.xyz, net.known)
             i, j, _ = datum
             base = float(np.linalg.norm(net.X0[j] - net.X0[i])) or 1.0
@@ -1062,6 +1095,8 @@ def _fill_reasons(res: Result, net: _Net, mk: _Marks, use, screened, C, general:
             why = net.fail[i][1]
         elif rowmax[i] == 0:
             why = f"none of its {nm[i]} points is seen on another photo"
+        elif general and not net.oriented.any():
+            why = general
         elif kn_photo[i] < MIN_RESECT:
             why = (f"only {kn_photo[i]} of its {nm[i]} points are positioned from the oriented photos "
                    f"({MIN_RESECT} needed), and no model with an oriented photo could be connected")
