@@ -5,8 +5,8 @@
 Networks (solver.simulate): vertical aerial blocks in map coordinates (60 %/30 %
 overlap) of 20, 200 and 600 photos, the largest with about 5 x 10^5 marks, and a
 convergent ring of 200 photos; all without control, 1 % wrong marks.
-Peak memory is that of Python (numpy) allocations during approximate()
-(tracemalloc); "time s" is CPU time of the process (the machine may be shared),
+Peak memory is that of Python (numpy) allocations during a second, traced run
+of approximate() (tracemalloc); "time s" is CPU time of the process (the machine may be shared),
 "wall s" the elapsed time.  Building the 600-photo network takes a few minutes
 (solver.simulate projects every point into every photo).
 """
@@ -41,12 +41,13 @@ def main(argv=None):
           f"{'peak MB':>8} {'rms px':>7} {'max dang':>8} {'screened':>8} {'caught':>6}")
     for name, make in networks(quick):
         project, truth = make()
-        tracemalloc.start()
         t = time.perf_counter()
         c = time.process_time()
         r = approximate(project)
         dt = time.process_time() - c
         wall = time.perf_counter() - t
+        tracemalloc.start()  # a second run for the memory (tracing slows numpy down)
+        approximate(project)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         dang, _ = simulate.project_truth_errors(r, truth)

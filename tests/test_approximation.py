@@ -78,7 +78,7 @@ def test_aerial_block_in_map_coordinates_free_and_with_control():
     r = approximate(project)
     assert r.photo_ok.all(), r.unoriented
     dang, dpos = compare(r, truth)
-    assert dang < 3.0 and dpos < 0.05  # a free block drifts; the adjustment takes it from here
+    assert dang < 1.0 and dpos < 0.01
     # with control points the result is in map coordinates (a million metres)
     ctrl = np.flatnonzero(truth["xyz"][:, 0] > 0)[:: max(1, project.n_points // 12)]
     names = [project.point_ids[j] for j in ctrl]
@@ -156,7 +156,7 @@ def test_c_guess_15_percent_off():
     r = approximate(project)
     assert r.photo_ok.all() and r.point_ok.all()
     dang, _ = compare(r, truth)
-    assert dang < 5.0
+    assert dang < 2.0
 
 
 # -- bad input is named -------------------------------------------------------------------------
@@ -248,7 +248,7 @@ def test_camcal_without_control_from_the_guess(shared):
     C = full.control
     s, R, t = similarity_transform(r.xyz[C.point], C.xyz)
     err = np.linalg.norm(s * r.xyz[C.point] @ R.T + t - C.xyz, axis=1)
-    assert err.max() < 0.02  # m, on a 1 m sheet, with 116 px of distortion unknown
+    assert err.max() < 0.005  # m, on a 1 m sheet, with 116 px of distortion unknown
     assert r.rms_px < 5.0
 
 
