@@ -56,7 +56,9 @@ def mark_cofactors(prob, lin, cov):
         out[sl] = Jr[sl] @ Qb @ Jr[sl].transpose(0, 2, 1)
     if ne:
         from .precision import coupled_blocks, use_pairs
-        if use_pairs(st, cov.M):
+        if cov.QY is not None:  # rows of Q M_j at the mark's reduced columns, from Q Y
+            Rm = cov.QY[idx[:ne][:, :, None], 3 * st.mk_lp[:, None, None] + np.arange(3)]
+        elif use_pairs(st, cov.M):
             L = 6 + K
             Rm = np.zeros(ne * L * 3)
             base = (np.arange(L)[:, None] * 3 + np.arange(3)).ravel()
@@ -109,27 +111,51 @@ def robust_sigma(w):
 
 def detect(project, start, prob, run, result, opt, mark_mask):
     """Flag blunders (see the module docstring); fills result.flagged."""
-    from .bundle import adjust
     from .precision import covariance
 
     crit = float(opt["critical_value"])
     cov = getattr(run, "cov", None) or covariance(prob, run)
     w, r = normalised_residuals(prob, run.lin, cov)
     result.redundancy_numbers = _to_marks(prob, r, len(project.marks))
-    s_rob = robust_sigma(w)
-    tau = np.max(np.abs(w), axis=1) / s_rob
+    tau = np.max(np.abs(w), axis=1) / robust_sigma(w)
     if not np.any(tau > crit):
         result.flagged = []
         return
     n_marks = len(project.marks)
     base = result.used_marks.copy()
-    sub = {k: v for k, v in opt.items() if k not in ("blunders", "precision", "mark_weights")}
-    # robust reweighting on the same problem: weights from the normalised residuals
-    # (redundancy numbers of the least-squares solution, robust sigma0), a few
-    # Gauss-Newton/LM iterations per reweighting
-    from .bundle import _iterate
     wt0 = prob.wt.copy()
-    sq_r = np.sqrt(r)
+    try:
+        state, tau = _robust(prob, run, opt, wt0, np.sqrt(r), tau)
+        cand = np.zeros(n_marks, bool)
+        cand[prob.mark_idx] = tau > crit
+        found = _clean_in_place(project, prob, opt, wt0, state, cand, crit)
+    finally:
+        prob.wt = wt0
+    if found is None:  # leaving the marks out changes the network: solve it anew
+        found = _clean_rebuilt(project, result, prob, state, opt, base, cand, crit)
+    cand, tau_all, res_px = found
+    P = project
+    result.flagged = [{"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]],
+                       "residual_px": [float(res_px[k, 0]), float(res_px[k, 1])], "mark": int(k),
+                       "w": float(tau_all[k])} for k in np.flatnonzero(cand)]
+    result.flagged.sort(key=lambda f: -f["w"])
+    # a point most of whose marks are flagged: its control coordinates (or identity) are suspect
+    nfl = np.bincount(P.marks.point[cand], minlength=P.n_points)
+    nus = np.bincount(P.marks.point[base], minlength=P.n_points)
+    ctrl = set(P.control.point.tolist())
+    for j in np.flatnonzero((nfl >= 3) & (nfl > nus / 2)):
+        what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
+        result.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")
+    result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above {crit})")
+
+
+def _robust(prob, run, opt, wt0, sq_r, tau):
+    """Robust reweighting on the same problem (no new structure), warm-started
+    from the least-squares solution: weights min(1, (ROBUST_C / tau)^2), tau the
+    normalised residuals (redundancy numbers of the least-squares solution) over
+    a robust sigma0, renewed after every three LM iterations, at most five times.
+    Returns the state and the final tau (structure order)."""
+    from .bundle import _iterate
     state = run.state
     weights = np.ones(len(tau))
     ropt = {**opt, "max_iterations": 3}
@@ -141,15 +167,97 @@ def detect(project, start, prob, run, result, opt, mark_mask):
         prob.wt = wt0 * np.sqrt(weights)
         rr = _iterate(prob, state, ropt, None, None)
         state = rr.state
-        e = rr.lin.e / np.sqrt(weights)[:, None]  # unweighted normalised residuals
-        wu = e / sq_r
+        wu = rr.lin.e / np.sqrt(weights)[:, None] / sq_r  # unweighted normalised residuals
         tau = np.max(np.abs(wu), axis=1) / robust_sigma(wu)
-    prob.wt = wt0
-    tau_m = np.zeros(n_marks)
-    tau_m[prob.mark_idx] = tau
+    return state, tau
+
+
+def _residuals_mm(prob, state):
+    pp, Rm, X0m, Xm = prob.per_mark(*state)
+    return col.residuals(prob.obs_mm, pp, Rm, X0m, Xm)
+
+
+def _clean_in_place(project, prob, opt, wt0, state, cand, crit):
+    """The clean least-squares pass on the same problem, the candidates weighted
+    zero (no new structure), warm-started, and the final check (see the module
+    docstring).  None when leaving the candidates out would leave a point with
+    fewer than two rays or a photo with fewer than three marks (the network must
+    then be set up anew)."""
+    from .bundle import _iterate
+    from .precision import covariance
+    n_marks = len(project.marks)
+    out_s = cand[prob.mark_idx]
+    found = None
+    for _ in range(2):
+        if not _still_determined(prob, ~out_s):
+            return None
+        prob.wt = wt0 * ~out_s
+        cl = _iterate(prob, state, opt, None, None)
+        if not cl.converged:
+            break
+        state = cl.state
+        red = prob.redundancy - 2 * int(out_s.sum())
+        s0 = float(np.sqrt(cl.lin.cost / red)) if red > 0 else float("nan")
+        s0 = s0 if np.isfinite(s0) else 1.0
+        e, q, v_mm = _mark_terms(prob, cl.state, covariance(prob, cl), wt0)
+        found = (e, q, v_mm, s0)
+        new_out = _tau(e, q, out_s, s0) > crit
+        if np.array_equal(new_out, out_s):
+            break
+        out_s = new_out
+    cand = np.zeros(n_marks, bool)
+    cand[prob.mark_idx] = out_s
+    tau_all = np.zeros(n_marks)
+    res_px = np.full((n_marks, 2), np.nan)
+    if found is None:  # the clean pass failed: the robust candidates, residuals of the robust state
+        v_mm, _ = _residuals_mm(prob, state)
+    else:
+        e, q, v_mm, s0 = found
+        tau_all[prob.mark_idx] = _tau(e, q, out_s, s0)
+    res_px[prob.mark_idx] = col.residuals_px(v_mm, prob.pixel_mm)
+    return cand, tau_all, res_px
+
+
+def _mark_terms(prob, state, cov, wt0):
+    """For every mark of the structure at ``state``: normalised residuals e (a-priori
+    sigma), the diagonal q (n, 2) of its cofactor J Q J^T (Q of the clean solution)
+    and the residuals (mm)."""
+    v, uvw, e, A, B, C = prob.weighted_jacobians(*state, wt=wt0)
+    JQJ = mark_cofactors(prob, _Jacobians(A, B, C), cov)
+    return e, np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1), v
+
+
+class _Jacobians:
+    def __init__(self, A, B, C):
+        self.A, self.B, self.C = A, B, C
+
+
+def _tau(e, q, out_s, s0):
+    """Standardised residuals, the larger coordinate: used marks v / (s0 sigma sqrt(r)),
+    r = 1 - q their redundancy numbers; marks left out (``out_s``) their predicted
+    residual v / (s0 sigma sqrt(1 + q))."""
+    r = np.where(out_s[:, None], 1.0 + q, np.clip(1.0 - q, 1e-12, 1.0))
+    return np.max(np.abs(e) / np.sqrt(r), axis=1) / s0
+
+
+def _still_determined(prob, keep_s):
+    st = prob.st
+    rays = np.bincount(st.mk_point[keep_s], minlength=prob.project.n_points)
+    pts = np.unique(st.mk_point)
+    full = np.all(prob.fixed_all[pts], axis=1) | np.all(prob.datum.prior_w[pts] > 0, axis=1)
+    if np.any((rays[pts] < 2) & ~full):
+        return False
+    cnt = np.bincount(st.mk_photo[keep_s], minlength=prob.project.n_photos)
+    return not np.any(cnt[prob.ph_adj] < 3)
+
+
+def _clean_rebuilt(project, result, prob, state, opt, base, cand, crit):
+    """The clean pass by new adjustments without the candidates (when leaving them
+    out changes which points and photos can be adjusted)."""
+    from .bundle import adjust
+    n_marks = len(project.marks)
+    sub = {k: v for k, v in opt.items() if k not in ("blunders", "precision", "mark_weights")}
     cur = _with_state(result, prob, state)
-    cand = base & (tau_m > crit)
-    # clean least-squares pass and the final check
     for _ in range(2):
         keep = base & ~cand
         clean = adjust(project, cur, mark_mask=keep, precision=True, blunders=False, **sub)
@@ -173,20 +281,7 @@ def detect(project, start, prob, run, result, opt, mark_mask):
         s0 = cur.sigma0
         tau_all[cp.mark_idx] = np.max(np.abs(wc), axis=1) / s0
         tau_all = np.where(cand, _predicted_tau(project, cur, cand, s0), tau_all)
-    res_px = _residuals_px(project, cur, cand)
-    P = project
-    result.flagged = [{"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]],
-                       "residual_px": [float(res_px[k, 0]), float(res_px[k, 1])], "mark": int(k),
-                       "w": float(tau_all[k])} for k in np.flatnonzero(cand)]
-    result.flagged.sort(key=lambda f: -f["w"])
-    # a point most of whose marks are flagged: its control coordinates (or identity) are suspect
-    nfl = np.bincount(P.marks.point[cand], minlength=P.n_points)
-    nus = np.bincount(P.marks.point[base], minlength=P.n_points)
-    ctrl = set(P.control.point.tolist())
-    for j in np.flatnonzero((nfl >= 3) & (nfl > nus / 2)):
-        what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
-        result.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")
-    result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above {crit})")
+    return cand, tau_all, _residuals_px(project, cur, cand)
 
 
 def _with_state(result, prob, state):

@@ -243,16 +243,29 @@ class Problem:
         behind = int(np.sum(~(uvw[:, 2] < 0)))
         return c + self.extra_terms(cam_params, xyz)[0], behind
 
+    def weighted_jacobians(self, cam_params, R, X0, xyz, wt=None):
+        """Residuals v (mm), uvw, and with the weights ``wt`` (default self.wt) the
+        weighted residuals e and Jacobians A (photo), B (point), C (camera)."""
+        st = self.st
+        key = (cam_params, R, X0, xyz)
+        last = getattr(self, "_jac", None)
+        if last is not None and all(a is b for a, b in zip(last[0], key)):
+            v, uvw, Jp, Jx, Jc = last[1]  # the same state again (reweighting): same Jacobians
+        else:
+            pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
+            v, uvw, Jp, Jx, Jc = col.jacobians(self.obs_mm, pp, Rm, X0m, Xm)
+            Jx = Jx * ~self.fixed_mark[:, None, :]
+            Jc = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2)
+            Jc *= st.cam_valid[:, None, :]
+            self._jac = (key, (v, uvw, Jp, Jx, Jc))
+        w = (self.wt if wt is None else wt)[:, None]
+        e = v * w
+        w3 = w[:, :, None]
+        return v, uvw, e, Jp * w3, Jx * w3, Jc * w3
+
     def linearise(self, cam_params, R, X0, xyz):
         st = self.st
-        pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
-        v, uvw, Jp, Jx, Jc = col.jacobians(self.obs_mm, pp, Rm, X0m, Xm)
-        w = self.wt[:, None]
-        e = v * w
-        A = Jp * w[:, :, None]
-        B = Jx * w[:, :, None] * ~self.fixed_mark[:, None, :]
-        C = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2) * w[:, :, None]
-        C *= st.cam_valid[:, None, :]
+        v, uvw, e, A, B, C = self.weighted_jacobians(cam_params, R, X0, xyz)
         D = self.datum
         pw = self.pt_prior_w_e
         pg = None
@@ -340,8 +353,9 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
     from . import precision
     if not res.message.startswith("cancelled"):
         try:
-            S = prob.reduced_system(res.lin, 0.0)[0]
-            msg, factor = precision.rank_check(prob, S)
+            red0 = prob.reduced_system(res.lin, 0.0)
+            res.red0 = (res.lin,) + red0  # reused by the precision
+            msg, factor = precision.rank_check(prob, red0[0])
         except np.linalg.LinAlgError:
             msg = "rank deficient: singular point blocks"
         weak = precision.weak_points(prob, res.lin)
@@ -365,6 +379,7 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
         t3 = time.perf_counter()
         blunders.detect(project, start, prob, res, result, opt, mark_mask)
         result.timing["blunders"] = time.perf_counter() - t3
+    prob._jac = None  # the Jacobian cache is not kept in the result
     return result
 
 
@@ -372,7 +387,11 @@ class _Run:
     pass
 
 
-def _iterate(prob, state, opt, progress, should_stop):
+def _iterate(prob, state, opt, progress, should_stop, reweight=None):
+    """Levenberg-Marquardt from ``state``.  ``reweight(state)``, if given, is called
+    after every accepted step (iteratively reweighted least squares: it may change
+    ``prob.wt``) and returns True while the weights still change; the iteration
+    converges only once they have settled."""
     out = _Run()
     out.converged = False
     out.message = ""
@@ -432,10 +451,11 @@ def _iterate(prob, state, opt, progress, should_stop):
         # convergence test: changes in units of conditional standard deviations
         rel = (lin.cost - c_new) / max(lin.cost, 1e-300)
         state = new
+        moving = reweight(state) if reweight is not None else False
         lin = prob.linearise(*state)
         if progress is not None:
             progress("adjustment", min(0.95, it / maxit))
-        if step_sig < tol or 0 <= rel < 1e-12:
+        if not moving and (step_sig < tol or 0 <= rel < 1e-12):
             out.converged = True
             out.message = f"converged after {it} iterations"
             break

@@ -35,6 +35,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
+DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elimination
+DENSE_FLOP_RATIO = 30.0  # BLAS flops worth one flop of the pair-by-pair products
 
 
 class Scatter:
@@ -170,8 +172,6 @@ class Structure:
         eq = a == b
         self.pp_eq = a[eq]
         self.pp_a, self.pp_b = a[~eq], b[~eq]
-        self.s_PPeq = Scatter(self.pidx[self.pp_eq], self.pidx[self.pp_eq], n1)
-        self.s_PPlt = Scatter(self.pidx[self.pp_a], self.pidx[self.pp_b], n1)
         # photo unit (mark) x camera unit of the same point
         cnt = self.pu_len[self.mk_lp] if ne else np.zeros(0, int)
         A, U = [], []
@@ -181,13 +181,43 @@ class Structure:
             U.append(self.pu_start[self.mk_lp[ok]] + t)
         self.pc_a = np.concatenate(A) if A else np.zeros(0, int)
         self.pc_u = np.concatenate(U) if U else np.zeros(0, int)
-        self.s_PC = Scatter(self.pidx[self.pc_a], uidx[self.pc_u], n1)
         ua, ub = _pairs_within(self.pu_start, self.pu_len)
         eq = ua == ub
         self.cc_eq = ua[eq]
         self.cc_a, self.cc_b = ua[~eq], ub[~eq]
-        self.s_CCeq = Scatter(uidx[self.cc_eq], uidx[self.cc_eq], n1)
-        self.s_CClt = Scatter(uidx[self.cc_a], uidx[self.cc_b], n1)
+        # the elimination either as one dense product W Y^T (few reduced unknowns: BLAS
+        # does n1^2 x 3 n_points flops faster than numpy does the pairs) or pair by pair
+        npts = len(brk)
+        n_pairs = len(self.pp_eq) + len(self.pp_a) + len(self.pc_a) + len(self.cc_a) + len(self.cc_eq)
+        self.dense_schur = (npts > 0 and n1 * 3 * npts <= DENSE_MAX_ELEMS
+                            and n1 * n1 * 3.0 * npts <= DENSE_FLOP_RATIO * 108.0 * n_pairs)
+        if self.dense_schur:
+            three = np.arange(3)
+            m3 = 3 * npts
+            self.z_flat_p = (self.pidx[:ne][:, :, None] * m3 + 3 * self.mk_lp[:, None, None] + three).ravel()
+            self.z_flat_c = (uidx[:, :, None] * m3 + 3 * self.unit_lp[:, None, None] + three).ravel()
+        self._pair_scatters = None
+
+    def pair_scatters(self):
+        """The Scatters of the pair-by-pair elimination (built on first use)."""
+        if self._pair_scatters is None:
+            n1, uidx = self.n1, self.uidx
+            self._pair_scatters = (Scatter(self.pidx[self.pp_eq], self.pidx[self.pp_eq], n1),
+                                   Scatter(self.pidx[self.pp_a], self.pidx[self.pp_b], n1),
+                                   Scatter(self.pidx[self.pc_a], uidx[self.pc_u], n1),
+                                   Scatter(uidx[self.cc_eq], uidx[self.cc_eq], n1),
+                                   Scatter(uidx[self.cc_a], uidx[self.cc_b], n1))
+        return self._pair_scatters
+
+    def dense_points(self, Xp, Xc):
+        """The dense (n1, 3 n_points) matrix whose column block j holds the mark
+        blocks Xp (n_e, 6, 3) at their photo rows and the unit blocks Xc (nu, K, 3)
+        at their camera rows (duplicates summed)."""
+        m3 = 3 * self.n_e_points
+        out = np.bincount(self.z_flat_p, Xp.reshape(-1), minlength=self.n1 * m3)
+        if len(self.z_flat_c):
+            out += np.bincount(self.z_flat_c, Xc.reshape(-1), minlength=self.n1 * m3)
+        return out.reshape(self.n1, m3)
 
     @property
     def n_e_points(self):
@@ -265,6 +295,7 @@ class Linearisation:
         self.Wp = _tdot(Ae, Be)  # (ne, 6, 3)
         WcM = _tdot(Ce, Be)  # (ne, K, 3)
         self.Wc = seg_sum(st.sum_unit, WcM) if ne else np.zeros((0, st.K, 3))
+        self._Wd = None  # dense W of the dense elimination (built on first use)
         self.extra = []  # (matrix, rhs) pairs added to the reduced system by the caller (priors, scale bars)
         self.n_points = npt
 
@@ -277,18 +308,26 @@ class Linearisation:
             U = U.copy()
             U[:, di, di] += lam * np.maximum(self.U_diag, 1e-12)
         Uinv = np.linalg.inv(U) if len(U) else U
-        Yp = self.Wp @ Uinv[st.mk_lp] if len(U) else self.Wp
-        Yc = self.Wc @ Uinv[st.unit_lp] if len(U) else self.Wc
+        Yp = self.Wp @ np.take(Uinv, st.mk_lp, 0) if len(U) else self.Wp
+        Yc = self.Wc @ np.take(Uinv, st.unit_lp, 0) if len(U) else self.Wc
         T = self.T_direct.copy()
         Wp, Wc = self.Wp, self.Wc
-        PE, PA, PB = st.pp_eq, st.pp_a, st.pp_b
-        st.s_PPeq.add(T, lambda it: _abT(Yp[PE[it]], Wp[PE[it]]), -0.5)
-        st.s_PPlt.add(T, lambda it: _abT(Yp[PA[it]], Wp[PB[it]]), -1.0)
-        CA, CU = st.pc_a, st.pc_u
-        st.s_PC.add(T, lambda it: _abT(Yp[CA[it]], Wc[CU[it]]), -1.0)
-        QE, QA, QB = st.cc_eq, st.cc_a, st.cc_b
-        st.s_CCeq.add(T, lambda it: _abT(Yc[QE[it]], Wc[QE[it]]), -0.5)
-        st.s_CClt.add(T, lambda it: _abT(Yc[QA[it]], Wc[QB[it]]), -1.0)
+        if st.dense_schur and len(U):
+            if self._Wd is None:
+                self._Wd = st.dense_points(Wp, Wc)
+            Yd = st.dense_points(Yp, Yc)
+            T -= 0.5 * (self._Wd @ Yd.T)
+        elif len(U):
+            s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
+            tk = np.take
+            PE, PA, PB = st.pp_eq, st.pp_a, st.pp_b
+            s_ppeq.add(T, lambda it: _abT(tk(Yp, PE[it], 0), tk(Wp, PE[it], 0)), -0.5)
+            s_pplt.add(T, lambda it: _abT(tk(Yp, PA[it], 0), tk(Wp, PB[it], 0)), -1.0)
+            CA, CU = st.pc_a, st.pc_u
+            s_pc.add(T, lambda it: _abT(tk(Yp, CA[it], 0), tk(Wc, CU[it], 0)), -1.0)
+            QE, QA, QB = st.cc_eq, st.cc_a, st.cc_b
+            s_cceq.add(T, lambda it: _abT(tk(Yc, QE[it], 0), tk(Wc, QE[it], 0)), -0.5)
+            s_cclt.add(T, lambda it: _abT(tk(Yc, QA[it], 0), tk(Wc, QB[it], 0)), -1.0)
         n = st.n_red
         S = T[:n, :n] + T[:n, :n].T
         g = self.g_red.copy()

@@ -187,7 +187,11 @@ def covariance(prob, run, factor=None):
     """Cofactor matrices of the final state: Q_rr (dense) and the point blocks."""
     lin = run.lin
     st = prob.st
-    S, g, Uinv, Yp, Yc = prob.reduced_system(lin, 0.0)
+    red0 = getattr(run, "red0", None)
+    if red0 is not None and red0[0] is lin:  # already formed by the adjustment's rank check
+        S, g, Uinv, Yp, Yc = red0[1:]
+    else:
+        S, g, Uinv, Yp, Yc = prob.reduced_system(lin, 0.0)
     f = factor if factor is not None else Factor(S)
     Q = f.inverse()
     if len(prob.red_fixed):
@@ -200,7 +204,15 @@ def covariance(prob, run, factor=None):
     Qp = Uinv.copy()
     cov = Covariance()
     cov.M = None
-    if npts:
+    cov.QY = None
+    if npts and st.dense_schur:
+        # few reduced unknowns: Y dense (n1 x 3 n_points), Q Y one BLAS product
+        Yd = st.dense_points(Yp, Yc)
+        cov.QY = Q1 @ Yd
+        Qp += np.einsum("rja,rjb->jab", Yd.reshape(n1, npts, 3), cov.QY.reshape(n1, npts, 3), optimize=True)
+        fx = prob.pt_fixed_e
+        Qp[:, np.arange(3), np.arange(3)] *= ~fx
+    elif npts:
         cov.M = _coupling_matrix(st, Yp, Yc)
         if use_pairs(st, cov.M):
             pe = st.pidx[: st.n_e]
