@@ -827,13 +827,19 @@ def approximate(project: Project, *, progress=None) -> Result:
             base = float(np.linalg.norm(net.X0[j] - net.X0[i])) or 1.0
             if uf is not None:
                 Rf, o, s, sentence = uf
-                if Rf is None:
-                    Rf = np.eye(3)
+                if Rf is None or o is None:  # what the user frame leaves open comes from the arbitrary frame
+                    Ra, oa, _ = fr.arbitrary_frame(net.xyz, net.known, net.R[i], net.X0, net.oriented,
+                                                   P.photos[i].id, P.photos[j].id, 1.0)
+                    if Rf is None:
+                        Rf = Ra
+                        sentence += (f"; axes arbitrary (those of photo {P.photos[i].id}, or Z normal to the "
+                                     "plane of a planar object)")
+                    if o is None:
+                        o = oa
+                        sentence += "; origin at the centroid of the points"
                 if s is None:
                     s = 1.0 / base
                     sentence += f"; scale: distance of photos {P.photos[i].id}-{P.photos[j].id} = 1 unit"
-                if o is None:
-                    o = np.zeros(3)
                 t = -s * Rf @ o
                 res.datum = sentence
             else:
