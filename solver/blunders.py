@@ -58,7 +58,7 @@ def mark_cofactors(prob, lin, cov):
         from .precision import coupled_blocks, use_pairs
         if cov.QY is not None:  # rows of Q M_j at the mark's reduced columns, from Q Y
             Rm = cov.QY[idx[:ne][:, :, None], 3 * st.mk_lp[:, None, None] + np.arange(3)]
-        elif use_pairs(st, cov.M):
+        elif use_pairs(st):
             L = 6 + K
             Rm = np.zeros(ne * L * 3)
             base = (np.arange(L)[:, None] * 3 + np.arange(3)).ravel()
@@ -79,6 +79,9 @@ def mark_cofactors(prob, lin, cov):
             acc(st.pc_a, ie[st.pc_a], st.uidx[st.pc_u], cov.Yc[st.pc_u])
             Rm = Rm.reshape(ne, L, 3)
         else:
+            if cov.M is None:
+                from .precision import _coupling_matrix
+                cov.M = _coupling_matrix(st, cov.Yp, cov.Yc)
             _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
         Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
         Be = B[:ne]

@@ -73,6 +73,85 @@ class Scatter:
             Tf[flat] += scale * red.reshape(-1)
 
 
+class GroupedProducts:
+    """Adds ``scale * sum_p X[ia[p]] Y[ib[p]]^T`` into a dense matrix, the pair p's
+    block landing at rows ``rows[p]`` x cols ``cols[p]``.  The pairs are sorted by
+    their target once; then every target block is ONE matrix product of the
+    gathered blocks side by side, ``[X_a1 X_a2 ...] [Y_b1 Y_b2 ...]^T`` (the sum over
+    the pairs happens inside BLAS), and the blocks are added with one fancy-index
+    add per chunk of pairs.  ``rows (P, Lr)``, ``cols (P, Lc)`` index an
+    ``n1 x n1`` matrix (the last index a sink for padded columns)."""
+
+    def __init__(self, ia, ib, rows, cols, n1, chunk=CHUNK):
+        P = int(len(ia))
+        self.P = P
+        key = rows[:, 0].astype(np.int64) * n1 + cols[:, 0] if P else np.zeros(0, np.int64)
+        order = np.argsort(key, kind="stable")
+        k = key[order]
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]]) if P else np.zeros(0, np.int64)
+        ends = np.r_[starts[1:], P].astype(np.int64)
+        first = order[starts]
+        self.flat = (rows[first][:, :, None].astype(np.int64) * n1 + cols[first][:, None, :])
+        self.ia, self.ib = ia[order], ib[order]
+        self.Lr, self.Lc = rows.shape[1], cols.shape[1]
+        # chunks of whole groups with at most ``chunk`` pairs (or one larger group)
+        self.chunks = []
+        g = 0
+        while g < len(starts):
+            p0 = starts[g]
+            g1 = max(g + 1, int(np.searchsorted(ends, p0 + chunk, side="right")))
+            self.chunks.append((g, g1, int(p0), int(ends[g1 - 1]),
+                                list(zip((starts[g:g1] - p0).tolist(), (ends[g:g1] - p0).tolist()))))
+            g = g1
+
+    def add(self, T, Xt, Yt, scale=1.0):
+        """Xt (Lr, nX, k), Yt (Lc, nY, k): the blocks, first axis the rows of a block."""
+        Tf = T.reshape(-1)
+        Lr, Lc = self.Lr, self.Lc
+        for g0, g1, p0, p1, se in self.chunks:
+            Xs = np.take(Xt, self.ia[p0:p1], axis=1)
+            Ys = np.take(Yt, self.ib[p0:p1], axis=1)
+            out = np.empty((g1 - g0, Lr, Lc))
+            mm = np.matmul
+            for g, (s, e) in enumerate(se):
+                mm(Xs[:, s:e].reshape(Lr, -1), Ys[:, s:e].reshape(Lc, -1).T, out=out[g])
+            if scale != 1.0:
+                out *= scale
+            Tf[self.flat[g0:g1].ravel()] += out.ravel()
+
+
+    def block_sums(self, Q, Xt, Yt, lp, n_out, sym):
+        """For every pair p: ``X_a^T Q[rows_p, cols_p] Y_b`` (k x k), summed into
+        ``lp[a]`` (an (n_out, k, k) array; with ``sym`` plus its transpose): the
+        point covariance terms.  Q's block is fetched once per group and applied to
+        all the group's Y blocks with one product."""
+        k = Xt.shape[2]
+        out = np.zeros(n_out * k * k)
+        if not self.P:
+            return out.reshape(n_out, k, k)
+        Qf = Q.reshape(-1)
+        kk = np.arange(k * k)
+        Lr, Lc = self.Lr, self.Lc
+        for g0, g1, p0, p1, se in self.chunks:
+            ia = self.ia[p0:p1]
+            Xs = np.take(Xt, ia, axis=1)
+            Ys = np.take(Yt, self.ib[p0:p1], axis=1)
+            Qb = Qf[self.flat[g0:g1].reshape(g1 - g0, -1)].reshape(g1 - g0, Lr, Lc)
+            Z = np.empty((Lr, p1 - p0, k))
+            for g, (s, e) in enumerate(se):
+                Z[:, s:e] = (Qb[g] @ Ys[:, s:e].reshape(Lc, -1)).reshape(Lr, -1, k)
+            M = np.matmul(Xs.transpose(1, 2, 0), Z.transpose(1, 0, 2))
+            if sym:
+                M = M + M.transpose(0, 2, 1)
+            out += np.bincount((lp[ia][:, None] * (k * k) + kk).ravel(), M.reshape(-1), minlength=n_out * k * k)
+        return out.reshape(n_out, k, k)
+
+
+def _rows_first(X):
+    """(n, L, k) -> (L, n, k) contiguous, the layout GroupedProducts gathers from."""
+    return np.ascontiguousarray(X.transpose(1, 0, 2))
+
+
 def segment_sum_matrix(group, n_groups):
     """Sparse (n_groups x n) matrix summing the rows of each group: ``M @ X``
     sums X (n, ...) by group, much faster than np.add.reduceat on small blocks."""
@@ -163,6 +242,9 @@ class Structure:
         e = np.r_[b[1:], n]
         self.photo_runs = [(int(i0), int(i1), np.r_[self.pidx[self.by_photo[i0]], self.cidx[self.by_photo[i0]]])
                            for i0, i1 in zip(b, e)]
+        # flat targets of the photos' Gram matrices (photo and camera columns), for one bincount
+        self.photo_gram_flat = (np.array([r[2] for r in self.photo_runs], np.int64).reshape(len(b), -1, 1) * n1
+                                + np.array([r[2] for r in self.photo_runs], np.int64).reshape(len(b), 1, -1)).ravel()
         rp = self.rp_marks
         self.s_AB = Scatter(self.pidx[rp], self.ridx, n1)
         self.s_CB = Scatter(self.cidx[rp], self.ridx, n1)
@@ -202,11 +284,12 @@ class Structure:
         """The Scatters of the pair-by-pair elimination (built on first use)."""
         if self._pair_scatters is None:
             n1, uidx = self.n1, self.uidx
-            self._pair_scatters = (Scatter(self.pidx[self.pp_eq], self.pidx[self.pp_eq], n1),
-                                   Scatter(self.pidx[self.pp_a], self.pidx[self.pp_b], n1),
-                                   Scatter(self.pidx[self.pc_a], uidx[self.pc_u], n1),
-                                   Scatter(uidx[self.cc_eq], uidx[self.cc_eq], n1),
-                                   Scatter(uidx[self.cc_a], uidx[self.cc_b], n1))
+            G, pidx = GroupedProducts, self.pidx
+            self._pair_scatters = (G(self.pp_eq, self.pp_eq, pidx[self.pp_eq], pidx[self.pp_eq], n1),
+                                   G(self.pp_a, self.pp_b, pidx[self.pp_a], pidx[self.pp_b], n1),
+                                   G(self.pc_a, self.pc_u, pidx[self.pc_a], uidx[self.pc_u], n1),
+                                   G(self.cc_eq, self.cc_eq, uidx[self.cc_eq], uidx[self.cc_eq], n1),
+                                   G(self.cc_a, self.cc_b, uidx[self.cc_a], uidx[self.cc_b], n1))
         return self._pair_scatters
 
     def dense_points(self, Xp, Xc):
@@ -251,12 +334,12 @@ class Linearisation:
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
-        Jr = np.concatenate([A, C], axis=2)[st.by_photo]
+        Jr = np.take(np.concatenate([A, C], axis=2), st.by_photo, 0)
         L = Jr.shape[2]
         Jr = Jr.reshape(-1, L)
-        for i0, i1, idx in st.photo_runs:
-            Js = Jr[2 * i0:2 * i1]
-            T[np.ix_(idx, idx)] += 0.5 * (Js.T @ Js)
+        if st.photo_runs:
+            grams = np.stack([Jr[2 * i0:2 * i1].T @ Jr[2 * i0:2 * i1] for i0, i1, _ in st.photo_runs])
+            np.add.at(T.reshape(-1), st.photo_gram_flat, 0.5 * grams.reshape(-1))
         rp = st.rp_marks
         if len(rp):
             Ar, Cr, Br = A[rp], C[rp], B[rp]
@@ -295,6 +378,7 @@ class Linearisation:
         self.Wp = _tdot(Ae, Be)  # (ne, 6, 3)
         WcM = _tdot(Ce, Be)  # (ne, K, 3)
         self.Wc = seg_sum(st.sum_unit, WcM) if ne else np.zeros((0, st.K, 3))
+        self._Wt = None  # W in the layout of the pair products (built on first use)
         self._Wd = None  # dense W of the dense elimination (built on first use)
         self.extra = []  # (matrix, rhs) pairs added to the reduced system by the caller (priors, scale bars)
         self.n_points = npt
@@ -319,15 +403,15 @@ class Linearisation:
             T -= 0.5 * (self._Wd @ Yd.T)
         elif len(U):
             s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            tk = np.take
-            PE, PA, PB = st.pp_eq, st.pp_a, st.pp_b
-            s_ppeq.add(T, lambda it: _abT(tk(Yp, PE[it], 0), tk(Wp, PE[it], 0)), -0.5)
-            s_pplt.add(T, lambda it: _abT(tk(Yp, PA[it], 0), tk(Wp, PB[it], 0)), -1.0)
-            CA, CU = st.pc_a, st.pc_u
-            s_pc.add(T, lambda it: _abT(tk(Yp, CA[it], 0), tk(Wc, CU[it], 0)), -1.0)
-            QE, QA, QB = st.cc_eq, st.cc_a, st.cc_b
-            s_cceq.add(T, lambda it: _abT(tk(Yc, QE[it], 0), tk(Wc, QE[it], 0)), -0.5)
-            s_cclt.add(T, lambda it: _abT(tk(Yc, QA[it], 0), tk(Wc, QB[it], 0)), -1.0)
+            Ypt, Yct = _rows_first(Yp), _rows_first(Yc)
+            if self._Wt is None:
+                self._Wt = (_rows_first(Wp), _rows_first(Wc))
+            Wpt, Wct = self._Wt
+            s_ppeq.add(T, Ypt, Wpt, -0.5)
+            s_pplt.add(T, Ypt, Wpt, -1.0)
+            s_pc.add(T, Ypt, Wct, -1.0)
+            s_cceq.add(T, Yct, Wct, -0.5)
+            s_cclt.add(T, Yct, Wct, -1.0)
         n = st.n_red
         S = T[:n, :n] + T[:n, :n].T
         g = self.g_red.copy()

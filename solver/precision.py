@@ -162,11 +162,12 @@ def coupled_blocks(st, Q1, M, want_marks=False, max_elems=2 ** 24):
     return out, Rm
 
 
-def use_pairs(st, M):
+def use_pairs(st):
     """Sum over the pairs of marks of each point (cost ~ pairs x 36) rather than
     the sparse product Q M (cost ~ n_red x nnz(M)), when that is cheaper."""
     pairs = len(st.pp_a) + len(st.pp_eq) + len(st.pc_a)
-    return st.n_red * M.nnz > 20 * 36 * pairs
+    nnz = 18 * st.n_e + 3 * int(np.count_nonzero(st.uidx != st.n_red))  # nonzeros of M
+    return st.n_red * nnz > 20 * 36 * pairs
 
 
 def _pair_sum(Q1, ia, Ya, ib, Yb, lp, npts, sym):
@@ -213,18 +214,19 @@ def covariance(prob, run, factor=None):
         fx = prob.pt_fixed_e
         Qp[:, np.arange(3), np.arange(3)] *= ~fx
     elif npts:
-        cov.M = _coupling_matrix(st, Yp, Yc)
-        if use_pairs(st, cov.M):
-            pe = st.pidx[: st.n_e]
-            extra = _pair_sum(Q1, pe[st.pp_eq], Yp[st.pp_eq], pe[st.pp_eq], Yp[st.pp_eq], st.mk_lp[st.pp_eq], npts, False)
-            extra += _pair_sum(Q1, pe[st.pp_a], Yp[st.pp_a], pe[st.pp_b], Yp[st.pp_b], st.mk_lp[st.pp_a], npts, True)
-            extra += _pair_sum(Q1, pe[st.pc_a], Yp[st.pc_a], st.uidx[st.pc_u], Yc[st.pc_u], st.mk_lp[st.pc_a],
-                               npts, True)
-            extra += _pair_sum(Q1, st.uidx[st.cc_eq], Yc[st.cc_eq], st.uidx[st.cc_eq], Yc[st.cc_eq],
-                               st.unit_lp[st.cc_eq], npts, False)
-            extra += _pair_sum(Q1, st.uidx[st.cc_a], Yc[st.cc_a], st.uidx[st.cc_b], Yc[st.cc_b],
-                               st.unit_lp[st.cc_a], npts, True)
+        if use_pairs(st):
+            # sum over the pairs of each point's units, Q's blocks taken once per photo pair
+            from .normal import _rows_first
+            s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
+            Ypt, Yct = _rows_first(Yp), _rows_first(Yc)
+            lpm, lpu = st.mk_lp, st.unit_lp
+            extra = s_ppeq.block_sums(Q1, Ypt, Ypt, lpm, npts, False)
+            extra += s_pplt.block_sums(Q1, Ypt, Ypt, lpm, npts, True)
+            extra += s_pc.block_sums(Q1, Ypt, Yct, lpm, npts, True)
+            extra += s_cceq.block_sums(Q1, Yct, Yct, lpu, npts, False)
+            extra += s_cclt.block_sums(Q1, Yct, Yct, lpu, npts, True)
         else:
+            cov.M = _coupling_matrix(st, Yp, Yc)
             extra, _ = coupled_blocks(st, Q1, cov.M)
         Qp += extra
         fx = prob.pt_fixed_e
