@@ -443,6 +443,17 @@ class CRP_OT_camera_add(Operator):
         return {'FINISHED'}
 
 
+def _has_active(crp, collection: str, index: str) -> bool:
+    return 0 <= getattr(crp, index) < len(getattr(crp, collection))
+
+
+def _remove_active(crp, collection: str, index: str) -> None:
+    """Remove the active item of one of scene.crp's lists and keep a valid active index."""
+    items, i = getattr(crp, collection), getattr(crp, index)
+    items.remove(i)
+    setattr(crp, index, min(i, len(items) - 1))
+
+
 class CRP_OT_camera_remove(Operator):
     """Remove the active camera (only when no photo uses it)"""
     bl_idname = "crp.camera_remove"
@@ -451,8 +462,7 @@ class CRP_OT_camera_remove(Operator):
 
     @classmethod
     def poll(cls, context):
-        crp = _crp(context)
-        return 0 <= crp.active_camera_index < len(crp.cameras)
+        return _has_active(_crp(context), "cameras", "active_camera_index")
 
     def execute(self, context):
         crp = _crp(context)
@@ -461,8 +471,7 @@ class CRP_OT_camera_remove(Operator):
         if users:
             self.report({'ERROR'}, f"Camera {cam.name} is used by photo(s) {', '.join(users[:5])}")
             return {'CANCELLED'}
-        crp.cameras.remove(crp.active_camera_index)
-        crp.active_camera_index = min(crp.active_camera_index, len(crp.cameras) - 1)
+        _remove_active(crp, "cameras", "active_camera_index")
         return {'FINISHED'}
 
 
@@ -512,8 +521,7 @@ class CRP_OT_point_remove(Operator):
                     n += 1
         if pt.object is not None and pt.object.get("crp_point") is not None:
             crp_scene._remove_object(pt.object)
-        crp.points.remove(i)
-        crp.active_point_index = min(i, len(crp.points) - 1)
+        _remove_active(crp, "points", "active_point_index")
         self.report({'INFO'}, f"Removed point {name} and {n} mark(s)")
         return {'FINISHED'}
 
@@ -594,13 +602,10 @@ class CRP_OT_scalebar_remove(Operator):
 
     @classmethod
     def poll(cls, context):
-        crp = _crp(context)
-        return 0 <= crp.active_scalebar_index < len(crp.scalebars)
+        return _has_active(_crp(context), "scalebars", "active_scalebar_index")
 
     def execute(self, context):
-        crp = _crp(context)
-        crp.scalebars.remove(crp.active_scalebar_index)
-        crp.active_scalebar_index = min(crp.active_scalebar_index, len(crp.scalebars) - 1)
+        _remove_active(_crp(context), "scalebars", "active_scalebar_index")
         return {'FINISHED'}
 
 
