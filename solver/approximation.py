@@ -572,6 +572,7 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
         WspT = sp.csr_matrix((np.swapaxes(Wk, 1, 2).ravel()[permT], indicesT, indptrT), shape=(3 * npt, 6 * mc))
         dU = np.einsum("nii->ni", U0)
         dV = np.einsum("nii->ni", V0)
+        dense = 6 * mc * 3 * npt <= 4_000_000 and mc <= 400
         saved = (net.R.copy(), net.X0.copy(), net.xyz.copy())
         accepted = False
         for _ in range(6):
@@ -584,11 +585,15 @@ def _polish(net: _Net, mk: _Marks, use, th_red, iterations: int = 3):
             Usp = sp.csr_matrix((U.reshape(-1), ((np.arange(mc)[:, None] * 6 + e6r).ravel(),
                                                   (np.arange(mc)[:, None] * 6 + e6c).ravel())),
                                 shape=(6 * mc, 6 * mc))
-            S = Usp - Ysp @ WspT  # symmetric: its CSR is the CSC the solver wants
-            S = sp.csc_matrix((S.data, S.indices, S.indptr), shape=S.shape)
             rhs = gc.ravel() - Ysp @ gx.ravel()
             try:
-                dc = spl.spsolve(S, rhs).reshape(mc, 6)
+                if dense:  # a small network: the reduced system as a dense matrix (BLAS)
+                    S = Usp.toarray() - Ysp.toarray() @ WspT.toarray()
+                    dc = np.linalg.solve(S, rhs).reshape(mc, 6)
+                else:
+                    S = Usp - Ysp @ WspT  # symmetric: its CSR is the CSC the solver wants
+                    S = sp.csc_matrix((S.data, S.indices, S.indptr), shape=S.shape)
+                    dc = spl.spsolve(S, rhs).reshape(mc, 6)
             except Exception:
                 dc = np.full((mc, 6), np.nan)
             if np.all(np.isfinite(dc)):

@@ -114,8 +114,6 @@ def null_space_search(V: np.ndarray, k: int, n_start: int = 400, n_refine: int =
 
     Returns the distinct local minima of the essential residual as vectors a
     (``a^T a = 2``), best first."""
-    from scipy.optimize import least_squares
-
     B = V[:, :k] / np.sqrt(2.0)  # orthonormal basis of the near-null space
     # directions on the (k-1)-sphere (one hemisphere: a and -a are equivalent)
     g = np.random.default_rng(12345)
@@ -126,20 +124,56 @@ def null_space_search(V: np.ndarray, k: int, n_start: int = 400, n_refine: int =
     order = np.argsort(cost)
     found = []
 
-    def fun(al):
-        al = al / np.linalg.norm(al)
-        return essential_residual(np.sqrt(2.0) * B @ al)
-
-    for idx in order[:n_refine]:
-        sol = least_squares(fun, alpha[idx], method="lm", xtol=1e-12, ftol=1e-12)
-        al = sol.x / np.linalg.norm(sol.x)
-        if np.sum(sol.fun ** 2) > 1e-6:
-            continue
+    al_all = _minimise_essential(B, alpha[order[:n_refine]])
+    for al in al_all:
         av = np.sqrt(2.0) * B @ al
+        if np.sum(essential_residual(av) ** 2) > 1e-6:
+            continue
         if any(abs(float(av @ f)) > 1.98 for f in found):
             continue
         found.append(av)
     return found
+
+
+def _minimise_essential(B, alpha, iterations: int = 100, h: float = 1e-8):
+    """Levenberg-Marquardt, all starts at once: the unit vectors alpha (s, k)
+    that locally minimise the essential residual of ``sqrt(2) B alpha``
+    (forward-difference Jacobian).  Returns the unit vectors (s, k)."""
+    s, k = alpha.shape
+    al = alpha / np.linalg.norm(alpha, axis=1, keepdims=True)
+
+    def res(a):  # (..., k) -> (..., 9)
+        a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+        return essential_residual((np.sqrt(2.0) * a @ B.T).reshape(-1, 9)).reshape(a.shape[:-1] + (9,))
+
+    r = res(al)
+    cost = np.sum(r * r, 1)
+    lam = np.full(s, 1e-3)
+    live = np.ones(s, bool)
+    eye = np.eye(k)
+    for _ in range(iterations):
+        if not live.any():
+            break
+        ix = np.flatnonzero(live)
+        pert = al[ix, None, :] + h * eye[None]  # (s', k, k)
+        J = (res(pert) - r[ix, None, :]).transpose(0, 2, 1) / h  # (s', 9, k)
+        H = np.swapaxes(J, 1, 2) @ J
+        g = np.einsum("sji,sj->si", J, r[ix])
+        dH = np.einsum("sii->si", H)
+        step = -np.linalg.solve(H + (lam[ix, None] * (dH + 1e-12))[:, :, None] * eye, g[:, :, None])[:, :, 0]
+        new = al[ix] + step
+        new /= np.linalg.norm(new, axis=1, keepdims=True)
+        rn = res(new)
+        cn = np.sum(rn * rn, 1)
+        better = cn < cost[ix]
+        acc = ix[better]
+        small = np.linalg.norm(step, axis=1) < 1e-12
+        al[acc], r[acc] = new[better], rn[better]
+        done = better & ((cost[ix] - cn) <= 1e-12 * np.maximum(cost[ix], 1e-300)) | small | (cn < 1e-26)
+        cost[acc] = cn[better]
+        lam[ix] = np.where(better, np.maximum(lam[ix] / 3, 1e-12), lam[ix] * 4)
+        live[ix[done | (lam[ix] > 1e12)]] = False
+    return al
 
 
 # -- rotation matrices from a -----------------------------------------------------

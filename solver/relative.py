@@ -18,7 +18,6 @@ from __future__ import annotations
 import numpy as np
 
 from . import rotation
-from .coplanarity import sampson_residuals
 
 
 def _rot(w):
@@ -29,6 +28,22 @@ def _rot(w):
     k = w / th
     K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def _essential(M, N, B):
+    """The matrix E of ``d1^T E d2`` (as in coplanarity.sampson_residuals)."""
+    b = B
+    Bx = np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
+    return M.T @ Bx @ N
+
+
+def _sampson_many(E, d1, d2):
+    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3)."""
+    g1 = np.einsum("nj,kij->kni", d2, E)  # d/d(x1)
+    g2 = np.einsum("ni,kij->knj", d1, E)  # d/d(x2)
+    e = np.einsum("kni,ni->kn", g1, d1)
+    den = np.sqrt(g1[..., 0] ** 2 + g1[..., 1] ** 2 + g2[..., 0] ** 2 + g2[..., 1] ** 2)
+    return e / np.maximum(den, 1e-15)
 
 
 def _apply(M, N, x):
@@ -46,18 +61,16 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
     B = np.asarray(B, float)
     h = 1e-7
     for it in range(iterations):
-        r = sampson_residuals(M, N, B, d1, d2)
+        # the residuals and, by forward differences, their derivatives: six pairs at once
+        Es = np.array([_essential(M, N, B)] + [_essential(*_apply(M, N, e), B) for e in h * np.eye(5)])
+        rs = _sampson_many(Es, d1, d2)
+        r = rs[0]
         a = np.abs(r)
         scale = max(1.4826 * float(np.median(a)), 1e-12)
         k = min(max(1.5 * scale, 1e-9), th)
         w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
         w[a > 3 * max(th, 3 * scale)] = 0.0
-        J = np.empty((len(r), 5))
-        for q in range(5):
-            e = np.zeros(5)
-            e[q] = h
-            Mq, Nq = _apply(M, N, e)
-            J[:, q] = (sampson_residuals(Mq, Nq, B, d1, d2) - r) / h
+        J = (rs[1:] - r).T / h
         Jw = J * w[:, None]
         A = Jw.T @ J
         g = Jw.T @ r
@@ -71,7 +84,7 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
         cost0 = np.sum(w * r * r)
         for _ in range(6):
             M1, N1 = _apply(M, N, dx)
-            r1 = sampson_residuals(M1, N1, B, d1, d2)
+            r1 = _sampson_many(_essential(M1, N1, B)[None], d1, d2)[0]
             if np.sum(w * r1 * r1) <= cost0 * (1 + 1e-12):
                 break
             dx = dx / 2

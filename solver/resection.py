@@ -105,6 +105,15 @@ def reprojection(R, X0, X, d):
     return d[:, :2] - proj, w < 0
 
 
+def _rot(w):
+    """Rodrigues for one rotation vector (rotation.exp_so3 without the batch overhead)."""
+    th = float(np.sqrt(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K + 0.5 * (K @ K)
+    return np.eye(3) + (np.sin(th) / th) * K + ((1 - np.cos(th)) / th ** 2) * (K @ K)
+
+
 # -- refinement -----------------------------------------------------------------------
 def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None):
     """Gauss-Newton with Huber weights on the collinearity equations.
@@ -126,27 +135,29 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
         wt[w >= 0] = 0.0  # behind the camera
         if wt.sum() < 3:
             break
-        # d proj / d p
-        J_p = np.zeros((n, 2, 3))
-        J_p[:, 0, 0] = -1 / w
-        J_p[:, 1, 1] = -1 / w
-        J_p[:, 0, 2] = p[:, 0] / w ** 2
-        J_p[:, 1, 2] = p[:, 1] / w ** 2
-        # p' = exp([om]) p  -> dp/dom = -[p]x ; p = R (X - X0) -> dp/dX0 = -R
-        # -[p]x = [[0, p2, -p1], [-p2, 0, p0], [p1, -p0, 0]]
-        negskew = np.zeros((n, 3, 3))
-        negskew[:, 0, 1], negskew[:, 0, 2] = p[:, 2], -p[:, 1]
-        negskew[:, 1, 0], negskew[:, 1, 2] = -p[:, 2], p[:, 0]
-        negskew[:, 2, 0], negskew[:, 2, 1] = p[:, 1], -p[:, 0]
-        J = np.concatenate([J_p @ negskew, J_p @ -R], axis=2)  # (n,2,6)
-        Jw = J * wt[:, None, None]
-        Nm = np.einsum("nij,nik->jk", Jw, J)
-        g = np.einsum("nij,ni->j", Jw, r)
+        # d proj / d (omega, X0) in closed form (p' = exp([omega]) p, p = R (X - X0)),
+        # with x = p0 / w, y = p1 / w: rows (x y, -(1 + x^2), y, (R0 - x R2) / w) and
+        # (1 + y^2, -x y, -x, (R1 - y R2) / w); the normal matrix by one product
+        x = p[:, 0] / w
+        y = p[:, 1] / w
+        J = np.empty((n, 2, 6))
+        J[:, 0, 0] = x * y
+        J[:, 0, 1] = -(1 + x * x)
+        J[:, 0, 2] = y
+        J[:, 1, 0] = 1 + y * y
+        J[:, 1, 1] = -x * y
+        J[:, 1, 2] = -x
+        J[:, 0, 3:] = (R[0] - x[:, None] * R[2]) / w[:, None]
+        J[:, 1, 3:] = (R[1] - y[:, None] * R[2]) / w[:, None]
+        Jf = J.reshape(2 * n, 6)
+        Jw = Jf * np.repeat(wt, 2)[:, None]
+        Nm = Jw.T @ Jf
+        g = Jw.T @ r.reshape(-1)
         try:
             dx = np.linalg.solve(Nm + 1e-12 * np.trace(Nm) * np.eye(6), g)
         except np.linalg.LinAlgError:
             break
-        R = rotation.exp_so3(dx[:3]) @ R
+        R = _rot(dx[:3]) @ R
         X0 = X0 + dx[3:]
         if np.linalg.norm(dx[:3]) < 1e-10 and np.linalg.norm(dx[3:]) < 1e-10 * (1 + np.linalg.norm(X0)):
             break
