@@ -50,10 +50,16 @@ def mark_cofactors(prob, lin, cov):
     Jr = np.concatenate([A, C], axis=2)  # (n, 2, 6+K)
     idx = np.concatenate([st.pidx, st.cidx], axis=1)  # (n, 6+K)
     out = np.empty((n, 2, 2))
-    for s in range(0, n, CHUNK):
-        sl = slice(s, s + CHUNK)
-        Qb = Q1[idx[sl][:, :, None], idx[sl][:, None, :]]
-        out[sl] = Jr[sl] @ Qb @ Jr[sl].transpose(0, 2, 1)
+    # the reduced part photo by photo: every mark of a photo has the same columns
+    # (its photo's and its camera's), so Q's block is taken once per photo
+    L = Jr.shape[2]
+    Js_all = np.take(Jr, st.by_photo, 0)
+    part = np.empty((n, 2, 2))
+    for i0, i1, cols in st.photo_runs:
+        Js = Js_all[i0:i1]
+        H = Js.reshape(-1, L) @ Q1[np.ix_(cols, cols)]
+        part[i0:i1] = np.matmul(H.reshape(-1, 2, L), Js.transpose(0, 2, 1))
+    out[st.by_photo] = part
     if ne:
         from .precision import coupled_blocks, use_pairs
         if cov.QY is not None:  # rows of Q M_j at the mark's reduced columns, from Q Y

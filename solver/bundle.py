@@ -162,6 +162,11 @@ class Problem:
         self.pt_fixed_e = fx[self.e_points]
         self.pt_prior_w_e = self.datum.prior_w[self.e_points]
         self.fixed_mark = fx[self.st.mk_point]  # (n, 3)
+        self._fixed_any = bool(self.fixed_mark.any())
+        used_cams = np.unique(self.st.mk_cam)
+        rows = cam_sel[used_cams]
+        self._one_sel = (rows[0].copy() if len(rows) and np.all(rows == rows[0]) and np.all(cam_cols[used_cams] != n_red)
+                         else None)
         rfix = []
         for j in rp:
             for k in range(3):
@@ -238,6 +243,7 @@ class Problem:
     def cost(self, cam_params, R, X0, xyz):
         pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
         v, uvw = col.residuals(self.obs_mm, pp, Rm, X0m, Xm)
+        self._res = ((cam_params, R, X0, xyz), (v, uvw), (pp, Rm, X0m, Xm))  # the linearisation may follow
         e = v * self.wt[:, None]
         c = float(np.sum(e * e))
         behind = int(np.sum(~(uvw[:, 2] < 0)))
@@ -252,11 +258,21 @@ class Problem:
         if last is not None and all(a is b for a, b in zip(last[0], key)):
             v, uvw, Jp, Jx, Jc = last[1]  # the same state again (reweighting): same Jacobians
         else:
-            pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
-            v, uvw, Jp, Jx, Jc = col.jacobians(self.obs_mm, pp, Rm, X0m, Xm)
-            Jx = Jx * ~self.fixed_mark[:, None, :]
-            Jc = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2)
-            Jc *= st.cam_valid[:, None, :]
+            res = getattr(self, "_res", None)
+            if res is not None and all(a is b for a, b in zip(res[0], key)):
+                (pp, Rm, X0m, Xm), known = res[2], res[1]
+            else:
+                pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
+                known = None
+            self._res = None
+            v, uvw, Jp, Jx, Jc = col.jacobians(self.obs_mm, pp, Rm, X0m, Xm, known)
+            if self._fixed_any:
+                Jx *= ~self.fixed_mark[:, None, :]
+            if self._one_sel is not None:  # every mark's camera estimates the same parameters
+                Jc = Jc[:, :, self._one_sel]
+            else:
+                Jc = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2)
+                Jc *= st.cam_valid[:, None, :]
             self._jac = (key, (v, uvw, Jp, Jx, Jc))
         w = (self.wt if wt is None else wt)[:, None]
         e = v * w
@@ -379,7 +395,7 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
         t3 = time.perf_counter()
         blunders.detect(project, start, prob, res, result, opt, mark_mask)
         result.timing["blunders"] = time.perf_counter() - t3
-    prob._jac = None  # the Jacobian cache is not kept in the result
+    prob._jac = prob._res = None  # the caches are not kept in the result
     return result
 
 

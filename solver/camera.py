@@ -44,15 +44,27 @@ def correction(xb: np.ndarray, yb: np.ndarray, p: np.ndarray):
     return dx, dy
 
 
-def correction_partials(xb: np.ndarray, yb: np.ndarray) -> np.ndarray:
-    """d(dx, dy)/d(k1, k2, k3, p1, p2, b1, b2): shape (n, 2, 7), independent of p."""
+def correction_partials(xb: np.ndarray, yb: np.ndarray, out=None) -> np.ndarray:
+    """d(dx, dy)/d(k1, k2, k3, p1, p2, b1, b2): shape (n, 2, 7), independent of p
+    (into ``out`` if given)."""
     r2 = xb * xb + yb * yb
     r4 = r2 * r2
     r6 = r4 * r2
-    z = np.zeros_like(xb)
-    jx = np.stack([xb * r2, xb * r4, xb * r6, r2 + 2 * xb * xb, 2 * xb * yb, xb, yb], axis=-1)
-    jy = np.stack([yb * r2, yb * r4, yb * r6, 2 * xb * yb, r2 + 2 * yb * yb, z, z], axis=-1)
-    return np.stack([jx, jy], axis=-2)
+    J = np.empty(np.shape(xb) + (2, 7)) if out is None else out
+    J[..., 0, 0] = xb * r2
+    J[..., 0, 1] = xb * r4
+    J[..., 0, 2] = xb * r6
+    J[..., 0, 3] = r2 + 2 * xb * xb
+    J[..., 0, 4] = 2 * xb * yb
+    J[..., 0, 5] = xb
+    J[..., 0, 6] = yb
+    J[..., 1, 0] = yb * r2
+    J[..., 1, 1] = yb * r4
+    J[..., 1, 2] = yb * r6
+    J[..., 1, 3] = J[..., 0, 4]
+    J[..., 1, 4] = r2 + 2 * yb * yb
+    J[..., 1, 5:] = 0.0
+    return J
 
 
 def correction_gradient(xb: np.ndarray, yb: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -62,52 +62,63 @@ def _correction_rows(xb, yb, p):
     return dx, dy
 
 
-def _gradient_rows(xb, yb, p):
-    """d(xb + dx, yb + dy)/d(xb, yb) with parameters per row: (n, 2, 2)."""
+def _gradient_rows(xb, yb, p, out=None, sign=1.0):
+    """d(xb + dx, yb + dy)/d(xb, yb) with parameters per row: (n, 2, 2)
+    (times ``sign``, into ``out`` if given)."""
     r2 = xb * xb + yb * yb
     k1, k2, k3, p1, p2, b1, b2 = (p[:, i] for i in range(3, 10))
     radial = r2 * (k1 + r2 * (k2 + r2 * k3))
     dradial = 2 * (k1 + r2 * (2 * k2 + 3 * r2 * k3))
-    g = np.empty(xb.shape + (2, 2))
-    g[:, 0, 0] = 1 + radial + xb * xb * dradial + 6 * p1 * xb + 2 * p2 * yb + b1
-    g[:, 0, 1] = xb * yb * dradial + 2 * p1 * yb + 2 * p2 * xb + b2
-    g[:, 1, 0] = xb * yb * dradial + 2 * p1 * yb + 2 * p2 * xb
-    g[:, 1, 1] = 1 + radial + yb * yb * dradial + 2 * p1 * xb + 6 * p2 * yb
+    g = np.empty(xb.shape + (2, 2)) if out is None else out
+    one = 1 + radial
+    cross = xb * yb * dradial + 2 * p1 * yb + 2 * p2 * xb
+    g[:, 0, 0] = one + xb * xb * dradial + 6 * p1 * xb + 2 * p2 * yb + b1
+    g[:, 0, 1] = cross + b2
+    g[:, 1, 0] = cross
+    g[:, 1, 1] = one + yb * yb * dradial + 2 * p1 * xb + 6 * p2 * yb
+    if sign != 1.0:
+        g *= sign
     return g
 
 
-def jacobians(xy_mm, params, R, X0, X):
+def jacobians(xy_mm, params, R, X0, X, known=None):
     """Residuals and their Jacobians.
 
     Returns ``v (n,2)``, ``uvw (n,3)``, ``J_photo (n,2,6)`` (rotation increment,
     then centre), ``J_point (n,2,3)`` and ``J_camera (n,2,10)`` (PARAM_NAMES order).
+
+    With q = c/w, the image coordinates' partials d(v)/d(uvw) are the rows
+    q (1, 0, -u/w) and q (0, 1, -v/w); times R they give d/dX (= -d/dX0), and
+    with d(uvw)/dd = -[uvw]x the rotation partials are
+    q (-uv/w, w + u^2/w, -v) and q (-(w + v^2/w), uv/w, u).
+    ``known``: (v, uvw) of these arguments if already computed.
     """
-    v, uvw = residuals(xy_mm, params, R, X0, X)
+    v, uvw = residuals(xy_mm, params, R, X0, X) if known is None else known
     n = v.shape[0]
     c = params[:, 0]
     u, vv, w = uvw[:, 0], uvw[:, 1], uvw[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         iw = 1.0 / w
-    # dv/duvw (n, 2, 3)
-    D = np.zeros((n, 2, 3))
-    D[:, 0, 0] = c * iw
-    D[:, 1, 1] = c * iw
-    D[:, 0, 2] = -c * u * iw * iw
-    D[:, 1, 2] = -c * vv * iw * iw
-    J_point = D @ R  # d/dX
+    q = c * iw
+    uw, vw = u * iw, vv * iw
+    J_point = np.empty((n, 2, 3))
+    J_point[:, 0] = q[:, None] * (R[:, 0] - uw[:, None] * R[:, 2])
+    J_point[:, 1] = q[:, None] * (R[:, 1] - vw[:, None] * R[:, 2])
     J_photo = np.empty((n, 2, 6))
-    # d(uvw)/dd = -[uvw]x ; D @ (-skew(uvw))
-    J_photo[:, :, :3] = -(D @ _skew(uvw))
-    J_photo[:, :, 3:] = -J_point
+    J_photo[:, 0, 0] = -q * u * vw
+    J_photo[:, 0, 1] = q * (w + u * uw)
+    J_photo[:, 0, 2] = -q * vv
+    J_photo[:, 1, 0] = -q * (w + vv * vw)
+    J_photo[:, 1, 1] = q * u * vw
+    J_photo[:, 1, 2] = q * u
+    np.negative(J_point, out=J_photo[:, :, 3:])
     xb = xy_mm[:, 0] - params[:, 1]
     yb = xy_mm[:, 1] - params[:, 2]
     J_cam = np.empty((n, 2, 10))
-    J_cam[:, 0, 0] = u * iw
-    J_cam[:, 1, 0] = vv * iw
-    G = _gradient_rows(xb, yb, params)
-    J_cam[:, :, 1] = -G[:, :, 0]
-    J_cam[:, :, 2] = -G[:, :, 1]
-    J_cam[:, :, 3:] = cm.correction_partials(xb, yb)
+    J_cam[:, 0, 0] = uw
+    J_cam[:, 1, 0] = vw
+    _gradient_rows(xb, yb, params, out=J_cam[:, :, 1:3], sign=-1.0)
+    cm.correction_partials(xb, yb, out=J_cam[:, :, 3:])
     return v, uvw, J_photo, J_point, J_cam
 
 
