@@ -47,7 +47,7 @@ from .coplanarity import reduced_vectors, relative_orientation, model_points
 from .intersection import intersect, rays
 from .models import candidate_pairs, common_counts, connect_model, covisibility, pair_score
 from .project import PARAM_INDEX, Project
-from .resection import refine, resect
+from .resection import refine, refine_many, resect
 from .result import Result, empty_result
 
 #: marks of known points a photo needs for a resection
@@ -415,14 +415,18 @@ def _refine_poses(net: _Net, mk: _Marks, use, th_red, iterations: int = 5):
     """Resection of every oriented photo from its current pose with all its
     marks of known points (after a polish on a thinned set), then intersection."""
     usable = use & net.known[mk.point]
-    for i in np.flatnonzero(net.oriented):
-        sel = mk.on(i, usable)
-        if len(sel) < 3:
-            continue
-        th = float(np.median(th_red[sel]))
-        R, X0, r, wt = refine(net.R[i], net.X0[i], net.xyz[mk.point[sel]], mk.d[sel], th=th, iterations=iterations)
-        if np.sum(wt > 0) >= 3 and np.all(np.isfinite(R)) and np.all(np.isfinite(X0)):
-            net.R[i], net.X0[i] = R, X0
+    m = mk.P.n_photos
+    cnt = np.bincount(mk.photo[usable], minlength=m)
+    photos = np.flatnonzero(net.oriented & (cnt >= 3))
+    if len(photos):
+        idx = np.concatenate([mk.on(i, usable) for i in photos])
+        th = np.array([float(np.median(th_red[mk.on(i, usable)])) for i in photos])
+        loc = np.searchsorted(photos, mk.photo[idx])
+        R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, net.xyz[mk.point[idx]], mk.d[idx], th,
+                                iterations=iterations)
+        ok = (np.bincount(loc, wt > 0, minlength=len(photos)) >= 3) & np.all(np.isfinite(R), (1, 2)) \
+            & np.all(np.isfinite(X0), 1)
+        net.R[photos[ok]], net.X0[photos[ok]] = R[ok], X0[ok]
     _triangulate(net, mk, use, th_red)
 
 

@@ -198,12 +198,14 @@ def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 40,
     Rs = np.array(cands_R)
     X0s = np.array(cands_X0)
     # score all hypotheses on all points at once
-    p = np.einsum("kij,knj->kni", Rs, X[None] - X0s[:, None])
+    # p = R X - R X0 for every hypothesis (one matrix product)
+    p = (X @ Rs.reshape(-1, 3).T).reshape(n, len(Rs), 3) - np.einsum("kij,kj->ki", Rs, X0s)[None]
     w = p[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        proj = -p[..., :2] / w[..., None]
-    rn = np.linalg.norm(d[None, :, :2] - proj, axis=2)
-    rn = np.where((w < 0) & np.isfinite(rn), rn, np.inf)
+        ex = d[:, None, 0] + p[..., 0] / w
+        ey = d[:, None, 1] + p[..., 1] / w
+        rn = np.sqrt(ex * ex + ey * ey).T  # (hypotheses, points)
+    rn = np.where((w.T < 0) & np.isfinite(rn), rn, np.inf)
     score = np.sum(np.minimum(rn, th) ** 2, 1)  # MSAC
     order = np.argsort(score)
     best = None
@@ -222,3 +224,90 @@ def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 40,
     ok = ninl >= max(min_points, int(0.5 * n))
     msg = "" if ok else f"only {ninl} of {n} marks agree with any orientation"
     return Resection(R, X0, inl, rms, ok, msg)
+
+
+def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
+    """``refine`` for many photos at once: R (m,3,3), X0 (m,3) start poses,
+    marks of photo[k] with object points X (n,3), image vectors d (n,3) and
+    thresholds th (m,) per photo.  Each photo iterates, and stops, as it would
+    alone.  Returns (R, X0, wt (n,))."""
+    R = np.array(R, float)
+    X0 = np.array(X0, float)
+    m = len(R)
+    th = np.asarray(th, float)
+    k = th / 3.0
+    live = np.ones(m, bool)
+    iu, ju = np.triu_indices(6)
+    photo = np.asarray(photo)
+    sorted_ = bool(np.all(photo[1:] >= photo[:-1]))
+    for it in range(iterations):
+        if not live.any():
+            break
+        sel = np.flatnonzero(live[photo])
+        ph = photo[sel]
+        Rm = R[ph]
+        p = np.einsum("nij,nj->ni", Rm, X[sel] - X0[ph])
+        w = p[:, 2]
+        w = np.where(np.abs(w) < 1e-12, -1e-12, w)
+        r = d[sel, :2] + p[:, :2] / w[:, None]
+        rn = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2)
+        kk, tt = k[ph], th[ph]
+        wt = np.where(rn <= kk, 1.0, kk / np.maximum(rn, 1e-300))
+        wt[rn > 3 * tt] = 0.0
+        wt[w >= 0] = 0.0
+        enough = np.bincount(ph, wt, minlength=m) >= 3
+        live &= enough
+        x = p[:, 0] / w
+        y = p[:, 1] / w
+        n = len(sel)
+        J = np.empty((n, 2, 6))
+        J[:, 0, 0] = x * y
+        J[:, 0, 1] = -(1 + x * x)
+        J[:, 0, 2] = y
+        J[:, 1, 0] = 1 + y * y
+        J[:, 1, 1] = -x * y
+        J[:, 1, 2] = -x
+        J[:, 0, 3:] = (Rm[:, 0] - x[:, None] * Rm[:, 2]) / w[:, None]
+        J[:, 1, 3:] = (Rm[:, 1] - y[:, None] * Rm[:, 2]) / w[:, None]
+        Jw = J * wt[:, None, None]
+        Nk = Jw[:, 0, iu] * J[:, 0, ju] + Jw[:, 1, iu] * J[:, 1, ju]  # (n, 21)
+        gk = Jw[:, 0] * r[:, 0:1] + Jw[:, 1] * r[:, 1:2]  # (n, 6)
+        if sorted_:  # sums per photo over runs of marks (one call)
+            starts = np.flatnonzero(np.r_[True, ph[1:] != ph[:-1]])
+            sums = np.add.reduceat(np.concatenate([Nk, gk], 1), starts, axis=0)
+            Nt = np.zeros((m, 21))
+            g = np.zeros((m, 6))
+            Nt[ph[starts]], g[ph[starts]] = sums[:, :21], sums[:, 21:]
+        else:
+            Nt = np.column_stack([np.bincount(ph, Nk[:, q], minlength=m) for q in range(21)])
+            g = np.column_stack([np.bincount(ph, gk[:, q], minlength=m) for q in range(6)])
+        Nm = np.zeros((m, 6, 6))
+        Nm[:, iu, ju] = Nt
+        Nm[:, ju, iu] = Nt
+        act = np.flatnonzero(live)
+        A = Nm[act] + (1e-12 * np.trace(Nm[act], axis1=1, axis2=2))[:, None, None] * np.eye(6)
+        dx = np.zeros((m, 6))
+        try:
+            dx[act] = np.linalg.solve(A, g[act][:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            for a_ in act:
+                try:
+                    dx[a_] = np.linalg.solve(A[list(act).index(a_)], g[a_])
+                except np.linalg.LinAlgError:
+                    live[a_] = False
+            act = np.flatnonzero(live)
+        R[act] = rotation.exp_so3(dx[act, :3]) @ R[act]
+        X0[act] = X0[act] + dx[act, 3:]
+        conv = (np.linalg.norm(dx[:, :3], axis=1) < 1e-10) & \
+            (np.linalg.norm(dx[:, 3:], axis=1) < 1e-10 * (1 + np.linalg.norm(X0, axis=1)))
+        live &= ~conv
+    R = rotation.orthonormalise(R)
+    p = np.einsum("nij,nj->ni", R[photo], X - X0[photo])
+    w = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = d[:, :2] + p[:, :2] / w[:, None]
+    rn = np.linalg.norm(r, axis=1)
+    kk, tt = k[photo], th[photo]
+    wt = np.where(rn <= kk, 1.0, kk / np.maximum(rn, 1e-300))
+    wt[(rn > 3 * tt) | (w >= 0) | ~np.isfinite(rn)] = 0
+    return R, X0, wt
