@@ -997,20 +997,28 @@ def _control_start(net, mk, use, th, warnings):
     if len(cand) < 2:
         return None
     oriented = []
+    dist = {}  # camera -> distortion first values of its photos (Okamoto)
     for i in cand:
         sel = mk.on(i, sel_all)
         X = cxyz[mk.point[sel]] - offset
-        how, R, X0 = _orient_from_control(X, mk, sel, float(np.median(th[sel])), P.photos[i].id)
+        how, R, X0, par = _orient_from_control(X, mk, sel, float(np.median(th[sel])), P.photos[i].id)
         if R is None:
             continue
         net.R[i], net.X0[i] = R, X0
         net.method[i] = how
         oriented.append(int(i))
+        if par is not None:
+            dist.setdefault(int(mk.cam[sel[0]]), []).append(par)
     if len(oriented) < 2:
         for i in oriented:
             net.method[i] = ""
         return None
     net.oriented[oriented] = True
+    if dist:  # the camera's first distortion values: the median over its photos
+        params = mk.params.copy()
+        for k, pars in dist.items():
+            params[k, 3:8] = np.median(np.array(pars)[:, 3:8], axis=0)
+        mk.set_params(params)
     return offset
 
 
@@ -1047,12 +1055,58 @@ def _orient_from_control(X, mk, sel, th, photo_id):
         except (dlt.DLTError, ValueError, np.linalg.LinAlgError, KeyError):
             pass
     if not cand:
-        return None, None, None
+        return None, None, None, None
     # the DLT is preferred unless the resection fits clearly better
     cand.sort(key=lambda c_: c_[0])
     dl = [c_ for c_ in cand if c_[1].startswith("dlt")]
     pick = dl[0] if dl and dl[0][0] <= 1.5 * cand[0][0] else cand[0]
-    return pick[1], pick[2], pick[3]
+    if dlt is not None:
+        oka = _okamoto(dlt, X, mk, sel, pick, photo_id)
+        if oka is not None:
+            return oka
+    return pick[1], pick[2], pick[3], None
+
+
+#: control points (full, not coplanar) a photo needs for Okamoto's DLT with distortion
+MIN_OKAMOTO = 8
+
+
+def _okamoto(dlt, X, mk, sel, pick, photo_id):
+    """Okamoto's DLT with the distortion terms the camera estimates, for a
+    photo that sees >= MIN_OKAMOTO non-coplanar control points, while the
+    camera's distortion is still unknown (all 0) and c, x0, y0 are the given
+    ones (Bopp & Krauss's five constraints).  Returns (method, R, X0,
+    params) when it fits the agreeing marks clearly better than the pose
+    ``pick`` without distortion, else None."""
+    k = int(mk.cam[sel[0]])
+    cam = mk.P.cameras[k]
+    p = mk.params[k]
+    names = tuple(nm for nm in dlt.DISTORTION_NAMES if nm in cam.estimate)
+    inl = pick[4]
+    if not names or np.any(p[3:8]) or inl.sum() < MIN_OKAMOTO:
+        return None
+    Xi = X[inl]
+    if dlt.flatness(Xi) <= dlt.WEAK_FLATNESS:
+        return None
+    while names and inl.sum() < max(6, -(-(11 + len(names)) // 2)) + 1:
+        names = names[:-1]
+    if not names:
+        return None
+    xy_mm = cm.pixel_to_image(mk.xy[sel[inl]], cam)
+    try:
+        o = dlt.orient_photo(Xi, xy_mm, interior=(p[0], p[1], p[2]), distortion=names, photo=photo_id)
+    except (dlt.DLTError, ValueError, np.linalg.LinAlgError):
+        return None
+    from .resection import reprojection
+    rr, _ = reprojection(pick[2], pick[3], Xi, mk.d[sel[inl]])
+    plain_mm = float(np.sqrt(np.mean(np.sum(rr ** 2, 1) / 2))) * p[0]
+    if not np.isfinite(o["rms_mm"]) or o["rms_mm"] >= 0.8 * plain_mm:
+        return None
+    how = f"dlt (Okamoto, with distortion {' '.join(names)}; Bopp & Krauss, 5 constraints: known interior)"
+    params = p.copy()
+    for nm in names:
+        params[PARAM_INDEX[nm]] = o["params"][PARAM_INDEX[nm]]
+    return how, np.asarray(o["R"], float), np.asarray(o["X0"], float), params
 
 
 def _dlt_fallback(net, mk, use, th, warnings):
@@ -1070,8 +1124,8 @@ def _dlt_fallback(net, mk, use, th, warnings):
         sel = mk.on(i, use & has[mk.point])
         if len(sel) < 6:
             continue
-        how, R, X0 = _orient_from_control(cxyz[mk.point[sel]] - offset, mk, sel, float(np.median(th[sel])),
-                                          P.photos[i].id)
+        how, R, X0, _ = _orient_from_control(cxyz[mk.point[sel]] - offset, mk, sel, float(np.median(th[sel])),
+                                             P.photos[i].id)
         if R is None:
             continue
         net.R[i], net.X0[i] = R, X0 + offset

@@ -40,6 +40,49 @@ def _solve(args) -> int:
     return 0 if (data["converged"] or args.approx_only) else 3
 
 
+def _calibrate_photo(args) -> int:
+    """Single-photo calibration and orientation from the control points marked on one photo
+    (solver.dlt.calibrate_single_photo: Okamoto's DLT with the distortion terms the camera
+    estimates, then Bopp & Krauss's exact DLT)."""
+    import numpy as np
+
+    from . import dlt, rotation
+    from .project import PARAM_NAMES
+    from .tables import read_project
+
+    project = read_project(args.project)
+    ids = [p.id for p in project.photos]
+    if args.photo not in ids:
+        raise ProjectError(f"photo {args.photo!r} is not in photos.csv (photos: {', '.join(ids[:20])})")
+    i = ids.index(args.photo)
+    try:
+        out = dlt.calibrate_single_photo(project, i)
+    except dlt.DLTError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    f = lambda v: float(v)  # noqa: E731
+    data = {"photo": out["photo"], "camera": out["camera"], "method": out["method"],
+            "interior": {nm: f(v) for nm, v in zip(PARAM_NAMES, out["params"])},
+            "exterior": {"center": [f(v) for v in out["X0"]], "R": [[f(v) for v in row] for row in out["R"]],
+                         "angles_deg": {k: (v if k == "order" else f(v))
+                                        for k, v in rotation.angles(np.asarray(out["R"])).items()}},
+            "rms_px": f(np.sqrt(np.mean(np.asarray(out["residuals_px"]) ** 2))),
+            "n_points": int(out["n_points"]), "points": list(out["points"]),
+            "residuals_px": {pid: [f(v) for v in r] for pid, r in zip(out["points"], out["residuals_px"])},
+            "outliers": [out["points"][k] for k in out["outliers"]], "warnings": list(out["warnings"])}
+    text = json.dumps(data, indent=1)
+    if args.output == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        with open(args.output, "w", encoding="utf-8") as fh:
+            fh.write(text + "\n")
+    print(f"photo {data['photo']}: {data['method']}; c {data['interior']['c']:.4f} mm, rms {data['rms_px']:.3f} px "
+          f"from {data['n_points']} control points", file=sys.stderr)
+    for w in data["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m solver", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -54,6 +97,11 @@ def main(argv=None) -> int:
     add_export_options(s)
     s.set_defaults(func=_solve)
     add_import_parser(sub)
+    c = sub.add_parser("calibrate-photo", help="calibrate and orient one photo from its control points (DLT)")
+    c.add_argument("project", help="folder with cameras.csv, photos.csv, marks.csv, control.csv")
+    c.add_argument("--photo", required=True, help="the photo's id (photos.csv)")
+    c.add_argument("-o", "--output", default="-", help="JSON file (default: standard output)")
+    c.set_defaults(func=_calibrate_photo)
     args = ap.parse_args(argv)
     try:
         return args.func(args)

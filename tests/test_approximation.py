@@ -276,3 +276,46 @@ def test_adjustment_converges_from_c_15_percent_off():
         r = solve(replace(project, cameras=[replace(cam, params=p)]))
         assert r.converged
         assert r.camera_params[0, 0] == pytest.approx(truth["camera_params"][0, 0], abs=0.01)
+
+
+# -- Okamoto's DLT for photos with enough control ----------------------------------------------
+def _okamoto_project(estimate=("c", "x0", "y0", "k1"), k1=-5e-4):
+    """8 photos, 1.5 m from a 1 x 1 x 0.3 m field (c = 12 mm, up to ~25 px of radial
+    distortion); every fifth point a full control point (about 12 per photo); the
+    camera table gives no distortion and no principal point offset."""
+    from solver.project import Control
+    proj, truth = simulate.ring_network(n_photos=8, n_points=60, sigma_px=0.3, rng=4, radius=1.5,
+                                        estimate=estimate, k1=k1, k2=0.0, p1=0.0, p2=0.0)
+    cam = proj.cameras[0]
+    p0 = cam.params.copy()
+    p0[1:] = 0.0
+    ctrl = np.arange(0, proj.n_points, 5)
+    proj = replace(proj, cameras=[replace(cam, params=p0)],
+                   control=Control(ctrl, truth["xyz"][ctrl], np.zeros((len(ctrl), 3))))
+    return proj, truth
+
+
+def test_photos_with_control_oriented_by_okamoto_with_distortion():
+    from solver import approximation as ap
+    proj, truth = _okamoto_project()
+    r = approximate(proj)
+    assert r.photo_ok.all()
+    assert all(m_.startswith("dlt (Okamoto, with distortion k1") for m_ in r.method)
+    # the first value of k1 comes from Okamoto's DLT (before the radial fit of the network)
+    params = np.array([c.params for c in proj.cameras], float)
+    mk = ap._Marks(proj, params)
+    net = ap._Net(proj.n_photos, proj.n_points)
+    th = ap.GROW_FRACTION * mk.diag_px[mk.cam] * mk.px_to_red
+    assert ap._control_start(net, mk, mk.valid.copy(), th, []) is not None
+    assert abs(mk.params[0, 3] / -5e-4 - 1) < 0.05
+    assert abs(r.camera_params[0, 3] / -5e-4 - 1) < 0.02
+    dang, dpos = compare(r, truth)
+    assert dang < 0.3 and dpos < 0.003
+
+
+def test_okamoto_not_used_when_the_camera_keeps_its_distortion():
+    proj, truth = _okamoto_project(estimate=("c",), k1=0.0)
+    r = approximate(proj)
+    assert r.photo_ok.all()
+    assert all(m_.startswith("dlt (Bopp & Krauss") for m_ in r.method)
+    assert r.camera_params[0, 3] == 0.0

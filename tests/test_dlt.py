@@ -328,3 +328,42 @@ def test_robust_orientation_screens_wrong_marks():
     clean = dlt.orient_photo(np.delete(xyz, wrong, 0), np.delete(xy, wrong, 0))
     assert np.abs(o["X0"] - clean["X0"]).max() < 1e-9
     assert dlt.orient_photo(xyz, xy, robust=True)["outliers"] == []
+
+
+def test_cli_calibrate_photo_writes_interior_exterior_and_method(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from solver.tables import write_project
+
+    proj, truth = simulate.ring_network(n_photos=4, n_points=60, sigma_px=0.2, rng=8, radius=1.5,
+                                        estimate=("c", "x0", "y0", "k1"), k1=-5e-4, k2=0.0, p1=0.0, p2=0.0)
+    cam = proj.cameras[0]
+    true_p = cam.params.copy()
+    guess = cam.params.copy()
+    guess[1:] = 0.0
+    guess[0] = 11.0
+    ctrl = np.arange(0, proj.n_points, 3)  # ~20 full control points per photo, 0.3 m of relief
+    proj = replace(proj, cameras=[replace(cam, params=guess)],
+                   control=Control(ctrl, truth["xyz"][ctrl], np.zeros((len(ctrl), 3))))
+    write_project(proj, tmp_path / "p")
+    out = tmp_path / "cal.json"
+    repo = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, "-m", "solver", "calibrate-photo", str(tmp_path / "p"), "--photo",
+                          proj.photos[2].id, "-o", str(out)], cwd=repo, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    d = json.loads(out.read_text())
+    assert d["photo"] == proj.photos[2].id and d["camera"] == cam.id
+    assert d["method"].startswith("dlt (Okamoto, k1")
+    assert abs(d["interior"]["c"] - true_p[0]) < 0.02
+    assert abs(d["interior"]["k1"] / true_p[3] - 1) < 0.05
+    assert abs(d["interior"]["x0"] - true_p[1]) < 0.02 and abs(d["interior"]["y0"] - true_p[2]) < 0.02
+    assert np.abs(np.array(d["exterior"]["center"]) - truth["X0"][2]).max() < 0.005
+    R = np.array(d["exterior"]["R"])
+    assert np.degrees(np.linalg.norm(simulate._rotvec(R @ truth["R"][2].T))) < 0.1
+    assert d["rms_px"] < 0.4 and d["n_points"] == len(d["points"]) >= 8
+    bad = subprocess.run([sys.executable, "-m", "solver", "calibrate-photo", str(tmp_path / "p"), "--photo",
+                          "nope"], cwd=repo, capture_output=True, text=True)
+    assert bad.returncode == 2 and "photo 'nope'" in bad.stderr
