@@ -64,32 +64,25 @@ def mark_cofactors(prob, lin, cov):
         from .precision import coupled_blocks, use_pairs
         if cov.QY is not None:  # rows of Q M_j at the mark's reduced columns, from Q Y
             Rm = cov.QY[idx[:ne][:, :, None], 3 * st.mk_lp[:, None, None] + np.arange(3)]
+            Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
         elif use_pairs(st):
-            L = 6 + K
-            Rm = np.zeros(ne * L * 3)
-            base = (np.arange(L)[:, None] * 3 + np.arange(3)).ravel()
-
-            def acc(a, ia, ib, Yb):
-                nonlocal Rm
-                for s in range(0, len(a), CHUNK):
-                    sl = slice(s, s + CHUNK)
-                    M = Q1[ia[sl][:, :, None], ib[sl][:, None, :]] @ Yb[sl]  # (p, L, 3)
-                    Rm += np.bincount((a[sl][:, None] * (L * 3) + base).ravel(), M.reshape(-1),
-                                      minlength=ne * L * 3)
-
-            pe = st.pidx[:ne]
-            ie = idx[:ne]
-            acc(st.pp_eq, ie[st.pp_eq], pe[st.pp_eq], cov.Yp[st.pp_eq])
-            acc(st.pp_a, ie[st.pp_a], pe[st.pp_b], cov.Yp[st.pp_b])
-            acc(st.pp_b, ie[st.pp_b], pe[st.pp_a], cov.Yp[st.pp_a])
-            acc(st.pc_a, ie[st.pc_a], st.uidx[st.pc_u], cov.Yc[st.pc_u])
-            Rm = Rm.reshape(ne, L, 3)
+            # Kx_a = J_a sum_b Q[a's columns, b's columns] Y_b over the units b of a's point,
+            # Q's block taken once per photo pair
+            from .normal import _rows_first
+            JrT = _rows_first(Jr[:ne].transpose(0, 2, 1))  # (L, ne, 2)
+            Ypt, Yct = _rows_first(cov.Yp), _rows_first(cov.Yc)
+            own = np.arange(ne)
+            g_eq, g_ab, g_ba, g_pc = st.cofactor_products()
+            Kx = g_eq.block_sums(Q1, JrT, Ypt, own, ne, False)
+            Kx += g_ab.block_sums(Q1, JrT, Ypt, own, ne, False)
+            Kx += g_ba.block_sums(Q1, JrT, Ypt, own, ne, False)
+            Kx += g_pc.block_sums(Q1, JrT, Yct, own, ne, False)
         else:
             if cov.M is None:
                 from .precision import _coupling_matrix
                 cov.M = _coupling_matrix(st, cov.Yp, cov.Yc)
             _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
-        Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
+            Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
         Be = B[:ne]
         T2 = Kx @ Be.transpose(0, 2, 1)
         out[:ne] += -(T2 + T2.transpose(0, 2, 1)) + Be @ cov.Qp[st.mk_lp] @ Be.transpose(0, 2, 1)

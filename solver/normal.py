@@ -121,16 +121,16 @@ class GroupedProducts:
 
 
     def block_sums(self, Q, Xt, Yt, lp, n_out, sym):
-        """For every pair p: ``X_a^T Q[rows_p, cols_p] Y_b`` (k x k), summed into
-        ``lp[a]`` (an (n_out, k, k) array; with ``sym`` plus its transpose): the
-        point covariance terms.  Q's block is fetched once per group and applied to
+        """For every pair p: ``X_a^T Q[rows_p, cols_p] Y_b`` (kx x k), summed into
+        ``lp[a]`` (an (n_out, kx, k) array; with ``sym`` plus its transpose): the
+        point covariance terms, the marks' cofactors.  Q's block is fetched once per group and applied to
         all the group's Y blocks with one product."""
-        k = Xt.shape[2]
-        out = np.zeros(n_out * k * k)
+        kx, k = Xt.shape[2], Yt.shape[2]
+        out = np.zeros(n_out * kx * k)
         if not self.P:
-            return out.reshape(n_out, k, k)
+            return out.reshape(n_out, kx, k)
         Qf = Q.reshape(-1)
-        kk = np.arange(k * k)
+        kk = np.arange(kx * k)
         Lr, Lc = self.Lr, self.Lc
         for g0, g1, p0, p1, se in self.chunks:
             ia = self.ia[p0:p1]
@@ -143,8 +143,8 @@ class GroupedProducts:
             M = np.matmul(Xs.transpose(1, 2, 0), Z.transpose(1, 0, 2))
             if sym:
                 M = M + M.transpose(0, 2, 1)
-            out += np.bincount((lp[ia][:, None] * (k * k) + kk).ravel(), M.reshape(-1), minlength=n_out * k * k)
-        return out.reshape(n_out, k, k)
+            out += np.bincount((lp[ia][:, None] * (kx * k) + kk).ravel(), M.reshape(-1), minlength=n_out * kx * k)
+        return out.reshape(n_out, kx, k)
 
 
 def _rows_first(X):
@@ -292,6 +292,21 @@ class Structure:
                                    G(self.cc_a, self.cc_b, uidx[self.cc_a], uidx[self.cc_b], n1))
         return self._pair_scatters
 
+    def cofactor_products(self):
+        """GroupedProducts of every ordered pair (mark a, unit b) of a point, the
+        block of Q at a's reduced columns (photo and camera) x b's (built on first
+        use): the cross terms of the marks' cofactors."""
+        if getattr(self, "_cofactor_products", None) is None:
+            G, n1, ne = GroupedProducts, self.n1, self.n_e
+            idx = np.concatenate([self.pidx[:ne], self.cidx[:ne]], axis=1)
+            pe = self.pidx[:ne]
+            self._cofactor_products = (
+                G(self.pp_eq, self.pp_eq, idx[self.pp_eq], pe[self.pp_eq], n1),
+                G(self.pp_a, self.pp_b, idx[self.pp_a], pe[self.pp_b], n1),
+                G(self.pp_b, self.pp_a, idx[self.pp_b], pe[self.pp_a], n1),
+                G(self.pc_a, self.pc_u, idx[self.pc_a], self.uidx[self.pc_u], n1))
+        return self._cofactor_products
+
     def dense_points(self, Xp, Xc):
         """The dense (n1, 3 n_points) matrix whose column block j holds the mark
         blocks Xp (n_e, 6, 3) at their photo rows and the unit blocks Xc (nu, K, 3)
@@ -413,7 +428,7 @@ class Linearisation:
             s_cceq.add(T, Yct, Wct, -0.5)
             s_cclt.add(T, Yct, Wct, -1.0)
         n = st.n_red
-        S = T[:n, :n] + T[:n, :n].T
+        S = symmetric_sum(T, n)
         g = self.g_red.copy()
         if len(U):
             gp = self.g_pt
@@ -451,6 +466,33 @@ def _abT(X, Y):
     return np.matmul(X, Y.transpose(0, 2, 1))
 
 
+def symmetric_from_upper(X, block=512):
+    """X with its strict lower triangle replaced by the upper one's transpose
+    (in place, by cache-sized blocks)."""
+    n = X.shape[0]
+    for i in range(0, n, block):
+        i1 = min(n, i + block)
+        d = X[i:i1, i:i1]
+        d[...] = np.triu(d) + np.triu(d, 1).T
+        for j in range(i1, n, block):
+            j1 = min(n, j + block)
+            X[j:j1, i:i1] = X[i:i1, j:j1].T
+    return X
+
+
+def symmetric_sum(T, n, block=512):
+    """T[:n, :n] + T[:n, :n]^T as a new array, by cache-sized blocks."""
+    S = np.empty((n, n))
+    for i in range(0, n, block):
+        i1 = min(n, i + block)
+        for j in range(i, n, block):
+            j1 = min(n, j + block)
+            S[i:i1, j:j1] = T[i:i1, j:j1] + T[j:j1, i:i1].T
+            if j != i:
+                S[j:j1, i:i1] = S[i:i1, j:j1].T
+    return S
+
+
 # -- solving the reduced system ------------------------------------------------------
 class Factor:
     """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix
@@ -465,10 +507,12 @@ class Factor:
         Ss = S * self.scale[:, None] * self.scale[None, :]
         self.sparse = False
         self.n = n
+        self._Ss = None
         if n > sparse_above:
             nnz = np.count_nonzero(Ss)
             if nnz < 0.08 * n * n:
                 self.sparse = True
+                self._Ss = Ss  # kept for a dense inverse
                 A = sp.csc_matrix(Ss)
                 self.lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                     options={"SymmetricMode": True})
@@ -487,9 +531,18 @@ class Factor:
         return x * (self.scale if b.ndim == 1 else self.scale[:, None])
 
     def inverse(self):
-        """The full inverse (dense), for the covariance of the reduced unknowns."""
+        """The full inverse (dense), for the covariance of the reduced unknowns:
+        LAPACK's inverse from the Cholesky factor (dpotri, a third of the work of
+        solving for the identity); a sparse factor is replaced by a dense one."""
         if self.sparse:
-            X = self.lu.solve(np.eye(self.n))
+            Ss = self._Ss if self._Ss is not None else None
+            cf = sla.cho_factor(Ss, lower=False, check_finite=False)[0]
         else:
-            X = sla.cho_solve(self.cf, np.eye(self.n), check_finite=False)
-        return X * self.scale[:, None] * self.scale[None, :]
+            cf = self.cf[0]
+        X, info = sla.lapack.dpotri(cf, lower=0, overwrite_c=False)
+        if info != 0:
+            raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
+        X = symmetric_from_upper(X)
+        X *= self.scale[:, None]
+        X *= self.scale[None, :]
+        return X
