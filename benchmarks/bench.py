@@ -5,8 +5,9 @@
     .venv/bin/python benchmarks/bench.py --ceres-python /tmp/venv-colmap/bin/python
 
 Prints one table: for every network the time and peak memory (resident set of
-a fresh worker process) of the approximation, our adjustment and its
-precision, and from the same start the same adjustment done with
+a fresh worker process) of the approximation, our adjustment, its precision
+and the blunder detection (networks up to ``--blunders-max-marks``), the sum
+of them (a complete solve), and from the same start the same adjustment done with
 ``scipy.optimize.least_squares`` (jac_sparsity, 'trf', lsmr: how a Python user
 would do it) and with Ceres through pycolmap's bundle adjuster (OPENCV camera),
 with the ratios.  Every measurement runs in its own process (clean memory
@@ -153,6 +154,17 @@ def work_ours(name):
             "points": int(r.point_ok.sum())}
 
 
+def work_blunders(name):
+    """The adjustment with blunder detection (robust reweighting and the clean
+    pass), as ``python -m solver solve`` runs it: the time of the detection alone."""
+    from solver.bundle import adjust
+    P, st = start_for(name)
+    datum = None if name == "camcal" else "minimal"
+    r = adjust(P, st, datum=datum, blunders=True, precision=True)
+    return {"time": r.timing.get("blunders", 0.0), "adjustment": r.timing.get("adjustment"),
+            "precision": r.timing.get("precision"), "flagged": len(r.flagged), "mb": peak_mb()}
+
+
 def _lsq_problem(name):
     """Parameter vector, residual function and sparsity of the same adjustment."""
     import scipy.sparse as sp
@@ -289,6 +301,14 @@ def fmt_t(d, key="time"):
     return f"{v:.3f}" if v < 10 else f"{v:.1f}"
 
 
+def _complete(approx, ours, blund):
+    parts = [approx.get("time") if approx else None, ours.get("time"), ours.get("precision"),
+             blund.get("time") if blund else None]
+    if any(p is None or not np.isfinite(p) for p in parts):
+        return "-"
+    return fmt_t({"time": float(sum(parts))})
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="*", default=["camcal", "20", "200", "600"])
@@ -296,12 +316,15 @@ def main(argv=None):
     ap.add_argument("--approx-cap", type=float, default=300.0, help="time cap (s) of an approximation run")
     ap.add_argument("--lsq-max-nfev", type=int, default=100)
     ap.add_argument("--ceres-python", default=None, help="python of a venv with pycolmap 4.2.1")
-    ap.add_argument("--skip", nargs="*", default=[], help="stages to skip: approx lsq ceres")
+    ap.add_argument("--skip", nargs="*", default=[], help="stages to skip: approx lsq ceres blunders")
+    ap.add_argument("--blunders-max-marks", type=int, default=200_000,
+                    help="time the blunder detection on networks up to this many marks")
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
         stage, name, *rest = a.worker
-        fn = {"approx": work_approx, "ours": work_ours, "lsq": work_lsq, "ceres": work_ceres}[stage]
+        fn = {"approx": work_approx, "ours": work_ours, "lsq": work_lsq, "ceres": work_ceres,
+              "blunders": work_blunders}[stage]
         out = fn(name, *map(int, rest))
         print(json.dumps(out))
         return 0
@@ -312,17 +335,21 @@ def main(argv=None):
         load(name)  # build and cache the network once
         approx = None if "approx" in a.skip else run_worker(py, "approx", name, a.approx_cap)
         ours = run_worker(py, "ours", name, 3600)
+        blund = None
+        if "blunders" not in a.skip and ours.get("marks", 0) <= a.blunders_max_marks:
+            blund = run_worker(py, "blunders", name, 3600)
         lsq = None if "lsq" in a.skip else run_worker(py, "lsq", name, a.lsq_cap, [a.lsq_max_nfev])
         ceres = None
         if a.ceres_python and "ceres" not in a.skip:
             ceres = run_worker(a.ceres_python, "ceres", name, 3600)
-        rows.append((name, approx, ours, lsq, ceres))
-        print(f"[{name}] approx {approx} ours {ours} lsq {lsq} ceres {ceres}", file=sys.stderr, flush=True)
+        rows.append((name, approx, ours, lsq, ceres, blund))
+        print(f"[{name}] approx {approx} ours {ours} blunders {blund} lsq {lsq} ceres {ceres}", file=sys.stderr,
+              flush=True)
     hdr = ("network", "photos", "marks", "approx s", "approx MB", "adjust s", "iter", "precision s", "ours MB",
-           "sigma0", "lsq s", "lsq/ours", "ceres s", "ceres/ours")
+           "sigma0", "blunders s", "complete s", "lsq s", "lsq/ours", "ceres s", "ceres/ours")
     print(" | ".join(hdr))
     print(" | ".join("---" for _ in hdr))
-    for name, approx, ours, lsq, ceres in rows:
+    for name, approx, ours, lsq, ceres, blund in rows:
         t_ours = ours.get("time", float("nan")) if "error" not in ours else float("nan")
         ratio = lambda d: (f"{d['time'] / t_ours:.1f}" if d and "time" in d and np.isfinite(t_ours) and
                            d["time"] != float("inf") else (f">{d['capped'] / t_ours:.0f}" if d and "capped" in d
@@ -332,7 +359,11 @@ def main(argv=None):
                           str(ours.get("iterations", "")), fmt_t(ours, "precision"),
                           f"{ours.get('mb', float('nan')):.0f}",
                           f"{ours.get('sigma0', float('nan')):.4f}" + ("" if ours.get("converged") else " (NOT conv.)"),
-                          fmt_t(lsq), ratio(lsq), fmt_t(ceres), ratio(ceres)]))
+                          fmt_t(blund) + (f" ({blund['flagged']} fl.)" if blund and "flagged" in blund else ""),
+                          _complete(approx, ours, blund), fmt_t(lsq), ratio(lsq), fmt_t(ceres), ratio(ceres)]))
+    print("\nadjust s: the adjustment (setup, iterations, rank check) without precision and blunders; "
+          "complete s: approximation + adjustment + precision + blunder detection (a full solve); "
+          "lsq/ours, ceres/ours: their time over our adjust s.")
     return 0
 
 

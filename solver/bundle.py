@@ -277,7 +277,13 @@ class Problem:
         w = (self.wt if wt is None else wt)[:, None]
         e = v * w
         w3 = w[:, :, None]
-        return v, uvw, e, Jp * w3, Jx * w3, Jc * w3
+        # photo and camera columns side by side (one array, views A and C): the
+        # direct part of the normal matrix takes them photo by photo in one gather
+        AC = np.empty(Jp.shape[:2] + (Jp.shape[2] + Jc.shape[2],))
+        np.multiply(Jp, w3, out=AC[:, :, :Jp.shape[2]])
+        np.multiply(Jc, w3, out=AC[:, :, Jp.shape[2]:])
+        self._AC = AC
+        return v, uvw, e, AC[:, :, :Jp.shape[2]], Jx * w3, AC[:, :, Jp.shape[2]:]
 
     def linearise(self, cam_params, R, X0, xyz):
         st = self.st
@@ -289,7 +295,8 @@ class Problem:
             pe = self.e_points
             dd = np.where(pw > 0, xyz[pe] - np.nan_to_num(D.prior_xyz[pe]), 0.0)
             pg = -pw * dd
-        lin = Linearisation(st, e, A, C, B, pw if pg is not None else None, pg, self.pt_fixed_e)
+        lin = Linearisation(st, e, A, C, B, pw if pg is not None else None, pg, self.pt_fixed_e, AC=self._AC)
+        self._AC = None
         cost_x, Sx, gx = self.extra_terms(cam_params, xyz)
         lin.extra_S, lin.extra_g = Sx, gx
         gf = lin.g_red[: self.n_red] + gx

@@ -341,7 +341,7 @@ class Linearisation:
     """The products of one linearisation (Jacobians fixed), from which the
     reduced system is formed for any damping."""
 
-    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None):
+    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None, AC=None):
         self.st = st
         ne = st.n_e
         n1 = st.n1
@@ -349,7 +349,7 @@ class Linearisation:
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
-        Jr = np.take(np.concatenate([A, C], axis=2), st.by_photo, 0)
+        Jr = np.take(np.concatenate([A, C], axis=2) if AC is None else AC, st.by_photo, 0)
         L = Jr.shape[2]
         Jr = Jr.reshape(-1, L)
         if st.photo_runs:
