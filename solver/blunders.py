@@ -23,6 +23,14 @@ A single least-squares pass spreads a gross error over its neighbours
    critical value are taken back (false alarms), used marks that now exceed it
    are added.
 
+All of it runs on the adjustment's own problem: the reweighting and the left-out
+marks are weights on the per-mark weight array (zero for a mark left out), the
+structure of the normal equations is never rebuilt, the Jacobians of a state are
+reused when only the weights change, and the residuals' cofactors of used and
+left-out marks alike come from one vectorised :func:`mark_cofactors`.  Only when
+leaving the candidates out would leave a point with fewer than two rays or a
+photo with fewer than three marks is the clean pass a new adjustment.
+
 The flagged marks are reported with the residual against the clean solution
 (the size of the blunder, in pixels, measured minus computed), so the solution
 returned by ``adjust`` still uses every mark; ``pipeline.solve(drop_flagged=True)``
@@ -33,7 +41,6 @@ from __future__ import annotations
 import numpy as np
 
 from . import collinearity as col
-from .normal import CHUNK
 
 ROBUST_C = 2.5
 
@@ -317,14 +324,6 @@ def _obs_terms(project, res, marks):
     pt = mk.point[marks]
     out = col.jacobians(obs, res.camera_params[camof], res.R[ph], res.X0[ph], res.xyz[pt])
     return out, pix, mk.sigma_px[marks] * pix
-
-
-def _norm_res(project, res, marks_mask):
-    e = np.full((len(project.marks), 2), np.nan)
-    idx = np.flatnonzero(marks_mask)
-    (v, *_), pix, sig = _obs_terms(project, res, idx)
-    e[idx] = v / sig[:, None]
-    return e
 
 
 def _residuals_px(project, res, mask):

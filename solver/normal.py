@@ -11,16 +11,24 @@ the points are eliminated (Schur complement):
 
     S = V - W U^-1 W^T,   S d_red = g_red - W U^-1 g_pt,   d_j = U_j^-1 (g_j - W_j^T d_red)
 
-Everything is built from per-mark products with numpy: point blocks by
-``np.add.reduceat`` over the marks sorted by point, and the blocks of S by a
-:class:`Scatter`, which adds many small dense blocks into the matrix after
-summing the ones that land on the same place (the pair lists and their sorting
-are computed once per adjustment, since the structure does not change).  The
-elimination of point j couples every pair of its marks (photo-photo blocks),
-every mark with the point's camera units (photo-camera blocks) and the camera
-units among themselves; a camera unit is the sum over the marks of one point
-made with one camera.  No Python loop runs over marks or points; the loops run
-over the ray count (pair offsets) and over chunks of pairs.
+Everything is built from per-mark products with numpy: point blocks by sparse
+summation matrices over the marks sorted by point.  The elimination of point j
+couples every pair of its marks (photo-photo blocks), every mark with the
+point's camera units (photo-camera blocks) and the camera units among
+themselves; a camera unit is the sum over the marks of one point made with one
+camera.  ``W U^-1 W^T`` is formed either
+
+* as ONE dense product ``W Y^T`` (W and Y = W U^-1 as dense n1 x 3 n_points
+  matrices) when the reduced unknowns are few (a calibration: BLAS does it
+  faster than numpy does the pairs), or
+* pair by pair with :class:`GroupedProducts`: the pairs are sorted once by the
+  block of S they land on (a pair of photos), and each such block is one BLAS
+  product of the gathered Y and W blocks side by side, the sum over the pairs
+  inside the product.
+
+The pair lists and their sorting are computed once per adjustment, since the
+structure does not change.  No Python loop runs over marks or points; the
+loops run over the ray count (pair offsets), over photos and over photo pairs.
 
 Conventions: per-mark arrays are in structure order (the eliminated-point
 marks first, sorted by point, camera, photo; then the marks of reduced
@@ -459,11 +467,6 @@ class Linearisation:
         tu = _tvec(self.Wc, dr[st.uidx])
         s += seg_sum(st.sum_pu, tu)
         return _mvec(Uinv, g_pt - s)
-
-
-def _abT(X, Y):
-    """X Y^T for stacks: (n,i,k),(n,j,k) -> (n,i,j)."""
-    return np.matmul(X, Y.transpose(0, 2, 1))
 
 
 def symmetric_from_upper(X, block=512):

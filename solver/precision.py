@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import datum as dm
-from .normal import CHUNK, Factor
+from .normal import Factor
 from .project import PARAM_NAMES
 
 CORRELATION_WARNING = 0.95
@@ -168,20 +168,6 @@ def use_pairs(st):
     pairs = len(st.pp_a) + len(st.pp_eq) + len(st.pc_a)
     nnz = 18 * st.n_e + 3 * int(np.count_nonzero(st.uidx != st.n_red))  # nonzeros of M
     return st.n_red * nnz > 20 * 36 * pairs
-
-
-def _pair_sum(Q1, ia, Ya, ib, Yb, lp, npts, sym):
-    """sum over pairs of Ya^T Q[ia, ib] Yb (3x3), accumulated by point lp."""
-    out = np.zeros(npts * 9)
-    nine = np.arange(9)
-    for s in range(0, len(ia), CHUNK):
-        sl = slice(s, s + CHUNK)
-        Qb = Q1[ia[sl][:, :, None], ib[sl][:, None, :]]
-        M = np.matmul(np.matmul(Ya[sl].transpose(0, 2, 1), Qb), Yb[sl])
-        if sym:
-            M = M + M.transpose(0, 2, 1)
-        out += np.bincount((lp[sl][:, None] * 9 + nine).ravel(), M.reshape(-1), minlength=npts * 9)
-    return out.reshape(npts, 3, 3)
 
 
 def covariance(prob, run, factor=None):

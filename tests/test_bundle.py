@@ -336,3 +336,32 @@ def test_rank_deficiency_is_named():
     r = adjust(Q, truth_start(Q, T2, pos=0.0), datum="inner", blunders=False, max_iterations=5)
     assert not r.converged
     assert "rank deficient" in r.message and "rays do not intersect" in r.message
+
+
+# -- the two ways of eliminating the points give the same adjustment ----------------------------
+def test_dense_and_pairwise_elimination_agree(monkeypatch):
+    """The elimination by one dense product (few reduced unknowns) and pair by pair
+    (large networks), the point covariances and the marks' cofactors by pairs or
+    by the sparse coupling matrix: the same solution, precision and flagged marks."""
+    from solver import normal, precision
+    P, T = simulate.ring_network(20, 150, sigma_px=0.3, rng=0, blunder_fraction=0.02)
+    st = truth_start(P, T)
+    runs = {}
+    for mode in ("dense", "pairs", "sparse"):
+        monkeypatch.setattr(normal, "DENSE_MAX_ELEMS", 2 ** 23 if mode == "dense" else 0)
+        monkeypatch.setattr(precision, "use_pairs", (lambda s: mode == "pairs"))
+        r = adjust(P, st, datum="inner")
+        assert r.converged, r.message
+        assert r._problem.st.dense_schur == (mode == "dense")
+        runs[mode] = r
+    a = runs["dense"]
+    assert len(a.flagged) >= 60
+    for mode in ("pairs", "sparse"):
+        b = runs[mode]
+        assert abs(a.sigma0 - b.sigma0) < 1e-10
+        assert np.allclose(a.camera_params, b.camera_params, rtol=1e-10, atol=1e-13)
+        assert np.allclose(a.camera_std, b.camera_std, rtol=1e-7, equal_nan=True)
+        assert np.allclose(a.xyz_std, b.xyz_std, rtol=1e-7, equal_nan=True)
+        assert np.allclose(a.redundancy_numbers, b.redundancy_numbers, rtol=1e-7, atol=1e-10, equal_nan=True)
+        assert [f["mark"] for f in a.flagged] == [f["mark"] for f in b.flagged]
+        assert np.allclose([f["w"] for f in a.flagged], [f["w"] for f in b.flagged], rtol=1e-7)
