@@ -164,6 +164,7 @@ class Problem:
         self.fixed_mark = fx[self.st.mk_point]  # (n, 3)
         self._fixed_any = bool(self.fixed_mark.any())
         used_cams = np.unique(self.st.mk_cam)
+        self._one_cam = int(used_cams[0]) if len(used_cams) == 1 else None
         rows = cam_sel[used_cams]
         self._one_sel = (rows[0].copy() if len(rows) and np.all(rows == rows[0]) and np.all(cam_cols[used_cams] != n_red)
                          else None)
@@ -197,16 +198,23 @@ class Problem:
     # -- state -----------------------------------------------------------------------
     def per_mark(self, cam_params, R, X0, xyz):
         st = self.st
-        return (cam_params[st.mk_cam], R[st.mk_photo], X0[st.mk_photo], xyz[st.mk_point])
+        n = len(st.mk_cam)
+        # one camera: its parameters broadcast (a view), not copied to every mark
+        pp = (np.broadcast_to(cam_params[self._one_cam], (n, cam_params.shape[1])) if self._one_cam is not None
+              else cam_params[st.mk_cam])
+        return (pp, R[st.mk_photo], X0[st.mk_photo], xyz[st.mk_point])
 
     def extra_terms(self, cam_params, xyz):
         """Weighted residuals of camera priors, point priors of reduced and
         eliminated points, scale bars: their cost, and their reduced-system parts."""
         n = self.n_red
-        S = np.zeros((n, n))
+        ci, cw, cv = self.cam_prior
+        D = self.datum
+        has = D.prior_w > 0
+        any_x = bool(len(ci)) or bool(len(D.sb_a)) or bool((self.red_pt & has.any(axis=1)).any())
+        S = np.zeros((n, n)) if any_x else None  # None: nothing enters the reduced matrix
         g = np.zeros(n)
         cost = 0.0
-        ci, cw, cv = self.cam_prior
         if len(ci):
             e = (cam_params[ci[:, 0], ci[:, 1]] - cv) * cw
             S[ci[:, 2], ci[:, 2]] += cw ** 2
@@ -493,7 +501,7 @@ def _iterate(prob, state, opt, progress, should_stop, reweight=None):
 
 
 def prob_vdiag(prob, lin):
-    d = lin.V_diag + np.diag(lin.extra_S)
+    d = lin.V_diag if lin.extra_S is None else lin.V_diag + np.diag(lin.extra_S)
     if len(prob.red_fixed):
         d = d.copy()
         d[prob.red_fixed] = 0.0

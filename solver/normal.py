@@ -436,7 +436,7 @@ class Linearisation:
             s_cceq.add(T, Yct, Wct, -0.5)
             s_cclt.add(T, Yct, Wct, -1.0)
         n = st.n_red
-        S = symmetric_sum(T, n)
+        S = symmetrise_in_place(T, n)
         g = self.g_red.copy()
         if len(U):
             gp = self.g_pt
@@ -483,6 +483,21 @@ def symmetric_from_upper(X, block=512):
     return X
 
 
+def symmetrise_in_place(T, n, block=512):
+    """T[:n, :n] + T[:n, :n]^T written over T[:n, :n] (by cache-sized blocks);
+    returns that view of T."""
+    for i in range(0, n, block):
+        i1 = min(n, i + block)
+        d = T[i:i1, i:i1]
+        d += d.T.copy()
+        for j in range(i1, n, block):
+            j1 = min(n, j + block)
+            a = T[i:i1, j:j1]
+            a += T[j:j1, i:i1].T
+            T[j:j1, i:i1] = a.T
+    return T[:n, :n]
+
+
 def symmetric_sum(T, n, block=512):
     """T[:n, :n] + T[:n, :n]^T as a new array, by cache-sized blocks."""
     S = np.empty((n, n))
@@ -507,7 +522,8 @@ class Factor:
         bad = ~(d > 0)
         d[bad] = 1.0
         self.scale = 1.0 / np.sqrt(d)
-        Ss = S * self.scale[:, None] * self.scale[None, :]
+        Ss = S * self.scale[:, None]
+        Ss *= self.scale[None, :]
         self.sparse = False
         self.n = n
         self._Ss = None
