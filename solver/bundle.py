@@ -34,6 +34,7 @@ import numpy as np
 from . import camera as cm
 from . import collinearity as col
 from . import datum as dm
+from . import precision
 from .normal import Factor, Linearisation, Structure
 from .project import PARAM_NAMES
 from .result import Result
@@ -381,7 +382,6 @@ def adjust(project, start: Result, *, progress=None, should_stop=None, mark_mask
     state = (start.camera_params.copy(), start.R.copy(), start.X0.copy(), prob.xyz0.copy())
     res = _iterate(prob, state, opt, progress, should_stop)
     factor = None
-    from . import precision
     if not res.message.startswith("cancelled"):
         try:
             red0 = prob.reduced_system(res.lin, 0.0)
