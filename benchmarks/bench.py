@@ -11,7 +11,9 @@ of them (a complete solve), and from the same start the same adjustment done wit
 ``scipy.optimize.least_squares`` (jac_sparsity, 'trf', lsmr: how a Python user
 would do it) and with Ceres through pycolmap's bundle adjuster (OPENCV camera),
 with the ratios.  Every measurement runs in its own process (clean memory
-figures, and a time cap for the slow ones: ``--lsq-cap`` seconds).
+figures, and a time cap for the slow ones: ``--lsq-cap`` seconds); runs
+shorter than a second are repeated from the same start (up to 5 times within
+2 s) and the fastest kept, for ours, least_squares and Ceres alike.
 
 pycolmap is a benchmark-only dependency: give the Python of a separate venv
 that has it (``python -m venv /tmp/venv-colmap && /tmp/venv-colmap/bin/pip
@@ -145,10 +147,13 @@ def work_ours(name):
     from solver.bundle import adjust
     P, st = start_for(name)
     datum = None if name == "camcal" else "minimal"
-    t = time.perf_counter()
-    r = adjust(P, st, datum=datum, blunders=False, precision=True)
-    dt = time.perf_counter() - t
-    return {"time": r.timing.get("adjustment", dt), "precision": r.timing.get("precision", float("nan")),
+
+    def once():
+        r = adjust(P, st, datum=datum, blunders=False, precision=True)
+        return r.timing["adjustment"], r
+
+    _, r = best_of(once)
+    return {"time": r.timing["adjustment"], "precision": r.timing.get("precision", float("nan")),
             "mb": peak_mb(), "converged": bool(r.converged), "iterations": r.iterations, "sigma0": r.sigma0,
             "c": float(r.camera_params[0, 0]), "marks": int(r.used_marks.sum()), "photos": P.n_photos,
             "points": int(r.point_ok.sum())}
@@ -160,7 +165,12 @@ def work_blunders(name):
     from solver.bundle import adjust
     P, st = start_for(name)
     datum = None if name == "camcal" else "minimal"
-    r = adjust(P, st, datum=datum, blunders=True, precision=True)
+
+    def once():
+        r = adjust(P, st, datum=datum, blunders=True, precision=True)
+        return r.timing.get("blunders", 0.0), r
+
+    _, r = best_of(once)
     return {"time": r.timing.get("blunders", 0.0), "adjustment": r.timing.get("adjustment"),
             "precision": r.timing.get("precision"), "flagged": len(r.flagged), "mb": peak_mb()}
 
@@ -223,18 +233,42 @@ def _lsq_problem(name):
 def work_lsq(name, max_nfev):
     from scipy.optimize import least_squares
     x0, fun, J, prob = _lsq_problem(name)
-    t = time.perf_counter()
-    r = least_squares(fun, x0, jac_sparsity=J, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=max_nfev)
-    dt = time.perf_counter() - t
+
+    def once():
+        t = time.perf_counter()
+        r = least_squares(fun, x0, jac_sparsity=J, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=max_nfev)
+        return time.perf_counter() - t, r
+
+    dt, r = best_of(once)
     s0 = float(np.sqrt(2 * r.cost / prob.redundancy))
     return {"time": dt, "mb": peak_mb(), "nfev": int(r.nfev), "status": int(r.status), "sigma0": s0,
             "converged": bool(r.status > 0)}
 
 
+def best_of(run, repeat=5, budget=2.0):
+    """Short runs are noisy on a shared machine: repeat a run (each from the same
+    start) while it is short, up to ``repeat`` times within ``budget`` seconds,
+    and keep the fastest.  ``run()`` returns (seconds, extra)."""
+    t_all = time.perf_counter()
+    best = None
+    for k in range(repeat):
+        dt, extra = run()
+        if best is None or dt < best[0]:
+            best = (dt, extra)
+        if time.perf_counter() - t_all + dt > budget:
+            break
+    return best
+
+
 def work_ceres(name):
     """Runs inside the venv with pycolmap (numpy 2): the same network and start."""
-    import pycolmap
     P, st = start_for(name)
+    dt, (e0, e1) = best_of(lambda: _ceres_once(P, st))
+    return {"time": dt, "mb": peak_mb(), "err0_px": float(e0), "err_px": float(e1)}
+
+
+def _ceres_once(P, st):
+    import pycolmap
     cam = P.cameras[0]
     rec = pycolmap.Reconstruction()
     p = st.camera_params[0]
@@ -275,7 +309,7 @@ def work_ceres(name):
     dt = time.perf_counter() - t
     rec.update_point_3d_errors()
     e1 = rec.compute_mean_reprojection_error()
-    return {"time": dt, "mb": peak_mb(), "err0_px": float(e0), "err_px": float(e1)}
+    return dt, (e0, e1)
 
 
 def run_worker(python, stage, name, timeout, extra=()):
