@@ -73,3 +73,27 @@ def extension_zip(tmp_path_factory) -> Path:
         pytest.fail("scripts/build_extension.py failed:\n" + proc.stdout[-3000:] + proc.stderr[-3000:])
     (zip_path,) = out.glob("cr_photogrammetry-*-linux_x64.zip")
     return zip_path
+
+
+# -- the add-on in the bpy module ---------------------------------------------------
+# Test modules that drive the add-on mark themselves with
+# ``pytestmark = pytest.mark.usefixtures("registered_addon")``.
+@pytest.fixture(scope="module")
+def registered_addon():
+    """The add-on registered from the checkout in a factory-fresh bpy, once per module."""
+    bpy = pytest.importorskip("bpy", reason="needs the bpy module (pip install bpy) or Blender")
+    import addon
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon.register()
+    yield addon
+    addon.unregister()
+
+
+@pytest.fixture
+def scene(registered_addon):
+    """An empty scene of a factory-fresh file (the add-on's properties on it)."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene

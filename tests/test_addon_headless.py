@@ -23,7 +23,6 @@ from addon_support import REPO, synthetic_project, truth_result, write_images  #
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
-import addon  # noqa: E402
 from addon import bridge, operators  # noqa: E402
 from addon import scene as crp_scene  # noqa: E402
 from solver import tables  # noqa: E402
@@ -32,18 +31,7 @@ HAVE_SOLVER = all(importlib.util.find_spec(f"solver.{m}") is not None for m in (
 SAMPLE = os.path.join(REPO, "sample")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon.register()
-    yield
-    addon.unregister()
-
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    return bpy.context.scene
+pytestmark = pytest.mark.usefixtures("registered_addon")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

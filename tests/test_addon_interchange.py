@@ -13,7 +13,6 @@ bpy = pytest.importorskip("bpy", reason="needs the bpy module (pip install bpy) 
 
 from addon_support import REPO, synthetic_project, truth_result, write_images  # noqa: E402
 
-import addon  # noqa: E402
 from addon import bridge, operators  # noqa: E402
 from solver import tables  # noqa: E402
 
@@ -24,18 +23,7 @@ need_shared = pytest.mark.skipif(not (CAMCAL / "dbat" / "camcaldemo.xml").exists
                                  reason=f"shared data not found at {SHARED}")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon.register()
-    yield
-    addon.unregister()
-
-
-@pytest.fixture
-def scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    return bpy.context.scene
+pytestmark = pytest.mark.usefixtures("registered_addon")  # tests/conftest.py
 
 
 def _marks(crp):

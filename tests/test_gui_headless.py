@@ -19,12 +19,7 @@ from addon import bridge, drawing, marking, panels  # noqa: E402
 from solver import camera as cm  # noqa: E402
 
 
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon.register()
-    yield
-    addon.unregister()
+pytestmark = pytest.mark.usefixtures("registered_addon")  # tests/conftest.py
 
 
 @pytest.fixture
