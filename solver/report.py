@@ -296,6 +296,11 @@ def _camera(result, k) -> str:
     corners = np.array([[W / 2, H / 2], [-W / 2, H / 2], [W / 2, -H / 2], [-W / 2, -H / 2]])
     dx, dy = cm.correction(corners[:, 0] - p[1], corners[:, 1] - p[2], p)
     largest = float(np.max(np.hypot(dx, dy))) / cam.pixel_mm
+    # DBAT's "largest distortion": the radial part alone, as |dx| + |dy|, at the worst corner
+    radial = p.copy()
+    radial[6:] = 0.0
+    rdx, rdy = cm.correction(corners[:, 0] - p[1], corners[:, 1] - p[2], radial)
+    largest_dbat = float(np.max(np.abs(rdx) + np.abs(rdy))) / cam.pixel_mm
     half_diag_px = 0.5 * math.hypot(cam.width_px, cam.height_px)
     pp_mm = pp_px * cam.pixel_mm
     facts = (f"{cam.width_px} × {cam.height_px} px, pixel {_g(cam.pixel_mm, 5)} mm, sensor {_g(W, 4)} × {_g(H, 4)}"
@@ -303,7 +308,8 @@ def _camera(result, k) -> str:
              f" {_f(pp_px[1], 2)}) px = ({_f(pp_mm[0], 4)}, {_f(pp_mm[1], 4)}) mm from the top-left corner (y down,"
              f" as PhotoModeler and DBAT give it); angle of view {_f(hfov, 1)}° × {_f(vfov, 1)}°."
              f" Largest correction {_g(largest, 3)} px in the corners"
-             f" ({_f(100 * largest / half_diag_px, 1)} % of the half-diagonal).")
+             f" ({_f(100 * largest / half_diag_px, 1)} % of the half-diagonal; DBAT's “largest distortion”,"
+             f" |dx| + |dy| of the radial part, is {_g(largest_dbat, 4)} px).")
     table = ("<table><tr><th>parameter</th><th>value</th><th>σ</th><th>unit</th><th></th><th>|value|/σ</th></tr>"
              + "".join(rows) + "</table>")
     corr = ""

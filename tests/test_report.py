@@ -174,3 +174,9 @@ def test_camcal_report(tmp_path):
     assert text.count("aria-label=\"residuals of photo") == 21
     for s in re.findall(r"<svg .*?</svg>", text, flags=re.S):
         ET.fromstring(s)
+    # DBAT's report: "Largest distortion: 0.37 mm (116.2 px, 8.2% of half-diagonal)",
+    # which is |dx| + |dy| of the radial part at the worst corner; ours gives both
+    m = re.search(r"Largest correction ([\d.]+) px.*?radial part, is ([\d.]+) px", text, flags=re.S)
+    assert m is not None
+    assert float(m.group(2)) == pytest.approx(116.2, abs=0.5)
+    assert 80 < float(m.group(1)) < 90  # the length of the correction vector is smaller
