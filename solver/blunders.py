@@ -168,13 +168,18 @@ def _robust(prob, run, opt, wt0, sq_r, tau):
     state = run.state
     weights = np.ones(len(tau))
     ropt = {**opt, "max_iterations": 3}
+    down = None
     for _ in range(5):
         new_w = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
         if np.max(np.abs(new_w - weights)) < 1e-3:
             break
+        new_down = new_w < 1.0
+        if down is not None and np.array_equal(new_down, down):
+            break  # the same marks down-weighted twice in a row: the weights have settled
+        down = new_down
         weights = new_w
         prob.wt = wt0 * np.sqrt(weights)
-        rr = _iterate(prob, state, ropt, None, None)
+        rr = _iterate(prob, state, ropt, None, None, residuals_only=True)
         state = rr.state
         wu = rr.lin.e / np.sqrt(weights)[:, None] / sq_r  # unweighted normalised residuals
         tau = np.max(np.abs(wu), axis=1) / robust_sigma(wu)

@@ -418,11 +418,14 @@ class _Run:
     pass
 
 
-def _iterate(prob, state, opt, progress, should_stop, reweight=None):
+def _iterate(prob, state, opt, progress, should_stop, reweight=None, residuals_only=False):
     """Levenberg-Marquardt from ``state``.  ``reweight(state)``, if given, is called
     after every accepted step (iteratively reweighted least squares: it may change
     ``prob.wt``) and returns True while the weights still change; the iteration
-    converges only once they have settled."""
+    converges only once they have settled.  ``residuals_only``: when the
+    iterations run out, the returned ``lin`` holds only the weighted residuals
+    ``e`` of the last state (no normal equations: the caller changes the weights
+    and linearises anew, the Jacobians are formed then)."""
     out = _Run()
     out.converged = False
     out.message = ""
@@ -483,6 +486,12 @@ def _iterate(prob, state, opt, progress, should_stop, reweight=None):
         rel = (lin.cost - c_new) / max(lin.cost, 1e-300)
         state = new
         moving = reweight(state) if reweight is not None else False
+        if residuals_only and it >= maxit and not moving and not (step_sig < tol or 0 <= rel < 1e-12):
+            v, uvw = prob._res[1]  # the residuals of ``new``, from prob.cost
+            lin = _Run()
+            lin.e, lin.uvw, lin.v_mm, lin.cost = v * prob.wt[:, None], uvw, v, c_new
+            out.message = f"did not converge within {maxit} iterations"
+            break
         lin = prob.linearise(*state)
         if progress is not None:
             progress("adjustment", min(0.95, it / maxit))
