@@ -59,7 +59,7 @@ def _grid_columns(grid: np.ndarray, step: int, width: int) -> np.ndarray:
     """The coarse map interpolated along every grid row to all pixel columns: (ny, width, 2)."""
     fu = np.arange(width) / step
     iu = np.minimum(fu.astype(np.intp), max(grid.shape[1] - 2, 0))
-    tu = (fu - iu)[None, :, None]
+    tu = (fu - iu).astype(grid.dtype)[None, :, None]
     return grid[:, iu] * (1 - tu) + grid[:, np.minimum(iu + 1, grid.shape[1] - 1)] * tu
 
 
@@ -67,13 +67,99 @@ def _grid_rows(cols: np.ndarray, step: int, r0: int, r1: int) -> np.ndarray:
     """Then between grid rows, for the pixel rows r0..r1: (r1 - r0, width, 2)."""
     fv = np.arange(r0, r1) / step
     iv = np.minimum(fv.astype(np.intp), max(cols.shape[0] - 2, 0))
-    tv = (fv - iv)[:, None, None]
+    tv = (fv - iv).astype(cols.dtype)[:, None, None]
     return cols[iv] * (1 - tv) + cols[np.minimum(iv + 1, cols.shape[0] - 1)] * tv
 
 
 def _interpolate_grid(grid: np.ndarray, step: int, width: int, r0: int, r1: int) -> np.ndarray:
     """Bilinear interpolation of the coarse map at the pixel centres of rows r0..r1."""
     return _grid_rows(_grid_columns(grid, step, width), step, r0, r1)
+
+
+def _pixel_centres(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([uu, vv], -1)
+
+
+class _DisplacementMap:
+    """The distortion map as displacements (source position - pixel centre, px,
+    float32: small numbers, so single precision keeps them to ~1e-5 px), exact
+    on a grid every ``step`` px and bilinear in between (step 1 = exact everywhere)."""
+
+    def __init__(self, cam: Camera, params, step: int):
+        self.cam, self.params, self.step = cam, np.asarray(params, float), int(step)
+        if self.step > 1:
+            grid = _grid_positions(cam, self.params, self.step)
+            ny, nx = grid.shape[:2]
+            nodes = _pixel_centres(0.5 + self.step * np.arange(nx), 0.5 + self.step * np.arange(ny))
+            self.cols = _grid_columns((grid - nodes).astype(np.float32), self.step, cam.width_px)
+
+    def rows(self, r0: int, r1: int) -> np.ndarray:
+        """Displacements (dx, dy) at the pixel centres of rows r0..r1: (r1 - r0, width, 2) float32."""
+        if self.step <= 1:
+            exact = source_positions(self.cam, self.params, slice(r0, r1))
+            centres = _pixel_centres(np.arange(self.cam.width_px) + 0.5, np.arange(r0, r1) + 0.5)
+            return (exact - centres).astype(np.float32)
+        return _grid_rows(self.cols, self.step, r0, r1)
+
+
+def _map_rows(cam: Camera, params, r0: int, r1: int, step: int = 8) -> np.ndarray:
+    """The source positions (x_px, y_px) that :func:`undistort_image` samples for
+    rows r0..r1 (the interpolated map, compare :func:`source_positions`)."""
+    d = _DisplacementMap(cam, params, step).rows(r0, r1)
+    return d + _pixel_centres(np.arange(cam.width_px) + 0.5, np.arange(r0, r1) + 0.5)
+
+
+def _axis_indices(d: np.ndarray, base: np.ndarray, n: int):
+    """Bilinear cell index and weight along one axis for source pixel-centre
+    coordinates ``base + d`` (base: integers, d: float32 displacements), clamped
+    to the image like :func:`sample_bilinear`; plus the outside mask."""
+    fl = np.floor(d)
+    frac = d - fl
+    i0 = fl.astype(np.intp)
+    i0 += base
+    outside = (i0 < -1) | ((i0 == -1) & (frac <= 0.5)) | (i0 > n - 1) | ((i0 == n - 1) & (frac >= 0.5))
+    lo = i0 < 0
+    if lo.any():
+        i0[lo] = 0
+        frac[lo] = 0.0
+    hi = i0 > n - 2
+    if hi.any():
+        i0[hi] = max(n - 2, 0)
+        frac[hi] = 1.0 if n > 1 else 0.0
+    return i0, frac, outside
+
+
+def _sample_displaced(flat: np.ndarray, h: int, w: int, d: np.ndarray, r0: int, fill, out: np.ndarray):
+    """Bilinear samples of the image ``flat`` (h*w, C) at pixel centres of rows
+    r0.. displaced by d (n, w, 2) into ``out`` (n*w, C) float32; all channels at
+    once, weights and indices computed once."""
+    n = d.shape[0]
+    x0, fx, out_x = _axis_indices(d[..., 0], np.arange(w)[None, :], w)
+    y0, fy, out_y = _axis_indices(d[..., 1], np.arange(r0, r0 + n)[:, None], h)
+    i = y0
+    i *= w
+    i += x0
+    i = i.ravel()
+    fx = fx.reshape(-1, 1)
+    fy = fy.reshape(-1, 1)
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
+    f32 = np.float32
+    top = np.take(flat, i, axis=0).astype(f32, copy=False)
+    t = np.subtract(np.take(flat[dx:], i, axis=0), top, dtype=f32)
+    t *= fx
+    top += t
+    bottom = np.take(flat[dy:], i, axis=0).astype(f32, copy=False)
+    np.subtract(np.take(flat[dy + dx:], i, axis=0), bottom, out=t, dtype=f32)
+    t *= fx
+    bottom += t
+    np.subtract(bottom, top, out=t)
+    t *= fy
+    np.add(top, t, out=out)
+    outside = (out_x | out_y).ravel()
+    if outside.any():
+        out[outside] = fill
 
 
 def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarray:
@@ -95,10 +181,10 @@ def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarra
     dx = 1 if w > 1 else 0
     dy = w if h > 1 else 0
     i = y0 * w + x0
-    a = flat[i].astype(np.float32)
-    top = a + (flat[i + dx] - a) * fx
-    c = flat[i + dy].astype(np.float32)
-    bottom = c + (flat[i + dy + dx] - c) * fx
+    a = np.take(flat, i, axis=0).astype(np.float32)
+    top = a + (np.take(flat, i + dx, axis=0) - a) * fx
+    c = np.take(flat, i + dy, axis=0).astype(np.float32)
+    bottom = c + (np.take(flat, i + dy + dx, axis=0) - c) * fx
     out = top + (bottom - top) * fy
     out[~inside] = fill
     return out.reshape(shape + img.shape[2:])
@@ -111,18 +197,23 @@ def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: 
     step: the distortion map is computed exactly every ``step`` pixels and
     interpolated bilinearly in between (the map is smooth: the interpolation
     error is far below a hundredth of a pixel for lens distortion); 1 = exact
-    at every pixel."""
+    at every pixel.  The map is kept as float32 displacements and the photo is
+    sampled in float32, all channels at once, ``block_rows`` rows at a time;
+    a uint8 photo is never copied to floating point whole."""
     img = np.asarray(image)
     if img.shape[0] != cam.height_px or img.shape[1] != cam.width_px:
         raise ValueError(f"image is {img.shape[1]} x {img.shape[0]} px but camera {cam.id!r} is "
                          f"{cam.width_px} x {cam.height_px} px")
     p = cam.params if params is None else np.asarray(params, float)
+    h, w = img.shape[:2]
+    flat = np.ascontiguousarray(img).reshape(h * w, -1)
     out = np.empty(img.shape, np.float32)
-    cols = _grid_columns(_grid_positions(cam, p, step), step, cam.width_px) if step > 1 else None
-    for r0 in range(0, cam.height_px, block_rows):
-        r1 = min(cam.height_px, r0 + block_rows)
-        pos = source_positions(cam, p, slice(r0, r1)) if cols is None else _grid_rows(cols, step, r0, r1)
-        out[r0:r1] = sample_bilinear(img, pos, fill)
+    out_flat = out.reshape(h * w, -1)
+    dmap = _DisplacementMap(cam, p, step)
+    block_rows = max(1, int(block_rows))
+    for r0 in range(0, h, block_rows):
+        r1 = min(h, r0 + block_rows)
+        _sample_displaced(flat, h, w, dmap.rows(r0, r1), r0, fill, out_flat[r0 * w:r1 * w])
     return out
 
 
