@@ -22,6 +22,14 @@ from .project import Camera
 #: itself, it does not move pixels: the undistorted image keeps the pitch)
 _DISTORTION = slice(3, 10)
 
+#: pixels resampled at a time by undistort_image (measured: 1e5..2e5 is fastest,
+#: 2 MP and 24 MP alike; benchmarks/bench_undistort.py)
+_BLOCK_PIXELS = 1 << 17
+
+#: largest error (px) of the interpolated distortion map against the exact one;
+#: undistort_image halves its grid step until the estimated error is half of it
+MAP_TOLERANCE_PX = 0.005
+
 
 def has_distortion(params) -> bool:
     p = np.asarray(params, float)
@@ -81,68 +89,116 @@ def _pixel_centres(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.stack([uu, vv], -1)
 
 
+def _interpolation_error(grid: np.ndarray) -> float:
+    """Estimated largest error (px) of bilinear interpolation between the nodes of
+    a map grid (ny, nx, 2): h^2/8 |f''| per axis, from second differences of the nodes."""
+    e = 0.0
+    for axis in (0, 1):
+        if grid.shape[axis] >= 3:
+            e += float(np.max(np.abs(np.diff(grid, 2, axis=axis)))) / 8
+    return e
+
+
 class _DisplacementMap:
     """The distortion map as displacements (source position - pixel centre, px,
     float32: small numbers, so single precision keeps them to ~1e-5 px), exact
-    on a grid every ``step`` px and bilinear in between (step 1 = exact everywhere)."""
+    on a grid every ``step`` px and bilinear in between (step 1 = exact everywhere).
+    Stored planar, (2, rows, width): dx and dy each contiguous."""
 
     def __init__(self, cam: Camera, params, step: int):
         self.cam, self.params, self.step = cam, np.asarray(params, float), int(step)
-        if self.step > 1:
+        grid = None
+        while self.step > 1:  # a finer grid where the lens bends the map too much for this one
             grid = _grid_positions(cam, self.params, self.step)
+            if _interpolation_error(grid) <= MAP_TOLERANCE_PX / 2:
+                break
+            self.step //= 2
+        if self.step > 1:
             ny, nx = grid.shape[:2]
             nodes = _pixel_centres(0.5 + self.step * np.arange(nx), 0.5 + self.step * np.arange(ny))
-            self.cols = _grid_columns((grid - nodes).astype(np.float32), self.step, cam.width_px)
+            cols = _grid_columns((grid - nodes).astype(np.float32), self.step, cam.width_px)
+            self.cols = np.ascontiguousarray(np.moveaxis(cols, -1, 0))  # (2, ny, width)
+            # the difference to the next grid row (0 after the last one)
+            self.dcols = np.zeros_like(self.cols)
+            self.dcols[:, :-1] = np.diff(self.cols, axis=1)
 
     def rows(self, r0: int, r1: int) -> np.ndarray:
-        """Displacements (dx, dy) at the pixel centres of rows r0..r1: (r1 - r0, width, 2) float32."""
+        """Displacements (dx, dy) at the pixel centres of rows r0..r1: (2, r1 - r0, width) float32."""
         if self.step <= 1:
             exact = source_positions(self.cam, self.params, slice(r0, r1))
             centres = _pixel_centres(np.arange(self.cam.width_px) + 0.5, np.arange(r0, r1) + 0.5)
-            return (exact - centres).astype(np.float32)
-        return _grid_rows(self.cols, self.step, r0, r1)
+            return np.ascontiguousarray(np.moveaxis((exact - centres).astype(np.float32), -1, 0))
+        fv = np.arange(r0, r1) / self.step
+        iv = np.minimum(fv.astype(np.intp), max(self.cols.shape[1] - 2, 0))
+        tv = (fv - iv).astype(np.float32)[None, :, None]
+        d = np.take(self.cols, iv, axis=1)
+        t = np.take(self.dcols, iv, axis=1)
+        t *= tv
+        d += t
+        return d
 
 
 def _map_rows(cam: Camera, params, r0: int, r1: int, step: int = 8) -> np.ndarray:
     """The source positions (x_px, y_px) that :func:`undistort_image` samples for
-    rows r0..r1 (the interpolated map, compare :func:`source_positions`)."""
-    d = _DisplacementMap(cam, params, step).rows(r0, r1)
+    rows r0..r1, (r1 - r0, width, 2): the interpolated map, compare :func:`source_positions`."""
+    d = np.moveaxis(_DisplacementMap(cam, params, step).rows(r0, r1), 0, -1)
     return d + _pixel_centres(np.arange(cam.width_px) + 0.5, np.arange(r0, r1) + 0.5)
 
 
-def _axis_indices(d: np.ndarray, base: np.ndarray, n: int):
-    """Bilinear cell index and weight along one axis for source pixel-centre
-    coordinates ``base + d`` (base: integers, d: float32 displacements), clamped
-    to the image like :func:`sample_bilinear`; plus the outside mask."""
-    fl = np.floor(d)
-    frac = d - fl
-    i0 = fl.astype(np.intp)
-    i0 += base
+def _clamp(i0: np.ndarray, frac: np.ndarray, n: int):
+    """Clamp cell indices and weights to the image like :func:`sample_bilinear`
+    (in place); return where the position i0 + frac is outside it."""
     outside = (i0 < -1) | ((i0 == -1) & (frac <= 0.5)) | (i0 > n - 1) | ((i0 == n - 1) & (frac >= 0.5))
     lo = i0 < 0
-    if lo.any():
-        i0[lo] = 0
-        frac[lo] = 0.0
+    i0[lo] = 0
+    frac[lo] = 0.0
     hi = i0 > n - 2
-    if hi.any():
-        i0[hi] = max(n - 2, 0)
-        frac[hi] = 1.0 if n > 1 else 0.0
-    return i0, frac, outside
+    i0[hi] = max(n - 2, 0)
+    frac[hi] = 1.0 if n > 1 else 0.0
+    return outside
+
+
+def _axis_indices(d: np.ndarray, base: np.ndarray, n: int, axis: int):
+    """Bilinear cell index and weight along one image axis for the source
+    pixel-centre coordinates ``base + d`` (base: integers, d: float32
+    displacements, (rows, width)), clamped to the image; and the pixels outside it
+    as (line indices along ``axis``, mask over those lines).  Only the lines
+    (columns for x, rows for y) that reach the border are checked."""
+    fl = np.floor(d)
+    frac = np.subtract(d, fl, out=d)
+    i0 = fl.astype(np.intp)
+    i0 += base
+    other = 1 - axis
+    sel = np.flatnonzero((i0.min(axis=other) < 0) | (i0.max(axis=other) > n - 2))
+    if not sel.size:
+        return i0, frac, (sel, None)
+    sub_i, sub_f = np.take(i0, sel, axis=axis), np.take(frac, sel, axis=axis)
+    outside = _clamp(sub_i, sub_f, n)
+    if axis == 1:
+        i0[:, sel], frac[:, sel] = sub_i, sub_f
+    else:
+        i0[sel], frac[sel] = sub_i, sub_f
+    return i0, frac, (sel, outside)
 
 
 def _sample_displaced(flat: np.ndarray, h: int, w: int, d: np.ndarray, r0: int, fill, out: np.ndarray):
-    """Bilinear samples of the image ``flat`` (h*w, C) at pixel centres of rows
-    r0.. displaced by d (n, w, 2) into ``out`` (n*w, C) float32; all channels at
-    once, weights and indices computed once."""
-    n = d.shape[0]
-    x0, fx, out_x = _axis_indices(d[..., 0], np.arange(w)[None, :], w)
-    y0, fy, out_y = _axis_indices(d[..., 1], np.arange(r0, r0 + n)[:, None], h)
+    """Bilinear samples of the image ``flat`` (h*w, C) at the pixel centres of
+    rows r0.. displaced by d (2, n, w) into ``out`` (n*w, C) float32; indices and
+    weights computed once for all channels, arithmetic on contiguous arrays."""
+    n = d.shape[1]
+    ch = flat.shape[1]
+    x0, fx, (selx, outx) = _axis_indices(d[0], np.arange(w)[None, :], w, 1)
+    y0, fy, (sely, outy) = _axis_indices(d[1], np.arange(r0, r0 + n)[:, None], h, 0)
     i = y0
     i *= w
     i += x0
     i = i.ravel()
-    fx = fx.reshape(-1, 1)
-    fy = fy.reshape(-1, 1)
+    if ch > 1:  # weights per sample, so that every operation below is one flat loop
+        fx = np.repeat(fx.ravel(), ch).reshape(-1, ch)
+        fy = np.repeat(fy.ravel(), ch).reshape(-1, ch)
+    else:
+        fx = fx.reshape(-1, 1)
+        fy = fy.reshape(-1, 1)
     dx = 1 if w > 1 else 0
     dy = w if h > 1 else 0
     f32 = np.float32
@@ -157,9 +213,13 @@ def _sample_displaced(flat: np.ndarray, h: int, w: int, d: np.ndarray, r0: int, 
     np.subtract(bottom, top, out=t)
     t *= fy
     np.add(top, t, out=out)
-    outside = (out_x | out_y).ravel()
-    if outside.any():
-        out[outside] = fill
+    out3 = out.reshape(n, w, ch)
+    if outx is not None and outx.any():
+        r, c = np.nonzero(outx)
+        out3[r, selx[c]] = fill
+    if outy is not None and outy.any():
+        r, c = np.nonzero(outy)
+        out3[sely[r], c] = fill
 
 
 def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarray:
@@ -190,15 +250,18 @@ def sample_bilinear(image: np.ndarray, xy_px: np.ndarray, fill=0.0) -> np.ndarra
     return out.reshape(shape + img.shape[2:])
 
 
-def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: int = 256,
+def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: int | None = None,
                     fill=0.0, step: int = 8) -> np.ndarray:
     """The photo resampled into its ideal image (same shape, float32).
 
     step: the distortion map is computed exactly every ``step`` pixels and
     interpolated bilinearly in between (the map is smooth: the interpolation
-    error is far below a hundredth of a pixel for lens distortion); 1 = exact
+    error is far below a hundredth of a pixel for lens distortion); where the
+    lens bends the map more (a strong distortion on few pixels), the step is
+    halved until the estimated error is below MAP_TOLERANCE_PX / 2; 1 = exact
     at every pixel.  The map is kept as float32 displacements and the photo is
-    sampled in float32, all channels at once, ``block_rows`` rows at a time;
+    sampled in float32, all channels at once, ``block_rows`` rows at a time
+    (default: blocks of about 2**17 pixels, which stay in the processor's cache);
     a uint8 photo is never copied to floating point whole."""
     img = np.asarray(image)
     if img.shape[0] != cam.height_px or img.shape[1] != cam.width_px:
@@ -210,7 +273,7 @@ def undistort_image(image: np.ndarray, cam: Camera, params=None, *, block_rows: 
     out = np.empty(img.shape, np.float32)
     out_flat = out.reshape(h * w, -1)
     dmap = _DisplacementMap(cam, p, step)
-    block_rows = max(1, int(block_rows))
+    block_rows = max(1, _BLOCK_PIXELS // max(w, 1) if block_rows is None else int(block_rows))
     for r0 in range(0, h, block_rows):
         r1 = min(h, r0 + block_rows)
         _sample_displaced(flat, h, w, dmap.rows(r0, r1), r0, fill, out_flat[r0 * w:r1 * w])

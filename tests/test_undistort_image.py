@@ -57,12 +57,51 @@ def test_without_distortion_the_photo_is_unchanged():
 def test_the_interpolated_map_is_the_exact_map():
     cam = simulate.default_camera(width_px=3000, height_px=2000, pixel_mm=0.008, c=16.0, k1=-4e-4, k2=1e-6,
                                   p1=1e-5, x0=0.05, y0=-0.03, b1=1e-4)
-    grid = U._grid_positions(cam, cam.params, 8)
     for r0 in (0, 900, 1744):
         exact = U.source_positions(cam, cam.params, slice(r0, r0 + 256))
-        assert np.max(np.abs(U._interpolate_grid(grid, 8, 3000, r0, r0 + 256) - exact)) < 0.005
+        # what undistort_image samples with (float32 displacements on the 8 px grid)
+        assert np.max(np.abs(U._map_rows(cam, cam.params, r0, r0 + 256) - exact)) < 0.005
+        # and the exact map with step 1 (only float32 rounding of the displacements)
+        assert np.max(np.abs(U._map_rows(cam, cam.params, r0, r0 + 256, step=1) - exact)) < 1e-4
     assert np.max(np.abs(exact - np.stack(np.meshgrid(np.arange(3000) + 0.5,
                                                        np.arange(1744, 2000) + 0.5), -1))) > 50
+
+
+def test_a_strong_distortion_gets_a_finer_map_grid():
+    """18 px of distortion on a 600 px photo bends the map too much for an 8 px grid."""
+    cam = _camera(k1=-4e-3, k2=2e-5, p1=2e-4, p2=-1e-4, x0=0.05, y0=-0.03, b1=1e-3, b2=5e-4)
+    exact = U.source_positions(cam, cam.params)
+    coarse = U._interpolate_grid(U._grid_positions(cam, cam.params, 8), 8, 600, 0, 400)
+    assert np.max(np.abs(coarse - exact)) > U.MAP_TOLERANCE_PX  # a fixed 8 px grid would fail
+    assert U._DisplacementMap(cam, cam.params, 8).step < 8
+    assert np.max(np.abs(U._map_rows(cam, cam.params, 0, 400) - exact)) < U.MAP_TOLERANCE_PX
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.uint8])
+@pytest.mark.parametrize("shape", [(400, 600, 3), (400, 600), (400, 600, 1)])
+def test_the_resampled_photo_is_the_photo_sampled_on_the_exact_map(dtype, shape):
+    """Blocks, borders and fill of the fast path against sample_bilinear on the exact map:
+    corners sample outside the photo (fill), edges are clamped."""
+    cam = _camera(k1=-4e-3, k2=2e-5, p1=2e-4, p2=-1e-4, x0=0.05, y0=-0.03, b1=1e-3, b2=5e-4)
+    g = np.random.default_rng(2)
+    img = (g.random(shape) * 255).astype(dtype)
+    pos = U.source_positions(cam, cam.params)
+    want = U.sample_bilinear(img, pos, fill=-7.0)
+    assert np.mean(want == -7.0) > 0.005  # some pixels are outside the photo
+    # pixels whose source is within the map's error (0.005 px) of the photo's border
+    x, y = pos[..., 0], pos[..., 1]
+    on_border = np.minimum(np.minimum(np.abs(x), np.abs(x - 600)), np.minimum(np.abs(y), np.abs(y - 400))) < 0.005
+    for block_rows in (None, 37, 400):
+        got = U.undistort_image(img, cam, fill=-7.0, block_rows=block_rows)
+        assert got.dtype == np.float32 and got.shape == img.shape
+        differ = (got == -7.0) != (want == -7.0)
+        assert np.all(on_border[differ.reshape(400, 600, -1).any(-1)])
+        both = (got != -7.0) & (want != -7.0)
+        # 0.005 px of map error on a random image (gradients up to 255 / px in x and y)
+        assert np.max(np.abs(got - want)[both]) < 255 * 0.005 * 2
+        exact = U.undistort_image(img, cam, fill=-7.0, block_rows=block_rows, step=1)
+        assert np.array_equal(exact == -7.0, want == -7.0)
+        assert np.max(np.abs(exact - want)) < 0.01
 
 
 def test_size_mismatch_is_refused():
