@@ -11,6 +11,11 @@ allocations of one traced run beyond the input image (tracemalloc),
 "map err px" the largest difference between the interpolated distortion map
 that undistort_image samples with and the exact map (solver.camera.distort at
 every pixel), over row blocks at the top, middle and bottom of the image.
+
+Measured on the project's 2-core machine (shared), float32 / uint8:
+before (f61b7e3: float64 map, 256-row blocks) 2 MP 0.27 / 0.26 s, 24 MP 5.3 / 3.9 s,
+peak 60 / 259 MB; after (a54c809) 2 MP 0.08 / 0.08 s, 24 MP 1.14 / 1.17 s,
+peak 16 / 108 MB; map error unchanged (0.0007 px at 2 MP, 0.0002 px at 24 MP).
 """
 from __future__ import annotations
 
