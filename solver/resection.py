@@ -115,6 +115,26 @@ def _rot(w):
 
 
 # -- refinement -----------------------------------------------------------------------
+def pose_jacobian(p, w, r0, r1, r2) -> np.ndarray:
+    """d(x, y)/d(omega, X0) of the normalised image point (x, y) = (p0, p1)/w
+    with p = exp([omega]) R (X - X0), at omega = 0: shape (n, 2, 6).
+
+    Rows (x y, -(1 + x^2), y, (R0 - x R2)/w) and (1 + y^2, -x y, -x,
+    (R1 - y R2)/w); r0, r1, r2 are the rows of R, (3,) or per mark (n, 3)."""
+    x = p[:, 0] / w
+    y = p[:, 1] / w
+    J = np.empty((len(w), 2, 6))
+    J[:, 0, 0] = x * y
+    J[:, 0, 1] = -(1 + x * x)
+    J[:, 0, 2] = y
+    J[:, 1, 0] = 1 + y * y
+    J[:, 1, 1] = -x * y
+    J[:, 1, 2] = -x
+    J[:, 0, 3:] = (r0 - x[:, None] * r2) / w[:, None]
+    J[:, 1, 3:] = (r1 - y[:, None] * r2) / w[:, None]
+    return J
+
+
 def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None):
     """Gauss-Newton with Huber weights on the collinearity equations.
 
@@ -135,20 +155,8 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
         wt[w >= 0] = 0.0  # behind the camera
         if wt.sum() < 3:
             break
-        # d proj / d (omega, X0) in closed form (p' = exp([omega]) p, p = R (X - X0)),
-        # with x = p0 / w, y = p1 / w: rows (x y, -(1 + x^2), y, (R0 - x R2) / w) and
-        # (1 + y^2, -x y, -x, (R1 - y R2) / w); the normal matrix by one product
-        x = p[:, 0] / w
-        y = p[:, 1] / w
-        J = np.empty((n, 2, 6))
-        J[:, 0, 0] = x * y
-        J[:, 0, 1] = -(1 + x * x)
-        J[:, 0, 2] = y
-        J[:, 1, 0] = 1 + y * y
-        J[:, 1, 1] = -x * y
-        J[:, 1, 2] = -x
-        J[:, 0, 3:] = (R[0] - x[:, None] * R[2]) / w[:, None]
-        J[:, 1, 3:] = (R[1] - y[:, None] * R[2]) / w[:, None]
+        # d proj / d (omega, X0) in closed form; the normal matrix by one product
+        J = pose_jacobian(p, w, R[0], R[1], R[2])
         Jf = J.reshape(2 * n, 6)
         Jw = Jf * np.repeat(wt, 2)[:, None]
         Nm = Jw.T @ Jf
@@ -257,18 +265,8 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
         wt[w >= 0] = 0.0
         enough = np.bincount(ph, wt, minlength=m) >= 3
         live &= enough
-        x = p[:, 0] / w
-        y = p[:, 1] / w
         n = len(sel)
-        J = np.empty((n, 2, 6))
-        J[:, 0, 0] = x * y
-        J[:, 0, 1] = -(1 + x * x)
-        J[:, 0, 2] = y
-        J[:, 1, 0] = 1 + y * y
-        J[:, 1, 1] = -x * y
-        J[:, 1, 2] = -x
-        J[:, 0, 3:] = (Rm[:, 0] - x[:, None] * Rm[:, 2]) / w[:, None]
-        J[:, 1, 3:] = (Rm[:, 1] - y[:, None] * Rm[:, 2]) / w[:, None]
+        J = pose_jacobian(p, w, Rm[:, 0], Rm[:, 1], Rm[:, 2])
         Jw = J * wt[:, None, None]
         Nk = Jw[:, 0, iu] * J[:, 0, ju] + Jw[:, 1, iu] * J[:, 1, ju]  # (n, 21)
         gk = Jw[:, 0] * r[:, 0:1] + Jw[:, 1] * r[:, 1:2]  # (n, 6)
