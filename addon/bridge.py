@@ -23,14 +23,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-try:  # inside the installed extension
+# The add-on's one door into the solver: every solver module it uses is imported here.
+try:  # inside the installed extension (the solver is the add-on's sibling package)
     from .. import solver
-    from ..solver import camera as _cm, rotation as _rot, tables as _tables, undistort_image as _undist
-    from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
-except ImportError:  # a source checkout, with the repo root on sys.path
+    from ..solver.sensor import camera as _cm, targets, undistort as _undist
+    from ..solver.geometry import epipolar, rotation as _rot
+    from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
+    from ..solver import pipeline, result as _result
+    from ..solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+except ImportError:  # a source checkout, with the repository root on sys.path
     import solver
-    from solver import camera as _cm, rotation as _rot, tables as _tables, undistort_image as _undist
-    from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from solver.sensor import camera as _cm, targets, undistort as _undist
+    from solver.geometry import epipolar, rotation as _rot
+    from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
+    from solver import pipeline, result as _result
+    from solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 
 __all__ = ["solver", "ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
            "solve", "read_tables", "write_tables", "write_report", "camera_model", "undistort_marks_px"]
@@ -418,8 +425,6 @@ def result_summary(crp) -> str:
 # -- the solver's entry points -----------------------------------------------------------------
 def solve(project: Project, settings=None, *, progress=None, should_stop=None, **options):
     """Run approximation and adjustment (solver.pipeline.solve)."""
-    from importlib import import_module
-    pipeline = import_module(solver.__name__ + ".pipeline")
     kw = {}
     if settings is not None:
         kw = dict(no_control=bool(settings.no_control), drop_flagged=bool(settings.drop_flagged),
@@ -449,12 +454,7 @@ def write_tables(project: Project, folder: str) -> None:
 
 
 def write_report(result, path: str) -> bool:
-    """The HTML report (solver.report), when that module exists; returns whether one was written."""
-    from importlib import import_module
-    try:
-        report = import_module(solver.__name__ + ".report")
-    except ImportError:
-        return False
+    """The HTML report (solver.io.report); returns True once written."""
     report.write_report(result, path)
     return True
 
@@ -498,13 +498,6 @@ def project_points_px(crp, photo, xyz_rel) -> np.ndarray:
 
 
 # -- interchange (added by the interchange helper: addon/interchange.py) ---------------------------------
-def solver_module(name: str):
-    """A solver module by name (e.g. ``"formats.photomodeler"``, ``"report"``), for the
-    interchange operators, which reach the solver only through this bridge."""
-    from importlib import import_module
-    return import_module(solver.__name__ + "." + name)
-
-
 def result_from_scene(crp):
     """The last solve of ``crp`` as a solver Result (for the exports and the report):
     the project rebuilt from the properties, the solved values from the result JSON,
@@ -513,9 +506,8 @@ def result_from_scene(crp):
         raise ProjectError("there is no solve result yet: solve first")
     project, index = project_from_scene(crp, no_control=False)
     data = json.loads(crp.result.json)
-    res_mod = solver_module("result")
-    r = res_mod.empty_result(project)
-    keys = solver_module("project").PARAM_KEYS
+    r = _result.empty_result(project)
+    keys = PARAM_KEYS
     val = lambda v: np.nan if v is None else float(v)  # noqa: E731
     r.camera_std = np.full((len(project.cameras), 10), np.nan)
     for k, cam in enumerate(project.cameras):

@@ -22,7 +22,6 @@ The geometry (which points to predict, the epipolar curves) lives in
 """
 from __future__ import annotations
 
-import importlib
 
 import bpy
 import blf
@@ -43,11 +42,6 @@ COL_PRED = (0.35, 0.75, 1.0, 0.95)
 COL_EPI = (0.35, 0.75, 1.0, 0.45)
 COL_EPI_ACTIVE = (0.3, 1.0, 1.0, 0.95)
 COL_SHADOW = (0.0, 0.0, 0.0, 0.75)
-
-
-def _solver(name):
-    """A solver submodule, found through the bridge (installed extension or checkout)."""
-    return importlib.import_module(bridge.solver.__name__ + "." + name)
 
 
 # -- which photo, which frame ---------------------------------------------------------------
@@ -106,7 +100,7 @@ def overlay_geometry(crp, photo, want_epipolar=True):
     ori = _orientation(crp, photo)
     if ori is None:
         return out
-    epi = _solver("epipolar")
+    epi = bridge.epipolar
     model, R, X0 = ori
     marked = {m.point for m in photo.marks}
     names = [p.name for p in crp.points if p.solved and p.name not in marked]

@@ -4,7 +4,7 @@
 Import: PhotoModeler's table exports, DBAT script projects, camera calibration
 files.  Export: a COLMAP model with undistorted photos, the points with their
 precisions as CSV, a camera calibration file, the HTML report.  Everything
-goes through the bridge to ``solver.formats`` and ``solver.report``; a bad file
+goes through the bridge to ``solver.io.text`` and ``solver.io.report``; a bad file
 is reported with its name, line and column and changes nothing.
 """
 from __future__ import annotations
@@ -31,7 +31,8 @@ def _crp(context):
 
 
 def _fmt(name):
-    return bridge.solver_module("formats." + name)
+    """A solver format module (solver.io), through the bridge."""
+    return getattr(bridge, name)
 
 
 def _attach_images(crp):
@@ -294,7 +295,7 @@ class CRP_OT_export_report(_ExportFile, Operator):
             return {'CANCELLED'}
         path = self._path()
         try:
-            bridge.solver_module("report").write_report(r, path)
+            bridge.write_report(r, path)
         except OSError as e:
             self.report({'ERROR'}, f"{path}: {e.strerror}")
             return {'CANCELLED'}

@@ -15,7 +15,7 @@ numpad zoom, Home) passes through to the editor as usual.
 * X / Delete: delete the mark under the cursor (or the active mark);
 * F2: rename the mark under the cursor (or the active mark);
 * R: refine the mark under the cursor (or the active mark) on a circular
-  target or a corner (solver.targets).
+  target or a corner (solver.sensor.targets).
 
 Clicks are converted from region to pixel coordinates in floating point
 (addon/viewmath.py), so at high zoom a mark is placed to a fraction of a pixel.
@@ -25,7 +25,6 @@ from scripts and headless (``crp.mark_add``, ``crp.mark_delete``,
 """
 from __future__ import annotations
 
-import importlib
 
 import bpy
 import numpy as np
@@ -62,10 +61,6 @@ class CRP_MarkingSettings(PropertyGroup):
 
 
 # -- helpers -------------------------------------------------------------------------------------
-def _targets():
-    return importlib.import_module(bridge.solver.__name__ + ".targets")
-
-
 def _photo(crp, name):
     ph = crp.photos.get(name) if name else None
     return ph if ph is not None else crp.active_photo
@@ -129,7 +124,7 @@ def refine_position(crp, photo, xy_px, kind, radius_px):
     size = drawing.photo_size(crp, photo)
     sx, sy = grey.shape[1] / size[0], grey.shape[0] / size[1]  # an image smaller than the camera frame
     kinds = {'BLOB': "blob", 'BRIGHT': "bright", 'DARK': "dark", 'CORNER': "corner"}
-    res = _targets().refine(grey, (xy_px[0] * sx, xy_px[1] * sy), kinds[kind], radius_px=radius_px * sx)
+    res = bridge.targets.refine(grey, (xy_px[0] * sx, xy_px[1] * sy), kinds[kind], radius_px=radius_px * sx)
     if not res.ok:
         raise ValueError(f"photo {photo.name}: {res.message}")
     return float(res.xy_px[0] / sx), float(res.xy_px[1] / sy)

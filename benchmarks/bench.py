@@ -61,7 +61,7 @@ def grid_network(n_photos, n_marks, rays=8.0, seed=0):
 
 def _grid(n_photos, n_marks, rays, seed):
     from solver import simulate
-    from solver.rotation import exp_so3
+    from solver.geometry.rotation import exp_so3
     g = np.random.default_rng(seed)
     cam = simulate.default_camera(width_px=3000, height_px=2000, pixel_mm=0.005, c=12.0, estimate=EST,
                                   x0=0.02, y0=-0.03, k1=-2e-4, k2=1e-7, p1=1e-5, p2=-1e-5)
@@ -95,7 +95,7 @@ def load(name):
         with open(f, "rb") as fh:
             return pickle.load(fh)
     if name == "camcal":
-        from solver.tables import read_project
+        from solver.io.tables import read_project
         P = read_project(str(REPO / ".." / "shared" / "data" / "camcal"))
         data = (P, None)
     else:
@@ -108,7 +108,7 @@ def load(name):
 
 def perturbed_start(P, T, seed=1):
     from solver.result import empty_result
-    from solver.rotation import exp_so3
+    from solver.geometry.rotation import exp_so3
     g = np.random.default_rng(seed)
     r = empty_result(P)
     r.R[:] = exp_so3(g.normal(0, np.radians(0.3), T["X0"].shape)) @ T["R"]
@@ -144,7 +144,7 @@ def work_approx(name):
 
 
 def work_ours(name):
-    from solver.bundle import adjust
+    from solver.adjustment.bundle import adjust
     P, st = start_for(name)
     datum = None if name == "camcal" else "minimal"
 
@@ -162,7 +162,7 @@ def work_ours(name):
 def work_blunders(name):
     """The adjustment with blunder detection (robust reweighting and the clean
     pass), as ``python -m solver solve`` runs it: the time of the detection alone."""
-    from solver.bundle import adjust
+    from solver.adjustment.bundle import adjust
     P, st = start_for(name)
     datum = None if name == "camcal" else "minimal"
 
@@ -178,9 +178,9 @@ def work_blunders(name):
 def _lsq_problem(name):
     """Parameter vector, residual function and sparsity of the same adjustment."""
     import scipy.sparse as sp
-    from solver import collinearity as col
-    from solver.bundle import Problem
-    from solver.rotation import exp_so3
+    from solver.adjustment import collinearity as col
+    from solver.adjustment.bundle import Problem
+    from solver.geometry.rotation import exp_so3
     P, st = start_for(name)
     prob = Problem(P, st, datum=None if name == "camcal" else "minimal")
     S = prob.st

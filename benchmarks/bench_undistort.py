@@ -1,4 +1,4 @@
-"""Time, peak memory and map accuracy of undistorting a photo (solver.undistort_image).
+"""Time, peak memory and map accuracy of undistorting a photo (solver.sensor.undistort).
 
     python benchmarks/bench_undistort.py [--quick]
 
@@ -9,7 +9,7 @@ corners, plus decentring and affinity).  "time s" is the best of a few runs
 (wall clock; the machine is shared), "peak MB" the peak of Python (numpy)
 allocations of one traced run beyond the input image (tracemalloc),
 "map err px" the largest difference between the interpolated distortion map
-that undistort_image samples with and the exact map (solver.camera.distort at
+that undistort_image samples with and the exact map (solver.sensor.camera.distort at
 every pixel), over row blocks at the top, middle and bottom of the image.
 
 Measured on the project's 2-core machine (shared), float32 / uint8:
@@ -30,7 +30,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 from solver import simulate  # noqa: E402
-from solver import undistort_image as U  # noqa: E402
+from solver.sensor import undistort as U  # noqa: E402
 
 
 def camera(w, h):

@@ -38,10 +38,10 @@ if REPO not in sys.path:
 
 import bpy  # noqa: E402
 
-from solver import camera as cm  # noqa: E402
+from solver.sensor import camera as cm  # noqa: E402
 from solver.project import Camera, Photo, make_project  # noqa: E402
 from solver.simulate import look_at  # noqa: E402
-from solver.tables import write_project  # noqa: E402
+from solver.io.tables import write_project  # noqa: E402
 
 # -- the true camera ------------------------------------------------------------
 WIDTH, HEIGHT, PIXEL_MM = 1600, 1200, 0.015          # a 24 x 18 mm sensor

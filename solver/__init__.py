@@ -4,7 +4,7 @@ the DLT family (Bopp & Krauss, Okamoto) and a self-calibrating bundle adjustment
 numpy and scipy only; no bpy.  Frames and units: see ``solver.project``.
 """
 from .project import Camera, Photo, Marks, Project, ProjectError, PARAM_NAMES  # noqa: F401
-from .tables import read_project, write_project  # noqa: F401
+from .io.tables import read_project, write_project  # noqa: F401
 from .result import Result  # noqa: F401
 
 __version__ = "0.1.0"

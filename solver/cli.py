@@ -9,7 +9,7 @@ from .project import ProjectError
 
 
 def _solve(args) -> int:
-    from .tables import read_project
+    from .io.tables import read_project
     from .pipeline import solve
 
     project = read_project(args.project)
@@ -23,9 +23,9 @@ def _solve(args) -> int:
         with open(args.output, "w", encoding="utf-8") as f:
             f.write(text + "\n")
     if args.report:
-        from .report import write_report
+        from .io.report import write_report
         write_report(result, args.report)
-    from .formats.convert import export_after_solve
+    from .io.convert import export_after_solve
     export_after_solve(result, args)
     s0 = data["sigma0"]
     print(f"{data['stage']}: {'converged' if data['converged'] else 'NOT converged'}"
@@ -46,9 +46,10 @@ def _calibrate_photo(args) -> int:
     estimates, then Bopp & Krauss's exact DLT)."""
     import numpy as np
 
-    from . import dlt, rotation
+    from .estimators import dlt
+    from .geometry import rotation
     from .project import PARAM_NAMES
-    from .tables import read_project
+    from .io.tables import read_project
 
     project = read_project(args.project)
     ids = [p.id for p in project.photos]
@@ -93,7 +94,7 @@ def main(argv=None) -> int:
     s.add_argument("--approx-only", action="store_true", help="only the automatic approximation")
     s.add_argument("--drop-flagged", action="store_true", help="remove flagged marks and solve again")
     s.add_argument("--report", metavar="HTML", help="also write a readable HTML report")
-    from .formats.convert import add_export_options, add_import_parser
+    from .io.convert import add_export_options, add_import_parser
     add_export_options(s)
     s.set_defaults(func=_solve)
     add_import_parser(sub)

@@ -19,8 +19,8 @@ def solve(project: Project, *, no_control: bool = False, approx_only: bool = Fal
         (the result then says so and keeps the last consistent state).
     adjust_options: passed to :func:`solver.bundle.adjust`.
     """
-    from .approximation import approximate
-    from .bundle import adjust
+    from .approximation.network import approximate
+    from .adjustment.bundle import adjust
 
     t0 = time.perf_counter()
     if no_control:

@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .project import PARAM_KEYS, Project
-from . import rotation
+from .geometry import rotation
 
 
 @dataclass

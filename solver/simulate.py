@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import camera as cm
-from . import rotation
+from .sensor import camera as cm
+from .geometry import rotation
 from .project import Camera, Photo, Project, make_project
 
 
@@ -182,7 +182,7 @@ def aerial_block(strips=4, per_strip=10, *, sigma_px=0.5, rng=0, origin=(500000.
 def project_truth_errors(result, truth):
     """Angle (deg) and position errors of a result against the truth, after the
     best similarity transform (for free-network results)."""
-    from .similarity import similarity_transform  # provided by the approximation module
+    from .geometry.similarity import similarity_transform  # provided by the approximation module
     ok = result.photo_ok
     s, Rt, t = similarity_transform(result.X0[ok], truth["X0"][ok])
     X0 = s * result.X0[ok] @ Rt.T + t

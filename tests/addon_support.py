@@ -10,8 +10,9 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if REPO not in sys.path:
     sys.path.insert(0, REPO)
 
-from solver import camera as cm  # noqa: E402
-from solver import rotation, simulate  # noqa: E402
+from solver.sensor import camera as cm  # noqa: E402
+from solver.geometry import rotation
+from solver import simulate  # noqa: E402
 from solver.project import Camera  # noqa: E402
 from solver.result import empty_result  # noqa: E402
 

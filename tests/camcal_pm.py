@@ -38,7 +38,7 @@ def read_pmexport(path=PMEXPORT):
 def pm_start(project, with_camera=False):
     """A Result holding PhotoModeler's solution as a start (its angles are
     (kappa, phi, omega) in degrees with R = from_opk(omega, phi, kappa))."""
-    from solver import rotation
+    from solver.geometry import rotation
     from solver.result import empty_result
     cam, photos, points = read_pmexport()
     r = empty_result(project)

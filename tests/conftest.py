@@ -15,6 +15,27 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+TESTS = Path(__file__).resolve().parent
+# the shared helpers (addon_support, camcal_pm) live beside this file
+if str(TESTS) not in sys.path:
+    sys.path.insert(0, str(TESTS))
+
+#: the test folders and the marker each one's tests carry (``pytest -m solver`` etc.)
+GROUPS = {"solver": "pure solver: numpy and scipy only, seconds",
+          "addon": "the add-on in the bpy module (headless Blender)",
+          "packaging": "the extension zip, its install into Blender, the repository layout"}
+
+
+def pytest_configure(config):
+    for name, what in GROUPS.items():
+        config.addinivalue_line("markers", f"{name}: {what}")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = Path(str(item.fspath)).resolve().relative_to(TESTS).parts[0]
+        if group in GROUPS:
+            item.add_marker(group)
 
 
 # -- foundation: the repository, the shared material, the bundled sample ----------
@@ -44,7 +65,7 @@ def sample_dir() -> Path:
 @pytest.fixture()
 def sample_project(sample_dir):
     """The sample as a fresh ``solver.Project`` (safe to modify)."""
-    from solver.tables import read_project
+    from solver.io.tables import read_project
 
     return read_project(sample_dir)
 

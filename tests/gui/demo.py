@@ -25,7 +25,8 @@ BLUNDER = ("2", "11", 12.0)  # photo, point, px
 
 
 def network(seed=4):
-    from solver import rotation, simulate  # noqa: F401
+    from solver.geometry import rotation
+    from solver import simulate  # noqa: F401
     g = np.random.default_rng(seed)
     n = 30
     xyz = np.column_stack([g.uniform(0, 1, n), g.uniform(0, 1, n), g.uniform(0, 0.25, n)])
@@ -49,7 +50,7 @@ def network(seed=4):
 
 def render_photo(cam, R, X0, xyz, params, radius_px=6.0, seed=0):
     """(h, w, 4) float32 RGBA, rows top-down: bright discs at the projections."""
-    from solver import camera as cm
+    from solver.sensor import camera as cm
     w, h = cam.width_px, cam.height_px
     yy, xx = np.mgrid[0:h, 0:w]
     img = 0.25 + 0.12 * (xx / w) + 0.08 * (yy / h)
@@ -128,7 +129,7 @@ def build(scene, *, solve=True, images=True, undistort=False):
             raise RuntimeError(f"the demo solve failed: {res}")
     # a new point marked on photo 1 only: its epipolar line shows on the others
     j = 0
-    from solver import camera as cm
+    from solver.sensor import camera as cm
     Xn = np.array([0.42, 0.55, 0.12])
     p1 = crp.photos["1"]
     xy = cm.project_to_pixel(project.cameras[0], truth["R"][j], truth["X0"][j], Xn[None], truth["camera_params"][0])

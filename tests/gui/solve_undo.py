@@ -77,7 +77,7 @@ def steps():
     from addon import bridge, operators
     from addon import scene as crp_scene
     from addon_support import synthetic_project, write_images
-    from solver import tables
+    from solver.io import tables
     addon.register()
     for o in list(bpy.data.objects):  # the factory startup's cube would hide spheres in the render
         if o.type == 'MESH':

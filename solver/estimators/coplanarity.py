@@ -1,0 +1,447 @@
+"""Relative orientation of a photo pair by the linear coplanarity condition
+(Hattori & Myint 1995), made robust where the paper stops.
+
+The model of a pair (the paper's equation 1)
+--------------------------------------------
+Image vectors ``x1 = (x1, y1, -c)``, ``x2 = (x2, y2, -c)`` (ideal coordinates
+relative to the principal point) are turned into the model frame by the
+rotation matrices ``M`` (photo 1) and ``N`` (photo 2); photo 1 is at the
+origin, photo 2 at ``(B, 0, 0)``, ``B = +-1``.  With ``Xp1 = M x1`` and
+``Xp2 = N x2`` the coplanarity condition of the base and the two rays is
+
+    Yp1 Zp2 - Zp1 Yp2 = 0                                           (2)
+
+which is bilinear in the image vectors: ``x1^T A x2 = 0`` with the 3 x 3
+matrix ``A = m2 n3^T - m3 n2^T`` (``m2, m3, n2, n3``: the 2nd and 3rd rows of
+M and N as column vectors).  The paper's vector ``a = (p1 p2 p3 q1 q2 q3 r1
+r2 r3)`` is A read row by row; because A has singular values (1, 1, 0),
+``a^T a = 2``.  Each pair of marks gives one row ``kron(x1, x2)`` of the
+design matrix X, and ``X a = v`` is solved by minimising ``v^T v`` under
+``a^T a = 2``: a is an eigenvector of ``X^T X`` and its eigenvalue is
+``u = v^T v / 2`` (equation 7).
+
+Here the image vectors are reduced by c, ``(x/c, y/c, -1)``, which keeps the
+design matrix well conditioned and the eigenvalue threshold independent of
+the camera: a y-parallax Dy (mm) contributes about ``(Dy/c)^2`` to ``v^T v``,
+so the threshold of the paper, ``Th_u = n Th_Dy^2 / (2 c^2)``, becomes
+``n (Th_Dy/c)^2 / 2`` in these units.
+
+Rotation matrices from a (the unique decomposition)
+---------------------------------------------------
+The paper fixes ``M = Ry(phi1) Rz(kappa1)`` (so ``m23 = 0``) and
+``N = Rx(omega2) Ry(phi2) Rz(kappa2)``.  Then the third row of A is
+``r = -m33 n2`` (equation 9), so ``m33 = |r|`` (a diapositive: ``m33 > 0``,
+equation 10), ``n2 = -r / m33`` (11) and ``m31 = -p.n2``, ``m32 = -q.n2``
+(12).  What is left, ``A + m3 n2^T = m2 n3^T``, is of rank one; its
+factorisation gives ``m2`` and ``n3`` up to a common sign (the paper's four
+candidates of kappa1 and the test with equation 13 come to the same thing, but
+the factorisation by SVD is stable for every kappa1).  Together with the sign
+of the eigenvector this gives the four solutions of the paper's Figure 2;
+the sign of the base B and the solution with the points in front of both
+photos are found by intersecting the rays.
+
+Where the paper stops
+---------------------
+* Near-planar objects (a calibration sheet, a facade, flat terrain) and pairs
+  with almost no base make X^T X nearly rank-deficient: two or three
+  eigenvalues are near zero and any vector of their span satisfies the
+  condition.  The span is searched for vectors that are true essential
+  matrices (singular values 1, 1, 0); each is a candidate.
+* Pairs taken from (almost) one spot are recognised: a pure rotation maps the
+  rays of one photo onto the other.  They are not used as models.
+* Every candidate is refined by the strict (non-linear) relative orientation
+  (solver.relative) and judged by its robust residual; the best one wins, and
+  candidates of nearly equal residual are returned too (the two-fold
+  ambiguity of a planar scene), so that a third photo can decide.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import rotation
+
+#: an eigenvector whose essential residual (of a^T a = 2) is below this is taken as it is
+ESSENTIAL_TOL = 0.03
+#: the model base for B = +1
+BASE = np.array([1.0, 0.0, 0.0])
+
+
+# -- image vectors ------------------------------------------------------------
+def reduced_vectors(ideal_mm: np.ndarray, c: float) -> np.ndarray:
+    """Ideal image coordinates (mm, relative to the principal point) -> image
+    vectors reduced by c, ``(x/c, y/c, -1)``: the direction of the ray in the
+    camera frame (camera looks along -z)."""
+    ideal_mm = np.asarray(ideal_mm, float)
+    return np.column_stack([ideal_mm[:, 0] / c, ideal_mm[:, 1] / c, -np.ones(len(ideal_mm))])
+
+
+# -- the linear solution --------------------------------------------------------
+def design_matrix(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Rows ``kron(x1, x2)`` of the coplanarity condition (3) for the reduced
+    image vectors of n common points: shape (n, 9), columns p1 p2 p3 q1 q2 q3 r1 r2 r3."""
+    return (d1[:, :, None] * d2[:, None, :]).reshape(len(d1), 9)
+
+
+def eigen_solutions(d1, d2):
+    """Eigenvalues u (ascending) and eigenvectors a (columns, ``a^T a = 2``) of
+    X^T X (equation 7)."""
+    X = design_matrix(d1, d2)
+    u, V = np.linalg.eigh(X.T @ X)
+    return u, V * np.sqrt(2.0)
+
+
+def parallax_threshold(n: int, th_dy_mm: float, c: float) -> float:
+    """The eigenvalue threshold Th_u from the y-parallax threshold Th_Dy (mm),
+    for image vectors reduced by c."""
+    return 0.5 * n * (th_dy_mm / c) ** 2
+
+
+def essential_residual(a: np.ndarray) -> np.ndarray:
+    """How far matrices ``A`` (..., 9) are from an essential matrix with
+    ``a^T a = 2``: the cubic condition ``2 A A^T A - tr(A A^T) A = 0``, scaled
+    to the same norm; shape (..., 9)."""
+    A = np.asarray(a, float).reshape(-1, 3, 3)
+    AAt = A @ np.swapaxes(A, -1, -2)
+    tr = np.trace(AAt, axis1=-2, axis2=-1)[:, None, None]
+    return (2 * AAt @ A - tr * A).reshape(np.shape(a))
+
+
+def null_space_search(V: np.ndarray, k: int, n_start: int = 400, n_refine: int = 4) -> list:
+    """Search the span of the k eigenvectors (columns of V, each with a^T a = 2)
+    of the smallest eigenvalues for vectors that are essential matrices.
+
+    Returns the distinct local minima of the essential residual as vectors a
+    (``a^T a = 2``), best first."""
+    B = V[:, :k] / np.sqrt(2.0)  # orthonormal basis of the near-null space
+    # directions on the (k-1)-sphere (one hemisphere: a and -a are equivalent)
+    g = np.random.default_rng(12345)
+    alpha = g.normal(size=(n_start, k))
+    alpha /= np.linalg.norm(alpha, axis=1, keepdims=True)
+    a = np.sqrt(2.0) * alpha @ B.T
+    cost = np.sum(essential_residual(a) ** 2, axis=1)
+    order = np.argsort(cost)
+    found = []
+
+    al_all = _minimise_essential(B, alpha[order[:n_refine]])
+    for al in al_all:
+        av = np.sqrt(2.0) * B @ al
+        if np.sum(essential_residual(av) ** 2) > 1e-6:
+            continue
+        if any(abs(float(av @ f)) > 1.98 for f in found):
+            continue
+        found.append(av)
+    return found
+
+
+def _minimise_essential(B, alpha, iterations: int = 100, h: float = 1e-8):
+    """Levenberg-Marquardt, all starts at once: the unit vectors alpha (s, k)
+    that locally minimise the essential residual of ``sqrt(2) B alpha``
+    (forward-difference Jacobian).  Returns the unit vectors (s, k)."""
+    s, k = alpha.shape
+    al = alpha / np.linalg.norm(alpha, axis=1, keepdims=True)
+
+    def res(a):  # (..., k) -> (..., 9)
+        a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+        return essential_residual((np.sqrt(2.0) * a @ B.T).reshape(-1, 9)).reshape(a.shape[:-1] + (9,))
+
+    r = res(al)
+    cost = np.sum(r * r, 1)
+    lam = np.full(s, 1e-3)
+    live = np.ones(s, bool)
+    eye = np.eye(k)
+    for _ in range(iterations):
+        if not live.any():
+            break
+        ix = np.flatnonzero(live)
+        pert = al[ix, None, :] + h * eye[None]  # (s', k, k)
+        J = (res(pert) - r[ix, None, :]).transpose(0, 2, 1) / h  # (s', 9, k)
+        H = np.swapaxes(J, 1, 2) @ J
+        g = np.einsum("sji,sj->si", J, r[ix])
+        dH = np.einsum("sii->si", H)
+        step = -np.linalg.solve(H + (lam[ix, None] * (dH + 1e-12))[:, :, None] * eye, g[:, :, None])[:, :, 0]
+        new = al[ix] + step
+        new /= np.linalg.norm(new, axis=1, keepdims=True)
+        rn = res(new)
+        cn = np.sum(rn * rn, 1)
+        better = cn < cost[ix]
+        acc = ix[better]
+        small = np.linalg.norm(step, axis=1) < 1e-12
+        al[acc], r[acc] = new[better], rn[better]
+        done = better & ((cost[ix] - cn) <= 1e-12 * np.maximum(cost[ix], 1e-300)) | small | (cn < 1e-26)
+        cost[acc] = cn[better]
+        lam[ix] = np.where(better, np.maximum(lam[ix] / 3, 1e-12), lam[ix] * 4)
+        live[ix[done | (lam[ix] > 1e12)]] = False
+    return al
+
+
+# -- rotation matrices from a -----------------------------------------------------
+def rotations_from_a(a: np.ndarray) -> list:
+    """The candidate pairs (M, N) of rotation matrices (image -> model) that
+    reproduce a (up to its sign), by the unique decomposition of the paper
+    (equations 9-12) and the rank-one factorisation for m2 and n3.
+
+    Returns up to four (M, N) pairs (both signs of a, both signs of m2, n3)."""
+    out = []
+    for sign in (1.0, -1.0):
+        A = sign * np.asarray(a, float).reshape(3, 3)
+        p, q, r = A
+        m33 = np.linalg.norm(r)
+        if m33 < 1e-6:  # photo 1 looks along the base: the form M = Ry Rz is singular
+            continue
+        n2 = -r / m33  # (11)
+        m31 = -float(p @ n2)  # (12-1)
+        m32 = -float(q @ n2)  # (12-2)
+        m3 = np.array([m31, m32, m33])
+        m3 /= np.linalg.norm(m3)
+        # A + m3 n2^T = m2 n3^T (rank one); m2 = (-sin k1, cos k1, 0) is orthogonal to m3
+        U, s, Vt = np.linalg.svd(A + np.outer(m3, n2))
+        for s2 in (1.0, -1.0):
+            m2 = s2 * U[:, 0]
+            n3 = s2 * Vt[0]
+            m2 = m2 - (m2 @ m3) * m3
+            n3 = n3 - (n3 @ n2) * n2
+            if np.linalg.norm(m2) < 1e-9 or np.linalg.norm(n3) < 1e-9:
+                continue
+            m2 /= np.linalg.norm(m2)
+            n3 /= np.linalg.norm(n3)
+            M = rotation.orthonormalise(np.array([np.cross(m2, m3), m2, m3]))
+            N = rotation.orthonormalise(np.array([np.cross(n2, n3), n2, n3]))
+            # the unique decomposition: M = Ry(phi1) Rz(kappa1) exactly
+            phi1, kappa1 = decompose_m(M)
+            M = rotation.ry(phi1) @ rotation.rz(kappa1)
+            out.append((M, N))
+    return out
+
+
+def decompose_m(M: np.ndarray):
+    """phi1, kappa1 of ``M = Ry(phi1) Rz(kappa1)`` (rows (c1 ck, c1 sk, -s1),
+    (-sk, ck, 0), (s1 ck, s1 sk, c1)); the rotation about the base is left out."""
+    phi1 = np.arctan2(-M[0, 2], M[2, 2])
+    kappa1 = np.arctan2(-M[1, 0], M[1, 1])
+    return float(phi1), float(kappa1)
+
+
+def decompose_n(N: np.ndarray):
+    """omega2, phi2, kappa2 of ``N = Rx(omega2) Ry(phi2) Rz(kappa2)``
+    (equations 14-17): ``n13 = -sin phi2``, ``(n23, n33) = cos phi2 (sin omega2, cos omega2)``,
+    ``(n11, n12) = cos phi2 (cos kappa2, sin kappa2)``."""
+    cphi = np.hypot(N[1, 2], N[2, 2])
+    phi2 = np.arctan2(-N[0, 2], cphi)
+    omega2 = np.arctan2(N[1, 2], N[2, 2])
+    kappa2 = np.arctan2(N[0, 1], N[0, 0])
+    return float(omega2), float(phi2), float(kappa2)
+
+
+def to_paper_form(M, N):
+    """Turn the model about the base (its X axis) so that ``m23 = 0`` and
+    ``m33 > 0``: the form ``M = Ry(phi1) Rz(kappa1)`` of the paper."""
+    th = np.arctan2(-M[1, 2], M[2, 2])
+    Rx = rotation.rx(-th)  # frame rotation by -th = active rotation by th about X
+    M2, N2 = Rx @ M, Rx @ N
+    if abs(M2[1, 2]) > 1e-9 or M2[2, 2] < 0:
+        Rx = rotation.rx(th)
+        M2, N2 = Rx @ M, Rx @ N
+    return M2, N2
+
+
+def pair_from_angles(phi1, kappa1, omega2, phi2, kappa2):
+    """(M, N) from the five angles of relative orientation."""
+    return (rotation.ry(phi1) @ rotation.rz(kappa1),
+            rotation.rx(omega2) @ rotation.ry(phi2) @ rotation.rz(kappa2))
+
+
+# -- geometry of a candidate ---------------------------------------------------------
+def ray_depths(M, N, B, d1, d2):
+    """Intersect the rays of a pair in the model: returns (l1, l2, angle) with
+    the model points ``l1 M d1 = B + l2 N d2`` (least squares), the depths l1,
+    l2 (positive: in front of the photo) and the angle of intersection (rad)."""
+    r1 = d1 @ M.T
+    r2 = d2 @ N.T
+    b = np.asarray(B, float)
+    # minimise |l1 r1 - l2 r2 - b|^2 for each point: 2x2 normal equations
+    a11 = np.sum(r1 * r1, 1)
+    a22 = np.sum(r2 * r2, 1)
+    a12 = -np.sum(r1 * r2, 1)
+    b1 = r1 @ b
+    b2 = -(r2 @ b)
+    det = a11 * a22 - a12 * a12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = (a22 * b1 - a12 * b2) / det
+        l2 = (a11 * b2 - a12 * b1) / det
+        cosang = -a12 / np.sqrt(a11 * a22)
+    return l1, l2, np.arccos(np.clip(cosang, -1, 1))
+
+
+def model_points(M, N, B, d1, d2):
+    """Model coordinates of the points of a pair: midpoints of the two rays."""
+    l1, l2, _ = ray_depths(M, N, B, d1, d2)
+    r1 = d1 @ M.T
+    r2 = d2 @ N.T
+    return 0.5 * (l1[:, None] * r1 + (np.asarray(B) + l2[:, None] * r2))
+
+
+def choose_base_sign(M, N, d1, d2):
+    """The sign of the base (and the share of points then in front of both
+    photos): the paper puts B = +1 when the model points lie below the
+    photos; intersecting the rays gives the same answer for any attitude."""
+    l1, l2, _ = ray_depths(M, N, BASE, d1, d2)
+    pos = np.mean((l1 > 0) & (l2 > 0))
+    neg = np.mean((l1 < 0) & (l2 < 0))  # flipping B flips both depths
+    return (1.0, float(pos)) if pos >= neg else (-1.0, float(neg))
+
+
+def sampson_residuals(M, N, B, d1, d2) -> np.ndarray:
+    """Coplanarity residuals as image distances (units of the reduced
+    coordinates, i.e. mm / c): the first-order (Sampson) distance of the two
+    marks from satisfying ``x1^T E x2 = 0``."""
+    E = M.T @ rotation.skew(np.asarray(B, float)) @ N  # x1^T E x2 = det[b, M x1, N x2]... up to sign
+    e = np.einsum("ni,ij,nj->n", d1, E, d2)
+    g1 = d2 @ E.T  # d/d(x1)
+    g2 = d1 @ E  # d/d(x2)
+    den = np.sqrt(g1[:, 0] ** 2 + g1[:, 1] ** 2 + g2[:, 0] ** 2 + g2[:, 1] ** 2)
+    return e / np.maximum(den, 1e-15)
+
+
+def rotation_only(d1, d2):
+    """Best pure rotation between the rays of a pair (a pair from one spot):
+    returns (Rrel, angles) with Rrel mapping photo-1 rays onto photo-2 rays
+    and the angle (rad) left between each pair of rays."""
+    u1 = d1 / np.linalg.norm(d1, axis=1, keepdims=True)
+    u2 = d2 / np.linalg.norm(d2, axis=1, keepdims=True)
+    H = u1.T @ u2
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    Rrel = Vt.T @ D @ U.T
+    cos = np.sum((u1 @ Rrel.T) * u2, 1)
+    return Rrel, np.arccos(np.clip(cos, -1, 1))
+
+
+# -- the whole linear relative orientation --------------------------------------------
+@dataclass
+class PairSolution:
+    """One solution of the relative orientation of a pair (photo 1 -> photo 2)."""
+
+    M: np.ndarray  # image -> model rotation of photo 1 (Ry Rz)
+    N: np.ndarray  # image -> model rotation of photo 2
+    B: np.ndarray  # model base vector (+-1, 0, 0)
+    angles: tuple  # phi1, kappa1, omega2, phi2, kappa2 (rad)
+    rms: float  # robust rms of the coplanarity residuals (reduced units)
+    front: float  # share of points in front of both photos
+    angle: float  # median angle of intersection (rad)
+    eigenvalue: float = np.nan  # u of the eigenvector it came from (nan: from the null-space search)
+    source: str = ""
+    inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+
+@dataclass
+class PairReport:
+    solutions: list  # PairSolution, best first (several when ambiguous)
+    eigenvalues: np.ndarray
+    threshold: float
+    near_planar: bool
+    short_base: bool
+    message: str = ""
+
+
+def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01, max_candidates: int = 4,
+                         strict: bool = True) -> PairReport:
+    """Relative orientation of a pair from reduced image vectors (n, 3) of n
+    common points (n >= 8).
+
+    th_dy: the y-parallax threshold in reduced units (mm / c), generous by
+        default (unknown distortion, wrong marks).
+    Returns a PairReport whose ``solutions`` are refined by the strict
+    relative orientation (when ``strict``), best first; empty when the pair
+    gives no model (``message`` says why).
+    """
+    from .relative import strict_relative_orientation
+
+    d1 = np.asarray(d1, float)
+    d2 = np.asarray(d2, float)
+    n = len(d1)
+    if n < 8:
+        return PairReport([], np.zeros(0), np.nan, False, False, f"only {n} common points (8 needed)")
+    u, V = eigen_solutions(d1, d2)
+    th = parallax_threshold(n, th_dy, 1.0)
+    small = np.flatnonzero(u <= th)
+    # the near-null space: eigenvalues small compared with the well-determined ones
+    scale = max(u[-1], 1e-300)
+    n_null = int(np.sum(u < 1e-4 * scale)) if u[0] < 1e-4 * scale else 1
+    near_planar = max(len(small), n_null) >= 2 and n_null >= 2
+
+    # short base: a pure rotation explains the rays as well as a model would
+    Rrel, rot_res = rotation_only(d1, d2)
+    rot_rms = float(np.sqrt(np.median(rot_res ** 2)))
+
+    candidates = []  # (a, eigenvalue, source)
+    for k in range(min(max(1, len(small)), max_candidates)):
+        candidates.append((V[:, k], float(u[k]), f"eigenvector {k + 1}"))
+    # the null space is searched when no small eigenvector is itself (nearly)
+    # an essential matrix, or when more than one eigenvalue is tiny
+    ess = min(float(np.linalg.norm(essential_residual(V[:, k]))) for k in range(min(2, len(small) or 1)))
+    if ess > ESSENTIAL_TOL or u[1] < 1e-3 * u[3]:
+        k = min(max(2, n_null, len(small)), 4)
+        for a in null_space_search(V, k):
+            candidates.append((a, np.nan, f"null-space search ({k} small eigenvalues)"))
+
+    # every decomposition of every candidate, judged first by its linear residuals
+    lin = []
+    for a, ev, src in candidates:
+        for M, N in rotations_from_a(a):
+            sign, front = choose_base_sign(M, N, d1, d2)
+            if front < 0.5:
+                continue
+            B = sign * BASE
+            res = sampson_residuals(M, N, B, d1, d2)
+            rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
+            lin.append((rms / front, M, N, B, ev, src))
+    lin.sort(key=lambda t: t[0])
+    sols = []
+    for _, M, N, B, ev, src in lin[:max_candidates]:
+        if strict:
+            M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
+            if not ok:
+                continue
+            M, N = to_paper_form(M, N)
+            sign2, _ = choose_base_sign(M, N, d1, d2)
+            B = sign2 * BASE
+        res = sampson_residuals(M, N, B, d1, d2)
+        rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
+        l1, l2, ang = ray_depths(M, N, B, d1, d2)
+        infront = (l1 > 0) & (l2 > 0)
+        front = float(np.mean(infront))
+        inl = infront & (np.abs(res) < max(3 * rms, th_dy))
+        sol = PairSolution(M, N, B, decompose_m(M) + decompose_n(N), rms, front,
+                           float(np.median(ang[infront])) if infront.any() else 0.0, ev, src, inl)
+        if not any(_same(sol, s_) for s_ in sols):
+            sols.append(sol)
+    if not sols:
+        return PairReport([], u, th, near_planar, False, "no decomposition of the coplanarity vector puts the "
+                          "points in front of both photos")
+    # best: most points in front, then the smallest residual
+    sols.sort(key=lambda s: (-(s.front > 0.9), s.rms / max(s.front, 1e-3)))
+    best = sols[0]
+    kept = [best]
+    for s in sols[1:]:
+        if s.front > 0.9 and s.rms < 2.0 * best.rms + 1e-9 and not any(_same(s, k) for k in kept):
+            kept.append(s)
+    pts = model_points(best.M, best.N, best.B, d1[best.inliers], d2[best.inliers])
+    if len(pts) >= 4:
+        sv = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
+        near_planar = bool(sv[2] < 0.05 * sv[0])
+    short = bool(rot_rms < 3.0 * best.rms + 1e-6 or best.angle < np.radians(0.5))
+    msg = ""
+    if short:
+        msg = (f"the photos were taken from (almost) one spot: a pure rotation fits the rays to "
+               f"{rot_rms:.2g} (coplanarity {best.rms:.2g}), median intersection angle "
+               f"{np.degrees(best.angle):.2f} deg")
+    return PairReport(kept, u, th, near_planar, short, msg)
+
+
+def _same(s1: PairSolution, s2: PairSolution) -> bool:
+    """Same relative orientation: same rotation photo 1 -> photo 2 and same base in photo 1."""
+    r1, r2 = s1.N.T @ s1.M, s2.N.T @ s2.M
+    b1, b2 = s1.M.T @ s1.B, s2.M.T @ s2.B
+    return np.linalg.norm(r1 - r2) < 1e-2 and float(b1 @ b2) > 0.9999

@@ -1,0 +1,94 @@
+"""Strict (non-linear) relative orientation of a photo pair.
+
+Starts from the linear solution of solver.coplanarity and minimises the
+coplanarity residuals (their first-order image distances, i.e. y-parallaxes
+for a normal stereo pair) over the five elements of relative orientation:
+the rotation of photo 1 about the model Y and Z axes (phi1, kappa1: the
+rotation about the base X is the datum) and the full rotation of photo 2
+(omega2, phi2, kappa2); the base stays (B, 0, 0).
+
+The elements are updated as small rotations about the model axes, so the
+solution is not singular for any attitude; the result is decomposed into the
+paper's angles afterwards (coplanarity.decompose_m / decompose_n).  Huber
+weights (iteratively reweighted Gauss-Newton) keep a few wrong marks from
+pulling the solution.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import rotation
+
+
+def _rot(w):
+    """Rodrigues for one rotation vector (fast path of rotation.exp_so3)."""
+    th = float(np.sqrt(w @ w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def _essential(M, N, B):
+    """The matrix E of ``d1^T E d2`` (as in coplanarity.sampson_residuals)."""
+    b = B
+    Bx = np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
+    return M.T @ Bx @ N
+
+
+def _sampson_many(E, d1, d2):
+    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3)."""
+    g1 = np.einsum("nj,kij->kni", d2, E)  # d/d(x1)
+    g2 = np.einsum("ni,kij->knj", d1, E)  # d/d(x2)
+    e = np.einsum("kni,ni->kn", g1, d1)
+    den = np.sqrt(g1[..., 0] ** 2 + g1[..., 1] ** 2 + g2[..., 0] ** 2 + g2[..., 1] ** 2)
+    return e / np.maximum(den, 1e-15)
+
+
+def _apply(M, N, x):
+    return _rot(np.array([0.0, x[0], x[1]])) @ M, _rot(x[2:5]) @ N
+
+
+def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15):
+    """Refine (M, N) of a pair with base B from the reduced image vectors d1, d2.
+
+    th: residual (reduced units, mm / c) beyond which a point is left out;
+        the Huber constant follows the robust scale of the residuals.
+    Returns (M, N, B, ok)."""
+    d1 = np.asarray(d1, float)
+    d2 = np.asarray(d2, float)
+    B = np.asarray(B, float)
+    h = 1e-7
+    for it in range(iterations):
+        # the residuals and, by forward differences, their derivatives: six pairs at once
+        Es = np.array([_essential(M, N, B)] + [_essential(*_apply(M, N, e), B) for e in h * np.eye(5)])
+        rs = _sampson_many(Es, d1, d2)
+        r = rs[0]
+        a = np.abs(r)
+        scale = max(1.4826 * float(np.median(a)), 1e-12)
+        k = min(max(1.5 * scale, 1e-9), th)
+        w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+        w[a > 3 * max(th, 3 * scale)] = 0.0
+        J = (rs[1:] - r).T / h
+        Jw = J * w[:, None]
+        A = Jw.T @ J
+        g = Jw.T @ r
+        try:
+            dx = -np.linalg.solve(A + 1e-12 * np.trace(A) * np.eye(5), g)
+        except np.linalg.LinAlgError:
+            return M, N, B, False
+        if not np.all(np.isfinite(dx)):
+            return M, N, B, False
+        # step halving if the robust cost goes up
+        cost0 = np.sum(w * r * r)
+        for _ in range(6):
+            M1, N1 = _apply(M, N, dx)
+            r1 = _sampson_many(_essential(M1, N1, B)[None], d1, d2)[0]
+            if np.sum(w * r1 * r1) <= cost0 * (1 + 1e-12):
+                break
+            dx = dx / 2
+        M, N = M1, N1
+        if np.max(np.abs(dx)) < 1e-10:
+            break
+    return rotation.orthonormalise(M), rotation.orthonormalise(N), B, True

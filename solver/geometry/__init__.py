@@ -1,0 +1,1 @@
+"""Geometry of rays and frames: rotations, similarity transforms, intersection, epipolar lines."""

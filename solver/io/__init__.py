@@ -1,0 +1,1 @@
+"""Reading and writing: the project tables, other programs' formats, images, the report."""
