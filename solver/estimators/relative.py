@@ -20,16 +20,6 @@ import numpy as np
 from ..geometry import rotation
 
 
-def _rot(w):
-    """Rodrigues for one rotation vector (fast path of rotation.exp_so3)."""
-    th = float(np.sqrt(w @ w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
-
-
 def _essential(M, N, B):
     """The matrix E of ``d1^T E d2`` (as in coplanarity.sampson_residuals)."""
     b = B
@@ -47,7 +37,7 @@ def _sampson_many(E, d1, d2):
 
 
 def _apply(M, N, x):
-    return _rot(np.array([0.0, x[0], x[1]])) @ M, _rot(x[2:5]) @ N
+    return rotation.exp_so3(np.array([0.0, x[0], x[1]])) @ M, rotation.exp_so3(x[2:5]) @ N
 
 
 def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15):

@@ -105,16 +105,6 @@ def reprojection(R, X0, X, d):
     return d[:, :2] - proj, w < 0
 
 
-def _rot(w):
-    """Rodrigues for one rotation vector (rotation.exp_so3 without the batch overhead)."""
-    th = float(np.sqrt(w @ w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + K + 0.5 * (K @ K)
-    return np.eye(3) + (np.sin(th) / th) * K + ((1 - np.cos(th)) / th ** 2) * (K @ K)
-
-
-# -- refinement -----------------------------------------------------------------------
 def pose_jacobian(p, w, r0, r1, r2) -> np.ndarray:
     """d(x, y)/d(omega, X0) of the normalised image point (x, y) = (p0, p1)/w
     with p = exp([omega]) R (X - X0), at omega = 0: shape (n, 2, 6).
@@ -165,7 +155,7 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
             dx = np.linalg.solve(Nm + 1e-12 * np.trace(Nm) * np.eye(6), g)
         except np.linalg.LinAlgError:
             break
-        R = _rot(dx[:3]) @ R
+        R = rotation.exp_so3(dx[:3]) @ R
         X0 = X0 + dx[3:]
         if np.linalg.norm(dx[:3]) < 1e-10 and np.linalg.norm(dx[3:]) < 1e-10 * (1 + np.linalg.norm(X0)):
             break
