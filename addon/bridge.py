@@ -410,16 +410,11 @@ def check_result(result) -> None:
 
 
 def result_summary(crp) -> str:
+    """The solver's one-line brief report of the last result (solver.result.brief_report)."""
     r = crp.result
-    if not r.valid:
+    if not r.valid or not r.json:
         return "no result"
-    s = (f"{r.stage}: sigma0 {r.sigma0:.3f}, RMS {r.rms_px:.3f} px, {r.n_oriented}/{len(crp.photos)} photos, "
-         f"{r.n_points} points, redundancy {r.redundancy}")
-    if not r.converged and r.stage == "adjustment":
-        s += " (NOT converged)"
-    if len(r.flagged):
-        s += f", {len(r.flagged)} flagged"
-    return s
+    return _result.brief_report(json.loads(r.json), len(crp.photos))
 
 
 # -- the solver's entry points -----------------------------------------------------------------

@@ -280,15 +280,21 @@ def apply_and_build(context_scene, result, index, *, backgrounds=True, cache=Non
     return crp_scene.build_scene(context_scene, backgrounds=backgrounds, cache=cache)
 
 
-def solve_scene(scene, *, backgrounds=True, cache=None, **options):
-    """Solve synchronously (scripts, headless): returns the Result; the scene is
-    changed only when the solve succeeds (else the exception propagates)."""
+def solve_and_build(scene, *, backgrounds=True, cache=None, **options):
+    """Solve synchronously (scripts, headless): returns the Result and what the
+    scene build counted; the scene is changed only when the solve succeeds (else
+    the exception propagates)."""
     crp = scene.crp
     project, index = bridge.project_from_scene(crp)
     result = bridge.solve(project, crp.settings, **options)
     bridge.check_result(result)
-    result.scene_counts = apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
-    return result
+    built = apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
+    return result, built
+
+
+def solve_scene(scene, *, backgrounds=True, cache=None, **options):
+    """:func:`solve_and_build`, the Result only."""
+    return solve_and_build(scene, backgrounds=backgrounds, cache=cache, **options)[0]
 
 
 def _report_result(op, crp, built=None):
@@ -316,11 +322,11 @@ class CRP_OT_solve(Operator):
 
     def execute(self, context):  # synchronous (scripts, redo)
         try:
-            result = solve_scene(context.scene)
+            _, built = solve_and_build(context.scene)
         except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
             self.report({'ERROR'}, f"Solve failed: {e}")
             return {'CANCELLED'}
-        _report_result(self, _crp(context), result.scene_counts)
+        _report_result(self, _crp(context), built)
         return {'FINISHED'}
 
     def invoke(self, context, event):

@@ -179,7 +179,7 @@ def _lsq_problem(name):
     """Parameter vector, residual function and sparsity of the same adjustment."""
     import scipy.sparse as sp
     from solver.adjustment import collinearity as col
-    from solver.adjustment.bundle import Problem
+    from solver.adjustment.problem import Problem
     from solver.geometry.rotation import exp_so3
     P, st = start_for(name)
     prob = Problem(P, st, datum=None if name == "camcal" else "minimal")

@@ -27,12 +27,8 @@ def _solve(args) -> int:
         write_report(result, args.report)
     from .io.convert import export_after_solve
     export_after_solve(result, args)
-    s0 = data["sigma0"]
-    print(f"{data['stage']}: {'converged' if data['converged'] else 'NOT converged'}"
-          f" after {data['iterations']} iterations; sigma0 {s0 if s0 is None else round(s0, 4)},"
-          f" rms {data['rms_px'] if data['rms_px'] is None else round(data['rms_px'], 3)} px;"
-          f" {len(data['photos'])}/{project.n_photos} photos, {len(data['points'])} points;"
-          f" {len(data['flagged'])} flagged marks", file=sys.stderr)
+    from .result import brief_report
+    print(brief_report(data, project.n_photos), file=sys.stderr)
     for pid, why in data["unoriented"].items():
         print(f"photo {pid} not oriented: {why}", file=sys.stderr)
     for w in data["warnings"]:

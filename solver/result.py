@@ -9,7 +9,7 @@ nan marks what is not determined.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -49,6 +49,13 @@ class Result:
     screened: list = field(default_factory=list)  # marks rejected while approximating
     warnings: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    #: why the adjustment stopped: an ``solver.numerics.lm.Termination`` value (0 converged); None: not adjusted
+    status: Optional[int] = None
+    #: (nmarks, 2) redundancy numbers of the marks' coordinates (nan if unused or not computed)
+    redundancy_numbers: Optional[np.ndarray] = None
+    #: the adjustment's problem, final iteration and covariance (solver.adjustment.bundle.AdjustmentState),
+    #: for diagnostics and tests; not part of the JSON
+    adjustment: Any = field(default=None, repr=False, compare=False)
 
     # -- derived figures -------------------------------------------------------
     def photo_rms_px(self) -> np.ndarray:
@@ -70,6 +77,10 @@ class Result:
         used = self.used_marks if self.used_marks is not None else np.ones(len(self.project.marks), bool)
         ok = used & self.photo_ok[self.project.marks.photo]
         return np.bincount(self.project.marks.point[ok], minlength=self.project.n_points)
+
+    def brief_report(self) -> str:
+        """One line: how the solve ended and its main figures (:func:`brief_report`)."""
+        return brief_report(self.to_dict(), self.project.n_photos)
 
     # -- the contract JSON ---------------------------------------------------------
     def to_dict(self) -> dict:
@@ -132,6 +143,33 @@ class Result:
             "warnings": list(self.warnings),
             "timing_s": {k: f(v) for k, v in self.timing.items()},
         }
+
+
+def brief_report(d: dict, n_photos: Optional[int] = None) -> str:
+    """The one-line summary of a solve, from its result JSON (``Result.to_dict()``,
+    or the same read back), like Ceres' ``Summary::BriefReport``: the command line
+    and the add-on both print it.  ``n_photos``: how many photos the project has."""
+    stage = d.get("stage") or "result"
+    if stage == "adjustment":
+        head = (f"adjustment {'converged' if d.get('converged') else 'NOT converged'} after "
+                f"{int(d.get('iterations') or 0)} iterations")
+    else:
+        head = stage
+    figures = []
+    if d.get("sigma0") is not None:
+        figures.append(f"sigma0 {d['sigma0']:.4f}")
+    if d.get("rms_px") is not None:
+        figures.append(f"RMS {d['rms_px']:.3f} px")
+    n_ph = len(d.get("photos") or {})
+    figures.append(f"{n_ph}/{n_photos} photos" if n_photos is not None else f"{n_ph} photos")
+    figures.append(f"{len(d.get('points') or {})} points")
+    if stage == "adjustment":
+        figures.append(f"redundancy {int(d.get('redundancy') or 0)}")
+    flagged = d.get("flagged") or []
+    if flagged:
+        n_out = sum(1 for f in flagged if f.get("excluded"))
+        figures.append(f"{len(flagged)} marks flagged" + (f" ({n_out} excluded)" if n_out else ""))
+    return f"{head}: {', '.join(figures)}"
 
 
 def _num(v):

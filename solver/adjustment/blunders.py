@@ -38,21 +38,51 @@ returned by ``adjust`` still uses every mark; ``pipeline.solve(drop_flagged=True
 """
 from __future__ import annotations
 
+from dataclasses import replace
+from typing import Callable, NamedTuple, Optional
+
 import numpy as np
 
+from ..project import Project
+from ..result import Result
+from ..sensor import camera as cm
 from . import collinearity as col
+from .normal import rows_first
+from .precision import Covariance, coupled_blocks, coupling_matrix, covariance, use_pairs
+from .problem import MIN_PHOTO_MARKS, MIN_POINT_RAYS, Linearised, Problem, State, iterate
 
+#: robust weights min(1, (ROBUST_C / |tau|)^2) (Huber-like, in units of sigma)
 ROBUST_C = 2.5
+#: robust passes at most, and LM iterations per pass
+ROBUST_PASSES = 5
+ROBUST_ITERATIONS = 3
+#: the robust weights have settled when none changes by more than this
+ROBUST_WEIGHT_ATOL = 1e-3
+#: clean passes at most (each may take back false alarms or add new blunders)
+CLEAN_PASSES = 2
+#: a robust sigma0 from the median absolute normalised residual: 1.4826 = 1/Phi^-1(3/4)
+MAD_TO_SIGMA = 1.4826
+#: redundancy numbers are floored at this (a mark with none cannot be tested)
+MIN_REDUNDANCY = 1e-12
+#: a point with at least this many flagged marks, more than half of its marks, is named
+SUSPECT_POINT_FLAGS = 3
 
 
-def mark_cofactors(prob, lin, cov):
+class Jacobians(NamedTuple):
+    """Weighted Jacobians of marks (structure order): photo, point, camera."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+
+def mark_cofactors(prob: Problem, jac: Jacobians, cov: Covariance) -> np.ndarray:
     """(n_used, 2, 2) cofactors J Q_xx J^T of the adjusted observations
     (normalised by the a-priori sigmas), in structure order."""
     st = prob.st
     n = len(st.mk_photo)
     ne = st.n_e
-    K = st.K
-    A, B, C = lin.A, lin.B, lin.C
+    A, B, C = jac.A, jac.B, jac.C
     Q1 = cov.Q1
     Jr = np.concatenate([A, C], axis=2)  # (n, 2, 6+K)
     idx = np.concatenate([st.pidx, st.cidx], axis=1)  # (n, 6+K)
@@ -68,16 +98,14 @@ def mark_cofactors(prob, lin, cov):
         part[i0:i1] = np.matmul(H.reshape(-1, 2, L), Js.transpose(0, 2, 1))
     out[st.by_photo] = part
     if ne:
-        from .precision import coupled_blocks, use_pairs
         if cov.QY is not None:  # rows of Q M_j at the mark's reduced columns, from Q Y
             Rm = cov.QY[idx[:ne][:, :, None], 3 * st.mk_lp[:, None, None] + np.arange(3)]
             Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
         elif use_pairs(st):
             # Kx_a = J_a sum_b Q[a's columns, b's columns] Y_b over the units b of a's point,
             # Q's block taken once per photo pair
-            from .normal import _rows_first
-            JrT = _rows_first(Jr[:ne].transpose(0, 2, 1))  # (L, ne, 2)
-            Ypt, Yct = _rows_first(cov.Yp), _rows_first(cov.Yc)
+            JrT = rows_first(Jr[:ne].transpose(0, 2, 1))  # (L, ne, 2)
+            Ypt, Yct = rows_first(cov.Yp), rows_first(cov.Yc)
             own = np.arange(ne)
             g_eq, g_ab, g_ba, g_pc = st.cofactor_products()
             Kx = g_eq.block_sums(Q1, JrT, Ypt, own, ne, False)
@@ -86,8 +114,7 @@ def mark_cofactors(prob, lin, cov):
             Kx += g_pc.block_sums(Q1, JrT, Yct, own, ne, False)
         else:
             if cov.M is None:
-                from .precision import _coupling_matrix
-                cov.M = _coupling_matrix(st, cov.Yp, cov.Yc)
+                cov.M = coupling_matrix(st, cov.Yp, cov.Yc)
             _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
             Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
         Be = B[:ne]
@@ -104,26 +131,34 @@ def mark_cofactors(prob, lin, cov):
     return out
 
 
-def normalised_residuals(prob, lin, cov):
+def _jacobians(lin: Linearised) -> Jacobians:
+    return Jacobians(lin.normal.A, lin.normal.B, lin.normal.C)
+
+
+def normalised_residuals(prob: Problem, lin: Linearised, cov: Covariance) -> tuple[np.ndarray, np.ndarray]:
     """Normalised residuals w (n_used, 2) in units of the a-priori sigma and the
     redundancy numbers r (n_used, 2), in structure order."""
-    JQJ = mark_cofactors(prob, lin, cov)
+    JQJ = mark_cofactors(prob, _jacobians(lin), cov)
     r = 1.0 - np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
-    r = np.clip(r, 1e-12, 1.0)
+    r = np.clip(r, MIN_REDUNDANCY, 1.0)
     return lin.e / np.sqrt(r), r
 
 
-def robust_sigma(w):
+def robust_sigma(w: np.ndarray) -> float:
+    """sigma0 from the median absolute normalised residual (1 when there is none)."""
     a = np.abs(w[np.isfinite(w)])
-    return max(1.4826 * float(np.median(a)), 1e-12) if len(a) else 1.0
+    return max(MAD_TO_SIGMA * float(np.median(a)), 1e-12) if len(a) else 1.0
 
 
-def detect(project, start, prob, run, result, opt, mark_mask):
-    """Flag blunders (see the module docstring); fills result.flagged."""
-    from .precision import covariance
-
-    crit = float(opt["critical_value"])
-    cov = getattr(run, "cov", None) or covariance(prob, run)
+def detect(project: Project, start: Result, adj, result: Result, readjust: Callable[..., Result]) -> None:
+    """Flag blunders (see the module docstring); fills result.flagged,
+    result.redundancy_numbers and warnings.  ``adj``: the adjustment's
+    ``bundle.AdjustmentState``; ``readjust(project, start, mark_mask=..., **options)``:
+    a new adjustment (``bundle.adjust``), for the clean pass when leaving marks
+    out changes which points and photos can be adjusted."""
+    prob, run, opt = adj.problem, adj.run, adj.options
+    crit = float(opt.critical_value)
+    cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor)
     w, r = normalised_residuals(prob, run.lin, cov)
     result.redundancy_numbers = _to_marks(prob, r, len(project.marks))
     tau = np.max(np.abs(w), axis=1) / robust_sigma(w)
@@ -134,14 +169,14 @@ def detect(project, start, prob, run, result, opt, mark_mask):
     base = result.used_marks.copy()
     wt0 = prob.wt.copy()
     try:
-        state, tau = _robust(prob, run, opt, wt0, np.sqrt(r), tau)
+        state, tau = _robust(prob, run.state, opt, wt0, np.sqrt(r), tau)
         cand = np.zeros(n_marks, bool)
         cand[prob.mark_idx] = tau > crit
         found = _clean_in_place(project, prob, opt, wt0, state, cand, crit)
     finally:
         prob.wt = wt0
     if found is None:  # leaving the marks out changes the network: solve it anew
-        found = _clean_rebuilt(project, result, prob, state, opt, base, cand, crit)
+        found = _clean_rebuilt(project, result, prob, state, opt, base, cand, crit, readjust)
     cand, tau_all, res_px = found
     P = project
     result.flagged = [{"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]],
@@ -152,26 +187,25 @@ def detect(project, start, prob, run, result, opt, mark_mask):
     nfl = np.bincount(P.marks.point[cand], minlength=P.n_points)
     nus = np.bincount(P.marks.point[base], minlength=P.n_points)
     ctrl = set(P.control.point.tolist())
-    for j in np.flatnonzero((nfl >= 3) & (nfl > nus / 2)):
+    for j in np.flatnonzero((nfl >= SUSPECT_POINT_FLAGS) & (nfl > nus / 2)):
         what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
         result.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")
     result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above {crit})")
 
 
-def _robust(prob, run, opt, wt0, sq_r, tau):
+def _robust(prob: Problem, state: State, opt, wt0: np.ndarray, sq_r: np.ndarray,
+            tau: np.ndarray) -> tuple[State, np.ndarray]:
     """Robust reweighting on the same problem (no new structure), warm-started
     from the least-squares solution: weights min(1, (ROBUST_C / tau)^2), tau the
     normalised residuals (redundancy numbers of the least-squares solution) over
-    a robust sigma0, renewed after every three LM iterations, at most five times.
-    Returns the state and the final tau (structure order)."""
-    from .bundle import _iterate
-    state = run.state
+    a robust sigma0, renewed after every ROBUST_ITERATIONS LM iterations, at most
+    ROBUST_PASSES times.  Returns the state and the final tau (structure order)."""
     weights = np.ones(len(tau))
-    ropt = {**opt, "max_iterations": 3}
+    ropt = dict(opt.lm(), max_iterations=ROBUST_ITERATIONS)
     down = None
-    for _ in range(5):
+    for _ in range(ROBUST_PASSES):
         new_w = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
-        if np.max(np.abs(new_w - weights)) < 1e-3:
+        if np.max(np.abs(new_w - weights)) < ROBUST_WEIGHT_ATOL:
             break
         new_down = new_w < 1.0
         if down is not None and np.array_equal(new_down, down):
@@ -179,41 +213,40 @@ def _robust(prob, run, opt, wt0, sq_r, tau):
         down = new_down
         weights = new_w
         prob.wt = wt0 * np.sqrt(weights)
-        rr = _iterate(prob, state, ropt, None, None, residuals_only=True)
+        rr = iterate(prob, state, **ropt, residuals_only=True)
         state = rr.state
         wu = rr.lin.e / np.sqrt(weights)[:, None] / sq_r  # unweighted normalised residuals
         tau = np.max(np.abs(wu), axis=1) / robust_sigma(wu)
     return state, tau
 
 
-def _residuals_mm(prob, state):
+def _residuals_mm(prob: Problem, state: State) -> tuple[np.ndarray, np.ndarray]:
     pp, Rm, X0m, Xm = prob.per_mark(*state)
     return col.residuals(prob.obs_mm, pp, Rm, X0m, Xm)
 
 
-def _clean_in_place(project, prob, opt, wt0, state, cand, crit):
+def _clean_in_place(project: Project, prob: Problem, opt, wt0: np.ndarray, state: State, cand: np.ndarray,
+                    crit: float):
     """The clean least-squares pass on the same problem, the candidates weighted
     zero (no new structure), warm-started, and the final check (see the module
     docstring).  None when leaving the candidates out would leave a point with
     fewer than two rays or a photo with fewer than three marks (the network must
     then be set up anew)."""
-    from .bundle import _iterate
-    from .precision import covariance
     n_marks = len(project.marks)
     out_s = cand[prob.mark_idx]
     found = None
-    for _ in range(2):
+    for _ in range(CLEAN_PASSES):
         if not _still_determined(prob, ~out_s):
             return None
         prob.wt = wt0 * ~out_s
-        cl = _iterate(prob, state, opt, None, None)
+        cl = iterate(prob, state, **opt.lm())
         if not cl.converged:
             break
         state = cl.state
         red = prob.redundancy - 2 * int(out_s.sum())
         s0 = float(np.sqrt(cl.lin.cost / red)) if red > 0 else float("nan")
         s0 = s0 if np.isfinite(s0) else 1.0
-        e, q, v_mm = _mark_terms(prob, cl.state, covariance(prob, cl), wt0)
+        e, q, v_mm = _mark_terms(prob, cl.state, covariance(prob, cl.lin, cl.state), wt0)
         found = (e, q, v_mm, s0)
         new_out = _tau(e, q, out_s, s0) > crit
         if np.array_equal(new_out, out_s):
@@ -232,56 +265,52 @@ def _clean_in_place(project, prob, opt, wt0, state, cand, crit):
     return cand, tau_all, res_px
 
 
-def _mark_terms(prob, state, cov, wt0):
+def _mark_terms(prob: Problem, state: State, cov: Covariance, wt0: np.ndarray):
     """For every mark of the structure at ``state``: normalised residuals e (a-priori
     sigma), the diagonal q (n, 2) of its cofactor J Q J^T (Q of the clean solution)
     and the residuals (mm)."""
-    v, uvw, e, A, B, C = prob.weighted_jacobians(*state, wt=wt0)
-    JQJ = mark_cofactors(prob, _Jacobians(A, B, C), cov)
+    v, uvw, e, A, B, C, _ = prob.weighted_jacobians(*state, wt=wt0)
+    JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
     return e, np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1), v
 
 
-class _Jacobians:
-    def __init__(self, A, B, C):
-        self.A, self.B, self.C = A, B, C
-
-
-def _tau(e, q, out_s, s0):
+def _tau(e: np.ndarray, q: np.ndarray, out_s: np.ndarray, s0: float) -> np.ndarray:
     """Standardised residuals, the larger coordinate: used marks v / (s0 sigma sqrt(r)),
     r = 1 - q their redundancy numbers; marks left out (``out_s``) their predicted
     residual v / (s0 sigma sqrt(1 + q))."""
-    r = np.where(out_s[:, None], 1.0 + q, np.clip(1.0 - q, 1e-12, 1.0))
+    r = np.where(out_s[:, None], 1.0 + q, np.clip(1.0 - q, MIN_REDUNDANCY, 1.0))
     return np.max(np.abs(e) / np.sqrt(r), axis=1) / s0
 
 
-def _still_determined(prob, keep_s):
+def _still_determined(prob: Problem, keep_s: np.ndarray) -> bool:
     st = prob.st
     rays = np.bincount(st.mk_point[keep_s], minlength=prob.project.n_points)
     pts = np.unique(st.mk_point)
     full = np.all(prob.fixed_all[pts], axis=1) | np.all(prob.datum.prior_w[pts] > 0, axis=1)
-    if np.any((rays[pts] < 2) & ~full):
+    if np.any((rays[pts] < MIN_POINT_RAYS) & ~full):
         return False
     cnt = np.bincount(st.mk_photo[keep_s], minlength=prob.project.n_photos)
-    return not np.any(cnt[prob.ph_adj] < 3)
+    return not np.any(cnt[prob.ph_adj] < MIN_PHOTO_MARKS)
 
 
-def _clean_rebuilt(project, result, prob, state, opt, base, cand, crit):
+def _clean_rebuilt(project: Project, result: Result, prob: Problem, state: State, opt, base: np.ndarray,
+                   cand: np.ndarray, crit: float, readjust: Callable[..., Result]):
     """The clean pass by new adjustments without the candidates (when leaving them
     out changes which points and photos can be adjusted)."""
-    from .bundle import adjust
     n_marks = len(project.marks)
-    sub = {k: v for k, v in opt.items() if k not in ("blunders", "precision", "mark_weights")}
-    cur = _with_state(result, prob, state)
-    for _ in range(2):
+    sub = dict(max_iterations=opt.max_iterations, tolerance=opt.tolerance, lambda0=opt.lambda0, datum=opt.datum,
+               datum_points=opt.datum_points, critical_value=opt.critical_value)
+    cur = _with_state(result, state)
+    for _ in range(CLEAN_PASSES):
         keep = base & ~cand
-        clean = adjust(project, cur, mark_mask=keep, precision=True, blunders=False, **sub)
+        clean = readjust(project, cur, mark_mask=keep, precision=True, blunders=False, **sub)
         if not clean.converged:
             break
-        cp, cl = clean._problem, clean._run
-        wc, rc = normalised_residuals(cp, cl.lin, cl.cov)
+        ca = clean.adjustment
+        wc, rc = normalised_residuals(ca.problem, ca.run.lin, ca.covariance)
         s0 = clean.sigma0 if np.isfinite(clean.sigma0) else 1.0
         t_used = np.zeros(n_marks)
-        t_used[cp.mark_idx] = np.max(np.abs(wc), axis=1) / s0
+        t_used[ca.problem.mark_idx] = np.max(np.abs(wc), axis=1) / s0
         t_out = _predicted_tau(project, clean, cand, s0)
         new_cand = (cand & (t_out > crit)) | (keep & (t_used > crit))
         cur = clean
@@ -289,49 +318,44 @@ def _clean_rebuilt(project, result, prob, state, opt, base, cand, crit):
             break
         cand = new_cand
     tau_all = np.zeros(n_marks)
-    if cur is not result and getattr(cur, "_problem", None) is not None:
-        cp = cur._problem
-        wc, _ = normalised_residuals(cp, cur._run.lin, cur._run.cov)
+    if cur is not result and cur.adjustment is not None:
+        ca = cur.adjustment
+        wc, _ = normalised_residuals(ca.problem, ca.run.lin, ca.covariance)
         s0 = cur.sigma0
-        tau_all[cp.mark_idx] = np.max(np.abs(wc), axis=1) / s0
+        tau_all[ca.problem.mark_idx] = np.max(np.abs(wc), axis=1) / s0
         tau_all = np.where(cand, _predicted_tau(project, cur, cand, s0), tau_all)
     return cand, tau_all, _residuals_px(project, cur, cand)
 
 
-def _with_state(result, prob, state):
+def _with_state(result: Result, state: State) -> Result:
     """A shallow copy of ``result`` holding another state (for starting and evaluating)."""
-    from dataclasses import replace
     cam_params, R, X0, xyz = state
     ok_ph = result.photo_ok
     return replace(result, camera_params=cam_params.copy(), R=np.where(ok_ph[:, None, None], R, np.nan),
                    X0=np.where(ok_ph[:, None], X0, np.nan),
-                   xyz=np.where(result.point_ok[:, None], xyz, np.nan), flagged=[], warnings=[])
+                   xyz=np.where(result.point_ok[:, None], xyz, np.nan), flagged=[], warnings=[], adjustment=None)
 
 
-def _to_marks(prob, a, n_marks):
+def _to_marks(prob: Problem, a: np.ndarray, n_marks: int) -> np.ndarray:
     out = np.full((n_marks,) + a.shape[1:], np.nan)
     out[prob.mark_idx] = a
     return out
 
 
-def _obs_terms(project, res, marks):
-    """Residuals v (mm) of the given marks against a result's state, and per-mark data."""
+def _obs_terms(project: Project, res: Result, marks: np.ndarray):
+    """Residuals v (mm) and Jacobians of the given marks against a result's state,
+    their pixel pitch and sigma (mm)."""
     P = project
     mk = P.marks
-    cams = P.cameras
     camof = P.photo_camera()[mk.photo[marks]]
-    pix = np.array([c.pixel_mm for c in cams])[camof]
-    wpx = np.array([c.width_px for c in cams], float)[camof]
-    hpx = np.array([c.height_px for c in cams], float)[camof]
-    xy = mk.xy_px[marks]
-    obs = np.stack([(xy[:, 0] - wpx / 2) * pix, (hpx / 2 - xy[:, 1]) * pix], axis=-1)
+    obs, pix = cm.marks_to_image(P.cameras, camof, mk.xy_px[marks])
     ph = mk.photo[marks]
     pt = mk.point[marks]
     out = col.jacobians(obs, res.camera_params[camof], res.R[ph], res.X0[ph], res.xyz[pt])
     return out, pix, mk.sigma_px[marks] * pix
 
 
-def _residuals_px(project, res, mask):
+def _residuals_px(project: Project, res: Result, mask: np.ndarray) -> np.ndarray:
     out = np.full((len(project.marks), 2), np.nan)
     idx = np.flatnonzero(mask)
     if len(idx):
@@ -340,19 +364,18 @@ def _residuals_px(project, res, mask):
     return out
 
 
-def _predicted_tau(project, clean, mask, s0):
+def _predicted_tau(project: Project, clean: Result, mask: np.ndarray, s0: float) -> np.ndarray:
     """Standardised predicted residuals of marks left out of ``clean``:
     v / (s0 sigma sqrt(1 + J Q J^T)), the larger coordinate."""
     out = np.zeros(len(project.marks))
     idx = np.flatnonzero(mask)
     if not len(idx):
         return out
-    prob, run = clean._problem, clean._run
+    prob, cov = clean.adjustment.problem, clean.adjustment.covariance
     st = prob.st
     ok = clean.photo_ok[project.marks.photo[idx]] & clean.point_ok[project.marks.point[idx]]
     (v, uvw, Jp, Jx, Jc), pix, sig = _obs_terms(project, clean, idx)
     e = v / sig[:, None]
-    cov = run.cov
     # J Q J^T of the left-out marks: photo, camera and point blocks of Q (cross terms
     # between the point and the reduced unknowns through the point's units)
     qd = np.ones((len(idx), 2))

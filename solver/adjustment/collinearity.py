@@ -30,58 +30,32 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..project import PARAM_NAMES
 from ..sensor import camera as cm
 
 
-def residuals(xy_mm, params, R, X0, X):
+def residuals(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarray,
+              X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Residuals v (n, 2) in mm and the camera-frame coordinates uvw (n, 3).
 
     xy_mm: measured image coordinates (n, 2) (image frame, mm)
-    params: camera parameters per mark (n, 10)
+    params: camera parameters per mark (n, 10) (PARAM_NAMES order)
     R: (n, 3, 3), X0: (n, 3) exterior orientation of each mark's photo
     X: (n, 3) the mark's object point
     """
     uvw = np.einsum("nij,nj->ni", R, X - X0)
-    c = params[:, 0]
-    xb = xy_mm[:, 0] - params[:, 1]
-    yb = xy_mm[:, 1] - params[:, 2]
-    dx, dy = _correction_rows(xb, yb, params)
+    c = params[:, cm.C]
+    xb = xy_mm[:, 0] - params[:, cm.X0]
+    yb = xy_mm[:, 1] - params[:, cm.Y0]
+    dx, dy = cm.correction(xb, yb, params)
     with np.errstate(divide="ignore", invalid="ignore"):
         q = c / uvw[:, 2]
         v = np.stack([xb + dx + q * uvw[:, 0], yb + dy + q * uvw[:, 1]], axis=-1)
     return v, uvw
 
 
-def _correction_rows(xb, yb, p):
-    """The correction (dx, dy) with parameters per row p (n, 10)."""
-    r2 = xb * xb + yb * yb
-    radial = r2 * (p[:, 3] + r2 * (p[:, 4] + r2 * p[:, 5]))
-    p1, p2, b1, b2 = p[:, 6], p[:, 7], p[:, 8], p[:, 9]
-    dx = xb * radial + p1 * (r2 + 2 * xb * xb) + 2 * p2 * xb * yb + b1 * xb + b2 * yb
-    dy = yb * radial + 2 * p1 * xb * yb + p2 * (r2 + 2 * yb * yb)
-    return dx, dy
-
-
-def _gradient_rows(xb, yb, p, out=None, sign=1.0):
-    """d(xb + dx, yb + dy)/d(xb, yb) with parameters per row: (n, 2, 2)
-    (times ``sign``, into ``out`` if given)."""
-    r2 = xb * xb + yb * yb
-    k1, k2, k3, p1, p2, b1, b2 = (p[:, i] for i in range(3, 10))
-    radial = r2 * (k1 + r2 * (k2 + r2 * k3))
-    dradial = 2 * (k1 + r2 * (2 * k2 + 3 * r2 * k3))
-    g = np.empty(xb.shape + (2, 2)) if out is None else out
-    one = 1 + radial
-    cross = xb * yb * dradial + 2 * p1 * yb + 2 * p2 * xb
-    g[:, 0, 0] = one + xb * xb * dradial + 6 * p1 * xb + 2 * p2 * yb + b1
-    g[:, 0, 1] = cross + b2
-    g[:, 1, 0] = cross
-    g[:, 1, 1] = one + yb * yb * dradial + 2 * p1 * xb + 6 * p2 * yb
-    if sign != 1.0:
-        g *= sign
-    return g
-
-
-def jacobians(xy_mm, params, R, X0, X, known=None):
+def jacobians(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarray, X: np.ndarray,
+              known: tuple[np.ndarray, np.ndarray] | None = None):
     """Residuals and their Jacobians.
 
     Returns ``v (n,2)``, ``uvw (n,3)``, ``J_photo (n,2,6)`` (rotation increment,
@@ -95,7 +69,7 @@ def jacobians(xy_mm, params, R, X0, X, known=None):
     """
     v, uvw = residuals(xy_mm, params, R, X0, X) if known is None else known
     n = v.shape[0]
-    c = params[:, 0]
+    c = params[:, cm.C]
     u, vv, w = uvw[:, 0], uvw[:, 1], uvw[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         iw = 1.0 / w
@@ -112,28 +86,17 @@ def jacobians(xy_mm, params, R, X0, X, known=None):
     J_photo[:, 1, 1] = q * u * vw
     J_photo[:, 1, 2] = q * u
     np.negative(J_point, out=J_photo[:, :, 3:])
-    xb = xy_mm[:, 0] - params[:, 1]
-    yb = xy_mm[:, 1] - params[:, 2]
-    J_cam = np.empty((n, 2, 10))
-    J_cam[:, 0, 0] = uw
-    J_cam[:, 1, 0] = vw
-    _gradient_rows(xb, yb, params, out=J_cam[:, :, 1:3], sign=-1.0)
-    cm.correction_partials(xb, yb, out=J_cam[:, :, 3:])
+    xb = xy_mm[:, 0] - params[:, cm.X0]
+    yb = xy_mm[:, 1] - params[:, cm.Y0]
+    J_cam = np.empty((n, 2, len(PARAM_NAMES)))
+    J_cam[:, 0, cm.C] = uw
+    J_cam[:, 1, cm.C] = vw
+    cm.correction_gradient(xb, yb, params, out=J_cam[:, :, cm.X0:cm.Y0 + 1], negate=True)
+    cm.correction_partials(xb, yb, out=J_cam[:, :, cm.K1:])
     return v, uvw, J_photo, J_point, J_cam
 
 
-def _skew(a):
-    S = np.zeros(a.shape[:-1] + (3, 3))
-    S[..., 0, 1] = -a[..., 2]
-    S[..., 0, 2] = a[..., 1]
-    S[..., 1, 0] = a[..., 2]
-    S[..., 1, 2] = -a[..., 0]
-    S[..., 2, 0] = -a[..., 1]
-    S[..., 2, 1] = a[..., 0]
-    return S
-
-
-def residuals_px(v_mm, pixel_mm):
+def residuals_px(v_mm: np.ndarray, pixel_mm) -> np.ndarray:
     """Residuals in the pixel frame (x right, y down): measured minus computed."""
     out = v_mm / np.asarray(pixel_mm)[..., None]
     out[:, 1] = -out[:, 1]

@@ -34,6 +34,10 @@ import numpy as np
 import scipy.linalg as sla
 
 FIXED_SCALEBAR_REL_SIGMA = 1e-6
+#: singular values of the control's datum rows below this times the largest: a direction left free
+DATUM_RANK_RTOL = 1e-8
+#: a Helmert parameter is named in a free direction when its share is above this
+NAMED_SHARE = 0.3
 HELMERT_NAMES = ("translation X", "translation Y", "translation Z", "rotation about X", "rotation about Y",
                  "rotation about Z", "scale")
 
@@ -140,7 +144,7 @@ def plan(project, xyz, used_points, *, datum=None, datum_points=None, use_contro
     M = np.concatenate(rows) if rows else np.zeros((0, 7))
     if len(M):
         _, sv, Vt = np.linalg.svd(M, full_matrices=True)
-        rank = int(np.sum(sv > 1e-8 * max(sv[0], 1e-300)))
+        rank = int(np.sum(sv > DATUM_RANK_RTOL * max(sv[0], 1e-300)))
         free = Vt[rank:].T
     else:
         free = np.eye(7)
@@ -215,7 +219,7 @@ def _name_directions(free):
     names = []
     for k in range(free.shape[1]):
         v = free[:, k]
-        names.append(" + ".join(HELMERT_NAMES[i] for i in np.flatnonzero(np.abs(v) > 0.3 * np.abs(v).max())))
+        names.append(" + ".join(HELMERT_NAMES[i] for i in np.flatnonzero(np.abs(v) > NAMED_SHARE * np.abs(v).max())))
     return "; ".join(names)
 
 

@@ -37,6 +37,8 @@ mark's sigma), the step solves ``N d = g`` with ``g = -J^T e``.
 """
 from __future__ import annotations
 
+from typing import NamedTuple, Optional
+
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
@@ -45,6 +47,11 @@ import scipy.sparse.linalg as spla
 CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
 DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elimination
 DENSE_FLOP_RATIO = 30.0  # BLAS flops worth one flop of the pair-by-pair products
+DAMPING_DIAG_FLOOR = 1e-12  # Marquardt's damping scales the diagonal, at least this (an unobserved unknown)
+BLOCK = 512  # rows and columns of the cache-sized blocks of the symmetrisations
+SPARSE_ABOVE = 3000  # reduced systems larger than this are factored sparse when sparse enough
+SPARSE_DENSITY = 0.08  # ... i.e. with at most this share of nonzeros
+SPARSE_PIVOT_RTOL = 1e-13  # a sparse factor's pivot below this times the largest: not positive definite
 
 
 class Scatter:
@@ -155,7 +162,7 @@ class GroupedProducts:
         return out.reshape(n_out, kx, k)
 
 
-def _rows_first(X):
+def rows_first(X):
     """(n, L, k) -> (L, n, k) contiguous, the layout GroupedProducts gathers from."""
     return np.ascontiguousarray(X.transpose(1, 0, 2))
 
@@ -227,7 +234,6 @@ class Structure:
         # camera units: (point, camera) runs within the eliminated marks
         ce = mk_cam[:ne]
         ubrk = np.flatnonzero(np.r_[True, (pe[1:] != pe[:-1]) | (ce[1:] != ce[:-1])]) if ne else np.zeros(0, int)
-        self.unit_start = ubrk
         self.unit_len = np.diff(np.r_[ubrk, ne]).astype(np.int64)
         self.unit_lp = self.mk_lp[ubrk] if ne else np.zeros(0, int)
         self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
@@ -345,6 +351,19 @@ def _mvec(X, y):
     return np.matmul(X, y[:, :, None])[:, :, 0]
 
 
+class Reduced(NamedTuple):
+    """The reduced normal equations ``S d_red = g`` of one damping, with what the
+    back substitution and the precision need: the inverse point blocks Uinv
+    (n_points, 3, 3) and Y = W U^-1 of the marks' photo blocks Yp (n_e, 6, 3) and
+    of the camera units Yc (n_units, K, 3)."""
+
+    S: np.ndarray
+    g: np.ndarray
+    Uinv: np.ndarray
+    Yp: np.ndarray
+    Yc: np.ndarray
+
+
 class Linearisation:
     """The products of one linearisation (Jacobians fixed), from which the
     reduced system is formed for any damping."""
@@ -354,6 +373,7 @@ class Linearisation:
         ne = st.n_e
         n1 = st.n1
         self.e = e
+        self.A, self.B, self.C = A, B, C  # the weighted Jacobians (photo, point, camera)
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
@@ -382,7 +402,6 @@ class Linearisation:
         self.g_red = rhs
         # point part
         Be, Ae, Ce, ee = B[:ne], A[:ne], C[:ne], e[:ne]
-        npt = st.n_e_points
         if ne:
             U = seg_sum(st.sum_pt, _tdot(Be, Be))
             gp = -seg_sum(st.sum_pt, _tvec(Be, ee))
@@ -403,17 +422,19 @@ class Linearisation:
         self.Wc = seg_sum(st.sum_unit, WcM) if ne else np.zeros((0, st.K, 3))
         self._Wt = None  # W in the layout of the pair products (built on first use)
         self._Wd = None  # dense W of the dense elimination (built on first use)
-        self.extra = []  # (matrix, rhs) pairs added to the reduced system by the caller (priors, scale bars)
-        self.n_points = npt
 
     # -- the reduced system for a damping lam ---------------------------------------
-    def reduce(self, lam=0.0, extra_S=None, extra_g=None):
+    def reduce(self, lam: float = 0.0, extra_S: Optional[np.ndarray] = None,
+               extra_g: Optional[np.ndarray] = None) -> "Reduced":
+        """The reduced system for damping ``lam`` (Marquardt: ``lam`` times the
+        diagonal, floored at DAMPING_DIAG_FLOOR), ``extra_S``/``extra_g`` added
+        (priors and scale bars on the reduced unknowns)."""
         st = self.st
         di = np.arange(3)
         U = self.U
         if lam > 0:
             U = U.copy()
-            U[:, di, di] += lam * np.maximum(self.U_diag, 1e-12)
+            U[:, di, di] += lam * np.maximum(self.U_diag, DAMPING_DIAG_FLOOR)
         Uinv = np.linalg.inv(U) if len(U) else U
         Yp = self.Wp @ np.take(Uinv, st.mk_lp, 0) if len(U) else self.Wp
         Yc = self.Wc @ np.take(Uinv, st.unit_lp, 0) if len(U) else self.Wc
@@ -426,9 +447,9 @@ class Linearisation:
             T -= 0.5 * (self._Wd @ Yd.T)
         elif len(U):
             s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            Ypt, Yct = _rows_first(Yp), _rows_first(Yc)
+            Ypt, Yct = rows_first(Yp), rows_first(Yc)
             if self._Wt is None:
-                self._Wt = (_rows_first(Wp), _rows_first(Wc))
+                self._Wt = (rows_first(Wp), rows_first(Wc))
             Wpt, Wct = self._Wt
             s_ppeq.add(T, Ypt, Wpt, -0.5)
             s_pplt.add(T, Ypt, Wpt, -1.0)
@@ -451,8 +472,8 @@ class Linearisation:
             g += extra_g
         if lam > 0:
             vd = self.V_diag if extra_S is None else self.V_diag + np.diag(extra_S)
-            S[np.diag_indices(n)] += lam * np.maximum(vd, 1e-12)
-        return S, g, Uinv, Yp, Yc
+            S[np.diag_indices(n)] += lam * np.maximum(vd, DAMPING_DIAG_FLOOR)
+        return Reduced(S, g, Uinv, Yp, Yc)
 
     def back_substitute(self, d_red, Uinv, g_pt=None):
         """Point increments (n_e_points, 3) from the reduced increments
@@ -469,7 +490,7 @@ class Linearisation:
         return _mvec(Uinv, g_pt - s)
 
 
-def symmetric_from_upper(X, block=512):
+def symmetric_from_upper(X, block=BLOCK):
     """X with its strict lower triangle replaced by the upper one's transpose
     (in place, by cache-sized blocks)."""
     n = X.shape[0]
@@ -483,7 +504,7 @@ def symmetric_from_upper(X, block=512):
     return X
 
 
-def symmetrise_in_place(T, n, block=512):
+def symmetrise_in_place(T, n, block=BLOCK):
     """T[:n, :n] + T[:n, :n]^T written over T[:n, :n] (by cache-sized blocks);
     returns that view of T."""
     for i in range(0, n, block):
@@ -498,25 +519,12 @@ def symmetrise_in_place(T, n, block=512):
     return T[:n, :n]
 
 
-def symmetric_sum(T, n, block=512):
-    """T[:n, :n] + T[:n, :n]^T as a new array, by cache-sized blocks."""
-    S = np.empty((n, n))
-    for i in range(0, n, block):
-        i1 = min(n, i + block)
-        for j in range(i, n, block):
-            j1 = min(n, j + block)
-            S[i:i1, j:j1] = T[i:i1, j:j1] + T[j:j1, i:i1].T
-            if j != i:
-                S[j:j1, i:i1] = S[i:i1, j:j1].T
-    return S
-
-
 # -- solving the reduced system ------------------------------------------------------
 class Factor:
     """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix
     (dense LAPACK, or SuperLU for large sparse systems)."""
 
-    def __init__(self, S, sparse_above=3000):
+    def __init__(self, S, sparse_above=SPARSE_ABOVE):
         n = S.shape[0]
         d = np.diag(S).copy()
         bad = ~(d > 0)
@@ -525,18 +533,17 @@ class Factor:
         Ss = S * self.scale[:, None]
         Ss *= self.scale[None, :]
         self.sparse = False
-        self.n = n
         self._Ss = None
         if n > sparse_above:
             nnz = np.count_nonzero(Ss)
-            if nnz < 0.08 * n * n:
+            if nnz < SPARSE_DENSITY * n * n:
                 self.sparse = True
                 self._Ss = Ss  # kept for a dense inverse
                 A = sp.csc_matrix(Ss)
                 self.lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                     options={"SymmetricMode": True})
                 dU = self.lu.U.diagonal()
-                if np.any(~(dU > 1e-13 * np.abs(dU).max(initial=1.0))):
+                if np.any(~(dU > SPARSE_PIVOT_RTOL * np.abs(dU).max(initial=1.0))):
                     raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
                 self.min_pivot = float(np.min(np.abs(dU))) if n else 1.0
                 return
@@ -554,8 +561,7 @@ class Factor:
         LAPACK's inverse from the Cholesky factor (dpotri, a third of the work of
         solving for the identity); a sparse factor is replaced by a dense one."""
         if self.sparse:
-            Ss = self._Ss if self._Ss is not None else None
-            cf = sla.cho_factor(Ss, lower=False, check_finite=False)[0]
+            cf = sla.cho_factor(self._Ss, lower=False, check_finite=False)[0]
         else:
             cf = self.cf[0]
         X, info = sla.lapack.dpotri(cf, lower=0, overwrite_c=False)

@@ -20,21 +20,56 @@ points eliminated (solver/normal.py):
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Optional
+
 import numpy as np
 
 from . import datum as dm
-from .normal import Factor
+from .normal import Factor, Reduced, Structure, rows_first
+from .problem import Linearised, Problem, State
 from ..project import PARAM_NAMES
+from ..result import Result
 
 CORRELATION_WARNING = 0.95
 ROT_NAMES = ("rotation x", "rotation y", "rotation z", "X0", "Y0", "Z0")
+#: a factor's smallest (scaled) pivot below this: the reduced matrix is singular
+MIN_PIVOT = 1e-12
+#: reduced systems larger than this are called singular without naming the parameters
+DIAGNOSE_MAX = 6000
+#: eigenvalues below this times the largest span the null space (scaled matrix)
+NULL_RTOL = 1e-10
+#: null vectors named, parameters named per vector, and a parameter's share to be named
+NAMED_NULL_VECTORS = 5
+NAMED_PARAMETERS = 6
+NAMED_SHARE = 0.2
+#: a point block whose smallest eigenvalue is below this times its largest (scaled):
+#: its rays are nearly parallel (an intersection angle below about 0.06 degrees)
+WEAK_POINT_RTOL = 1e-6
+#: the sparse product Q M costs this many times its flops against the pair sums
+PAIRS_COST_RATIO = 20
+#: elements of the dense Q M chunk of the sparse coupling (memory bound)
+COUPLED_CHUNK_ELEMS = 2 ** 24
 
 
+@dataclass
 class Covariance:
-    """Cofactor blocks (multiply by sigma0^2 for covariances)."""
+    """Cofactor blocks (multiply by sigma0^2 for covariances), and the pieces they
+    are made of that the blunder detection reuses."""
+
+    Q: np.ndarray  # (n_red, n_red) cofactors of the reduced unknowns
+    Q1: np.ndarray  # (n1, n1) Q with the sink row and column (zero)
+    Qp: np.ndarray  # (n_points, 3, 3) the eliminated points' blocks
+    Uinv: np.ndarray
+    Yp: np.ndarray
+    Yc: np.ndarray
+    factor: Factor
+    M: Optional[object] = None  # sparse coupling matrix (column block j: Y_j), when formed
+    QY: Optional[np.ndarray] = None  # Q Y (dense elimination)
+    inner: Optional[dict] = None  # inner-constraint blocks (free networks): points, photos, red_points
 
 
-def parameter_names(prob):
+def parameter_names(prob: Problem) -> list[str]:
     P = prob.project
     names = [""] * prob.n_red
     st = prob.st
@@ -52,21 +87,21 @@ def parameter_names(prob):
     return names
 
 
-def rank_check(prob, S):
-    """None if the reduced matrix is regular, else a message naming the
-    parameters of its null space and why."""
+def rank_check(prob: Problem, S: np.ndarray) -> tuple[Optional[str], Optional[Factor]]:
+    """(None, its factor) if the reduced matrix is regular, else (a message naming
+    the parameters of its null space and why, None)."""
     try:
         f = Factor(S)
-        if f.min_pivot > 1e-12:
+        if f.min_pivot > MIN_PIVOT:
             return None, f
     except np.linalg.LinAlgError:
         f = None
     return diagnose(prob, S), None
 
 
-def diagnose(prob, S):
+def diagnose(prob: Problem, S: np.ndarray) -> str:
     n = S.shape[0]
-    if n > 6000:
+    if n > DIAGNOSE_MAX:
         return "the normal matrix is singular (the network is too large to name the parameters)"
     d = np.diag(S).copy()
     zero = ~(d > 0)
@@ -78,13 +113,13 @@ def diagnose(prob, S):
     s = 1 / np.sqrt(d)
     Ss = S * s[:, None] * s[None, :]
     w, V = np.linalg.eigh(Ss)
-    null = np.flatnonzero(w < 1e-10 * max(w[-1], 1e-300))
-    for k in null[:5]:
+    null = np.flatnonzero(w < NULL_RTOL * max(w[-1], 1e-300))
+    for k in null[:NAMED_NULL_VECTORS]:
         v = V[:, k] * s
         v /= np.abs(v).max()
-        big = np.flatnonzero(np.abs(v) > 0.2)
+        big = np.flatnonzero(np.abs(v) > NAMED_SHARE)
         big = big[np.argsort(-np.abs(v[big]))]
-        who = [names[i] for i in big[:6]]
+        who = [names[i] for i in big[:NAMED_PARAMETERS]]
         cams = [nm for nm in who if nm.startswith("camera")]
         photos = [nm for nm in who if nm.startswith("photo")]
         if cams and not photos:
@@ -96,25 +131,25 @@ def diagnose(prob, S):
         else:
             why = ("the datum is not defined (position, orientation or scale is free): add control, "
                    "or solve as a free network")
-        msgs.append(f"{why}: {', '.join(who)}{' ...' if len(big) > 6 else ''}")
+        msgs.append(f"{why}: {', '.join(who)}{' ...' if len(big) > NAMED_PARAMETERS else ''}")
     if not msgs:
         msgs.append("the normal matrix is numerically singular")
     return "rank deficient: " + "; ".join(msgs)
 
 
-def weak_points(prob, lin):
+def weak_points(prob: Problem, lin: Linearised) -> list[str]:
     """Points whose 3x3 block is (nearly) singular: their rays are (nearly) parallel."""
-    U = lin.U
+    U = lin.normal.U
     if not len(U):
         return []
     d = np.sqrt(np.maximum(np.einsum("nii->ni", U), 1e-300))
     Us = U / d[:, :, None] / d[:, None, :]
     ev = np.linalg.eigvalsh(Us)
-    bad = np.flatnonzero(ev[:, 0] < 1e-6 * ev[:, 2])  # intersection angle below ~0.06 deg
+    bad = np.flatnonzero(ev[:, 0] < WEAK_POINT_RTOL * ev[:, 2])
     return [prob.project.point_ids[prob.e_points[k]] for k in bad]
 
 
-def _coupling_matrix(st, Yp, Yc):
+def coupling_matrix(st: Structure, Yp: np.ndarray, Yc: np.ndarray):
     """M (n1 x 3 n_points, sparse CSC): column block j is Y_j = W_j U_j^-1 of point j,
     so that cov(reduced, point j) = -Q M_j and Q_jj = U_j^-1 + M_j^T Q M_j."""
     import scipy.sparse as sp
@@ -132,7 +167,8 @@ def _coupling_matrix(st, Yp, Yc):
     return sp.csc_matrix((vals, (rows, cols)), shape=(st.n1, 3 * npts))
 
 
-def coupled_blocks(st, Q1, M, want_marks=False, max_elems=2 ** 24):
+def coupled_blocks(st: Structure, Q1: np.ndarray, M, want_marks: bool = False,
+                   max_elems: int = COUPLED_CHUNK_ELEMS) -> tuple[np.ndarray, Optional[np.ndarray]]:
     """Point blocks M_j^T Q M_j (npts,3,3) and, with ``want_marks``, for every
     eliminated mark a the rows of Q M_j(a) at the mark's reduced columns
     (photo 6 + camera K): (n_e, 6+K, 3).  Chunked over points."""
@@ -162,23 +198,21 @@ def coupled_blocks(st, Q1, M, want_marks=False, max_elems=2 ** 24):
     return out, Rm
 
 
-def use_pairs(st):
+def use_pairs(st: Structure) -> bool:
     """Sum over the pairs of marks of each point (cost ~ pairs x 36) rather than
     the sparse product Q M (cost ~ n_red x nnz(M)), when that is cheaper."""
     pairs = len(st.pp_a) + len(st.pp_eq) + len(st.pc_a)
     nnz = 18 * st.n_e + 3 * int(np.count_nonzero(st.uidx != st.n_red))  # nonzeros of M
-    return st.n_red * nnz > 20 * 36 * pairs
+    return st.n_red * nnz > PAIRS_COST_RATIO * 36 * pairs
 
 
-def covariance(prob, run, factor=None):
-    """Cofactor matrices of the final state: Q_rr (dense) and the point blocks."""
-    lin = run.lin
+def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[Reduced] = None,
+               factor: Optional[Factor] = None) -> Covariance:
+    """Cofactor matrices of the state ``state`` linearised as ``lin``: Q_rr (dense)
+    and the point blocks.  ``reduced``: the undamped reduced system of ``lin`` if
+    already formed; ``factor``: its factor if already computed."""
     st = prob.st
-    red0 = getattr(run, "red0", None)
-    if red0 is not None and red0[0] is lin:  # already formed by the adjustment's rank check
-        S, g, Uinv, Yp, Yc = red0[1:]
-    else:
-        S, g, Uinv, Yp, Yc = prob.reduced_system(lin, 0.0)
+    S, g, Uinv, Yp, Yc = reduced if reduced is not None else prob.reduced_system(lin, 0.0)
     f = factor if factor is not None else Factor(S)
     Q = f.inverse()
     if len(prob.red_fixed):
@@ -189,22 +223,19 @@ def covariance(prob, run, factor=None):
     Q1[: st.n_red, : st.n_red] = Q
     npts = st.n_e_points
     Qp = Uinv.copy()
-    cov = Covariance()
-    cov.M = None
-    cov.QY = None
+    M = QY = None
     if npts and st.dense_schur:
         # few reduced unknowns: Y dense (n1 x 3 n_points), Q Y one BLAS product
         Yd = st.dense_points(Yp, Yc)
-        cov.QY = Q1 @ Yd
-        Qp += np.einsum("rja,rjb->jab", Yd.reshape(n1, npts, 3), cov.QY.reshape(n1, npts, 3), optimize=True)
+        QY = Q1 @ Yd
+        Qp += np.einsum("rja,rjb->jab", Yd.reshape(n1, npts, 3), QY.reshape(n1, npts, 3), optimize=True)
         fx = prob.pt_fixed_e
         Qp[:, np.arange(3), np.arange(3)] *= ~fx
     elif npts:
         if use_pairs(st):
             # sum over the pairs of each point's units, Q's blocks taken once per photo pair
-            from .normal import _rows_first
             s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            Ypt, Yct = _rows_first(Yp), _rows_first(Yc)
+            Ypt, Yct = rows_first(Yp), rows_first(Yc)
             lpm, lpu = st.mk_lp, st.unit_lp
             extra = s_ppeq.block_sums(Q1, Ypt, Ypt, lpm, npts, False)
             extra += s_pplt.block_sums(Q1, Ypt, Ypt, lpm, npts, True)
@@ -212,23 +243,21 @@ def covariance(prob, run, factor=None):
             extra += s_cceq.block_sums(Q1, Yct, Yct, lpu, npts, False)
             extra += s_cclt.block_sums(Q1, Yct, Yct, lpu, npts, True)
         else:
-            cov.M = _coupling_matrix(st, Yp, Yc)
-            extra, _ = coupled_blocks(st, Q1, cov.M)
+            M = coupling_matrix(st, Yp, Yc)
+            extra, _ = coupled_blocks(st, Q1, M)
         Qp += extra
         fx = prob.pt_fixed_e
         Qp[:, np.arange(3), np.arange(3)] *= ~fx
-    cov.Q, cov.Q1, cov.Qp, cov.Uinv, cov.Yp, cov.Yc, cov.factor = Q, Q1, Qp, Uinv, Yp, Yc, f
-    cov.inner = None
+    cov = Covariance(Q, Q1, Qp, Uinv, Yp, Yc, f, M, QY)
     if prob.datum.inner:
-        cov.inner = _inner_transform(prob, run, cov)
+        cov.inner = _inner_transform(prob, lin, state, cov)
     return cov
 
 
-def _inner_transform(prob, run, cov):
+def _inner_transform(prob: Problem, lin: Linearised, state: State, cov: Covariance) -> dict:
     """Diagonal blocks of the inner-constraint (minimum trace) covariance."""
-    cam_params, R, X0, xyz = run.state
+    cam_params, R, X0, xyz = state
     st = prob.st
-    lin = run.lin
     F = prob.datum.free
     d = F.shape[1]
     pts = np.flatnonzero(prob.adj_pt)
@@ -261,7 +290,7 @@ def _inner_transform(prob, run, cov):
             rhs[prob.red_fixed] = 0.0
         zr = cov.Q @ rhs
         h_fixed = np.where(prob.pt_fixed_e, 0.0, h)
-        ze = lin.back_substitute(zr, cov.Uinv, h_fixed)
+        ze = lin.normal.back_substitute(zr, cov.Uinv, h_fixed)
         ze[prob.pt_fixed_e] = 0.0
         Z_r[:, k] = zr
         Z_e[:, :, k] = ze
@@ -292,9 +321,10 @@ def _inner_transform(prob, run, cov):
     return out
 
 
-def compute(prob, run, result, factor=None):
+def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduced: Optional[Reduced] = None,
+            factor: Optional[Factor] = None) -> Covariance:
     """Fill the result's standard deviations and correlations; returns the Covariance."""
-    cov = covariance(prob, run, factor)
+    cov = covariance(prob, lin, state, reduced, factor)
     s0 = result.sigma0 if np.isfinite(result.sigma0) else 1.0
     st = prob.st
     P = prob.project

@@ -16,15 +16,32 @@ import numpy as np
 
 from ..project import PARAM_INDEX, Camera
 
-C, X0, Y0, K1, K2, K3, P1, P2, B1, B2 = range(10)
+#: Positions of the parameters in a parameter vector (PARAM_NAMES order).
+C, X0, Y0, K1, K2, K3, P1, P2, B1, B2 = (PARAM_INDEX[k] for k in ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2",
+                                                                  "b1", "b2"))
 
 
 # -- pixel <-> image frame ----------------------------------------------------
 def pixel_to_image(xy_px: np.ndarray, cam: Camera) -> np.ndarray:
+    return pixel_to_image_arrays(xy_px, cam.width_px, cam.height_px, cam.pixel_mm)
+
+
+def pixel_to_image_arrays(xy_px: np.ndarray, width_px, height_px, pixel_mm) -> np.ndarray:
+    """:func:`pixel_to_image` with the image size and pixel pitch given per point
+    (arrays broadcasting against ``xy_px[..., 0]``): marks of several cameras at once."""
     xy_px = np.asarray(xy_px, float)
-    x = (xy_px[..., 0] - cam.width_px / 2.0) * cam.pixel_mm
-    y = (cam.height_px / 2.0 - xy_px[..., 1]) * cam.pixel_mm
+    x = (xy_px[..., 0] - width_px / 2.0) * pixel_mm
+    y = (height_px / 2.0 - xy_px[..., 1]) * pixel_mm
     return np.stack([x, y], axis=-1)
+
+
+def marks_to_image(cameras, camera_of_mark: np.ndarray, xy_px: np.ndarray):
+    """Marks in pixels (n, 2) of the cameras ``cameras[camera_of_mark]`` -> image
+    coordinates (n, 2) in mm, and each mark's pixel pitch (n,) in mm."""
+    pitch = np.array([c.pixel_mm for c in cameras], float)[camera_of_mark]
+    w = np.array([c.width_px for c in cameras], float)[camera_of_mark]
+    h = np.array([c.height_px for c in cameras], float)[camera_of_mark]
+    return pixel_to_image_arrays(xy_px, w, h, pitch), pitch
 
 
 def image_to_pixel(xy_mm: np.ndarray, cam: Camera) -> np.ndarray:
@@ -36,11 +53,13 @@ def image_to_pixel(xy_mm: np.ndarray, cam: Camera) -> np.ndarray:
 
 # -- distortion ---------------------------------------------------------------
 def correction(xb: np.ndarray, yb: np.ndarray, p: np.ndarray):
-    """The correction (dx, dy) at reduced coordinates (xb, yb) for parameters p (10,)."""
+    """The correction (dx, dy) at reduced coordinates (xb, yb) for parameters p:
+    one vector (10,) for all points, or one row per point (n, 10)."""
     r2 = xb * xb + yb * yb
-    radial = r2 * (p[K1] + r2 * (p[K2] + r2 * p[K3]))
-    dx = xb * radial + p[P1] * (r2 + 2 * xb * xb) + 2 * p[P2] * xb * yb + p[B1] * xb + p[B2] * yb
-    dy = yb * radial + 2 * p[P1] * xb * yb + p[P2] * (r2 + 2 * yb * yb)
+    radial = r2 * (p[..., K1] + r2 * (p[..., K2] + r2 * p[..., K3]))
+    p1, p2 = p[..., P1], p[..., P2]
+    dx = xb * radial + p1 * (r2 + 2 * xb * xb) + 2 * p2 * xb * yb + p[..., B1] * xb + p[..., B2] * yb
+    dy = yb * radial + 2 * p1 * xb * yb + p2 * (r2 + 2 * yb * yb)
     return dx, dy
 
 
@@ -67,16 +86,24 @@ def correction_partials(xb: np.ndarray, yb: np.ndarray, out=None) -> np.ndarray:
     return J
 
 
-def correction_gradient(xb: np.ndarray, yb: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """d(xb + dx, yb + dy)/d(xb, yb): shape (n, 2, 2)."""
+def correction_gradient(xb: np.ndarray, yb: np.ndarray, p: np.ndarray, out=None, negate: bool = False) -> np.ndarray:
+    """d(xb + dx, yb + dy)/d(xb, yb): shape (n, 2, 2), p one vector (10,) or one
+    row per point (n, 10); into ``out`` if given, negated with ``negate`` (the
+    partials of the residual by the principal point)."""
     r2 = xb * xb + yb * yb
-    radial = r2 * (p[K1] + r2 * (p[K2] + r2 * p[K3]))
-    dradial = 2 * (p[K1] + r2 * (2 * p[K2] + 3 * r2 * p[K3]))  # d(radial)/d(r2) * 2
-    a = 1 + radial + xb * xb * dradial + 6 * p[P1] * xb + 2 * p[P2] * yb + p[B1]
-    b = xb * yb * dradial + 2 * p[P1] * yb + 2 * p[P2] * xb + p[B2]
-    c = xb * yb * dradial + 2 * p[P1] * yb + 2 * p[P2] * xb
-    d = 1 + radial + yb * yb * dradial + 2 * p[P1] * xb + 6 * p[P2] * yb
-    return np.stack([np.stack([a, b], -1), np.stack([c, d], -1)], -2)
+    k1, k2, k3, p1, p2 = p[..., K1], p[..., K2], p[..., K3], p[..., P1], p[..., P2]
+    radial = r2 * (k1 + r2 * (k2 + r2 * k3))
+    dradial = 2 * (k1 + r2 * (2 * k2 + 3 * r2 * k3))  # d(radial)/d(r2) * 2
+    g = np.empty(np.shape(xb) + (2, 2)) if out is None else out
+    one = 1 + radial
+    cross = xb * yb * dradial + 2 * p1 * yb + 2 * p2 * xb
+    g[..., 0, 0] = one + xb * xb * dradial + 6 * p1 * xb + 2 * p2 * yb + p[..., B1]
+    g[..., 0, 1] = cross + p[..., B2]
+    g[..., 1, 0] = cross
+    g[..., 1, 1] = one + yb * yb * dradial + 2 * p1 * xb + 6 * p2 * yb
+    if negate:
+        np.negative(g, out=g)
+    return g
 
 
 def undistort(xy_mm: np.ndarray, p: np.ndarray) -> np.ndarray:

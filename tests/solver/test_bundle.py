@@ -16,8 +16,9 @@ from solver.geometry import rotation
 from solver import simulate  # noqa: E402
 from solver.adjustment.bundle import adjust  # noqa: E402
 from solver.project import Camera, make_project, replace  # noqa: E402
-from solver.result import empty_result  # noqa: E402
+from solver.numerics.lm import Termination  # noqa: E402
 
+from adjustment_support import truth_start  # noqa: E402
 from camcal_pm import CAMCAL, PMEXPORT, read_pmexport  # noqa: E402
 
 DBAT_SIGMA0 = 1.6148
@@ -25,21 +26,6 @@ DBAT_C = 7.457
 
 needs_camcal = pytest.mark.skipif(not PMEXPORT.exists(),
                                   reason=f"shared camcal data not found at {CAMCAL} (needs ../shared)")
-
-
-def truth_start(P, T, rng=0, rot=0.01, pos=0.02, pts=0.01, zero_distortion=True):
-    """The truth perturbed: a start for synthetic tests."""
-    g = np.random.default_rng(rng)
-    r = empty_result(P)
-    r.R[:] = [rotation.exp_so3(g.normal(0, rot, 3)) @ R for R in T["R"]]
-    r.X0[:] = T["X0"] + g.normal(0, pos, T["X0"].shape)
-    r.xyz[:] = T["xyz"] + g.normal(0, pts, T["xyz"].shape)
-    r.photo_ok[:] = True
-    r.point_ok[:] = True
-    r.camera_params[:] = T["camera_params"]
-    if zero_distortion:
-        r.camera_params[:, 1:] = 0.0
-    return r
 
 
 # -- the observation model ------------------------------------------------------------
@@ -135,7 +121,7 @@ def test_hattori_minimal_datum_recovers_interior_orientation_honestly():
         if k == 0:
             assert np.all(np.abs(z[0]) < 3), z[0]
             # seven coordinates held: Z of a, X Y Z of b and c
-            assert r._problem.datum.fixed.sum() == 7
+            assert r.adjustment.problem.datum.fixed.sum() == 7
     z = np.abs(np.array(z))
     inside = np.mean(z < 2)
     assert 0.88 < inside < 0.995, inside  # about 95 % of the true errors inside 2 sigma
@@ -313,6 +299,32 @@ def test_camera_prior_sigma_holds_a_parameter():
     assert r.camera_std[0, 0] < 2e-6
 
 
+# -- options and termination ------------------------------------------------------------------
+def test_options_are_validated_with_a_clear_message():
+    P, T = _ring()
+    st = truth_start(P, T)
+    with pytest.raises(TypeError, match="unknown option.*max_iter.*known:.*max_iterations"):
+        adjust(P, st, max_iter=5)
+    for bad, what in ((dict(max_iterations=-1), "max_iterations=-1"), (dict(tolerance=0.0), "tolerance=0.0"),
+                      (dict(datum="free"), "datum='free'.*'inner'"), (dict(critical_value=float("nan")), "critical"),
+                      (dict(blunders="yes"), "blunders='yes'"), (dict(datum_points=("1", "2")), "datum_points")):
+        with pytest.raises(ValueError, match=what):
+            adjust(P, st, **bad)
+
+
+def test_termination_is_a_status_not_a_string():
+    P, T = _ring()
+    r = adjust(P, truth_start(P, T), datum="inner", blunders=False)
+    assert r.status == Termination.CONVERGED and r.converged and r.message.startswith("converged")
+    r = adjust(P, truth_start(P, T), datum="inner", blunders=False, max_iterations=1)
+    assert r.status == Termination.MAX_ITERATIONS and not r.converged
+    assert r.message == "did not converge within 1 iterations"
+    r = adjust(P, truth_start(P, T), datum="inner", should_stop=lambda: True)
+    assert r.status == Termination.CANCELLED and r.message == "cancelled after 0 iterations"
+    assert r.camera_std is None and r.flagged == []  # no precision, no blunder detection after a cancel
+    assert "adjustment NOT converged after 0 iterations" in r.brief_report()
+
+
 # -- failure modes --------------------------------------------------------------------------
 def test_divergence_is_reported_not_returned_as_a_solution():
     P, T = _ring()
@@ -337,6 +349,7 @@ def test_rank_deficiency_is_named():
     r = adjust(Q, truth_start(Q, T2, pos=0.0), datum="inner", blunders=False, max_iterations=5)
     assert not r.converged
     assert "rank deficient" in r.message and "rays do not intersect" in r.message
+    assert r.status == Termination.MAX_ITERATIONS or r.status == Termination.SINGULAR
 
 
 # -- the two ways of eliminating the points give the same adjustment ----------------------------
@@ -353,7 +366,7 @@ def test_dense_and_pairwise_elimination_agree(monkeypatch):
         monkeypatch.setattr(precision, "use_pairs", (lambda s: mode == "pairs"))
         r = adjust(P, st, datum="inner")
         assert r.converged, r.message
-        assert r._problem.st.dense_schur == (mode == "dense")
+        assert r.adjustment.problem.st.dense_schur == (mode == "dense")
         runs[mode] = r
     a = runs["dense"]
     assert len(a.flagged) >= 60

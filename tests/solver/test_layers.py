@@ -10,6 +10,7 @@ SOLVER = REPO / "solver"
 
 #: the layers, bottom first: a module may import its own layer's package and the layers below
 LAYERS = {
+    "numerics": 0,  # generic numerical methods: import nothing of the solver
     "project": 0,
     "sensor": 1,
     "geometry": 2,

@@ -1,0 +1,436 @@
+"""The least-squares problem of one bundle adjustment.
+
+:class:`Problem` holds everything fixed while the unknowns change: which
+marks, photos, points and camera parameters take part, the datum
+(solver/adjustment/datum.py), the weights, the structure of the normal
+equations (solver/adjustment/normal.py).  Its methods are the functions the
+generic Levenberg-Marquardt (solver/numerics/lm.py) is given:
+
+* :meth:`Problem.linearise` (state -> :class:`Linearised`),
+* :meth:`Problem.damped_step` (the reduced normal equations for a damping,
+  solved: an ``lm.Step``),
+* :meth:`Problem.update` (state + step -> new state; rotations multiplicative,
+  R <- exp([d]x) R, free networks projected onto the inner-constraint datum),
+* :meth:`Problem.evaluate` (state -> cost, marks behind their cameras),
+
+and :func:`iterate` runs the iteration on it.  A state is the tuple
+``(camera_params (ncam, 10), R (m, 3, 3), X0 (m, 3), xyz (n, 3))``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..geometry.rotation import exp_so3
+from ..numerics import lm
+from ..project import Project
+from ..result import Result
+from ..sensor import camera as cm
+from . import collinearity as col
+from . import datum as dm
+from .normal import Factor, Linearisation, Reduced, Structure
+
+State = tuple  # (camera_params, R, X0, xyz)
+
+#: a photo needs this many marks, a free point this many rays, to take part
+MIN_PHOTO_MARKS = 3
+MIN_POINT_RAYS = 2
+#: rounds of pruning photos and points below those counts (each may cause the other)
+PRUNE_ROUNDS = 10
+#: parameters per photo (rotation increment, centre) and per point among the unknowns
+PHOTO_UNKNOWNS = 6
+POINT_UNKNOWNS = 3
+
+
+@dataclass
+class Linearised:
+    """A state's residuals and the normal equations of its linearisation."""
+
+    normal: Linearisation  # the products of the normal equations (weighted Jacobians inside)
+    v_mm: np.ndarray  # (n, 2) residuals in mm, structure order
+    uvw: np.ndarray  # (n, 3) camera-frame coordinates
+    e: np.ndarray  # (n, 2) weighted residuals
+    cost: float  # weighted sum of squares, priors and scale bars included
+    g_red: np.ndarray  # right-hand side of the reduced unknowns (priors and scale bars included, fixed zero)
+    extra_S: Optional[np.ndarray]  # priors and scale bars in the reduced matrix (None: nothing)
+    extra_g: np.ndarray
+    violations: int  # marks whose point is not in front of the camera
+
+
+@dataclass
+class Residuals:
+    """Only the residuals of a state (what the robust reweighting needs between passes)."""
+
+    v_mm: np.ndarray
+    uvw: np.ndarray
+    e: np.ndarray
+    cost: float
+
+
+class Problem:
+    """Everything fixed during one adjustment: which marks, photos, points and
+    parameters take part, the datum, the structure of the normal equations."""
+
+    def __init__(self, project: Project, start: Result, mark_mask: Optional[np.ndarray] = None,
+                 datum: Optional[str] = None, datum_points=None, mark_weights: Optional[np.ndarray] = None):
+        P = project
+        self.project = P
+        mk = P.marks
+        m, n, ncam = P.n_photos, P.n_points, len(P.cameras)
+        self.warnings: list[str] = []
+        used = np.ones(len(mk), bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
+        used &= np.all(np.isfinite(mk.xy_px), axis=1) & (mk.sigma_px > 0)
+        photo_ok = start.photo_ok & np.all(np.isfinite(start.X0), axis=1) & np.all(np.isfinite(start.R), axis=(1, 2))
+        point_ok = start.point_ok & np.all(np.isfinite(start.xyz), axis=1)
+        xyz = start.xyz.copy()
+        use_control = datum not in ("inner", "minimal")
+        if not use_control and len(P.control):
+            self.warnings.append(f"datum {datum!r}: the control points are not used")
+        C = P.control if use_control else None
+        # control points with coordinates known but no approximation: take the control values
+        full_ctrl = np.zeros(n, bool)
+        if C is not None and len(C):
+            fc = np.all(np.isfinite(C.xyz), axis=1)
+            full_ctrl[C.point[fc]] = True
+            miss = fc & ~point_ok[C.point]
+            xyz[C.point[miss]] = C.xyz[miss]
+            point_ok[C.point[miss]] = True
+        self.unpositioned: dict[str, str] = {}
+        self.unoriented: dict[str, str] = {}
+        # prune until every photo has 3 marks and every free point 2 rays
+        for _ in range(PRUNE_ROUNDS):
+            u = used & photo_ok[mk.photo] & point_ok[mk.point]
+            rays = np.bincount(mk.point[u], minlength=n)
+            bad_pt = point_ok & (rays < MIN_POINT_RAYS) & ~full_ctrl
+            for j in np.flatnonzero(bad_pt & (rays == 1)):
+                self.unpositioned[P.point_ids[j]] = "measured on one photo only"
+            point_ok &= ~bad_pt
+            u = used & photo_ok[mk.photo] & point_ok[mk.point]
+            cnt = np.bincount(mk.photo[u], minlength=m)
+            bad_ph = photo_ok & (cnt < MIN_PHOTO_MARKS)
+            for i in np.flatnonzero(bad_ph):
+                self.unoriented[P.photos[i].id] = f"only {cnt[i]} usable marks ({MIN_PHOTO_MARKS} needed)"
+            photo_ok &= ~bad_ph
+            if not bad_pt.any() and not bad_ph.any():
+                break
+        used &= photo_ok[mk.photo] & point_ok[mk.point]
+        self.used = used
+        rays = np.bincount(mk.point[used], minlength=n)
+        adj_pt = point_ok & (rays > 0)
+        self.photo_ok, self.point_ok = photo_ok, point_ok
+        self.adj_pt = adj_pt
+        # datum
+        self.datum = dm.plan(P, xyz, adj_pt, datum=datum, datum_points=datum_points, use_control=use_control)
+        self.warnings += self.datum.warnings
+        self.xyz0 = xyz
+        # reduced points: scale bar ends
+        red_pt = np.zeros(n, bool)
+        red_pt[self.datum.sb_a] = True
+        red_pt[self.datum.sb_b] = True
+        red_pt &= adj_pt
+        # layout of the reduced unknowns: photos, reduced points, cameras
+        photo_col = np.full(m, -1)
+        ph = np.flatnonzero(photo_ok & (np.bincount(mk.photo[used], minlength=m) > 0))
+        photo_col[ph] = PHOTO_UNKNOWNS * np.arange(len(ph))
+        col_ = PHOTO_UNKNOWNS * len(ph)
+        rpt_col = np.full(n, -1)
+        rp = np.flatnonzero(red_pt)
+        rpt_col[rp] = col_ + POINT_UNKNOWNS * np.arange(len(rp))
+        col_ += POINT_UNKNOWNS * len(rp)
+        cam_used = np.bincount(P.photo_camera()[ph], minlength=ncam) > 0
+        masks = [P.cameras[q].estimated_mask() & cam_used[q] for q in range(ncam)]
+        K = max(1, max((int(mq.sum()) for mq in masks), default=1))
+        cam_cols = np.zeros((ncam, K), int)
+        cam_sel = np.zeros((ncam, K), int)
+        for q in range(ncam):
+            sel = np.flatnonzero(masks[q])
+            cam_sel[q, : len(sel)] = sel
+            cam_cols[q, : len(sel)] = col_ + np.arange(len(sel))
+            cam_cols[q, len(sel):] = -1
+            col_ += len(sel)
+        n_red = col_
+        cam_cols[cam_cols < 0] = n_red
+        self.n_red = n_red
+        # mark order: eliminated points sorted by (point, camera, photo), then reduced points
+        idx = np.flatnonzero(used)
+        camof = P.photo_camera()
+        mcam = camof[mk.photo[idx]]
+        isred = red_pt[mk.point[idx]]
+        order = np.lexsort((mk.photo[idx], mcam, mk.point[idx], isred))
+        idx = idx[order]
+        self.mark_idx = idx
+        n_e = int(np.sum(~red_pt[mk.point[idx]]))
+        self.st = Structure(n_red, photo_col, cam_cols, cam_sel, rpt_col, mk.photo[idx], mk.point[idx],
+                            camof[mk.photo[idx]], n_e)
+        # observations in mm and weights
+        cams = P.cameras
+        self.obs_mm, pix = cm.marks_to_image(cams, mcam[order], mk.xy_px[idx])
+        self.pixel_mm = pix
+        sig = mk.sigma_px[idx] * pix
+        wt = 1.0 / sig
+        if mark_weights is not None:
+            wt = wt * np.sqrt(np.asarray(mark_weights, float)[idx])
+        self.wt = wt
+        self.ph_adj = ph
+        self.red_pt = red_pt
+        self.e_points = self.st.e_points
+        fx = self.datum.fixed | self.datum.temp_fixed
+        self.fixed_all = fx
+        self.pt_fixed_e = fx[self.e_points]
+        self.pt_prior_w_e = self.datum.prior_w[self.e_points]
+        self.fixed_mark = fx[self.st.mk_point]  # (n, 3)
+        self._fixed_any = bool(self.fixed_mark.any())
+        used_cams = np.unique(self.st.mk_cam)
+        self._one_cam = int(used_cams[0]) if len(used_cams) == 1 else None
+        rows = cam_sel[used_cams]
+        self._one_sel = (rows[0].copy() if len(rows) and np.all(rows == rows[0]) and np.all(cam_cols[used_cams] != n_red)
+                         else None)
+        rfix = []
+        for j in rp:
+            for k in range(3):
+                if fx[j, k]:
+                    rfix.append(rpt_col[j] + k)
+        self.red_fixed = np.array(rfix, int)
+        # camera priors
+        pr_idx, pr_w, pr_val = [], [], []
+        for q in range(ncam):
+            ps = cams[q].prior_sigma
+            if ps is None:
+                continue
+            for k, pidx in enumerate(cam_sel[q]):
+                if cam_cols[q, k] == n_red:
+                    continue
+                sgm = ps[pidx]
+                if np.isfinite(sgm) and sgm > 0:
+                    pr_idx.append((q, pidx, cam_cols[q, k]))
+                    pr_w.append(1.0 / sgm)
+                    pr_val.append(cams[q].params[pidx])
+        self.cam_prior = (np.array(pr_idx, int).reshape(-1, 3), np.array(pr_w), np.array(pr_val))
+        self.n_obs = 2 * len(idx) + int(np.sum(self.datum.prior_w[adj_pt] > 0)) + len(self.datum.sb_a) + len(pr_w)
+        n_unknowns = n_red + 3 * self.st.n_e_points - int(np.sum(fx[self.e_points])) - len(self.red_fixed)
+        self.n_unknowns = n_unknowns
+        self.redundancy = self.n_obs - n_unknowns
+        # caches: the last evaluated state's residuals (a linearisation may follow), the last
+        # linearised state's Jacobians (reweighting: same state, new weights), the gauge basis
+        self._res = None
+        self._jac = None
+        self._G = None
+
+    # -- state -----------------------------------------------------------------------
+    def per_mark(self, cam_params, R, X0, xyz):
+        st = self.st
+        n = len(st.mk_cam)
+        # one camera: its parameters broadcast (a view), not copied to every mark
+        pp = (np.broadcast_to(cam_params[self._one_cam], (n, cam_params.shape[1])) if self._one_cam is not None
+              else cam_params[st.mk_cam])
+        return (pp, R[st.mk_photo], X0[st.mk_photo], xyz[st.mk_point])
+
+    def extra_terms(self, cam_params, xyz):
+        """Weighted residuals of camera priors, point priors of reduced and
+        eliminated points, scale bars: their cost, and their reduced-system parts."""
+        n = self.n_red
+        ci, cw, cv = self.cam_prior
+        D = self.datum
+        has = D.prior_w > 0
+        any_x = bool(len(ci)) or bool(len(D.sb_a)) or bool((self.red_pt & has.any(axis=1)).any())
+        S = np.zeros((n, n)) if any_x else None  # None: nothing enters the reduced matrix
+        g = np.zeros(n)
+        cost = 0.0
+        if len(ci):
+            e = (cam_params[ci[:, 0], ci[:, 1]] - cv) * cw
+            S[ci[:, 2], ci[:, 2]] += cw ** 2
+            g[ci[:, 2]] -= cw * e
+            cost += float(e @ e)
+        # point priors (weighted control)
+        pw = D.prior_w
+        if has.any():
+            dd = np.where(has, xyz - np.nan_to_num(D.prior_xyz), 0.0)
+            cost += float(np.sum(pw * dd * dd))
+            # reduced points' priors enter S here; eliminated ones enter U
+            for j in np.flatnonzero(self.red_pt & has.any(axis=1)):
+                c0 = self.st.rpt_col[j]
+                for k in range(3):
+                    if has[j, k]:
+                        S[c0 + k, c0 + k] += pw[j, k]
+                        g[c0 + k] -= pw[j, k] * dd[j, k]
+        if len(D.sb_a):
+            e, J = dm.scalebar_terms(D, xyz)
+            cost += float(e @ e)
+            ca, cb = self.st.rpt_col[D.sb_a], self.st.rpt_col[D.sb_b]
+            for k in range(len(e)):
+                ia, ib = ca[k] + np.arange(3), cb[k] + np.arange(3)
+                Ja = J[k] * ~self.fixed_all[D.sb_a[k]]
+                Jb = -J[k] * ~self.fixed_all[D.sb_b[k]]
+                for i1, J1 in ((ia, Ja), (ib, Jb)):
+                    g[i1] -= J1 * e[k]
+                    for i2, J2 in ((ia, Ja), (ib, Jb)):
+                        S[np.ix_(i1, i2)] += np.outer(J1, J2)
+        return cost, S, g
+
+    def evaluate(self, state: State) -> tuple[float, int]:
+        """The cost of a state and how many marks have their point behind the camera."""
+        cam_params, R, X0, xyz = state
+        pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
+        v, uvw = col.residuals(self.obs_mm, pp, Rm, X0m, Xm)
+        e = v * self.wt[:, None]
+        c = float(np.sum(e * e))
+        behind = int(np.sum(~(uvw[:, 2] < 0)))
+        cost = c + self.extra_terms(cam_params, xyz)[0]
+        self._res = (state, (v, uvw), (pp, Rm, X0m, Xm), cost)  # the linearisation may follow
+        return cost, behind
+
+    def residuals(self, state: State) -> Residuals:
+        """The residuals of the state :meth:`evaluate` saw last (with today's weights)."""
+        key, (v, uvw), _, cost = self._res
+        assert key is state
+        return Residuals(v, uvw, v * self.wt[:, None], cost)
+
+    def weighted_jacobians(self, cam_params, R, X0, xyz, wt: Optional[np.ndarray] = None):
+        """Residuals v (mm), uvw, and with the weights ``wt`` (default self.wt) the
+        weighted residuals e and Jacobians A (photo), B (point), C (camera), and
+        A and C side by side in one array AC (A and C are views of it)."""
+        st = self.st
+        key = (cam_params, R, X0, xyz)
+        last = self._jac
+        if last is not None and all(a is b for a, b in zip(last[0], key)):
+            v, uvw, Jp, Jx, Jc = last[1]  # the same state again (reweighting): same Jacobians
+        else:
+            res = self._res
+            if res is not None and all(a is b for a, b in zip(res[0], key)):
+                (pp, Rm, X0m, Xm), known = res[2], res[1]
+            else:
+                pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
+                known = None
+            self._res = None
+            v, uvw, Jp, Jx, Jc = col.jacobians(self.obs_mm, pp, Rm, X0m, Xm, known)
+            if self._fixed_any:
+                Jx *= ~self.fixed_mark[:, None, :]
+            if self._one_sel is not None:  # every mark's camera estimates the same parameters
+                Jc = Jc[:, :, self._one_sel]
+            else:
+                Jc = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2)
+                Jc *= st.cam_valid[:, None, :]
+            self._jac = (key, (v, uvw, Jp, Jx, Jc))
+        w = (self.wt if wt is None else wt)[:, None]
+        e = v * w
+        w3 = w[:, :, None]
+        # photo and camera columns side by side (one array, views A and C): the
+        # direct part of the normal matrix takes them photo by photo in one gather
+        AC = np.empty(Jp.shape[:2] + (Jp.shape[2] + Jc.shape[2],))
+        np.multiply(Jp, w3, out=AC[:, :, :Jp.shape[2]])
+        np.multiply(Jc, w3, out=AC[:, :, Jp.shape[2]:])
+        return v, uvw, e, AC[:, :, :Jp.shape[2]], Jx * w3, AC[:, :, Jp.shape[2]:], AC
+
+    def linearise(self, state: State) -> Linearised:
+        cam_params, R, X0, xyz = state
+        v, uvw, e, A, B, C, AC = self.weighted_jacobians(cam_params, R, X0, xyz)
+        D = self.datum
+        pw = self.pt_prior_w_e
+        pg = None
+        if (pw > 0).any():
+            pe = self.e_points
+            dd = np.where(pw > 0, xyz[pe] - np.nan_to_num(D.prior_xyz[pe]), 0.0)
+            pg = -pw * dd
+        lin = Linearisation(self.st, e, A, C, B, pw if pg is not None else None, pg, self.pt_fixed_e, AC=AC)
+        cost_x, Sx, gx = self.extra_terms(cam_params, xyz)
+        gf = lin.g_red[: self.n_red] + gx
+        if len(self.red_fixed):
+            gf[self.red_fixed] = 0.0
+        return Linearised(lin, v, uvw, e, float(np.sum(e * e)) + cost_x, gf, Sx, gx,
+                          int(np.sum(~(uvw[:, 2] < 0))))
+
+    def reduced_system(self, lin: Linearised, lam: float) -> Reduced:
+        """The reduced normal equations for damping ``lam`` (fixed reduced unknowns held)."""
+        red = lin.normal.reduce(lam, lin.extra_S, lin.extra_g)
+        S, g = red.S, red.g
+        rf = self.red_fixed
+        if len(rf):
+            S[rf, :] = 0.0
+            S[:, rf] = 0.0
+            S[rf, rf] = 1.0
+            g[rf] = 0.0
+        return red
+
+    def v_diag(self, lin: Linearised) -> np.ndarray:
+        """Diagonal of the reduced unknowns' block of the normal matrix (the damping's scale)."""
+        d = lin.normal.V_diag if lin.extra_S is None else lin.normal.V_diag + np.diag(lin.extra_S)
+        if len(self.red_fixed):
+            d = d.copy()
+            d[self.red_fixed] = 0.0
+        return d
+
+    def damped_step(self, lin: Linearised, lam: float) -> Optional[lm.Step]:
+        """The Levenberg-Marquardt step for damping ``lam``: the reduced system
+        solved, the points back-substituted; None when it cannot be solved."""
+        red = self.reduced_system(lin, lam)
+        try:
+            d_red = Factor(red.S).solve(red.g)
+            d_pt = lin.normal.back_substitute(d_red, red.Uinv)
+        except np.linalg.LinAlgError:
+            return None
+        if not (np.all(np.isfinite(d_red)) and np.all(np.isfinite(d_pt))):
+            return None
+        N = lin.normal
+        dvd = self.v_diag(lin)
+        predicted = float(d_red @ lin.g_red + np.sum(d_pt * N.g_pt)) + lam * (
+            float(np.sum(dvd * d_red ** 2)) + float(np.sum(N.U_diag * d_pt ** 2)))
+        # the change in units of the (conditional) standard deviations
+        size = max(float(np.max(np.abs(d_red) * np.sqrt(dvd), initial=0.0)),
+                   float(np.max(np.abs(d_pt) * np.sqrt(N.U_diag), initial=0.0)))
+        return lm.Step((d_red, d_pt), predicted, size)
+
+    def update(self, state: State, step: lm.Step) -> State:
+        """New state from the increments (reduced unknowns, eliminated points)."""
+        cam_params, R, X0, xyz = state
+        d_red, d_pt = step.increment
+        st = self.st
+        ph = self.ph_adj
+        dphoto = d_red[: PHOTO_UNKNOWNS * len(ph)].reshape(-1, PHOTO_UNKNOWNS)
+        dxyz = np.zeros_like(xyz)
+        dxyz[self.e_points] = d_pt
+        rp = np.flatnonzero(self.red_pt)
+        if len(rp):
+            dxyz[rp] = d_red[st.rpt_col[rp][:, None] + np.arange(3)]
+        dR = dphoto[:, :3]
+        dX0 = dphoto[:, 3:]
+        if self.datum.inner:
+            if self._G is None:
+                pts = np.flatnonzero(self.adj_pt)
+                self._G = (dm.helmert(xyz[pts], X0[ph], R[ph]), pts)
+            (Gp, Gc, Gr), pts = self._G
+            a, b, c = dm.project_step(self.datum, Gp, Gc, Gr, dxyz[pts], dX0, dR)
+            dxyz[pts], dX0, dR = a, b, c
+        R2 = R.copy()
+        R2[ph] = exp_so3(dR) @ R[ph]
+        X02 = X0.copy()
+        X02[ph] = X0[ph] + dX0
+        cp = cam_params.copy()
+        for q in range(cp.shape[0]):
+            ok = st.cam_cols[q] != self.n_red
+            cp[q, st.cam_sel[q][ok]] += d_red[st.cam_cols[q][ok]]
+        return cp, R2, X02, xyz + dxyz
+
+    def forget(self) -> None:
+        """Drop the caches (they hold per-mark arrays of the last states)."""
+        self._res = self._jac = None
+
+
+def iterate(prob: Problem, state: State, *, max_iterations: int, tolerance: float, lambda0: float,
+            progress: Optional[Callable[[str, float], None]] = None, should_stop: Optional[Callable[[], bool]] = None,
+            reweight: Optional[Callable[[State], bool]] = None, residuals_only: bool = False) -> lm.LMRun:
+    """Levenberg-Marquardt on ``prob`` from ``state`` (solver/numerics/lm.py).
+
+    ``reweight(state)``: see ``lm.levenberg_marquardt``.  ``residuals_only``: when
+    the iterations run out, the returned ``lin`` is only the :class:`Residuals` of
+    the last state (the caller changes the weights and linearises anew).  A run
+    that converges with points behind their cameras is REJECTED."""
+    run = lm.levenberg_marquardt(
+        state, prob.linearise, prob.damped_step, prob.update, prob.evaluate,
+        max_iterations=max_iterations, tolerance=tolerance, lambda0=lambda0, reweight=reweight,
+        should_stop=should_stop, progress=None if progress is None else (lambda f: progress("adjustment", f)),
+        last=prob.residuals if residuals_only else None)
+    if run.converged and run.lin.violations > 0:
+        run.status = lm.Termination.REJECTED
+    return run

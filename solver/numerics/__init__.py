@@ -1,0 +1,1 @@
+"""Numerical methods that know nothing of photogrammetry (the generic Levenberg-Marquardt)."""
