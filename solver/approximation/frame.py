@@ -99,22 +99,15 @@ def from_user_frame(project, xyz, point_ok):
         if np.linalg.norm(ex) > 0:
             ex /= np.linalg.norm(ex)
             v = p - o
-            if F.plane_is_z:
-                ez = v - (v @ ex) * ex
-                if np.linalg.norm(ez) > 1e-12 * np.linalg.norm(v):
-                    ez /= np.linalg.norm(ez)
-                    ey = np.cross(ez, ex)
-                    R = np.array([ex, ey, ez])
-                    parts.append(f"origin at point {ids[F.origin]}, +X toward point {ids[F.x_axis]}, "
-                                 f"+Z toward point {ids[F.plane]} (vertical line)")
-            else:
-                ez = np.cross(ex, v)
-                if np.linalg.norm(ez) > 1e-12 * np.linalg.norm(v):
-                    ez /= np.linalg.norm(ez)
-                    ey = np.cross(ez, ex)
-                    R = np.array([ex, ey, ez])
-                    parts.append(f"origin at point {ids[F.origin]}, +X toward point {ids[F.x_axis]}, "
-                                 f"point {ids[F.plane]} in the XY plane (+Y side)")
+            # +Z: toward the third point (a vertical line), or normal to the XY plane through it
+            ez = v - (v @ ex) * ex if F.plane_is_z else np.cross(ex, v)
+            if np.linalg.norm(ez) > 1e-12 * np.linalg.norm(v):
+                ez /= np.linalg.norm(ez)
+                ey = np.cross(ez, ex)
+                R = np.array([ex, ey, ez])
+                third = (f"+Z toward point {ids[F.plane]} (vertical line)" if F.plane_is_z
+                         else f"point {ids[F.plane]} in the XY plane (+Y side)")
+                parts.append(f"origin at point {ids[F.origin]}, +X toward point {ids[F.x_axis]}, {third}")
     if R is None and o is not None:
         parts.append(f"origin at point {ids[F.origin]}")
     if o is not None:
@@ -157,3 +150,72 @@ def arbitrary_frame(xyz, point_ok, R_first, X0_all, photo_ok, first_id, second_i
             if planar else f"axes of photo {first_id} (x right, y up, z toward the viewer)")
     return R, o, (f"arbitrary frame (no control, no user frame): origin at the centroid of the points, {what}, "
                   f"scale: distance of photos {first_id} and {second_id} = {base:g} unit")
+
+
+def place(project, net, in_object_frame: bool, offset, datum, warnings: list) -> str:
+    """Take the network (state.Network, in place) from its working frame into
+    the object frame: the control, else the user frame, else the stated
+    arbitrary frame (scale by the scale bars, else the datum base = 1 unit).
+
+    in_object_frame: the network started from the control and is in the
+        object frame shifted by ``offset``;
+    datum: (i, j, report) of the datum pair when it started from a model.
+    Returns the sentence for ``Result.datum``."""
+    P = project
+    if in_object_frame:
+        net.X0 += offset
+        net.xyz += offset
+        s, Rf, t = 1.0, np.eye(3), np.zeros(3)
+        got = from_control(P, net.xyz, net.known)
+        if got is not None:
+            s, Rf, t, sentence, rms = got
+            sentence += "; start: photos oriented from the control"
+        else:
+            sentence = "object frame of the control (photos oriented from the control)"
+    else:
+        got = from_control(P, net.xyz, net.known)
+        if got is not None:
+            s, Rf, t, sentence, rms = got
+        else:
+            if len(P.control):
+                warnings.append(f"the control ({len(P.control)} points) does not fix the frame: fewer than "
+                                "seven controlled coordinates are positioned (e.g. three full points, or two "
+                                "planimetric and three height points); the frame below is used instead")
+            s, Rf, t, sentence = _frame_without_control(P, net, datum)
+    net.xyz = s * net.xyz @ Rf.T + t
+    net.X0 = s * net.X0 @ Rf.T + t
+    net.R = net.R @ Rf.T
+    return sentence
+
+
+def _frame_without_control(P, net, datum):
+    """(s, R, t, sentence) of the user frame, completed by the arbitrary frame
+    where it leaves something open, or of the arbitrary frame."""
+    uf = from_user_frame(P, net.xyz, net.known)
+    i, j, _ = datum
+    base = float(np.linalg.norm(net.X0[j] - net.X0[i])) or 1.0
+    if uf is not None:
+        Rf, o, s, sentence = uf
+        if Rf is None or o is None:  # what the user frame leaves open comes from the arbitrary frame
+            Ra, oa, _ = arbitrary_frame(net.xyz, net.known, net.R[i], net.X0, net.oriented,
+                                        P.photos[i].id, P.photos[j].id, 1.0)
+            if Rf is None:
+                Rf = Ra
+                sentence += (f"; axes arbitrary (those of photo {P.photos[i].id}, or Z normal to the "
+                             "plane of a planar object)")
+            if o is None:
+                o = oa
+                sentence += "; origin at the centroid of the points"
+        if s is None:
+            s = 1.0 / base
+            sentence += f"; scale: distance of photos {P.photos[i].id}-{P.photos[j].id} = 1 unit"
+    else:
+        Rf, o, sentence = arbitrary_frame(net.xyz, net.known, net.R[i], net.X0, net.oriented,
+                                          P.photos[i].id, P.photos[j].id, 1.0)
+        s_bar, nb = scale_from_bars(P, net.xyz, net.known)
+        if s_bar is not None:
+            s = s_bar
+            sentence = sentence.split("; scale:")[0].rsplit(", scale:", 1)[0] + f", scale by {nb} scale bar(s)"
+        else:
+            s = 1.0 / base
+    return s, Rf, -s * Rf @ o, sentence

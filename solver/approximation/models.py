@@ -12,6 +12,11 @@ system").
   the rotation of photo i and a scale from the points it shares with the
   global model: ``X = X0_i + s Rm p`` with ``Rm = R_i^T M^T`` (model -> object)
   for its model points p; then ``R_j = N^T M R_i`` and ``X0_j = X0_i + s Rm B``.
+  :func:`connect_by_models` does this for the photos the resection could not
+  orient, in the network's frame (state.py).
+
+Model frame of a pair (estimators.coplanarity): photo 1 at the origin, the
+base ``B = (+-1, 0, 0)``; image vectors in reduced units (observations.py).
 """
 from __future__ import annotations
 
@@ -19,6 +24,21 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+
+from ..estimators.coplanarity import model_points, relative_orientation
+from ..estimators.resection import refine
+from .observations import Observations
+from .state import Network
+from .triangulation import triangulate
+
+#: common points a pair needs for a relative orientation
+MIN_PAIR = 8
+#: most points used in one relative orientation
+MAX_PAIR_POINTS = 300
+#: oriented partners (most common points first) tried for one photo by model connection
+MAX_PARTNERS = 3
+#: marks of positioned points for the check of a connected photo by resection
+MIN_CHECK = 3
 
 
 def covisibility(photo: np.ndarray, point: np.ndarray, n_photos: int, n_points: int) -> sp.csr_matrix:
@@ -33,7 +53,7 @@ def common_counts(A: sp.csr_matrix) -> sp.csr_matrix:
     return (A @ A.T).tocsr()
 
 
-def candidate_pairs(C: sp.csr_matrix, min_common: int = 8, limit: int = 12, allowed=None) -> list:
+def candidate_pairs(C: sp.csr_matrix, min_common: int = MIN_PAIR, limit: int = 12, allowed=None) -> list:
     """The photo pairs (i < j) with most common points, best first."""
     U = sp.triu(C, k=1).tocoo()
     keep = U.data >= min_common
@@ -45,7 +65,7 @@ def candidate_pairs(C: sp.csr_matrix, min_common: int = 8, limit: int = 12, allo
     return [(int(i[k]), int(j[k]), int(n[k])) for k in order]
 
 
-def pair_score(n_inliers: int, angle_rad: float, near_planar: bool = False) -> float:
+def pair_score(n_inliers: int, angle_rad: float) -> float:
     """How good a datum model is: many agreeing points and a wide intersection
     (the gain levels off beyond 20 degrees; 90 degrees and beyond get worse
     again as the photos see the points at grazing angles)."""
@@ -81,3 +101,67 @@ def connect_model(R_i, X0_i, M, N, B, model_pts, global_pts) -> Connection:
     R_j = N.T @ M @ R_i
     X0_j = X0_i + s * Rm @ B
     return Connection(R_j, X0_j, s, len(ratio))
+
+
+def pair_vectors(obs: Observations, use: np.ndarray, i: int, j: int, limit: int = MAX_PAIR_POINTS):
+    """The common points of photos i and j and their marks on each:
+    (points, marks on i, marks on j) at most ``limit`` of them (a repeatable
+    random choice), then the same for all common points."""
+    a = obs.on(i, use)
+    b = obs.on(j, use)
+    pa, ia = np.unique(obs.point[a], return_index=True)
+    pb, ib = np.unique(obs.point[b], return_index=True)
+    common, ca, cb = np.intersect1d(pa, pb, return_indices=True)
+    ma, mb = a[ia[ca]], b[ib[cb]]
+    if len(common) > limit:
+        g = np.random.default_rng(len(common))
+        s = np.sort(g.choice(len(common), limit, replace=False))
+        return common[s], ma[s], mb[s], common, ma, mb
+    return common, ma, mb, common, ma, mb
+
+
+def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
+                      C: sp.csr_matrix) -> list:
+    """Photos left over: connect the independent model with the oriented
+    partner of most common points (needs one known point for the scale),
+    then check the pose by a resection from its positioned points.  Returns
+    the photos added."""
+    added = []
+    Cc = C.tocsr()
+    for j in np.flatnonzero(~net.oriented):
+        row = Cc.getrow(j)
+        partners = row.indices[(row.data >= MIN_PAIR) & net.oriented[row.indices] & (row.indices != j)]
+        if len(partners) == 0:
+            continue
+        counts = np.array([Cc[j, p] for p in partners])
+        for i in partners[np.argsort(-counts)][:MAX_PARTNERS]:
+            common, ma, mb, call, maa, mba = pair_vectors(obs, use, int(i), int(j))
+            if len(common) < MIN_PAIR:
+                continue
+            th = float(np.median(th_red[ma]))
+            rep = relative_orientation(obs.d[ma], obs.d[mb], th_dy=th)
+            if not rep.solutions or rep.short_base:
+                continue
+            sol = rep.solutions[0]
+            kn = net.known[call]
+            if kn.sum() < 1:
+                continue
+            mp = model_points(sol.M, sol.N, sol.B, obs.d[maa[kn]], obs.d[mba[kn]])
+            con = connect_model(net.R[i], net.X0[i], sol.M, sol.N, sol.B, mp, net.xyz[call[kn]])
+            if not np.isfinite(con.scale):
+                continue
+            # verify on the known points of j
+            sel = obs.on(j, use & net.known[obs.point])
+            R0, X00 = con.R, con.X0
+            if len(sel) >= MIN_CHECK:
+                R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=th)
+            net.R[j], net.X0[j] = R0, X00
+            net.oriented[j] = True
+            net.method[j] = (f"model connection: relative orientation with photo {obs.P.photos[i].id} "
+                             f"(coplanarity), scale from {con.n_common} common point(s)")
+            net.fail.pop(int(j), None)
+            added.append(int(j))
+            pts = np.unique(obs.point[obs.on(j, use)])
+            triangulate(net, obs, use, th_red, points=pts)
+            break
+    return added

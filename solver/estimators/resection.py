@@ -22,6 +22,10 @@ import numpy as np
 
 from ..geometry import rotation
 
+#: Huber's k is the threshold divided by this; beyond CUT_THRESHOLDS thresholds a mark gets no weight
+HUBER_PER_THRESHOLD = 3.0
+CUT_THRESHOLDS = 3
+
 
 @dataclass
 class Resection:
@@ -40,7 +44,6 @@ def p3p_grunert(X: np.ndarray, d: np.ndarray):
     X: (S, 3, 3) object points of each sample (rows), d: (S, 3, 3) their
     image vectors.  Returns (R (K,3,3), X0 (K,3), sample (K,)) of all real
     solutions (up to four per sample)."""
-    S = X.shape[0]
     j = d / np.linalg.norm(d, axis=2, keepdims=True)
     a2 = np.sum((X[:, 1] - X[:, 2]) ** 2, 1)
     b2 = np.sum((X[:, 0] - X[:, 2]) ** 2, 1)
@@ -125,13 +128,22 @@ def pose_jacobian(p, w, r0, r1, r2) -> np.ndarray:
     return J
 
 
-def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None):
+def huber_weights(rn: np.ndarray, th) -> np.ndarray:
+    """Huber weights of residual lengths ``rn`` for the threshold ``th`` (per
+    residual or one): 1 up to Huber's k = th / HUBER_PER_THRESHOLD, then k / rn,
+    and 0 beyond CUT_THRESHOLDS thresholds."""
+    k = th / HUBER_PER_THRESHOLD
+    wt = np.where(rn <= k, 1.0, k / np.maximum(rn, 1e-300))
+    wt[rn > CUT_THRESHOLDS * th] = 0.0
+    return wt
+
+
+def refine(R, X0, X, d, *, th: float, iterations: int = 10):
     """Gauss-Newton with Huber weights on the collinearity equations.
 
     Returns (R, X0, residuals (n,2), weights (n,))."""
     R = np.array(R, float)
     X0 = np.array(X0, float)
-    k = huber if huber is not None else th / 3.0
     n = len(X)
     for it in range(iterations):
         p = (X - X0) @ R.T
@@ -140,8 +152,7 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
         proj = -p[:, :2] / w[:, None]
         r = d[:, :2] - proj
         rn = np.linalg.norm(r, axis=1)
-        wt = np.where(rn <= k, 1.0, k / np.maximum(rn, 1e-300))
-        wt[rn > 3 * th] = 0.0
+        wt = huber_weights(rn, th)
         wt[w >= 0] = 0.0  # behind the camera
         if wt.sum() < 3:
             break
@@ -162,8 +173,8 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10, huber: float = None)
     R = rotation.orthonormalise(R)
     r, front = reprojection(R, X0, X, d)
     rn = np.linalg.norm(r, axis=1)
-    wt = np.where(rn <= k, 1.0, k / np.maximum(rn, 1e-300))
-    wt[(rn > 3 * th) | ~front | ~np.isfinite(rn)] = 0
+    wt = huber_weights(rn, th)
+    wt[~front | ~np.isfinite(rn)] = 0
     return R, X0, r, wt
 
 
@@ -233,7 +244,6 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
     X0 = np.array(X0, float)
     m = len(R)
     th = np.asarray(th, float)
-    k = th / 3.0
     live = np.ones(m, bool)
     iu, ju = np.triu_indices(6)
     photo = np.asarray(photo)
@@ -249,13 +259,10 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
         w = np.where(np.abs(w) < 1e-12, -1e-12, w)
         r = d[sel, :2] + p[:, :2] / w[:, None]
         rn = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2)
-        kk, tt = k[ph], th[ph]
-        wt = np.where(rn <= kk, 1.0, kk / np.maximum(rn, 1e-300))
-        wt[rn > 3 * tt] = 0.0
+        wt = huber_weights(rn, th[ph])
         wt[w >= 0] = 0.0
         enough = np.bincount(ph, wt, minlength=m) >= 3
         live &= enough
-        n = len(sel)
         J = pose_jacobian(p, w, Rm[:, 0], Rm[:, 1], Rm[:, 2])
         Jw = J * wt[:, None, None]
         Nk = Jw[:, 0, iu] * J[:, 0, ju] + Jw[:, 1, iu] * J[:, 1, ju]  # (n, 21)
@@ -295,7 +302,6 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
     with np.errstate(divide="ignore", invalid="ignore"):
         r = d[:, :2] + p[:, :2] / w[:, None]
     rn = np.linalg.norm(r, axis=1)
-    kk, tt = k[photo], th[photo]
-    wt = np.where(rn <= kk, 1.0, kk / np.maximum(rn, 1e-300))
-    wt[(rn > 3 * tt) | (w >= 0) | ~np.isfinite(rn)] = 0
+    wt = huber_weights(rn, th[photo])
+    wt[(w >= 0) | ~np.isfinite(rn)] = 0
     return R, X0, wt

@@ -1,4 +1,4 @@
-"""Automatic approximations (solver.approximation.network.approximate) against known truth."""
+"""Automatic approximations (solver.approximation.approximate) against known truth."""
 import json
 import os
 import subprocess
@@ -25,7 +25,7 @@ def compare(result, truth):
     po = result.photo_ok
     X0 = s * result.X0[po] @ R.T + t
     Rp = result.R[po] @ R.T
-    dang = [np.degrees(np.linalg.norm(simulate._rotvec(a @ b.T))) for a, b in zip(Rp, truth["R"][po])]
+    dang = [simulate.angle_deg(a, b) for a, b in zip(Rp, truth["R"][po])]
     dist = np.median(np.linalg.norm(truth["X0"] - truth["xyz"].mean(0), axis=1))
     dpos = np.linalg.norm(X0 - truth["X0"][po], axis=1) / dist
     return max(dang), float(dpos.max())
@@ -295,18 +295,20 @@ def _okamoto_project(estimate=("c", "x0", "y0", "k1"), k1=-5e-4):
 
 
 def test_photos_with_control_oriented_by_okamoto_with_distortion():
-    from solver.approximation import network as ap
+    from solver.approximation.control import control_start
+    from solver.approximation.network import GROW_FRACTION
+    from solver.approximation.observations import Observations
+    from solver.approximation.state import Network
     proj, truth = _okamoto_project()
     r = approximate(proj)
     assert r.photo_ok.all()
     assert all(m_.startswith("dlt (Okamoto, with distortion k1") for m_ in r.method)
     # the first value of k1 comes from Okamoto's DLT (before the radial fit of the network)
     params = np.array([c.params for c in proj.cameras], float)
-    mk = ap._Marks(proj, params)
-    net = ap._Net(proj.n_photos, proj.n_points)
-    th = ap.GROW_FRACTION * mk.diag_px[mk.cam] * mk.px_to_red
-    assert ap._control_start(net, mk, mk.valid.copy(), th, []) is not None
-    assert abs(mk.params[0, 3] / -5e-4 - 1) < 0.05
+    obs = Observations(proj, params)
+    net = Network.empty(proj.n_photos, proj.n_points)
+    assert control_start(net, obs, obs.valid.copy(), obs.growth_threshold(GROW_FRACTION)) is not None
+    assert abs(obs.params[0, 3] / -5e-4 - 1) < 0.05
     assert abs(r.camera_params[0, 3] / -5e-4 - 1) < 0.02
     dang, dpos = compare(r, truth)
     assert dang < 0.3 and dpos < 0.003

@@ -1,0 +1,134 @@
+"""Growth of the network by space resection.
+
+The photos that see most of the points already positioned are oriented by
+robust space resection (estimators.resection: P3P RANSAC, then Huber-weighted
+Gauss-Newton) in the network's frame (state.py), in batches; their points are
+intersected (triangulation.py); whenever the number of oriented photos has
+doubled the whole network is polished (polish.py).  A resection that leaves
+many marks out waits until the photo sees more positioned points; at the end
+it is accepted with a weaker majority.  Thresholds are per mark, in reduced
+units (screening.py).
+"""
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..estimators.resection import Resection, refine_many, resect
+from .observations import Observations
+from .polish import polish
+from .screening import adaptive_threshold
+from .state import Network
+from .triangulation import triangulate
+
+#: marks of positioned points a photo needs for a resection
+MIN_RESECT = 5
+#: polish the whole network whenever the number of oriented photos has grown by this factor
+POLISH_GROWTH = 2.0
+#: the fewest oriented photos worth a polish while growing
+MIN_POLISH_PHOTOS = 4
+#: share of a photo's marks of positioned points that must agree with its resection,
+#: while growing and (weaker) for the last photos
+FIRST_MAJORITY = 0.75
+LAST_MAJORITY = 0.5
+#: a photo that failed is tried again once it sees this factor more positioned points (and 3 more)
+RETRY_FACTOR = 1.25
+RETRY_MORE = 3
+#: the photos oriented in one batch see at least this share of the best one's positioned points
+BATCH_SHARE = 0.5
+#: the least marks of positioned points that keep a photo's pose in refine_poses
+MIN_REFINE = 3
+
+
+def resect_photo(net: Network, obs: Observations, use: np.ndarray, i: int, th_red: np.ndarray,
+                 start=None, rng=0, min_share: float = LAST_MAJORITY) -> tuple[Optional[Resection], np.ndarray, str]:
+    """Resection of photo i from its marks of positioned points:
+    (the Resection or None, the marks used, why it failed)."""
+    sel = obs.on(i, use & net.known[obs.point])
+    if len(sel) < MIN_RESECT:
+        return None, sel, f"sees only {len(sel)} points positioned from other photos ({MIN_RESECT} needed)"
+    th = float(np.median(th_red[sel]))
+    r = resect(net.xyz[obs.point[sel]], obs.d[sel], th=th, start=start, rng=rng, min_points=MIN_RESECT)
+    if not r.ok:
+        return None, sel, r.message
+    if r.inliers.sum() < min_share * len(sel):
+        return None, sel, (f"only {int(r.inliers.sum())} of its {len(sel)} marks of positioned points agree "
+                           f"with any orientation (wrong marks or a wrong camera?)")
+    return r, sel, ""
+
+
+def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, limit: Optional[int] = None,
+         progress: Optional[Callable] = None, total: int = 1, with_polish: bool = True) -> int:
+    """Orient photos by resection from the known points until none is left (or
+    ``limit`` photos were added); returns how many were added."""
+    m = obs.P.n_photos
+    added = 0
+    th_red = adaptive_threshold(net, obs, use, th_max)
+    min_share = FIRST_MAJORITY
+    while True:
+        kmask = use & net.known[obs.point] & ~net.oriented[obs.photo]
+        cnt = np.bincount(obs.photo[kmask], minlength=m)
+        last = np.array([net.fail.get(i, (0, ""))[0] for i in range(m)])
+        elig = (~net.oriented) & (cnt >= MIN_RESECT) & (cnt >= np.maximum(RETRY_FACTOR * last, last + RETRY_MORE))
+        if not elig.any():
+            if min_share > LAST_MAJORITY and net.fail:
+                # the last photos: polish, then accept a weaker majority of agreeing marks
+                min_share = LAST_MAJORITY
+                net.fail = {}
+                if with_polish:
+                    polish(net, obs, use, th_red, iterations=2)
+                    th_red = adaptive_threshold(net, obs, use, th_max)
+                continue
+            break
+        cand = np.flatnonzero(elig)
+        best = cnt[cand].max()
+        batch = cand[cnt[cand] >= BATCH_SHARE * best]
+        batch = batch[np.argsort(-cnt[batch])]
+        if limit is not None:
+            batch = batch[: max(0, limit - added)]
+            if len(batch) == 0:
+                break
+        new = []
+        for i in batch:
+            r, sel, msg = resect_photo(net, obs, use, int(i), th_red, min_share=min_share)
+            if r is None:
+                net.fail[int(i)] = (int(cnt[i]), msg)
+                continue
+            net.R[i], net.X0[i] = r.R, r.X0
+            net.oriented[i] = True
+            net.method[i] = "resection (P3P RANSAC + refinement)"
+            net.fail.pop(int(i), None)
+            new.append(int(i))
+        if new:
+            added += len(new)
+            pts = np.unique(obs.point[use & np.isin(obs.photo, new)])
+            triangulate(net, obs, use, th_red, points=pts)
+            n_or = int(net.oriented.sum())
+            if with_polish and n_or >= MIN_POLISH_PHOTOS and n_or >= POLISH_GROWTH * net.polished:
+                polish(net, obs, use, th_red, iterations=2)
+                net.polished = n_or
+                th_red = adaptive_threshold(net, obs, use, th_max)
+                net.fail = {}  # what failed may work in the polished network
+            if progress:
+                progress("approximation", 0.2 + 0.5 * net.oriented.sum() / max(total, 1))
+    return added
+
+
+def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 5) -> None:
+    """Resection of every oriented photo from its current pose with all its
+    marks of known points (after a polish on a thinned set), then intersection."""
+    usable = use & net.known[obs.point]
+    m = obs.P.n_photos
+    cnt = np.bincount(obs.photo[usable], minlength=m)
+    photos = np.flatnonzero(net.oriented & (cnt >= MIN_REFINE))
+    if len(photos):
+        idx = np.concatenate([obs.on(i, usable) for i in photos])
+        th = np.array([float(np.median(th_red[obs.on(i, usable)])) for i in photos])
+        loc = np.searchsorted(photos, obs.photo[idx])
+        R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, net.xyz[obs.point[idx]], obs.d[idx], th,
+                                iterations=iterations)
+        ok = (np.bincount(loc, wt > 0, minlength=len(photos)) >= MIN_REFINE) & np.all(np.isfinite(R), (1, 2)) \
+            & np.all(np.isfinite(X0), 1)
+        net.R[photos[ok]], net.X0[photos[ok]] = R[ok], X0[ok]
+    triangulate(net, obs, use, th_red)
