@@ -12,7 +12,8 @@ import numpy as np
 
 from .sensor import camera as cm
 from .geometry import rotation
-from .project import Camera, Photo, Project, make_project
+from .geometry.similarity import similarity_transform
+from .project import Camera, Photo, make_project
 
 
 def look_at(center, target, up=(0.0, 0.0, 1.0), roll_deg=0.0) -> np.ndarray:
@@ -181,20 +182,16 @@ def aerial_block(strips=4, per_strip=10, *, sigma_px=0.5, rng=0, origin=(500000.
 
 def project_truth_errors(result, truth):
     """Angle (deg) and position errors of a result against the truth, after the
-    best similarity transform (for free-network results)."""
-    from .geometry.similarity import similarity_transform  # provided by the approximation module
+    best similarity transform of the projection centres (for free-network results)."""
     ok = result.photo_ok
     s, Rt, t = similarity_transform(result.X0[ok], truth["X0"][ok])
     X0 = s * result.X0[ok] @ Rt.T + t
     R = result.R[ok] @ Rt.T
-    dang = np.array([np.degrees(np.linalg.norm(_rotvec(R[i] @ truth["R"][ok][i].T))) for i in range(ok.sum())])
+    dang = np.array([angle_deg(R[i], truth["R"][ok][i]) for i in range(ok.sum())])
     dpos = np.linalg.norm(X0 - truth["X0"][ok], axis=1)
     return dang, dpos
 
 
-def _rotvec(R):
-    c = np.clip((np.trace(R) - 1) / 2, -1, 1)
-    th = np.arccos(c)
-    if th < 1e-12:
-        return np.zeros(3)
-    return th / (2 * np.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+def angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """The angle (deg) of the rotation between two rotation matrices."""
+    return float(np.degrees(np.linalg.norm(rotation.log_so3(Ra @ Rb.T))))

@@ -59,7 +59,3 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
             xyz[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
     return xyz, n, angle
 
-
-def depths(xyz_of_mark: np.ndarray, centre: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Signed distance of each mark's point along its ray (positive: in front)."""
-    return np.sum((xyz_of_mark - centre) * u, axis=1)

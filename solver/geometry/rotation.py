@@ -44,13 +44,9 @@ def to_opk(R: np.ndarray):
     return float(omega), float(phi), float(kappa)
 
 
-def from_pok(phi, omega, kappa) -> np.ndarray:
-    """Switched order: R = Rz(kappa) Rx(omega) Ry(phi)."""
-    return rz(kappa) @ rx(omega) @ ry(phi)
-
-
 def to_pok(R: np.ndarray):
-    """Inverse of from_pok: (phi, omega, kappa); singular at omega = +-90 deg.
+    """The switched order (phi, omega, kappa) of R = Rz(kappa) Rx(omega) Ry(phi),
+    in radians; singular at omega = +-90 deg.
 
     The last row of R is (cos omega sin phi, -sin omega, cos omega cos phi) and the
     second column (sin kappa cos omega, cos kappa cos omega, -sin omega)."""
@@ -89,6 +85,16 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     a = np.where(small, 1.0, np.sin(ths) / ths)
     b = np.where(small, 0.5, (1 - np.cos(ths)) / ths ** 2)
     return np.eye(3) + a * K + b * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Inverse of exp_so3 for one rotation matrix: its rotation vector (3,),
+    of length the angle of rotation in radians (below pi)."""
+    c = np.clip((np.trace(R) - 1) / 2, -1, 1)
+    th = np.arccos(c)
+    if th < 1e-12:
+        return np.zeros(3)
+    return th / (2 * np.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
 
 
 def orthonormalise(R: np.ndarray) -> np.ndarray:

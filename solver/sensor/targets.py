@@ -111,14 +111,6 @@ def window(image: np.ndarray, xy_px, half: int):
     return np.asarray(image[r0:r1, c0:c1], float), (c0, r0)
 
 
-def to_grey(pixels: np.ndarray) -> np.ndarray:
-    """(h, w, channels) or (h, w) -> (h, w) float grey (mean of the colour channels)."""
-    a = np.asarray(pixels, float)
-    if a.ndim == 2:
-        return a
-    return a[..., :3].mean(axis=-1) if a.shape[-1] >= 3 else a[..., 0]
-
-
 # -- conics ---------------------------------------------------------------------------
 def fit_conic(xy: np.ndarray) -> np.ndarray:
     """Algebraic ellipse fit (Fitzgibbon, Pilu & Fisher 1999, in the numerically

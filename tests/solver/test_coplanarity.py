@@ -23,7 +23,7 @@ def _errors(sol, truth, i, j):
     R1, R2 = truth["R"][i], truth["R"][j]
     rel_true = R2 @ R1.T
     rel_est = sol.N.T @ sol.M  # photo i's camera = M^T, photo j's = N^T
-    drot = np.degrees(np.linalg.norm(simulate._rotvec(rel_est @ rel_true.T)))
+    drot = simulate.angle_deg(rel_est, rel_true)
     bt = R1 @ (truth["X0"][j] - truth["X0"][i])
     bt /= np.linalg.norm(bt)
     be = sol.M.T @ sol.B

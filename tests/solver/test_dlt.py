@@ -22,7 +22,7 @@ NO_DIST = dict(k1=0.0, k2=0.0, p1=0.0, p2=0.0)
 
 
 def angle_deg(Ra, Rb):
-    return float(np.degrees(np.linalg.norm(simulate._rotvec(Ra @ Rb.T))))
+    return simulate.angle_deg(Ra, Rb)
 
 
 def ring_photo(sigma_px=0.0, planar=False, n_points=60, rng=1, photo=0, **camera_params):
@@ -364,7 +364,7 @@ def test_cli_calibrate_photo_writes_interior_exterior_and_method(tmp_path):
     assert abs(d["interior"]["x0"] - true_p[1]) < 0.02 and abs(d["interior"]["y0"] - true_p[2]) < 0.02
     assert np.abs(np.array(d["exterior"]["center"]) - truth["X0"][2]).max() < 0.005
     R = np.array(d["exterior"]["R"])
-    assert np.degrees(np.linalg.norm(simulate._rotvec(R @ truth["R"][2].T))) < 0.1
+    assert simulate.angle_deg(R, truth["R"][2]) < 0.1
     assert d["rms_px"] < 0.4 and d["n_points"] == len(d["points"]) >= 8
     bad = subprocess.run([sys.executable, "-m", "solver", "calibrate-photo", str(tmp_path / "p"), "--photo",
                           "nope"], cwd=repo, capture_output=True, text=True)
