@@ -9,19 +9,26 @@ from .project import ProjectError
 
 
 def _solve(args) -> int:
+    """Exit status: 0 solved (converged, or the approximation asked for), 2 bad
+    input (ProjectError), 3 not converged."""
+    import time
+
+    t0 = time.perf_counter()
     from .io.tables import read_project
     from .pipeline import solve
+    from .result import to_json
 
     project = read_project(args.project)
     result = solve(project, no_control=args.no_control, approx_only=args.approx_only,
-                   drop_flagged=args.drop_flagged)
+                   drop_flagged=args.drop_flagged, **({"keep_flagged": True} if args.keep_flagged else {}))
+    result.timing["total"] = time.perf_counter() - t0  # from reading the tables to the finished result
     data = result.to_dict()
-    text = json.dumps(data, indent=1)
+    text = to_json(data)
     if args.output == "-":
-        sys.stdout.write(text + "\n")
+        sys.stdout.write(text)
     else:
         with open(args.output, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
+            f.write(text)
     if args.report:
         from .io.report import write_report
         write_report(result, args.report)
@@ -88,7 +95,11 @@ def main(argv=None) -> int:
     s.add_argument("-o", "--output", default="-", help="result JSON file (default: standard output)")
     s.add_argument("--no-control", action="store_true", help="ignore control.csv (free network)")
     s.add_argument("--approx-only", action="store_true", help="only the automatic approximation")
-    s.add_argument("--drop-flagged", action="store_true", help="remove flagged marks and solve again")
+    s.add_argument("--keep-flagged", action="store_true",
+                   help="return the least-squares solution of all marks; flagged marks are only reported "
+                        "(by default the solution leaves them out)")
+    s.add_argument("--drop-flagged", action="store_true",
+                   help="with --keep-flagged: remove the flagged marks and solve again")
     s.add_argument("--report", metavar="HTML", help="also write a readable HTML report")
     from .io.convert import add_export_options, add_import_parser
     add_export_options(s)

@@ -45,10 +45,13 @@ class Result:
     xyz_cov: Optional[np.ndarray] = None  # (n, 3, 3) covariance of each point (nan if unknown)
     residuals_px: Optional[np.ndarray] = None  # (nmarks, 2) measured - computed, nan if unused
     used_marks: Optional[np.ndarray] = None  # (nmarks,) bool
-    flagged: list = field(default_factory=list)  # dicts: photo, point, residual_px, mark index, w
+    #: flagged marks, dicts: photo, point, mark (index), residual_px, w, reason, excluded
+    flagged: list = field(default_factory=list)
     screened: list = field(default_factory=list)  # marks rejected while approximating
     warnings: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    #: scale bars: "<a>-<b>" -> {"length", "std", "given"} (adjusted length, its standard deviation)
+    scalebars: dict = field(default_factory=dict)
     #: why the adjustment stopped: an ``solver.numerics.lm.Termination`` value (0 converged); None: not adjusted
     status: Optional[int] = None
     #: (nmarks, 2) redundancy numbers of the marks' coordinates (nan if unused or not computed)
@@ -137,8 +140,8 @@ class Result:
             "points": points,
             "unpositioned": dict(self.unpositioned),
             "checkpoints": checks,
-            "flagged": [{k: (_list(v) if isinstance(v, np.ndarray) else v) for k, v in fl.items()}
-                        for fl in self.flagged],
+            "flagged": [{k: _json_value(v) for k, v in fl.items()} for fl in self.flagged],
+            "scalebars": {k: {kk: _json_value(vv) for kk, vv in v.items()} for k, v in self.scalebars.items()},
             "screened": list(self.screened),
             "warnings": list(self.warnings),
             "timing_s": {k: f(v) for k, v in self.timing.items()},
@@ -170,6 +173,42 @@ def brief_report(d: dict, n_photos: Optional[int] = None) -> str:
         n_out = sum(1 for f in flagged if f.get("excluded"))
         figures.append(f"{len(flagged)} marks flagged" + (f" ({n_out} excluded)" if n_out else ""))
     return f"{head}: {', '.join(figures)}"
+
+
+def to_json(d: dict) -> str:
+    """The result JSON as text: strict (NaN or infinity raise ValueError: to_dict
+    writes them as null), one line per top-level key and per entry of the
+    photos, points, flagged marks... (readable, diff-able), each line written by
+    json's C encoder (indentation would make json use its slow Python encoder)."""
+    import json
+
+    enc = json.JSONEncoder(allow_nan=False, separators=(", ", ": "))
+    lines = []
+    for key, value in d.items():
+        head = f" {enc.encode(key)}: "
+        if isinstance(value, dict) and value and key not in ("timing_s",):
+            items = [f"  {enc.encode(k)}: {enc.encode(v)}" for k, v in value.items()]
+            lines.append(head + "{\n" + ",\n".join(items) + "}")
+        elif isinstance(value, list) and value:
+            lines.append(head + "[\n" + ",\n".join(f"  {enc.encode(v)}" for v in value) + "]")
+        else:
+            lines.append(head + enc.encode(value))
+    return "{\n" + ",\n".join(lines) + "\n}\n"
+
+
+def _json_value(v):
+    """A value of the result JSON: numbers finite or None (strict JSON), arrays as lists."""
+    if isinstance(v, (bool, np.bool_, str)) or v is None:
+        return bool(v) if isinstance(v, np.bool_) else v
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return _num(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_json_value(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _json_value(x) for k, x in v.items()}
+    return v
 
 
 def _num(v):

@@ -1,71 +1,82 @@
-"""Blunder detection: normalised residuals with redundancy numbers, robust
-reweighting, and a clean least-squares pass.
+"""Blunder detection that ends in a clean solution.
 
-For every used mark the cofactor of its residuals is
-``Q_vv = I - J Q_xx J^T`` (2x2, in units of the a-priori sigma); its diagonal
-holds the redundancy numbers r (how much of an error in that coordinate shows
-in its own residual; they sum to the redundancy).  The normalised residual of
-a coordinate (Baarda's w, or Pope's tau when divided by an estimated sigma0)
-is ``w = v / (sigma * sqrt(r))``.  ``J Q_xx J^T`` is formed block by block:
-the reduced part from ``Q_rr``, the point part from the point's 3x3 block and
-the cross terms from the mark's pairs with the other units of its point.
+For every mark the cofactor of its residuals is ``Q_vv = I - J Q_xx J^T``
+(2x2, in units of the a-priori sigma); its diagonal holds the redundancy
+numbers r (how much of an error in that coordinate shows in its own residual;
+they sum to the redundancy).  The normalised residual of a coordinate
+(Baarda's w; Pope's tau when divided by an estimated sigma0, which is what
+is reported as ``w``) is ``w = v / (sigma0 sigma sqrt(r))``; of a mark left
+out of the solution, its standardised predicted residual
+``v / (sigma0 sigma sqrt(1 + J Q J^T))``.  ``J Q_xx J^T`` is formed block by
+block (:func:`mark_cofactors`): the reduced part from ``Q_rr``, the point part
+from the point's 3x3 block and the cross terms from the mark's pairs with the
+other units of its point, for every mark of the problem at once.
 
 A single least-squares pass spreads a gross error over its neighbours
-(masking and swamping), so :func:`detect` does:
+(masking and swamping), so :func:`detect` does, on the adjustment's own
+problem (the structure of the normal equations is never rebuilt; left-out
+marks are weights of zero, warm starts throughout):
 
-1. normalised residuals of the least-squares solution, scaled by a robust
-   sigma0 (1.4826 x median |w|); nothing more if none exceeds the critical value;
-2. robust reweighting (weights min(1, (2.5/|w|)^2), up to five passes of three iterations)
-   from that solution;
-3. a clean least-squares pass without the marks whose robust |w| exceeds the
-   critical value, then a final check: excluded marks whose standardised
-   predicted residual ``v / (sigma0 sigma sqrt(1 + J Q J^T))`` falls below the
-   critical value are taken back (false alarms), used marks that now exceed it
-   are added.
+1. normalised residuals of the least-squares solution, over a robust sigma0
+   (1.4826 x median |w|); nothing more if none exceeds the critical value;
+2. robust reweighting (weights min(1, (ROBUST_C/|w|)^2)) by one
+   Levenberg-Marquardt run that renews the weights after every step and stops
+   once the marks beyond the critical value stay the same;
+3. clean passes: the marks beyond the critical value left out (weight zero;
+   points left with one ray and photos with fewer than three marks are frozen
+   and reported), adjusted, and every mark tested again in that solution:
+   used marks by their normalised residual, left-out ones by their
+   standardised predicted residual; until the flagged set is the set of marks
+   beyond the critical value (at most CLEAN_PASSES).
 
-All of it runs on the adjustment's own problem: the reweighting and the left-out
-marks are weights on the per-mark weight array (zero for a mark left out), the
-structure of the normal equations is never rebuilt, the Jacobians of a state are
-reused when only the weights change, and the residuals' cofactors of used and
-left-out marks alike come from one vectorised :func:`mark_cofactors`.  Only when
-leaving the candidates out would leave a point with fewer than two rays or a
-photo with fewer than three marks is the clean pass a new adjustment.
-
-The flagged marks are reported with the residual against the clean solution
-(the size of the blunder, in pixels, measured minus computed), so the solution
-returned by ``adjust`` still uses every mark; ``pipeline.solve(drop_flagged=True)``
-(or ``adjust(mark_mask=...)``) solves again without them.
+What cannot be tested is said so instead of flagged: a coordinate whose
+redundancy number is below MIN_TESTABLE_REDUNDANCY, and every mark of a
+point with only two rays (its two marks share one discrepancy: which of them
+is wrong cannot be told).  Flagged marks get a reason: a wrong point id (the
+mark fits another point's projection on that photo), two ids swapped on a
+photo, x and y swapped on a photo (its marks fit a resection with x and y
+exchanged), or a residual of so many pixels.
 """
 from __future__ import annotations
 
-from dataclasses import replace
-from typing import Callable, NamedTuple, Optional
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple, Optional
 
 import numpy as np
 
+from ..estimators.resection import resect
+from ..numerics.lm import LMRun
 from ..project import Project
-from ..result import Result
 from ..sensor import camera as cm
 from . import collinearity as col
 from .normal import rows_first
+from .options import AdjustOptions
 from .precision import Covariance, coupled_blocks, coupling_matrix, covariance, use_pairs
-from .problem import MIN_PHOTO_MARKS, MIN_POINT_RAYS, Linearised, Problem, State, iterate
+from .problem import Linearised, Problem, State, iterate
 
-#: robust weights min(1, (ROBUST_C / |tau|)^2) (Huber-like, in units of sigma)
+#: robust weights min(1, (ROBUST_C / |tau|)^2) (in units of sigma)
 ROBUST_C = 2.5
-#: robust passes at most, and LM iterations per pass
-ROBUST_PASSES = 5
-ROBUST_ITERATIONS = 3
-#: the robust weights have settled when none changes by more than this
-ROBUST_WEIGHT_ATOL = 1e-3
-#: clean passes at most (each may take back false alarms or add new blunders)
-CLEAN_PASSES = 2
+#: LM iterations of the robust reweighting at most
+ROBUST_ITERATIONS = 10
+#: the robust weights have settled when none changes by more than this (and the flagged set stays)
+ROBUST_WEIGHT_ATOL = 0.05
+#: clean passes at most (each may take back false alarms or add marks that a larger blunder hid)
+CLEAN_PASSES = 4
 #: a robust sigma0 from the median absolute normalised residual: 1.4826 = 1/Phi^-1(3/4)
 MAD_TO_SIGMA = 1.4826
-#: redundancy numbers are floored at this (a mark with none cannot be tested)
-MIN_REDUNDANCY = 1e-12
+#: a coordinate with a redundancy number below this cannot be tested (its residual shows
+#: almost nothing of an error in it, and dividing by sqrt(r) magnifies rounding)
+MIN_TESTABLE_REDUNDANCY = 1e-3
 #: a point with at least this many flagged marks, more than half of its marks, is named
 SUSPECT_POINT_FLAGS = 3
+#: a flagged mark "looks like" another point when that point's projection is this much
+#: closer than the labelled one's and within the critical value times the photo's RMS
+ID_RATIO = 10.0
+#: a photo is tested for x and y swapped when at least this share of its marks is flagged
+SWAP_TEST_SHARE = 0.5
+#: ... and named when the marks with x and y exchanged agree with one orientation (this share)
+SWAP_INLIER_SHARE = 0.8
 
 
 class Jacobians(NamedTuple):
@@ -74,6 +85,25 @@ class Jacobians(NamedTuple):
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
+
+
+@dataclass
+class Screening:
+    """The outcome of :func:`detect` (per-mark arrays indexed like the project's marks)."""
+
+    flagged: np.ndarray  # (n_marks,) bool: flagged as blunders (left out of the clean solution)
+    w: np.ndarray  # (n_marks,) normalised residual in the final solution (nan: not tested or not used)
+    residual_px: np.ndarray  # (n_marks, 2) residuals in the final solution (measured - computed)
+    redundancy: np.ndarray  # (n_marks, 2) redundancy numbers of the used marks in the final solution
+    reasons: dict = field(default_factory=dict)  # mark -> why it is flagged
+    run: Optional[LMRun] = None  # the clean solution (None: nothing flagged, the least-squares one stands)
+    covariance: Optional[Covariance] = None  # of the final solution
+    warnings: list = field(default_factory=list)
+    passes: int = 0  # clean passes
+    seconds_covariance: float = 0.0  # of the final solution's covariance (the precision's share)
+    covariance_ls: Optional[Covariance] = None  # of the least-squares solution (all marks)
+    redundancy_ls: Optional[np.ndarray] = None  # its redundancy numbers
+    seconds_covariance_ls: float = 0.0
 
 
 def mark_cofactors(prob: Problem, jac: Jacobians, cov: Covariance) -> np.ndarray:
@@ -135,288 +165,317 @@ def _jacobians(lin: Linearised) -> Jacobians:
     return Jacobians(lin.normal.A, lin.normal.B, lin.normal.C)
 
 
-def normalised_residuals(prob: Problem, lin: Linearised, cov: Covariance) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised residuals w (n_used, 2) in units of the a-priori sigma and the
-    redundancy numbers r (n_used, 2), in structure order."""
-    JQJ = mark_cofactors(prob, _jacobians(lin), cov)
-    r = 1.0 - np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
-    r = np.clip(r, MIN_REDUNDANCY, 1.0)
-    return lin.e / np.sqrt(r), r
-
-
 def robust_sigma(w: np.ndarray) -> float:
     """sigma0 from the median absolute normalised residual (1 when there is none)."""
-    a = np.abs(w[np.isfinite(w)])
+    a = np.abs(w[np.isfinite(w) & (w != 0)])
     return max(MAD_TO_SIGMA * float(np.median(a)), 1e-12) if len(a) else 1.0
 
 
-def detect(project: Project, start: Result, adj, result: Result, readjust: Callable[..., Result]) -> None:
-    """Flag blunders (see the module docstring); fills result.flagged,
-    result.redundancy_numbers and warnings.  ``adj``: the adjustment's
-    ``bundle.AdjustmentState``; ``readjust(project, start, mark_mask=..., **options)``:
-    a new adjustment (``bundle.adjust``), for the clean pass when leaving marks
-    out changes which points and photos can be adjusted."""
-    prob, run, opt = adj.problem, adj.run, adj.options
+def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray):
+    """For every mark of the structure at ``state`` (the problem's last
+    linearisation): residuals v (mm), residuals e normalised by the a-priori
+    sigma, and the diagonal q (n, 2) of the cofactor J Q J^T."""
+    v, uvw, e, A, B, C, _ = prob.weighted_jacobians(*state, wt=wt)
+    JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
+    return v, e, np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+
+
+def test_statistics(e: np.ndarray, q: np.ndarray, out_s: np.ndarray, s0: float) -> np.ndarray:
+    """Per mark (structure order), the larger coordinate's |w|: used marks
+    |e| / (s0 sqrt(r)), r = 1 - q their redundancy numbers (a coordinate with r
+    below MIN_TESTABLE_REDUNDANCY not tested: 0), left-out marks (``out_s``) their
+    standardised predicted residual |e| / (s0 sqrt(1 + q))."""
+    r = np.where(out_s[:, None], 1.0 + q, 1.0 - q)
+    ok = r >= MIN_TESTABLE_REDUNDANCY
+    w = np.where(ok, np.abs(e) / np.sqrt(np.where(ok, r, 1.0)), 0.0)
+    return np.max(w, axis=1) / s0
+
+
+def _testable(prob: Problem, out_s: np.ndarray) -> np.ndarray:
+    """Marks (structure order) that can be tested: not on a frozen photo or point,
+    and not on a free point with only two used rays (its two marks share one
+    discrepancy)."""
+    st = prob.st
+    live = ~prob.out
+    rays = np.bincount(st.mk_point[live], minlength=prob.project.n_points)
+    controlled = np.any(prob.datum.fixed | (prob.datum.prior_w > 0), axis=1)
+    two = (rays <= 2) & ~controlled
+    ok = ~two[st.mk_point] & ~prob.frozen_point[st.mk_point] & ~prob.frozen_photo[st.mk_photo]
+    # a left-out mark of a point that keeps exactly two rays is tested by its prediction
+    ok |= out_s & (rays[st.mk_point] >= 2) & ~prob.frozen_point[st.mk_point] & ~prob.frozen_photo[st.mk_photo]
+    return ok
+
+
+def detect(adj, opt: AdjustOptions) -> Screening:
+    """Flag blunders of the least-squares solution ``adj`` (a bundle.AdjustmentState:
+    problem, run, covariance or factor); see the module docstring.  The problem is
+    left as the clean solution has it (``prob.leave_out``); the caller restores it
+    with ``prob.leave_out(zeros)`` when it returns the least-squares solution."""
+    prob, run = adj.problem, adj.run
+    P = prob.project
+    st = prob.st
+    n_marks = len(P.marks)
     crit = float(opt.critical_value)
+    none = np.zeros(len(st.mk_photo), bool)
+    t = time.perf_counter()
     cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor)
-    w, r = normalised_residuals(prob, run.lin, cov)
-    result.redundancy_numbers = _to_marks(prob, r, len(project.marks))
-    tau = np.max(np.abs(w), axis=1) / robust_sigma(w)
-    if not np.any(tau > crit):
-        result.flagged = []
-        return
-    n_marks = len(project.marks)
-    base = result.used_marks.copy()
-    wt0 = prob.wt.copy()
-    try:
-        state, tau = _robust(prob, run.state, opt, wt0, np.sqrt(r), tau)
-        cand = np.zeros(n_marks, bool)
-        cand[prob.mark_idx] = tau > crit
-        found = _clean_in_place(project, prob, opt, wt0, state, cand, crit)
-    finally:
-        prob.wt = wt0
-    if found is None:  # leaving the marks out changes the network: solve it anew
-        found = _clean_rebuilt(project, result, prob, state, opt, base, cand, crit, readjust)
-    cand, tau_all, res_px = found
-    P = project
-    result.flagged = [{"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]],
-                       "residual_px": [float(res_px[k, 0]), float(res_px[k, 1])], "mark": int(k),
-                       "w": float(tau_all[k])} for k in np.flatnonzero(cand)]
-    result.flagged.sort(key=lambda f: -f["w"])
-    # a point most of whose marks are flagged: its control coordinates (or identity) are suspect
-    nfl = np.bincount(P.marks.point[cand], minlength=P.n_points)
-    nus = np.bincount(P.marks.point[base], minlength=P.n_points)
-    ctrl = set(P.control.point.tolist())
-    for j in np.flatnonzero((nfl >= SUSPECT_POINT_FLAGS) & (nfl > nus / 2)):
-        what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
-        result.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")
-    result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above {crit})")
-
-
-def _robust(prob: Problem, state: State, opt, wt0: np.ndarray, sq_r: np.ndarray,
-            tau: np.ndarray) -> tuple[State, np.ndarray]:
-    """Robust reweighting on the same problem (no new structure), warm-started
-    from the least-squares solution: weights min(1, (ROBUST_C / tau)^2), tau the
-    normalised residuals (redundancy numbers of the least-squares solution) over
-    a robust sigma0, renewed after every ROBUST_ITERATIONS LM iterations, at most
-    ROBUST_PASSES times.  Returns the state and the final tau (structure order)."""
-    weights = np.ones(len(tau))
-    ropt = dict(opt.lm(), max_iterations=ROBUST_ITERATIONS)
-    down = None
-    for _ in range(ROBUST_PASSES):
-        new_w = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
-        if np.max(np.abs(new_w - weights)) < ROBUST_WEIGHT_ATOL:
-            break
-        new_down = new_w < 1.0
-        if down is not None and np.array_equal(new_down, down):
-            break  # the same marks down-weighted twice in a row: the weights have settled
-        down = new_down
-        weights = new_w
-        prob.wt = wt0 * np.sqrt(weights)
-        rr = iterate(prob, state, **ropt, residuals_only=True)
-        state = rr.state
-        wu = rr.lin.e / np.sqrt(weights)[:, None] / sq_r  # unweighted normalised residuals
-        tau = np.max(np.abs(wu), axis=1) / robust_sigma(wu)
-    return state, tau
-
-
-def _residuals_mm(prob: Problem, state: State) -> tuple[np.ndarray, np.ndarray]:
-    pp, Rm, X0m, Xm = prob.per_mark(*state)
-    return col.residuals(prob.obs_mm, pp, Rm, X0m, Xm)
-
-
-def _clean_in_place(project: Project, prob: Problem, opt, wt0: np.ndarray, state: State, cand: np.ndarray,
-                    crit: float):
-    """The clean least-squares pass on the same problem, the candidates weighted
-    zero (no new structure), warm-started, and the final check (see the module
-    docstring).  None when leaving the candidates out would leave a point with
-    fewer than two rays or a photo with fewer than three marks (the network must
-    then be set up anew)."""
-    n_marks = len(project.marks)
-    out_s = cand[prob.mark_idx]
+    t_cov = time.perf_counter() - t
+    wt0 = prob.wt0
+    v, e, q = mark_statistics(prob, run.state, cov, wt0)
+    testable = _testable(prob, none)
+    r0 = np.clip(1.0 - q, 0.0, 1.0)
+    s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0))
+    tau = np.where(testable, test_statistics(e, q, none, 1.0) / s_rob, 0.0)
+    s0_ls = _sigma0(prob, run.lin.cost)
+    out = _screening(prob, v, e, q, none, testable, s0_ls, cov, None, n_marks)
+    out.seconds_covariance = out.seconds_covariance_ls = t_cov
+    out.covariance_ls, out.redundancy_ls = cov, out.redundancy
+    cand = testable & (tau > crit)
+    if not cand.any():
+        out.warnings += _two_ray_notes(prob, testable, none)
+        return out
+    # robust reweighting from the least-squares solution (redundancy numbers of that solution)
+    sq_r = np.sqrt(np.maximum(r0, MIN_TESTABLE_REDUNDANCY))
+    state = _robust(prob, run.state, opt, tau, sq_r, testable, crit)
+    e_r = _residuals(prob, state)[1]
+    w_r = np.max(np.abs(e_r) / sq_r, axis=1)
+    cand = testable & (w_r / robust_sigma(w_r[testable]) > crit)
+    # clean passes
     found = None
-    for _ in range(CLEAN_PASSES):
-        if not _still_determined(prob, ~out_s):
-            return None
-        prob.wt = wt0 * ~out_s
+    settled = False
+    for k in range(CLEAN_PASSES):
+        prob.leave_out(cand)
         cl = iterate(prob, state, **opt.lm())
         if not cl.converged:
             break
+        t = time.perf_counter()
+        cov = covariance(prob, cl.lin, cl.state)
+        t_cov = time.perf_counter() - t
+        v, e, q = mark_statistics(prob, cl.state, cov, wt0)
+        s0 = _sigma0(prob, cl.lin.cost)
+        ok = _testable(prob, cand)
+        tau = test_statistics(e, q, cand, s0)
+        found = (cand, cl, cov, v, e, q, s0, ok, t_cov, k + 1)
+        new = (ok & (tau > crit)) | (cand & ~ok)
         state = cl.state
-        red = prob.redundancy - 2 * int(out_s.sum())
-        s0 = float(np.sqrt(cl.lin.cost / red)) if red > 0 else float("nan")
-        s0 = s0 if np.isfinite(s0) else 1.0
-        e, q, v_mm = _mark_terms(prob, cl.state, covariance(prob, cl.lin, cl.state), wt0)
-        found = (e, q, v_mm, s0)
-        new_out = _tau(e, q, out_s, s0) > crit
-        if np.array_equal(new_out, out_s):
+        if np.array_equal(new, cand):
+            settled = True
             break
-        out_s = new_out
-    cand = np.zeros(n_marks, bool)
-    cand[prob.mark_idx] = out_s
-    tau_all = np.zeros(n_marks)
-    res_px = np.full((n_marks, 2), np.nan)
-    if found is None:  # the clean pass failed: the robust candidates, residuals of the robust state
-        v_mm, _ = _residuals_mm(prob, state)
-    else:
-        e, q, v_mm, s0 = found
-        tau_all[prob.mark_idx] = _tau(e, q, out_s, s0)
-    res_px[prob.mark_idx] = col.residuals_px(v_mm, prob.pixel_mm)
-    return cand, tau_all, res_px
-
-
-def _mark_terms(prob: Problem, state: State, cov: Covariance, wt0: np.ndarray):
-    """For every mark of the structure at ``state``: normalised residuals e (a-priori
-    sigma), the diagonal q (n, 2) of its cofactor J Q J^T (Q of the clean solution)
-    and the residuals (mm)."""
-    v, uvw, e, A, B, C, _ = prob.weighted_jacobians(*state, wt=wt0)
-    JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
-    return e, np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1), v
-
-
-def _tau(e: np.ndarray, q: np.ndarray, out_s: np.ndarray, s0: float) -> np.ndarray:
-    """Standardised residuals, the larger coordinate: used marks v / (s0 sigma sqrt(r)),
-    r = 1 - q their redundancy numbers; marks left out (``out_s``) their predicted
-    residual v / (s0 sigma sqrt(1 + q))."""
-    r = np.where(out_s[:, None], 1.0 + q, np.clip(1.0 - q, MIN_REDUNDANCY, 1.0))
-    return np.max(np.abs(e) / np.sqrt(r), axis=1) / s0
-
-
-def _still_determined(prob: Problem, keep_s: np.ndarray) -> bool:
-    st = prob.st
-    rays = np.bincount(st.mk_point[keep_s], minlength=prob.project.n_points)
-    pts = np.unique(st.mk_point)
-    full = np.all(prob.fixed_all[pts], axis=1) | np.all(prob.datum.prior_w[pts] > 0, axis=1)
-    if np.any((rays[pts] < MIN_POINT_RAYS) & ~full):
-        return False
-    cnt = np.bincount(st.mk_photo[keep_s], minlength=prob.project.n_photos)
-    return not np.any(cnt[prob.ph_adj] < MIN_PHOTO_MARKS)
-
-
-def _clean_rebuilt(project: Project, result: Result, prob: Problem, state: State, opt, base: np.ndarray,
-                   cand: np.ndarray, crit: float, readjust: Callable[..., Result]):
-    """The clean pass by new adjustments without the candidates (when leaving them
-    out changes which points and photos can be adjusted)."""
-    n_marks = len(project.marks)
-    sub = dict(max_iterations=opt.max_iterations, tolerance=opt.tolerance, lambda0=opt.lambda0, datum=opt.datum,
-               datum_points=opt.datum_points, critical_value=opt.critical_value)
-    cur = _with_state(result, state)
-    for _ in range(CLEAN_PASSES):
-        keep = base & ~cand
-        clean = readjust(project, cur, mark_mask=keep, precision=True, blunders=False, **sub)
-        if not clean.converged:
-            break
-        ca = clean.adjustment
-        wc, rc = normalised_residuals(ca.problem, ca.run.lin, ca.covariance)
-        s0 = clean.sigma0 if np.isfinite(clean.sigma0) else 1.0
-        t_used = np.zeros(n_marks)
-        t_used[ca.problem.mark_idx] = np.max(np.abs(wc), axis=1) / s0
-        t_out = _predicted_tau(project, clean, cand, s0)
-        new_cand = (cand & (t_out > crit)) | (keep & (t_used > crit))
-        cur = clean
-        if np.array_equal(new_cand, cand):
-            break
-        cand = new_cand
-    tau_all = np.zeros(n_marks)
-    if cur is not result and cur.adjustment is not None:
-        ca = cur.adjustment
-        wc, _ = normalised_residuals(ca.problem, ca.run.lin, ca.covariance)
-        s0 = cur.sigma0
-        tau_all[ca.problem.mark_idx] = np.max(np.abs(wc), axis=1) / s0
-        tau_all = np.where(cand, _predicted_tau(project, cur, cand, s0), tau_all)
-    return cand, tau_all, _residuals_px(project, cur, cand)
-
-
-def _with_state(result: Result, state: State) -> Result:
-    """A shallow copy of ``result`` holding another state (for starting and evaluating)."""
-    cam_params, R, X0, xyz = state
-    ok_ph = result.photo_ok
-    return replace(result, camera_params=cam_params.copy(), R=np.where(ok_ph[:, None, None], R, np.nan),
-                   X0=np.where(ok_ph[:, None], X0, np.nan),
-                   xyz=np.where(result.point_ok[:, None], xyz, np.nan), flagged=[], warnings=[], adjustment=None)
-
-
-def _to_marks(prob: Problem, a: np.ndarray, n_marks: int) -> np.ndarray:
-    out = np.full((n_marks,) + a.shape[1:], np.nan)
-    out[prob.mark_idx] = a
-    return out
-
-
-def _obs_terms(project: Project, res: Result, marks: np.ndarray):
-    """Residuals v (mm) and Jacobians of the given marks against a result's state,
-    their pixel pitch and sigma (mm)."""
-    P = project
-    mk = P.marks
-    camof = P.photo_camera()[mk.photo[marks]]
-    obs, pix = cm.marks_to_image(P.cameras, camof, mk.xy_px[marks])
-    ph = mk.photo[marks]
-    pt = mk.point[marks]
-    out = col.jacobians(obs, res.camera_params[camof], res.R[ph], res.X0[ph], res.xyz[pt])
-    return out, pix, mk.sigma_px[marks] * pix
-
-
-def _residuals_px(project: Project, res: Result, mask: np.ndarray) -> np.ndarray:
-    out = np.full((len(project.marks), 2), np.nan)
-    idx = np.flatnonzero(mask)
-    if len(idx):
-        (v, *_), pix, _ = _obs_terms(project, res, idx)
-        out[idx] = col.residuals_px(v, pix)
-    return out
-
-
-def _predicted_tau(project: Project, clean: Result, mask: np.ndarray, s0: float) -> np.ndarray:
-    """Standardised predicted residuals of marks left out of ``clean``:
-    v / (s0 sigma sqrt(1 + J Q J^T)), the larger coordinate."""
-    out = np.zeros(len(project.marks))
-    idx = np.flatnonzero(mask)
-    if not len(idx):
+        cand = new
+    if found is None:  # the clean pass failed: the candidates on the least-squares solution
+        prob.leave_out(none)
+        out.flagged[prob.mark_idx] = cand
+        out.warnings.append("the solution without the flagged marks did not converge: they are kept")
+        out.warnings += _two_ray_notes(prob, testable, none)
+        out.reasons = {int(prob.mark_idx[k]): "normalised residual above the critical value in the robust "
+                       "solution" for k in np.flatnonzero(cand)}
         return out
-    prob, cov = clean.adjustment.problem, clean.adjustment.covariance
-    st = prob.st
-    ok = clean.photo_ok[project.marks.photo[idx]] & clean.point_ok[project.marks.point[idx]]
-    (v, uvw, Jp, Jx, Jc), pix, sig = _obs_terms(project, clean, idx)
-    e = v / sig[:, None]
-    # J Q J^T of the left-out marks: photo, camera and point blocks of Q (cross terms
-    # between the point and the reduced unknowns through the point's units)
-    qd = np.ones((len(idx), 2))
-    mk = project.marks
-    camof = project.photo_camera()[mk.photo[idx]]
-    pos = np.full(project.n_points, -1)
-    pos[prob.e_points] = np.arange(len(prob.e_points))
-    for t, k in enumerate(idx):
-        if not ok[t]:
-            continue
-        i, j, q = mk.photo[k], mk.point[k], camof[t]
-        cols = list(st.photo_col[i] + np.arange(6))
-        Jr = [Jp[t] / sig[t]]
-        ccols = st.cam_cols[q]
-        valid = ccols != prob.n_red
-        cols += list(ccols[valid])
-        Jr.append(Jc[t][:, st.cam_sel[q][valid]] / sig[t])
-        Jr = np.concatenate(Jr, axis=1)
-        cols = np.array(cols)
-        Jx_t = Jx[t] / sig[t] * ~prob.fixed_all[j]
-        if prob.red_pt[j]:
-            rc = st.rpt_col[j] + np.arange(3)
-            cols = np.r_[cols, rc]
-            Jr = np.concatenate([Jr, Jx_t], axis=1)
-            JQJ = Jr @ cov.Q[np.ix_(cols, cols)] @ Jr.T
-        elif pos[j] >= 0:
-            lp = pos[j]
-            # the point's units: its marks (photo blocks) and camera units
-            a = np.arange(st.seg_start[lp], st.seg_start[lp] + st.seg_len[lp])
-            u = np.arange(st.pu_start[lp], st.pu_start[lp] + st.pu_len[lp])
-            ucols = np.concatenate([st.pidx[a].ravel(), st.uidx[u].ravel()])
-            Yj = np.concatenate([cov.Yp[a].reshape(-1, 3), cov.Yc[u].reshape(-1, 3)])
-            okc = ucols != prob.n_red
-            ucols, Yj = ucols[okc], Yj[okc]
-            Qxp = -cov.Q[np.ix_(cols, ucols)] @ Yj  # cov(reduced of the mark, point)
-            JQJ = Jr @ cov.Q[np.ix_(cols, cols)] @ Jr.T + Jx_t @ cov.Qp[lp] @ Jx_t.T
-            T2 = Jr @ Qxp @ Jx_t.T
-            JQJ += T2 + T2.T
-        else:
-            continue
-        qd[t] = 1.0 + np.diag(JQJ)
-    out[idx] = np.max(np.abs(e) / np.sqrt(qd), axis=1) / s0
-    out[idx[~ok]] = np.inf
+    flagged_s, cl, cov, v, e, q, s0, ok, t_cov, passes = found
+    if not settled:
+        prob.leave_out(flagged_s)  # the solved set (the last pass's proposal was not solved)
+        moved = int(np.count_nonzero(cand != flagged_s))
+        out.warnings.append(f"the blunder detection did not settle within {CLEAN_PASSES} passes: "
+                            f"{moved} marks are near the critical value")
+    res = _screening(prob, v, e, q, flagged_s, ok, s0, cov, cl, n_marks)
+    res.passes, res.seconds_covariance = passes, t_cov
+    res.covariance_ls, res.redundancy_ls, res.seconds_covariance_ls = out.covariance, out.redundancy, \
+        out.seconds_covariance
+    res.warnings = out.warnings + _two_ray_notes(prob, ok, flagged_s)
+    res.reasons = _reasons(prob, cl.state, res, flagged_s, s0, crit)
+    _suspect_points(prob, res, flagged_s)
+    return res
+
+
+def flag_entries(project: Project, scr: Screening, excluded: bool) -> list:
+    """The result's ``flagged`` list: per flagged mark its photo, point, mark index,
+    residual (px, measured minus computed) and normalised residual w in the final
+    solution, the reason, and whether the returned solution leaves it out; the
+    largest w first."""
+    P = project
+    out = []
+    for k in np.flatnonzero(scr.flagged):
+        v = scr.residual_px[k]
+        out.append({"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]], "mark": int(k),
+                    "residual_px": [float(v[0]), float(v[1])], "w": float(scr.w[k]),
+                    "reason": scr.reasons.get(int(k), ""), "excluded": bool(excluded)})
+    out.sort(key=lambda f: -f["w"] if np.isfinite(f["w"]) else 0.0)
     return out
+
+
+def _sigma0(prob: Problem, cost: float) -> float:
+    s0 = float(np.sqrt(cost / prob.redundancy)) if prob.redundancy > 0 else float("nan")
+    return s0 if np.isfinite(s0) and s0 > 0 else 1.0
+
+
+def _residuals(prob: Problem, state: State):
+    """Residuals v (mm) and, with the problem's base weights, e of every structure mark."""
+    pp, Rm, X0m, Xm = prob.per_mark(*state)
+    v, _ = col.residuals(prob.obs_mm, pp, Rm, X0m, Xm)
+    return v, v * prob.wt0[:, None]
+
+
+def _screening(prob: Problem, v, e, q, out_s, ok, s0, cov, run, n_marks) -> Screening:
+    tau = test_statistics(e, q, out_s, s0)
+    w = np.full(n_marks, np.nan)
+    w[prob.mark_idx] = np.where(ok, tau, np.nan)
+    res_px = np.full((n_marks, 2), np.nan)
+    res_px[prob.mark_idx] = col.residuals_px(v, prob.pixel_mm)
+    red = np.full((n_marks, 2), np.nan)
+    used = ~prob.out
+    red[prob.mark_idx[used]] = np.clip(1.0 - q[used], 0.0, 1.0)
+    flagged = np.zeros(n_marks, bool)
+    flagged[prob.mark_idx] = out_s
+    return Screening(flagged, w, res_px, red, {}, run, cov)
+
+
+def _robust(prob: Problem, state: State, opt: AdjustOptions, tau: np.ndarray, sq_r: np.ndarray,
+            testable: np.ndarray, crit: float) -> State:
+    """Robust reweighting on the same problem, warm-started from the least-squares
+    solution: weights min(1, (ROBUST_C / tau)^2), tau the normalised residuals
+    (redundancy numbers of the least-squares solution) over a robust sigma0,
+    renewed after every accepted step of one LM run, which converges once the
+    weights have settled.  Returns the state."""
+    wt0 = prob.wt0
+    weights = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
+    flagged = [testable & (tau > crit)]
+
+    def reweight(st_: State) -> bool:
+        v = prob._res[1][0]  # the residuals of the accepted state (prob.evaluate saw it last)
+        wu = np.max(np.abs(v * wt0[:, None]) / sq_r, axis=1)
+        t_ = wu / robust_sigma(wu[testable])
+        new = np.minimum(1.0, (ROBUST_C / np.maximum(t_, 1e-12)) ** 2)
+        fl = testable & (t_ > crit)
+        moving = not np.array_equal(fl, flagged[0]) or float(np.max(np.abs(new - weights))) > ROBUST_WEIGHT_ATOL
+        weights[:] = new
+        flagged[0] = fl
+        prob.wt = wt0 * np.sqrt(weights)
+        return moving
+
+    prob.wt = wt0 * np.sqrt(weights)
+    try:
+        rr = iterate(prob, state, **dict(opt.lm(), max_iterations=ROBUST_ITERATIONS), reweight=reweight)
+    finally:
+        prob.wt = wt0.copy()
+    return rr.state
+
+
+def _two_ray_notes(prob: Problem, testable: np.ndarray, out_s: np.ndarray) -> list:
+    """Points whose marks cannot be tested because they have only two rays."""
+    st = prob.st
+    live = ~prob.out
+    rays = np.bincount(st.mk_point[live], minlength=prob.project.n_points)
+    controlled = np.any(prob.datum.fixed | (prob.datum.prior_w > 0), axis=1)
+    two = np.flatnonzero((rays == 2) & ~controlled & prob.adj_pt & ~prob.frozen_point)
+    if not len(two):
+        return []
+    ids = [prob.project.point_ids[j] for j in two[:10]]
+    return [f"{len(two)} points have only two rays ({', '.join(ids)}{' ...' if len(two) > 10 else ''}): "
+            "their marks have no redundancy to be tested for blunders by"]
+
+
+def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray, s0: float, crit: float) -> dict:
+    """Why each flagged mark is flagged: wrong or swapped point ids, x and y
+    swapped on its photo, or simply its residual."""
+    P = prob.project
+    mk = P.marks
+    st = prob.st
+    idx = prob.mark_idx[flagged_s]
+    reasons = {}
+    for k in idx:
+        v = res.residual_px[k]
+        w = res.w[k]
+        reasons[int(k)] = (f"residual {np.hypot(*v):.1f} px" + (f", w {w:.1f} > {crit:g}" if np.isfinite(w) else "")
+                           if np.all(np.isfinite(v)) else "not tested")
+    cam_params, R, X0, xyz = state
+    pos_ok = prob.adj_pt & ~prob.frozen_point
+    looks = {}
+    photos = np.unique(mk.photo[idx])
+    rms = _photo_rms(prob, res)
+    for i in photos:
+        ks = idx[mk.photo[idx] == i]
+        n_on = int(np.count_nonzero(mk.photo[prob.mark_idx] == i))
+        if len(ks) >= max(3, SWAP_TEST_SHARE * n_on):
+            why = _xy_swapped(prob, state, i, s0)
+            if why:
+                for k in ks:
+                    reasons[int(k)] = why
+                continue
+        if prob.frozen_photo[i]:
+            continue
+        cam = P.cameras[P.photos[i].camera]
+        pts = np.flatnonzero(pos_ok)
+        px = cm.project_to_pixel(cam, R[i], X0[i], xyz[pts], cam_params[P.photos[i].camera])
+        for k in ks:
+            d = np.linalg.norm(px - mk.xy_px[k], axis=1)
+            d = np.where(np.isfinite(d), d, np.inf)
+            best = int(np.argmin(d))
+            own = np.flatnonzero(pts == mk.point[k])
+            d_own = d[own[0]] if len(own) else np.inf
+            if pts[best] != mk.point[k] and d[best] * ID_RATIO < d_own and d[best] < crit * max(rms[i], 0.5):
+                looks[int(k)] = int(pts[best])
+    for k, q in looks.items():
+        p = int(mk.point[k])
+        i = mk.photo[k]
+        other = [k2 for k2, q2 in looks.items() if q2 == p and mk.point[k2] == q and mk.photo[k2] == i]
+        if other:
+            reasons[k] = (f"point ids {P.point_ids[min(p, q)]} and {P.point_ids[max(p, q)]} swapped on photo "
+                          f"{P.photos[i].id}")
+        else:
+            reasons[k] = f"wrong point id? the mark lies where point {P.point_ids[q]} is seen ({reasons[k]})"
+    return reasons
+
+
+def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:
+    P = prob.project
+    used = np.zeros(len(P.marks), bool)
+    used[prob.mark_idx[~prob.out]] = True
+    r2 = np.where(used, np.nansum(res.residual_px ** 2, axis=1), 0.0)
+    n = np.bincount(P.marks.photo[used], minlength=P.n_photos)
+    s = np.bincount(P.marks.photo, r2, minlength=P.n_photos)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(s / np.maximum(2 * n, 1))
+
+
+def _xy_swapped(prob: Problem, state: State, i: int, s0: float) -> str:
+    """A reason if the marks of photo i fit one orientation (a resection from the
+    adjusted points) with x and y exchanged much better than as given."""
+    P = prob.project
+    mk = P.marks
+    cam_params, R, X0, xyz = state
+    q = P.photos[i].camera
+    cam = P.cameras[q]
+    pos_ok = prob.adj_pt & ~prob.frozen_point
+    sel = np.flatnonzero((mk.photo == i) & pos_ok[mk.point] & np.all(np.isfinite(mk.xy_px), axis=1))
+    if len(sel) < 6:
+        return ""
+    X = xyz[mk.point[sel]]
+    c = float(cam_params[q, cm.C])
+    sigma = np.median(mk.sigma_px[sel]) * cam.pixel_mm * max(s0, 1.0)
+    th = max(10.0 * sigma, 2.0 * cam.pixel_mm) / c
+    Xc = X - X.mean(axis=0)
+
+    def fit(xy_px):
+        ideal = cm.undistort(cm.pixel_to_image(xy_px, cam), cam_params[q])
+        d = np.column_stack([ideal / c, -np.ones(len(ideal))])
+        return resect(Xc, d, th=th, rng=0)
+
+    given = fit(mk.xy_px[sel])
+    swapped = fit(mk.xy_px[sel][:, ::-1])
+    share_s = float(np.mean(swapped.inliers))
+    share_g = float(np.mean(given.inliers))
+    if swapped.ok and share_s >= SWAP_INLIER_SHARE and share_s > 2 * share_g:
+        return (f"x and y swapped on photo {P.photos[i].id}? its marks fit one orientation with x and y "
+                f"exchanged ({int(swapped.inliers.sum())} of {len(sel)}), as given only {int(given.inliers.sum())}")
+    return ""
+
+
+def _suspect_points(prob: Problem, res: Screening, flagged_s: np.ndarray) -> None:
+    """A point most of whose marks are flagged: its control coordinates (or identity) are suspect."""
+    P = prob.project
+    st = prob.st
+    nfl = np.bincount(st.mk_point[flagged_s], minlength=P.n_points)
+    nus = np.bincount(st.mk_point, minlength=P.n_points)
+    ctrl = set(P.control.point.tolist())
+    for j in np.flatnonzero((nfl >= SUSPECT_POINT_FLAGS) & (nfl > nus / 2)):
+        what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
+        res.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")

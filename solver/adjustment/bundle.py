@@ -44,7 +44,7 @@ from . import collinearity as col
 from . import precision
 from .normal import Factor, Reduced
 from .options import AdjustOptions
-from .problem import Problem, iterate
+from .problem import MIN_PHOTO_MARKS, Problem, iterate
 
 #: points named in the message about rays that do not intersect
 WEAK_POINTS_NAMED = 10
@@ -88,11 +88,16 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
     """Bundle adjustment of ``project`` from the approximations in ``start``.
 
     options: the fields of :class:`AdjustOptions` (max_iterations, tolerance,
-    lambda0, datum, datum_points, precision, blunders, critical_value,
-    mark_weights); an unknown or invalid one raises TypeError or ValueError.
-    mark_mask: the marks that take part (default all).
-    Returns a Result with stage "adjustment"; ``result.adjustment`` holds the
-    :class:`AdjustmentState`.
+    lambda0, datum, datum_points, precision, blunders, keep_flagged,
+    critical_value, mark_weights); an unknown or invalid one raises TypeError or
+    ValueError.  mark_mask: the marks that take part (default all).
+
+    With ``blunders`` (the default) the returned solution is the clean one: the
+    flagged marks are left out (weight zero) and reported in ``result.flagged``
+    with their residuals and normalised residuals in that solution and a reason;
+    with ``keep_flagged`` the least-squares solution of all marks is returned and
+    the flags only reported.  Returns a Result with stage "adjustment";
+    ``result.adjustment`` holds the :class:`AdjustmentState`.
     """
     opt = AdjustOptions.from_kwargs(**options)
     t0 = time.perf_counter()
@@ -110,16 +115,42 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
                 run.status = Termination.SINGULAR
     t1 = time.perf_counter()
     result = _make_result(project, start, prob, run, msg)
-    result.timing = {"adjustment": t1 - t0}
-    result.adjustment = adj
-    if result.converged and opt.precision:
-        t2 = time.perf_counter()
-        adj.covariance = precision.compute(prob, run.lin, run.state, result, adj.reduced, adj.factor)
-        result.timing["precision"] = time.perf_counter() - t2
+    timing = {"adjustment": t1 - t0}
+    cov = None
+    t_cov = 0.0
     if result.converged and opt.blunders and opt.mark_weights is None:
+        t2 = time.perf_counter()
+        if progress is not None:
+            progress("blunders", 0.96)
+        scr = blunders.detect(adj, opt)
+        exclude = scr.run is not None and not opt.keep_flagged
+        if exclude:  # the clean solution is the result
+            adj.run = scr.run
+            result = _make_result(project, start, prob, scr.run, msg, iterations=run.iterations)
+            cov, t_cov = scr.covariance, scr.seconds_covariance
+        else:
+            prob.leave_out(np.zeros(len(prob.mark_idx), bool))
+            cov, t_cov = scr.covariance_ls, scr.seconds_covariance_ls
+        result.flagged = blunders.flag_entries(project, scr, excluded=exclude)
+        result.redundancy_numbers = scr.redundancy if exclude else scr.redundancy_ls
+        result.warnings += scr.warnings
+        if result.flagged:
+            n_out = len(result.flagged) if exclude else 0
+            result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above "
+                                   f"{opt.critical_value:g})" + (f", {n_out} left out of the solution" if n_out
+                                                                 else ", kept in the solution"))
+        timing["blunders"] = time.perf_counter() - t2 - t_cov
+    if result.converged and opt.precision:
         t3 = time.perf_counter()
-        blunders.detect(project, start, adj, result, readjust=adjust)
-        result.timing["blunders"] = time.perf_counter() - t3
+        if cov is None:
+            cov = precision.covariance(prob, adj.run.lin, adj.run.state, adj.reduced, adj.factor)
+        precision.fill(prob, cov, adj.run.state, result)
+        timing["precision"] = time.perf_counter() - t3 + t_cov
+    elif result.converged:
+        result.scalebars = precision.scalebars(prob, adj.run.state, None, result.sigma0)
+    adj.covariance = cov
+    result.timing = timing
+    result.adjustment = adj
     prob.forget()  # the caches are not kept in the result
     return result
 
@@ -140,21 +171,26 @@ def _rank_check(adj: AdjustmentState) -> str:
     return msg or ""
 
 
-def _make_result(project: Project, start: Result, prob: Problem, run: LMRun, msg: str) -> Result:
+def _make_result(project: Project, start: Result, prob: Problem, run: LMRun, msg: str,
+                 iterations: Optional[int] = None) -> Result:
+    """The result of ``run`` on ``prob`` as the problem stands (marks left out
+    unused, frozen photos and points not determined)."""
     cam_params, R, X0, xyz = run.state
     P = project
     m = P.n_photos
     photo_ok = np.zeros(m, bool)
     photo_ok[prob.ph_adj] = True
-    point_ok = prob.adj_pt.copy()
+    photo_ok &= ~prob.frozen_photo
+    point_ok = prob.adj_pt & ~prob.frozen_point
     xyz_out = np.where(point_ok[:, None], xyz, np.nan)
     R_out = np.where(photo_ok[:, None, None], R, np.nan)
     X0_out = np.where(photo_ok[:, None], X0, np.nan)
     lin = run.lin
+    live = ~prob.out
     resid = np.full((len(P.marks), 2), np.nan)
-    resid[prob.mark_idx] = col.residuals_px(lin.v_mm, prob.pixel_mm)
+    resid[prob.mark_idx[live]] = col.residuals_px(lin.v_mm[live], prob.pixel_mm[live])
     used = np.zeros(len(P.marks), bool)
-    used[prob.mark_idx] = True
+    used[prob.mark_idx[live]] = True
     red = max(prob.redundancy, 0)
     s0 = float(np.sqrt(lin.cost / red)) if red > 0 else float("nan")
     rv = resid[used]
@@ -163,10 +199,22 @@ def _make_result(project: Project, start: Result, prob: Problem, run: LMRun, msg
     unoriented.update(prob.unoriented)
     unpositioned = dict(start.unpositioned)
     unpositioned.update(prob.unpositioned)
+    if prob.out.any():  # what leaving the flagged marks out cost
+        st = prob.st
+        flagged = prob.out & ~prob.frozen_photo[st.mk_photo] & ~prob.frozen_point[st.mk_point]
+        n_fl_ph = np.bincount(st.mk_photo[prob.out], minlength=m)
+        for i in np.flatnonzero(prob.frozen_photo):
+            unoriented[P.photos[i].id] = (f"{n_fl_ph[i]} of its {np.count_nonzero(st.mk_photo == i)} marks flagged "
+                                          f"or unusable: too few left ({MIN_PHOTO_MARKS} needed)")
+        n_fl_pt = np.bincount(st.mk_point[flagged], minlength=P.n_points)
+        for j in np.flatnonzero(prob.frozen_point):
+            unpositioned[P.point_ids[j]] = (f"{n_fl_pt[j]} of its {np.count_nonzero(st.mk_point == j)} marks "
+                                            "flagged: fewer than two rays left")
     r = Result(project=P, camera_params=cam_params, R=R_out, X0=X0_out, xyz=xyz_out, photo_ok=photo_ok,
                point_ok=point_ok, method=list(start.method) if start.method else [""] * m,
                unoriented=unoriented, unpositioned=unpositioned, stage="adjustment",
-               converged=bool(run.converged), iterations=int(run.iterations), message=msg,
+               converged=bool(run.converged), iterations=int(run.iterations if iterations is None else iterations),
+               message=msg,
                datum=prob.datum.description, sigma0=s0, redundancy=int(prob.redundancy), rms_px=rms,
                residuals_px=resid, used_marks=used, warnings=list(prob.warnings), status=int(run.status))
     if not run.converged:

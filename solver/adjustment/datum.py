@@ -38,6 +38,11 @@ FIXED_SCALEBAR_REL_SIGMA = 1e-6
 DATUM_RANK_RTOL = 1e-8
 #: a Helmert parameter is named in a free direction when its share is above this
 NAMED_SHARE = 0.3
+#: the temporary minimal datum of inner constraints is placed on points with at least this
+#: many rays, and among those on the better half (a point of two rays holds the datum softly
+#: and loses it when one of its marks is flagged)
+TEMP_DATUM_MIN_RAYS = 3
+TEMP_DATUM_RAYS_QUANTILE = 0.5
 HELMERT_NAMES = ("translation X", "translation Y", "translation Z", "rotation about X", "rotation about Y",
                  "rotation about Z", "scale")
 
@@ -57,6 +62,7 @@ class Datum:
     temp_fixed: np.ndarray  # (n, 3) bool: temporary minimal datum of the inner constraints
     warnings: list = field(default_factory=list)
     n_constraints: int = 0  # fixed scale bars counted as constraints
+    sb_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # project scale bar (-1: user distance)
 
     @property
     def inner(self) -> bool:
@@ -90,11 +96,12 @@ def helmert(X, X0=None, R=None, centre=None):
     return Gp, Gc, Gr
 
 
-def plan(project, xyz, used_points, *, datum=None, datum_points=None, use_control=True):
+def plan(project, xyz, used_points, *, datum=None, datum_points=None, use_control=True, rays=None):
     """Decide the datum; returns a :class:`Datum`.  ``xyz`` are the start
     coordinates (changed in place: fixed control coordinates take their values).
 
     datum: None (automatic), "control", "inner" or "minimal".
+    rays: (n,) rays per point (where the temporary datum of inner constraints goes).
     """
     n = project.n_points
     fixed = np.zeros((n, 3), bool)
@@ -115,18 +122,20 @@ def plan(project, xyz, used_points, *, datum=None, datum_points=None, use_contro
     # scale bars and the user distance
     SB = project.scalebars
     a, b, d, s = list(SB.a), list(SB.b), list(SB.distance), list(SB.sigma)
+    sbi = list(range(len(SB)))
     F = project.frame
     use_frame = F is not None and not (C is not None and len(C)) and datum in (None, "frame", "user frame")
     if use_frame and F.distance_a is not None and F.distance_b is not None and F.distance:
         a.append(F.distance_a), b.append(F.distance_b), d.append(float(F.distance)), s.append(0.0)
-    a, b = np.array(a, int), np.array(b, int)
+        sbi.append(-1)
+    a, b, sbi = np.array(a, int), np.array(b, int), np.array(sbi, int)
     d, s = np.array(d, float), np.array(s, float)
     ok = used_points[a] & used_points[b] if len(a) else np.zeros(0, bool)
     if len(a) and not ok.all():
         for k in np.flatnonzero(~ok):
             warnings.append(f"scale bar {project.point_ids[a[k]]}-{project.point_ids[b[k]]} not used: "
                             "an end point is not in the adjustment")
-        a, b, d, s = a[ok], b[ok], d[ok], s[ok]
+        a, b, d, s, sbi = a[ok], b[ok], d[ok], s[ok], sbi[ok]
     n_constr = int(np.sum(~(s > 0)))
     s = np.where(s > 0, s, FIXED_SCALEBAR_REL_SIGMA * np.maximum(d, 1e-12))
     has_scale = len(a) > 0
@@ -193,16 +202,8 @@ def plan(project, xyz, used_points, *, datum=None, datum_points=None, use_contro
             what = _name_directions(free)
             desc = f"control, with inner constraints for what it leaves free ({what})"
             warnings.append(f"the control does not fix the datum: {what} left to inner constraints")
-        # temporary minimal datum: the coordinates that pin the free directions best
-        Gf = (Gp @ free).reshape(-1, free.shape[1])  # (3 n_used, d)
-        cand = np.ones(Gf.shape[0], bool)
-        cand &= ~(fixed[used_points].ravel())
-        idx = np.flatnonzero(cand)
-        _, _, piv = sla.qr(Gf[idx].T, pivoting=True, mode="economic")
-        pick = idx[piv[: free.shape[1]]]
-        flat = temp[user_pts].reshape(-1)
-        flat[pick] = True
-        temp[user_pts] = flat.reshape(-1, 3)
+        temp = temporary_datum(Gp, free, fixed[used_points], None if rays is None else rays[used_points],
+                               user_pts, n)
     else:
         what = []
         if fixed.any():
@@ -212,7 +213,35 @@ def plan(project, xyz, used_points, *, datum=None, datum_points=None, use_contro
         if has_scale:
             what.append(f"{len(a)} scale distance(s)")
         desc = "control: " + ", ".join(what)
-    return Datum(kind, desc, fixed, prior_xyz, prior_w, a, b, d, s, free, temp, warnings, n_constr)
+    return Datum(kind, desc, fixed, prior_xyz, prior_w, a, b, d, s, free, temp, warnings, n_constr, sbi)
+
+
+def temporary_datum(Gp: np.ndarray, free: np.ndarray, fixed_used: np.ndarray, rays_used, points: np.ndarray,
+                    n: int, exclude=None) -> np.ndarray:
+    """(n, 3) bool: the coordinates of a temporary minimal datum for the free
+    directions ``free`` (7, d): the d coordinates that pin them best (QR with
+    column pivoting of their Helmert rows), among the free coordinates of the
+    well-determined points (TEMP_DATUM_MIN_RAYS rays or more, the better half);
+    ``Gp`` (len(points), 3, 7) the Helmert rows of the used ``points``,
+    ``exclude`` (n,) points not to use."""
+    d = free.shape[1]
+    Gf = (Gp @ free).reshape(-1, d)  # (3 n_used, d)
+    cand = ~fixed_used.copy()
+    ok = np.ones(len(points), bool) if exclude is None else ~exclude[points]
+    if rays_used is not None:
+        r = np.asarray(rays_used)
+        good = r >= max(TEMP_DATUM_MIN_RAYS, np.quantile(r[ok], TEMP_DATUM_RAYS_QUANTILE) if ok.any() else 0)
+        if np.count_nonzero(good & ok) >= 3:
+            ok &= good
+    cand &= ok[:, None]
+    idx = np.flatnonzero(cand.ravel())
+    _, _, piv = sla.qr(Gf[idx].T, pivoting=True, mode="economic")
+    pick = idx[piv[:d]]
+    temp = np.zeros((n, 3), bool)
+    flat = temp[points].reshape(-1)
+    flat[pick] = True
+    temp[points] = flat.reshape(-1, 3)
+    return temp
 
 
 def _name_directions(free):

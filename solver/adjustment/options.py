@@ -23,8 +23,10 @@ class AdjustOptions:
     lambda0: float = 1e-6
     #: compute standard deviations and correlations
     precision: bool = True
-    #: detect blunders (data snooping after robust reweighting)
+    #: detect blunders (data snooping after robust reweighting); the solution returned leaves them out
     blunders: bool = True
+    #: return the least-squares solution of all marks instead, the blunders only reported
+    keep_flagged: bool = False
     #: None, "control", "inner", "minimal", "frame" (see solver/adjustment/datum.py)
     datum: Optional[str] = None
     #: (a, b, c) point ids or indices of the minimal datum (None: chosen automatically)
@@ -46,7 +48,7 @@ class AdjustOptions:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
                     or not np.isfinite(v) or v <= 0:
                 bad(name, "expected a positive number")
-        for name in ("precision", "blunders"):
+        for name in ("precision", "blunders", "keep_flagged"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 bad(name, "expected True or False")
         if self.datum not in DATUMS:

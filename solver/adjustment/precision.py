@@ -321,10 +321,9 @@ def _inner_transform(prob: Problem, lin: Linearised, state: State, cov: Covarian
     return out
 
 
-def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduced: Optional[Reduced] = None,
-            factor: Optional[Factor] = None) -> Covariance:
-    """Fill the result's standard deviations and correlations; returns the Covariance."""
-    cov = covariance(prob, lin, state, reduced, factor)
+def fill(prob: Problem, cov: Covariance, state: State, result: Result) -> None:
+    """Fill the result's standard deviations, point covariances, correlations and
+    the scale bars' standard deviations from the cofactors ``cov`` of ``state``."""
     s0 = result.sigma0 if np.isfinite(result.sigma0) else 1.0
     st = prob.st
     P = prob.project
@@ -353,13 +352,17 @@ def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduce
             Qr = cov.Q[idx[:, :, None], idx[:, None, :]]
         xs[rp] = np.sqrt(np.maximum(np.einsum("nii->ni", Qr), 0.0)) * s0
     xs[prob.fixed_all & ~prob.datum.temp_fixed] = 0.0
+    xs[~result.point_ok] = np.nan
     result.xyz_std = xs
     xc = np.full((n, 3, 3), np.nan)  # the 3x3 blocks, for error ellipsoids
     xc[prob.e_points] = Qpt * s0 ** 2
     if len(rp):
         xc[rp] = Qr * s0 ** 2
     xc[prob.fixed_all & ~prob.datum.temp_fixed] = 0.0
+    xc[~result.point_ok] = np.nan
     result.xyz_cov = xc
+    result.angle_std[~result.photo_ok] = np.nan
+    result.X0_std[~result.photo_ok] = np.nan
     ncam = len(P.cameras)
     cstd = np.full((ncam, 10), np.nan)
     for q in range(ncam):
@@ -382,4 +385,35 @@ def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduce
             result.warnings.append(f"camera {P.cameras[q].id}: {names[a]} and {names[b]} are correlated "
                                    f"{corr[a, b]:+.3f} (above {CORRELATION_WARNING})")
     result.camera_std = cstd
-    return cov
+    result.scalebars = scalebars(prob, state, cov, s0)
+
+
+def scalebars(prob: Problem, state: State, cov: Optional[Covariance], s0: float) -> dict:
+    """The project's scale bars in the adjustment: adjusted length, its standard
+    deviation (from the cofactors of both ends, their cross terms included; a
+    distance is estimable in any datum that fixes the scale) and the given one.
+    Keys ``"<a>-<b>"``."""
+    D = prob.datum
+    P = prob.project
+    xyz = state[3]
+    st = prob.st
+    out = {}
+    for k in range(len(D.sb_a)):
+        if D.sb_index[k] < 0:  # the user frame's distance, not a scale bar of the project
+            continue
+        a, b = D.sb_a[k], D.sb_b[k]
+        diff = xyz[a] - xyz[b]
+        L = float(np.linalg.norm(diff))
+        std = float("nan")
+        if cov is not None:
+            u = diff / max(L, 1e-300)
+            ca, cb = st.rpt_col[a] + np.arange(3), st.rpt_col[b] + np.arange(3)
+            J = np.zeros(len(cov.Q))
+            J[ca] += u
+            J[cb] -= u
+            c = np.r_[ca, cb]
+            std = s0 * float(np.sqrt(max(J[c] @ cov.Q[np.ix_(c, c)] @ J[c], 0.0)))
+        g = P.scalebars
+        out[f"{P.point_ids[a]}-{P.point_ids[b]}"] = {"length": L, "std": std,
+                                                     "given": float(g.distance[D.sb_index[k]])}
+    return out

@@ -82,6 +82,8 @@ class Problem:
         self.warnings: list[str] = []
         used = np.ones(len(mk), bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
         used &= np.all(np.isfinite(mk.xy_px), axis=1) & (mk.sigma_px > 0)
+        if len(P.cameras):  # a mark outside its photo cannot be right
+            used &= cm.marks_inside(P.cameras, P.photo_camera()[mk.photo], mk.xy_px)
         photo_ok = start.photo_ok & np.all(np.isfinite(start.X0), axis=1) & np.all(np.isfinite(start.R), axis=(1, 2))
         point_ok = start.point_ok & np.all(np.isfinite(start.xyz), axis=1)
         xyz = start.xyz.copy()
@@ -122,7 +124,9 @@ class Problem:
         self.photo_ok, self.point_ok = photo_ok, point_ok
         self.adj_pt = adj_pt
         # datum
-        self.datum = dm.plan(P, xyz, adj_pt, datum=datum, datum_points=datum_points, use_control=use_control)
+        self.rays0 = rays
+        self.datum = dm.plan(P, xyz, adj_pt, datum=datum, datum_points=datum_points, use_control=use_control,
+                             rays=rays)
         self.warnings += self.datum.warnings
         self.xyz0 = xyz
         # reduced points: scale bar ends
@@ -176,23 +180,12 @@ class Problem:
         self.ph_adj = ph
         self.red_pt = red_pt
         self.e_points = self.st.e_points
-        fx = self.datum.fixed | self.datum.temp_fixed
-        self.fixed_all = fx
-        self.pt_fixed_e = fx[self.e_points]
         self.pt_prior_w_e = self.datum.prior_w[self.e_points]
-        self.fixed_mark = fx[self.st.mk_point]  # (n, 3)
-        self._fixed_any = bool(self.fixed_mark.any())
         used_cams = np.unique(self.st.mk_cam)
         self._one_cam = int(used_cams[0]) if len(used_cams) == 1 else None
         rows = cam_sel[used_cams]
         self._one_sel = (rows[0].copy() if len(rows) and np.all(rows == rows[0]) and np.all(cam_cols[used_cams] != n_red)
                          else None)
-        rfix = []
-        for j in rp:
-            for k in range(3):
-                if fx[j, k]:
-                    rfix.append(rpt_col[j] + k)
-        self.red_fixed = np.array(rfix, int)
         # camera priors
         pr_idx, pr_w, pr_val = [], [], []
         for q in range(ncam):
@@ -208,15 +201,79 @@ class Problem:
                     pr_w.append(1.0 / sgm)
                     pr_val.append(cams[q].params[pidx])
         self.cam_prior = (np.array(pr_idx, int).reshape(-1, 3), np.array(pr_w), np.array(pr_val))
-        self.n_obs = 2 * len(idx) + int(np.sum(self.datum.prior_w[adj_pt] > 0)) + len(self.datum.sb_a) + len(pr_w)
-        n_unknowns = n_red + 3 * self.st.n_e_points - int(np.sum(fx[self.e_points])) - len(self.red_fixed)
-        self.n_unknowns = n_unknowns
-        self.redundancy = self.n_obs - n_unknowns
+        self.n_prior_obs = int(np.sum(self.datum.prior_w[adj_pt] > 0)) + len(self.datum.sb_a) + len(pr_w)
+        # the weights of the least-squares problem; marks left out (blunders) get weight zero,
+        # and photos, points and cameras left without enough of them are frozen (held, not adjusted)
+        self.wt0 = wt
+        self.out = np.zeros(len(idx), bool)
+        self.frozen_photo = np.zeros(m, bool)
+        self.frozen_point = np.zeros(n, bool)
+        self._derive()
         # caches: the last evaluated state's residuals (a linearisation may follow), the last
         # linearised state's Jacobians (reweighting: same state, new weights), the gauge basis
         self._res = None
         self._jac = None
         self._G = None
+
+    def _derive(self) -> None:
+        """The arrays that follow from the fixed coordinates, the marks left out and
+        what is frozen: held coordinates and reduced columns, the redundancy."""
+        st = self.st
+        fx = self.datum.fixed | self.datum.temp_fixed
+        fx = fx | self.frozen_point[:, None]
+        self.fixed_all = fx
+        self.pt_fixed_e = fx[self.e_points]
+        self.fixed_mark = fx[st.mk_point]  # (n, 3)
+        self._fixed_any = bool(self.fixed_mark.any())
+        rp = np.flatnonzero(self.red_pt)
+        cols = [(st.rpt_col[rp][:, None] + np.arange(3))[fx[rp]]]
+        fp = np.flatnonzero(self.frozen_photo[self.ph_adj])
+        cols.append((st.photo_col[self.ph_adj[fp]][:, None] + np.arange(PHOTO_UNKNOWNS)).ravel())
+        live = ~self.out
+        cam_live = np.bincount(st.mk_cam[live], minlength=len(self.project.cameras)) > 0
+        dead = st.cam_cols[~cam_live]
+        cols.append(dead[dead != self.n_red])
+        self.red_fixed = np.unique(np.concatenate(cols).astype(int))
+        self.wt = self.wt0 * live
+        n_obs = 2 * int(np.count_nonzero(live)) + self.n_prior_obs
+        self.n_unknowns = self.n_red + 3 * st.n_e_points - int(np.sum(fx[self.e_points])) - len(self.red_fixed)
+        self.redundancy = n_obs - self.n_unknowns
+        self._jac = None  # the cached Jacobians hold the fixed coordinates' zero columns
+        self._G = None  # the gauge points may have changed
+
+    def leave_out(self, out: np.ndarray) -> None:
+        """Weight zero for the marks ``out`` (structure order) and freeze what that
+        leaves undetermined: points with fewer than MIN_POINT_RAYS rays (unless
+        fully controlled), photos with fewer than MIN_PHOTO_MARKS marks, in turn;
+        their other marks are then unused too.  ``leave_out(zeros)`` restores the
+        full problem.  A temporary datum coordinate on a frozen point moves to
+        another point."""
+        st = self.st
+        P = self.project
+        out = np.asarray(out, bool)
+        drop = out.copy()
+        fixed = self.datum.fixed | (self.datum.prior_w > 0)
+        full = np.all(fixed, axis=1)
+        for _ in range(PRUNE_ROUNDS):
+            keep = ~drop
+            rays = np.bincount(st.mk_point[keep], minlength=P.n_points)
+            bad_pt = self.adj_pt & (rays < MIN_POINT_RAYS) & ~full
+            cnt = np.bincount(st.mk_photo[keep], minlength=P.n_photos)
+            bad_ph = np.zeros(P.n_photos, bool)
+            bad_ph[self.ph_adj] = cnt[self.ph_adj] < MIN_PHOTO_MARKS
+            new = drop | bad_pt[st.mk_point] | bad_ph[st.mk_photo]
+            if np.array_equal(new, drop):
+                break
+            drop = new
+        self.out = drop
+        self.frozen_point = bad_pt
+        self.frozen_photo = bad_ph
+        if self.datum.inner and np.any(self.datum.temp_fixed[bad_pt]):
+            pts = np.flatnonzero(self.adj_pt)
+            Gp = dm.helmert(self.xyz0[pts])
+            self.datum.temp_fixed = dm.temporary_datum(Gp, self.datum.free, self.datum.fixed[pts],
+                                                       self.rays0[pts], pts, P.n_points, exclude=bad_pt)
+        self._derive()
 
     # -- state -----------------------------------------------------------------------
     def per_mark(self, cam_params, R, X0, xyz):
@@ -374,11 +431,14 @@ class Problem:
             return None
         N = lin.normal
         dvd = self.v_diag(lin)
-        predicted = float(d_red @ lin.g_red + np.sum(d_pt * N.g_pt)) + lam * (
-            float(np.sum(dvd * d_red ** 2)) + float(np.sum(N.U_diag * d_pt ** 2)))
-        # the change in units of the (conditional) standard deviations
-        size = max(float(np.max(np.abs(d_red) * np.sqrt(dvd), initial=0.0)),
-                   float(np.max(np.abs(d_pt) * np.sqrt(N.U_diag), initial=0.0)))
+        dDd = float(np.sum(dvd * d_red ** 2)) + float(np.sum(N.U_diag * d_pt ** 2))
+        dg = float(d_red @ lin.g_red + np.sum(d_pt * N.g_pt))
+        predicted = dg + lam * dDd
+        # the convergence measure: the largest change of any estimable function in units
+        # of its standard deviation, max |a^T d| / (s0 sqrt(a^T N^-1 a)) = sqrt(d^T N d) / s0
+        # (Cauchy-Schwarz), and d^T N d = d^T g - lam d^T D d; the same in every datum
+        s0_2 = lin.cost / self.redundancy if self.redundancy > 0 and lin.cost > 0 else 1.0
+        size = float(np.sqrt(max(dg - lam * dDd, 0.0) / s0_2))
         return lm.Step((d_red, d_pt), predicted, size)
 
     def update(self, state: State, step: lm.Step) -> State:
@@ -396,10 +456,7 @@ class Problem:
         dR = dphoto[:, :3]
         dX0 = dphoto[:, 3:]
         if self.datum.inner:
-            if self._G is None:
-                pts = np.flatnonzero(self.adj_pt)
-                self._G = (dm.helmert(xyz[pts], X0[ph], R[ph]), pts)
-            (Gp, Gc, Gr), pts = self._G
+            (Gp, Gc, Gr), pts = self.gauge(state)
             a, b, c = dm.project_step(self.datum, Gp, Gc, Gr, dxyz[pts], dX0, dR)
             dxyz[pts], dX0, dR = a, b, c
         R2 = R.copy()
@@ -411,6 +468,19 @@ class Problem:
             ok = st.cam_cols[q] != self.n_red
             cp[q, st.cam_sel[q][ok]] += d_red[st.cam_cols[q][ok]]
         return cp, R2, X02, xyz + dxyz
+
+    def gauge(self, state: State):
+        """The Helmert (similarity) directions at ``state`` of the adjusted points,
+        photo centres and rotations, and the points' indices: the null space of
+        the normal equations there, renewed with the state (a basis of the start
+        would not be the null space after the first steps, and projecting onto it
+        would change the cost: a dishonest gain ratio)."""
+        cam_params, R, X0, xyz = state
+        if self._G is None or self._G[0] is not xyz:
+            pts = np.flatnonzero(self.adj_pt & ~self.frozen_point)
+            ph = self.ph_adj
+            self._G = (xyz, dm.helmert(xyz[pts], X0[ph], R[ph]), pts)
+        return self._G[1], self._G[2]
 
     def forget(self) -> None:
         """Drop the caches (they hold per-mark arrays of the last states)."""

@@ -44,6 +44,19 @@ def marks_to_image(cameras, camera_of_mark: np.ndarray, xy_px: np.ndarray):
     return pixel_to_image_arrays(xy_px, w, h, pitch), pitch
 
 
+#: a mark up to this far (px) outside the image frame still counts as on the photo
+IMAGE_BORDER_PX = 1.0
+
+
+def marks_inside(cameras, camera_of_mark: np.ndarray, xy_px: np.ndarray, border_px: float = IMAGE_BORDER_PX):
+    """(n,) bool: the marks (pixels) lie on their photos (within ``border_px``)."""
+    w = np.array([c.width_px for c in cameras], float)[camera_of_mark]
+    h = np.array([c.height_px for c in cameras], float)[camera_of_mark]
+    x, y = xy_px[:, 0], xy_px[:, 1]
+    with np.errstate(invalid="ignore"):
+        return (x >= -border_px) & (y >= -border_px) & (x <= w + border_px) & (y <= h + border_px)
+
+
 def image_to_pixel(xy_mm: np.ndarray, cam: Camera) -> np.ndarray:
     xy_mm = np.asarray(xy_mm, float)
     u = xy_mm[..., 0] / cam.pixel_mm + cam.width_px / 2.0

@@ -73,7 +73,7 @@ def camcal():
     P = read_project(str(CAMCAL))
     assert P.cameras[0].c == 7.5 and not np.any(P.cameras[0].params[1:])  # c 7.5 mm first guess, no distortion
     start = approximate(P)
-    return P, start, adjust(P, start)
+    return P, start, adjust(P, start, keep_flagged=True)  # DBAT and PhotoModeler keep every mark
 
 
 @needs_camcal
@@ -101,6 +101,23 @@ def test_camcal_matches_dbat_and_photomodeler(camcal):
     assert r.datum.startswith("control")
     d = r.to_dict()
     assert d["stage"] == "adjustment" and d["cameras"]["1"]["std"]["c_mm"] > 0
+    assert r.flagged and not any(f["excluded"] for f in r.flagged)
+
+
+@needs_camcal
+def test_camcal_default_solution_leaves_the_flagged_marks_out(camcal):
+    P, start, kept = camcal
+    r = adjust(P, start)
+    assert r.converged, r.message
+    out = [f for f in r.flagged if f["excluded"]]
+    assert out and len(out) == len(r.flagged)
+    marks = [f["mark"] for f in out]
+    assert not r.used_marks[marks].any() and np.all(np.isnan(r.residuals_px[marks]))
+    assert r.redundancy == kept.redundancy - 2 * len(out)
+    assert r.sigma0 < kept.sigma0  # the blunders no longer inflate it
+    # every flagged mark is above the critical value in the solution returned, every used one below
+    assert min(f["w"] for f in out) > 4.0
+    assert abs(r.camera_params[0, 0] - DBAT_C) < 0.005
 
 
 # -- Hattori & Myint's calibration without control -----------------------------------------

@@ -174,7 +174,8 @@ def test_camcal_export(tmp_path):
     assert len(images) == 21 and len(points) == 100
     d = reproject(cams, images, points)
     v = np.linalg.norm(r.residuals_px[r.used_marks], axis=1)
-    assert len(d) == len(v) == 2074
+    n_out = sum(1 for f in r.flagged if f["excluded"])  # the solution leaves its flagged marks out
+    assert len(d) == len(v) == 2074 - n_out and n_out < 60
     assert abs(np.sqrt(np.mean(d ** 2)) - np.sqrt(np.mean(v ** 2))) < 0.005
     assert abs(d.max() - v.max()) < 0.02 and d.max() < 1.0
     assert np.mean(d < 0.3) > 0.85

@@ -198,7 +198,7 @@ def test_pm_sample_solved_within_photomodelers_precisions():
     precisions, and the residuals are PhotoModeler's (RMS 0.229 px in its report)."""
     from solver.pipeline import solve
     P = _project()
-    r = solve(P)
+    r = solve(P, keep_flagged=True)  # PhotoModeler keeps every mark
     assert r.converged
     v = np.linalg.norm(r.residuals_px[r.used_marks], axis=1)
     assert np.sqrt(np.mean(v ** 2)) == pytest.approx(0.229, abs=0.001)  # "Overall RMS: 0.229 pixels"
@@ -222,7 +222,7 @@ def test_decentring_signs_match_dbat_and_photomodeler():
     so PhotoModeler's/DBAT's coefficients carry over unchanged."""
     from solver.pipeline import solve
     from solver.io.tables import read_project
-    r = solve(read_project(CAMCAL))
+    r = solve(read_project(CAMCAL), keep_flagged=True)  # as DBAT: every mark
     dbat = pm.report_camera(pm.read_report(CAMCAL / "dbat" / "camcal-dbat-report.txt"))
     for k in (6, 7):  # p1, p2
         assert r.camera_params[0, k] == pytest.approx(dbat.params[k], rel=0.05)

@@ -162,7 +162,7 @@ def test_camcal_report(tmp_path):
     """The report of the real camcal solve carries its figures."""
     from solver.pipeline import solve
     from solver.io.tables import read_project
-    r = solve(read_project(CAMCAL))
+    r = solve(read_project(CAMCAL), keep_flagged=True)  # as DBAT: every mark
     path = tmp_path / "camcal.html"
     write_report(r, path)
     text = path.read_text(encoding="utf-8")
