@@ -46,25 +46,50 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from ..estimators.resection import resect
-from ..numerics.lm import LMRun
+from ..numerics.lm import LMRun, Termination
 from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col
-from .normal import rows_first
 from .options import AdjustOptions
-from .precision import Covariance, coupled_blocks, coupling_matrix, covariance, use_pairs
+from .precision import Covariance, coupled_blocks, coupling_matrix, covariance
 from .problem import Linearised, Problem, State, iterate
 
 #: robust weights min(1, (ROBUST_C / |tau|)^2) (in units of sigma)
 ROBUST_C = 2.5
 #: LM iterations of the robust reweighting at most
-ROBUST_ITERATIONS = 10
-#: the robust weights have settled when none changes by more than this (and the flagged set stays)
-ROBUST_WEIGHT_ATOL = 0.05
+ROBUST_ITERATIONS = 4
+#: the robust weights have settled when at most this share of the marks beyond the critical
+#: value (at least ROBUST_SETTLED_MIN marks) changes from one step to the next: the clean
+#: passes decide the marks near the critical value
+ROBUST_SETTLED_SHARE = 0.02
+ROBUST_SETTLED_MIN = 2
+#: the robust reweighting runs only when the least-squares solution is visibly distorted:
+#: its sigma0 above this times the robust one, or this share of the marks beyond the critical value
+ROBUST_TRIGGER_SIGMA = 1.2
+ROBUST_TRIGGER_SHARE = 0.01
 #: clean passes at most (each may take back false alarms or add marks that a larger blunder hid)
-CLEAN_PASSES = 4
+CLEAN_PASSES = 3
+#: the clean passes before the last take this many LM steps (a test needs the solution to a
+#: fraction of a sigma, which one Gauss-Newton step from the previous pass gives), the last
+#: one converges; the robust reweighting converges to PASS_TOLERANCE (sigmas of estimable functions)
+PASS_ITERATIONS = 1
+PASS_TOLERANCE = 1e-2
+#: the inlier threshold of a frozen photo's resection, in critical values (its orientation
+#: from the clean points alone is less precise than the adjustment's)
+REORIENT_SIGMAS = 2.0
+#: a mark taken back goes out again only beyond this times the critical value
+RETURN_FACTOR = 1.25
 #: a robust sigma0 from the median absolute normalised residual: 1.4826 = 1/Phi^-1(3/4)
 MAD_TO_SIGMA = 1.4826
+#: then renewed as the RMS of the residuals within the critical value (fixed-point steps),
+#: corrected for the truncation: E[z^2 | |z| < c] of a standard normal z, square-rooted
+TRIM_STEPS = 3
+
+
+def TRIM_CORRECTION(c: float) -> float:  # noqa: N802 - a constant of c
+    from math import erf, exp, pi, sqrt
+    p = erf(c / sqrt(2.0))
+    return sqrt(max(1.0 - 2.0 * c * exp(-c * c / 2.0) / sqrt(2.0 * pi) / p, 1e-12))
 #: a coordinate with a redundancy number below this cannot be tested (its residual shows
 #: almost nothing of an error in it, and dividing by sqrt(r) magnifies rounding)
 MIN_TESTABLE_REDUNDANCY = 1e-3
@@ -77,6 +102,9 @@ ID_RATIO = 10.0
 SWAP_TEST_SHARE = 0.5
 #: ... and named when the marks with x and y exchanged agree with one orientation (this share)
 SWAP_INLIER_SHARE = 0.8
+
+
+_DEBUG = bool(__import__("os").environ.get("CRP_DEBUG_BLUNDERS"))
 
 
 class Jacobians(NamedTuple):
@@ -128,25 +156,12 @@ def mark_cofactors(prob: Problem, jac: Jacobians, cov: Covariance) -> np.ndarray
         part[i0:i1] = np.matmul(H.reshape(-1, 2, L), Js.transpose(0, 2, 1))
     out[st.by_photo] = part
     if ne:
-        if cov.QY is not None:  # rows of Q M_j at the mark's reduced columns, from Q Y
-            Rm = cov.QY[idx[:ne][:, :, None], 3 * st.mk_lp[:, None, None] + np.arange(3)]
-            Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
-        elif use_pairs(st):
-            # Kx_a = J_a sum_b Q[a's columns, b's columns] Y_b over the units b of a's point,
-            # Q's block taken once per photo pair
-            JrT = rows_first(Jr[:ne].transpose(0, 2, 1))  # (L, ne, 2)
-            Ypt, Yct = rows_first(cov.Yp), rows_first(cov.Yc)
-            own = np.arange(ne)
-            g_eq, g_ab, g_ba, g_pc = st.cofactor_products()
-            Kx = g_eq.block_sums(Q1, JrT, Ypt, own, ne, False)
-            Kx += g_ab.block_sums(Q1, JrT, Ypt, own, ne, False)
-            Kx += g_ba.block_sums(Q1, JrT, Ypt, own, ne, False)
-            Kx += g_pc.block_sums(Q1, JrT, Yct, own, ne, False)
-        else:
+        if cov.R is None:  # the sparse coupling product: the rows of Q M_j at the mark's columns
             if cov.M is None:
                 cov.M = coupling_matrix(st, cov.Yp, cov.Yc)
             _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
-            Kx = Jr[:ne] @ Rm  # (ne, 2, 3)
+            cov.R = Rm.transpose(0, 2, 1)
+        Kx = np.matmul(Jr[:ne], cov.R.transpose(0, 2, 1))  # (ne, 2, 3): J_a (Q Y_j)[a's columns]
         Be = B[:ne]
         T2 = Kx @ Be.transpose(0, 2, 1)
         out[:ne] += -(T2 + T2.transpose(0, 2, 1)) + Be @ cov.Qp[st.mk_lp] @ Be.transpose(0, 2, 1)
@@ -165,10 +180,22 @@ def _jacobians(lin: Linearised) -> Jacobians:
     return Jacobians(lin.normal.A, lin.normal.B, lin.normal.C)
 
 
-def robust_sigma(w: np.ndarray) -> float:
-    """sigma0 from the median absolute normalised residual (1 when there is none)."""
+def robust_sigma(w: np.ndarray, crit: Optional[float] = None) -> float:
+    """sigma0 from normalised residuals ``w`` (1 when there are none): the median
+    absolute value times 1.4826; with ``crit``, then the root mean square of those
+    within ``crit`` of it, renewed (a few fixed-point steps): the sigma0 a solution
+    without the marks beyond the critical value would have."""
     a = np.abs(w[np.isfinite(w) & (w != 0)])
-    return max(MAD_TO_SIGMA * float(np.median(a)), 1e-12) if len(a) else 1.0
+    if not len(a):
+        return 1.0
+    s = max(MAD_TO_SIGMA * float(np.median(a)), 1e-12)
+    if crit is not None:
+        for _ in range(TRIM_STEPS):
+            inside = a[a < crit * s]
+            if not len(inside):
+                break
+            s = max(float(np.sqrt(np.mean(inside ** 2)) / TRIM_CORRECTION(crit)), 1e-12)
+    return s
 
 
 def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray):
@@ -224,7 +251,8 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     v, e, q = mark_statistics(prob, run.state, cov, wt0)
     testable = _testable(prob, none)
     r0 = np.clip(1.0 - q, 0.0, 1.0)
-    s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0))
+    s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0)[testable],
+                         crit)
     tau = np.where(testable, test_statistics(e, q, none, 1.0) / s_rob, 0.0)
     s0_ls = _sigma0(prob, run.lin.cost)
     out = _screening(prob, v, e, q, none, testable, s0_ls, cov, None, n_marks)
@@ -234,33 +262,64 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     if not cand.any():
         out.warnings += _two_ray_notes(prob, testable, none)
         return out
-    # robust reweighting from the least-squares solution (redundancy numbers of that solution)
-    sq_r = np.sqrt(np.maximum(r0, MIN_TESTABLE_REDUNDANCY))
-    state = _robust(prob, run.state, opt, tau, sq_r, testable, crit)
-    e_r = _residuals(prob, state)[1]
-    w_r = np.max(np.abs(e_r) / sq_r, axis=1)
-    cand = testable & (w_r / robust_sigma(w_r[testable]) > crit)
-    # clean passes
+    state = run.state
+    if s0_ls > ROBUST_TRIGGER_SIGMA * s_rob or np.count_nonzero(cand) > ROBUST_TRIGGER_SHARE * np.count_nonzero(testable):
+        # robust reweighting from the least-squares solution (redundancy numbers of that solution)
+        sq_r = np.sqrt(np.maximum(r0, MIN_TESTABLE_REDUNDANCY))
+        state = _robust(prob, run.state, opt, tau, sq_r, testable, crit)
+        wc = np.abs(_residuals(prob, state)[1]) / sq_r
+        cand = testable & (np.max(wc, axis=1) / robust_sigma(wc[testable], crit) > crit)
+    # clean passes: the test's sigma0 is the first clean solution's, held for the re-tests
+    # (a sigma0 that drops as marks go out would flag ever more marks near the critical value);
+    # the passes converge loosely (a test needs the residuals to a fraction of a sigma), the
+    # last one fully; a mark taken back once goes out again only clearly beyond (no cycles)
     found = None
     settled = False
-    for k in range(CLEAN_PASSES):
+    s0_test = None
+    back = np.zeros_like(cand)
+    loose = dict(opt.lm(), max_iterations=PASS_ITERATIONS)
+    final = False
+    for k in range(CLEAN_PASSES + 1):
         prob.leave_out(cand)
-        cl = iterate(prob, state, **opt.lm())
-        if not cl.converged:
+        try:
+            cl = iterate(prob, state, **(opt.lm() if final else loose))
+            if not (cl.converged or (not final and cl.status == Termination.MAX_ITERATIONS)):
+                break
+            t = time.perf_counter()
+            cov = covariance(prob, cl.lin, cl.state)
+            t_cov = time.perf_counter() - t
+        except np.linalg.LinAlgError:
             break
-        t = time.perf_counter()
-        cov = covariance(prob, cl.lin, cl.state)
-        t_cov = time.perf_counter() - t
         v, e, q = mark_statistics(prob, cl.state, cov, wt0)
-        s0 = _sigma0(prob, cl.lin.cost)
+        s0 = s0_test = _sigma0(prob, cl.lin.cost) if s0_test is None else s0_test
         ok = _testable(prob, cand)
         tau = test_statistics(e, q, cand, s0)
         found = (cand, cl, cov, v, e, q, s0, ok, t_cov, k + 1)
-        new = (ok & (tau > crit)) | (cand & ~ok)
         state = cl.state
-        if np.array_equal(new, cand):
-            settled = True
+        beyond = ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))
+        new = beyond | (cand & ~ok)
+        if not final and prob.frozen_photo.any():
+            # a photo the candidates left with too few marks: oriented anew from the clean
+            # points, the candidates that fit that orientation go back
+            fits, state = _reorient_frozen(prob, state, new, s0, crit)
+            new &= ~fits
+        if not final and prob.frozen_point.any():
+            # a point the candidates left with one ray: the candidate that agrees best with
+            # its other rays goes back (a swamped good mark of a three-ray point)
+            fits, state = _reintersect_frozen(prob, state, new, s0, crit)
+            new &= ~fits
+        if _DEBUG:
+            print(f"clean pass {k}{' (final)' if final else ''}: {cl.iterations} it, {cand.sum()} out, s0 {s0:.4f}, "
+                  f"new {np.count_nonzero(new & ~cand)} back {np.count_nonzero(cand & ~new)}")
+        if final:
+            settled = np.array_equal(new, cand)
             break
+        back |= cand & ~new
+        if np.array_equal(new, cand) or k == CLEAN_PASSES - 1:
+            final = True  # converge fully with this set
+            if not np.array_equal(new, cand):
+                cand = new
+            continue
         cand = new
     if found is None:  # the clean pass failed: the candidates on the least-squares solution
         prob.leave_out(none)
@@ -302,6 +361,81 @@ def flag_entries(project: Project, scr: Screening, excluded: bool) -> list:
     return out
 
 
+def _reorient_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float, crit: float):
+    """For every frozen photo with candidate marks: a robust resection from the
+    positioned points of the state; returns the candidates (structure order)
+    that agree with it, and the state with the photo at that orientation."""
+    P = prob.project
+    st = prob.st
+    cam_params, R, X0, xyz = state
+    fits = np.zeros_like(cand)
+    pos_ok = prob.adj_pt & ~prob.frozen_point
+    R, X0 = R.copy(), X0.copy()
+    for i in np.flatnonzero(prob.frozen_photo):
+        on = np.flatnonzero((st.mk_photo == i) & pos_ok[st.mk_point])
+        if not cand[on].any() or len(on) < 4:
+            continue
+        q = P.photos[i].camera
+        cam = P.cameras[q]
+        c = float(cam_params[q, cm.C])
+        ideal = cm.undistort(prob.obs_mm[on], cam_params[q])
+        d = np.column_stack([ideal / c, -np.ones(len(on))])
+        sigma = float(np.median(1.0 / prob.wt0[on])) * max(s0, 1e-12)  # mm
+        X = xyz[st.mk_point[on]]
+        centre = X.mean(axis=0)
+        res = resect(X - centre, d, th=REORIENT_SIGMAS * crit * sigma / c, rng=0)
+        if not res.ok:
+            continue
+        fits[on[res.inliers & cand[on]]] = True
+        R[i], X0[i] = res.R, res.X0 + centre
+    return fits, (cam_params, R, X0, xyz)
+
+
+def _reintersect_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float, crit: float):
+    """For every frozen point with candidate marks: the candidate whose ray, with
+    the point's other rays, gives an intersection that every one of them fits
+    (within REORIENT_SIGMAS critical values); returns those candidates (structure
+    order) and the state with the points at those intersections."""
+    P = prob.project
+    st = prob.st
+    cam_params, R, X0, xyz = state
+    fits = np.zeros_like(cand)
+    xyz = xyz.copy()
+    ok_ph = ~prob.frozen_photo
+    for j in np.flatnonzero(prob.frozen_point):
+        on = np.flatnonzero((st.mk_point == j) & ok_ph[st.mk_photo])
+        keep, cands = on[~cand[on]], on[cand[on]]
+        if not len(cands) or len(keep) + 1 < 2:
+            continue
+        best = None
+        for c in cands:
+            sel = np.r_[keep, c]
+            X = _intersect(prob, state, sel)
+            pp, Rm, X0m, Xm = prob.per_mark(cam_params, R, X0, xyz)
+            v, uvw = col.residuals(prob.obs_mm[sel], pp[sel], Rm[sel], X0m[sel], np.broadcast_to(X, (len(sel), 3)))
+            z = float(np.max(np.abs(v) * prob.wt0[sel][:, None])) / max(s0, 1e-12)
+            if np.all(uvw[:, 2] < 0) and (best is None or z < best[0]):
+                best = (z, c, X)
+        if best is not None and best[0] < REORIENT_SIGMAS * crit:
+            fits[best[1]] = True
+            xyz[j] = best[2]
+    return fits, (cam_params, R, X0, xyz)
+
+
+def _intersect(prob: Problem, state: State, sel: np.ndarray) -> np.ndarray:
+    """The point closest (least squares) to the rays of the marks ``sel`` (structure order)."""
+    cam_params, R, X0, xyz = state
+    st = prob.st
+    ph = st.mk_photo[sel]
+    p = cam_params[st.mk_cam[sel]]
+    ideal = np.stack([cm.undistort(prob.obs_mm[k], p[t]) for t, k in enumerate(sel)])
+    d = np.column_stack([ideal, -p[:, cm.C]])  # camera frame (looking along -z)
+    u = np.einsum("nji,nj->ni", R[ph], d)
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    A = np.eye(3)[None] - u[:, :, None] * u[:, None, :]
+    return np.linalg.solve(A.sum(axis=0), np.einsum("nij,nj->i", A, X0[ph]))
+
+
 def _sigma0(prob: Problem, cost: float) -> float:
     s0 = float(np.sqrt(cost / prob.redundancy)) if prob.redundancy > 0 else float("nan")
     return s0 if np.isfinite(s0) and s0 > 0 else 1.0
@@ -341,11 +475,14 @@ def _robust(prob: Problem, state: State, opt: AdjustOptions, tau: np.ndarray, sq
 
     def reweight(st_: State) -> bool:
         v = prob._res[1][0]  # the residuals of the accepted state (prob.evaluate saw it last)
-        wu = np.max(np.abs(v * wt0[:, None]) / sq_r, axis=1)
-        t_ = wu / robust_sigma(wu[testable])
+        wc = np.abs(v * wt0[:, None]) / sq_r  # per coordinate
+        t_ = np.max(wc, axis=1) / robust_sigma(wc[testable], crit)
         new = np.minimum(1.0, (ROBUST_C / np.maximum(t_, 1e-12)) ** 2)
         fl = testable & (t_ > crit)
-        moving = not np.array_equal(fl, flagged[0]) or float(np.max(np.abs(new - weights))) > ROBUST_WEIGHT_ATOL
+        changed = int(np.count_nonzero(fl != flagged[0]))
+        moving = changed > max(ROBUST_SETTLED_MIN, ROBUST_SETTLED_SHARE * np.count_nonzero(fl))
+        if _DEBUG:
+            print(f"robust step: {fl.sum()} beyond, {changed} changed")
         weights[:] = new
         flagged[0] = fl
         prob.wt = wt0 * np.sqrt(weights)
@@ -353,7 +490,8 @@ def _robust(prob: Problem, state: State, opt: AdjustOptions, tau: np.ndarray, sq
 
     prob.wt = wt0 * np.sqrt(weights)
     try:
-        rr = iterate(prob, state, **dict(opt.lm(), max_iterations=ROBUST_ITERATIONS), reweight=reweight)
+        rr = iterate(prob, state, **dict(opt.lm(), max_iterations=ROBUST_ITERATIONS,
+                                         tolerance=max(opt.tolerance, PASS_TOLERANCE)), reweight=reweight)
     finally:
         prob.wt = wt0.copy()
     return rr.state

@@ -201,12 +201,11 @@ def _make_result(project: Project, start: Result, prob: Problem, run: LMRun, msg
     unpositioned.update(prob.unpositioned)
     if prob.out.any():  # what leaving the flagged marks out cost
         st = prob.st
-        flagged = prob.out & ~prob.frozen_photo[st.mk_photo] & ~prob.frozen_point[st.mk_point]
         n_fl_ph = np.bincount(st.mk_photo[prob.out], minlength=m)
         for i in np.flatnonzero(prob.frozen_photo):
             unoriented[P.photos[i].id] = (f"{n_fl_ph[i]} of its {np.count_nonzero(st.mk_photo == i)} marks flagged "
                                           f"or unusable: too few left ({MIN_PHOTO_MARKS} needed)")
-        n_fl_pt = np.bincount(st.mk_point[flagged], minlength=P.n_points)
+        n_fl_pt = np.bincount(st.mk_point[prob.out & ~prob.frozen_photo[st.mk_photo]], minlength=P.n_points)
         for j in np.flatnonzero(prob.frozen_point):
             unpositioned[P.point_ids[j]] = (f"{n_fl_pt[j]} of its {np.count_nonzero(st.mk_point == j)} marks "
                                             "flagged: fewer than two rays left")

@@ -118,6 +118,7 @@ class GroupedProducts:
             self.chunks.append((g, g1, int(p0), int(ends[g1 - 1]),
                                 list(zip((starts[g:g1] - p0).tolist(), (ends[g:g1] - p0).tolist()))))
             g = g1
+        self._summers = None
 
     def add(self, T, Xt, Yt, scale=1.0):
         """Xt (Lr, nX, k), Yt (Lc, nY, k): the blocks, first axis the rows of a block."""
@@ -135,31 +136,31 @@ class GroupedProducts:
             Tf[self.flat[g0:g1].ravel()] += out.ravel()
 
 
-    def block_sums(self, Q, Xt, Yt, lp, n_out, sym):
-        """For every pair p: ``X_a^T Q[rows_p, cols_p] Y_b`` (kx x k), summed into
-        ``lp[a]`` (an (n_out, kx, k) array; with ``sym`` plus its transpose): the
-        point covariance terms, the marks' cofactors.  Q's block is fetched once per group and applied to
-        all the group's Y blocks with one product."""
-        kx, k = Xt.shape[2], Yt.shape[2]
-        out = np.zeros(n_out * kx * k)
-        if not self.P:
-            return out.reshape(n_out, kx, k)
-        Qf = Q.reshape(-1)
-        kk = np.arange(kx * k)
+    def row_sums(self, Q: np.ndarray, YT: np.ndarray, n_out: int) -> np.ndarray:
+        """For every pair p: ``(Q[rows_p, cols_p] Y_b)^T`` (k x Lr, b = ib[p]),
+        summed into ``ia[p]``: an (n_out, k, Lr) array.  ``YT`` (nY, k, Lc): the
+        blocks Y transposed.  Q's block is fetched once per group and applied to
+        all the group's Y blocks with one product; the sums over the pairs of a
+        target are one sparse summation per chunk."""
+        import scipy.sparse as sp
+
+        k = YT.shape[1]
         Lr, Lc = self.Lr, self.Lc
-        for g0, g1, p0, p1, se in self.chunks:
-            ia = self.ia[p0:p1]
-            Xs = np.take(Xt, ia, axis=1)
-            Ys = np.take(Yt, self.ib[p0:p1], axis=1)
+        out = np.zeros((n_out, k * Lr))
+        if not self.P:
+            return out.reshape(n_out, k, Lr)
+        Qf = Q.reshape(-1)
+        if self._summers is None or self._summers[0] != n_out:
+            self._summers = (n_out, [sp.csr_matrix((np.ones(p1 - p0), (self.ia[p0:p1], np.arange(p1 - p0))),
+                                                   shape=(n_out, p1 - p0)) for _, _, p0, p1, _ in self.chunks])
+        for (g0, g1, p0, p1, se), summer in zip(self.chunks, self._summers[1]):
+            Ys = np.take(YT, self.ib[p0:p1], axis=0)  # (m, k, Lc)
             Qb = Qf[self.flat[g0:g1].reshape(g1 - g0, -1)].reshape(g1 - g0, Lr, Lc)
-            Z = np.empty((Lr, p1 - p0, k))
+            Z = np.empty((p1 - p0, k, Lr))
             for g, (s, e) in enumerate(se):
-                Z[:, s:e] = (Qb[g] @ Ys[:, s:e].reshape(Lc, -1)).reshape(Lr, -1, k)
-            M = np.matmul(Xs.transpose(1, 2, 0), Z.transpose(1, 0, 2))
-            if sym:
-                M = M + M.transpose(0, 2, 1)
-            out += np.bincount((lp[ia][:, None] * (kx * k) + kk).ravel(), M.reshape(-1), minlength=n_out * kx * k)
-        return out.reshape(n_out, kx, k)
+                np.matmul(Ys[s:e].reshape(-1, Lc), Qb[g].T, out=Z[s:e].reshape(-1, Lr))
+            out += summer @ Z.reshape(p1 - p0, -1)
+        return out.reshape(n_out, k, Lr)
 
 
 def rows_first(X):
@@ -235,6 +236,7 @@ class Structure:
         ce = mk_cam[:ne]
         ubrk = np.flatnonzero(np.r_[True, (pe[1:] != pe[:-1]) | (ce[1:] != ce[:-1])]) if ne else np.zeros(0, int)
         self.unit_len = np.diff(np.r_[ubrk, ne]).astype(np.int64)
+        self.unit_start = ubrk  # the first mark of each unit
         self.unit_lp = self.mk_lp[ubrk] if ne else np.zeros(0, int)
         self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
         self.mk_unit = np.repeat(np.arange(len(ubrk)), self.unit_len)
@@ -293,6 +295,7 @@ class Structure:
             self.z_flat_p = (self.pidx[:ne][:, :, None] * m3 + 3 * self.mk_lp[:, None, None] + three).ravel()
             self.z_flat_c = (uidx[:, :, None] * m3 + 3 * self.unit_lp[:, None, None] + three).ravel()
         self._pair_scatters = None
+        self._qy_products = None
 
     def pair_scatters(self):
         """The Scatters of the pair-by-pair elimination (built on first use)."""
@@ -306,20 +309,19 @@ class Structure:
                                    G(self.cc_a, self.cc_b, uidx[self.cc_a], uidx[self.cc_b], n1))
         return self._pair_scatters
 
-    def cofactor_products(self):
-        """GroupedProducts of every ordered pair (mark a, unit b) of a point, the
+    def qy_products(self):
+        """GroupedProducts of every ordered pair (mark a, unit b) of a point with the
         block of Q at a's reduced columns (photo and camera) x b's (built on first
-        use): the cross terms of the marks' cofactors."""
-        if getattr(self, "_cofactor_products", None) is None:
+        use): the rows of Q Y_j at each mark's columns (precision.covariance)."""
+        if self._qy_products is None:
             G, n1, ne = GroupedProducts, self.n1, self.n_e
             idx = np.concatenate([self.pidx[:ne], self.cidx[:ne]], axis=1)
             pe = self.pidx[:ne]
-            self._cofactor_products = (
-                G(self.pp_eq, self.pp_eq, idx[self.pp_eq], pe[self.pp_eq], n1),
-                G(self.pp_a, self.pp_b, idx[self.pp_a], pe[self.pp_b], n1),
-                G(self.pp_b, self.pp_a, idx[self.pp_b], pe[self.pp_a], n1),
-                G(self.pc_a, self.pc_u, idx[self.pc_a], self.uidx[self.pc_u], n1))
-        return self._cofactor_products
+            a = np.concatenate([self.pp_eq, self.pp_a, self.pp_b])
+            b = np.concatenate([self.pp_eq, self.pp_b, self.pp_a])
+            self._qy_products = (G(a, b, idx[a], pe[b], n1), G(self.pc_a, self.pc_u, idx[self.pc_a],
+                                                                  self.uidx[self.pc_u], n1))
+        return self._qy_products
 
     def dense_points(self, Xp, Xc):
         """The dense (n1, 3 n_points) matrix whose column block j holds the mark

@@ -26,8 +26,8 @@ from typing import Optional
 import numpy as np
 
 from . import datum as dm
-from .normal import Factor, Reduced, Structure, rows_first
-from .problem import Linearised, Problem, State
+from .normal import Factor, Reduced, Structure, seg_sum
+from .problem import PHOTO_UNKNOWNS, Linearised, Problem, State
 from ..project import PARAM_NAMES
 from ..result import Result
 
@@ -67,6 +67,7 @@ class Covariance:
     M: Optional[object] = None  # sparse coupling matrix (column block j: Y_j), when formed
     QY: Optional[np.ndarray] = None  # Q Y (dense elimination)
     inner: Optional[dict] = None  # inner-constraint blocks (free networks): points, photos, red_points
+    R: Optional[np.ndarray] = None  # (n_e, 3, 6+K): per mark a, ((Q Y_j)[a's columns])^T, j its point
 
 
 def parameter_names(prob: Problem) -> list[str]:
@@ -223,32 +224,33 @@ def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[R
     Q1[: st.n_red, : st.n_red] = Q
     npts = st.n_e_points
     Qp = Uinv.copy()
-    M = QY = None
+    M = QY = Rq = None
+    ne = st.n_e
     if npts and st.dense_schur:
         # few reduced unknowns: Y dense (n1 x 3 n_points), Q Y one BLAS product
         Yd = st.dense_points(Yp, Yc)
         QY = Q1 @ Yd
         Qp += np.einsum("rja,rjb->jab", Yd.reshape(n1, npts, 3), QY.reshape(n1, npts, 3), optimize=True)
-        fx = prob.pt_fixed_e
-        Qp[:, np.arange(3), np.arange(3)] *= ~fx
+        idx = np.concatenate([st.pidx[:ne], st.cidx[:ne]], axis=1)
+        Rq = QY[idx[:, None, :], 3 * st.mk_lp[:, None, None] + np.arange(3)[None, :, None]]  # (ne, 3, L)
     elif npts:
         if use_pairs(st):
-            # sum over the pairs of each point's units, Q's blocks taken once per photo pair
-            s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            Ypt, Yct = rows_first(Yp), rows_first(Yc)
-            lpm, lpu = st.mk_lp, st.unit_lp
-            extra = s_ppeq.block_sums(Q1, Ypt, Ypt, lpm, npts, False)
-            extra += s_pplt.block_sums(Q1, Ypt, Ypt, lpm, npts, True)
-            extra += s_pc.block_sums(Q1, Ypt, Yct, lpm, npts, True)
-            extra += s_cceq.block_sums(Q1, Yct, Yct, lpu, npts, False)
-            extra += s_cclt.block_sums(Q1, Yct, Yct, lpu, npts, True)
+            # the rows of Q Y_j at every mark's columns, R_a = ((Q Y_j)[cols_a])^T, summed over
+            # the ordered pairs (mark, unit) of each point, Q's blocks taken once per photo pair;
+            # Y_j^T Q Y_j from them (and the marks' cofactors: blunders.mark_cofactors)
+            g_mm, g_mc = st.qy_products()
+            Rq = g_mm.row_sums(Q1, np.ascontiguousarray(Yp.transpose(0, 2, 1)), ne)
+            Rq += g_mc.row_sums(Q1, np.ascontiguousarray(Yc.transpose(0, 2, 1)), ne)
+            extra = seg_sum(st.sum_pt, np.matmul(Rq[:, :, :PHOTO_UNKNOWNS], Yp))
+            extra += seg_sum(st.sum_pu, np.matmul(Rq[st.unit_start, :, PHOTO_UNKNOWNS:], Yc))
+            extra = 0.5 * (extra + extra.transpose(0, 2, 1))  # Y_j^T Q Y_j, symmetric
         else:
             M = coupling_matrix(st, Yp, Yc)
             extra, _ = coupled_blocks(st, Q1, M)
         Qp += extra
-        fx = prob.pt_fixed_e
-        Qp[:, np.arange(3), np.arange(3)] *= ~fx
-    cov = Covariance(Q, Q1, Qp, Uinv, Yp, Yc, f, M, QY)
+    if npts:
+        Qp[:, np.arange(3), np.arange(3)] *= ~prob.pt_fixed_e
+    cov = Covariance(Q, Q1, Qp, Uinv, Yp, Yc, f, M, QY, R=Rq)
     if prob.datum.inner:
         cov.inner = _inner_transform(prob, lin, state, cov)
     return cov
