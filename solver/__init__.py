@@ -3,6 +3,14 @@ the DLT family (Bopp & Krauss, Okamoto) and a self-calibrating bundle adjustment
 
 numpy and scipy only; no bpy.  Frames and units: see ``solver.project``.
 """
+import os as _os
+import sys as _sys
+
+if _sys.argv[:1] == ["-m"]:  # ``python -m solver``: before numpy loads, one BLAS thread unless the
+    # environment says otherwise (the adjustment's dense systems are small; on a loaded machine
+    # a second BLAS thread makes their factorisations many times slower, see solver/cli.py)
+    for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        _os.environ.setdefault(_name, "1")
 from .project import Camera, Photo, Marks, Project, ProjectError, PARAM_NAMES  # noqa: F401
 from .io.tables import read_project, write_project  # noqa: F401
 from .result import Result  # noqa: F401

@@ -1,4 +1,12 @@
-"""Command line: ``python -m solver solve PROJECT_DIR -o result.json``."""
+"""Command line: ``python -m solver solve PROJECT_DIR -o result.json``.
+
+BLAS threads: ``python -m solver`` runs numpy's and scipy's BLAS with one thread
+unless OPENBLAS_NUM_THREADS / OMP_NUM_THREADS / MKL_NUM_THREADS say otherwise
+(set in solver/__init__.py before numpy is imported: threadpoolctl is not a
+dependency).  The adjustment's dense systems are small (a few hundred to a few
+thousand unknowns), where a second thread gains little on an idle machine and
+costs many times over on a loaded one.
+"""
 from __future__ import annotations
 
 import argparse

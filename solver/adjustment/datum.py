@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 
 FIXED_SCALEBAR_REL_SIGMA = 1e-6
 #: singular values of the control's datum rows below this times the largest: a direction left free
@@ -235,13 +234,29 @@ def temporary_datum(Gp: np.ndarray, free: np.ndarray, fixed_used: np.ndarray, ra
             ok &= good
     cand &= ok[:, None]
     idx = np.flatnonzero(cand.ravel())
-    _, _, piv = sla.qr(Gf[idx].T, pivoting=True, mode="economic")
-    pick = idx[piv[:d]]
+    pick = idx[_pivot_columns(Gf[idx].T, d)]
     temp = np.zeros((n, 3), bool)
     flat = temp[points].reshape(-1)
     flat[pick] = True
     temp[points] = flat.reshape(-1, 3)
     return temp
+
+
+def _pivot_columns(A: np.ndarray, k: int) -> np.ndarray:
+    """The first ``k`` pivots of a QR factorisation of A with column pivoting
+    (Businger-Golub: each time the column of largest norm after removing the
+    directions of those chosen)."""
+    A = np.array(A, float)
+    norms = np.einsum("ij,ij->j", A, A)
+    picked = []
+    for _ in range(min(k, A.shape[1])):
+        j = int(np.argmax(norms))
+        picked.append(j)
+        q = A[:, j] / max(np.sqrt(norms[j]), 1e-300)
+        A -= np.outer(q, q @ A)
+        norms = np.einsum("ij,ij->j", A, A)
+        norms[picked] = -1.0
+    return np.array(picked, int)
 
 
 def _name_directions(free):

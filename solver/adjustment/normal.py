@@ -40,9 +40,9 @@ from __future__ import annotations
 from typing import NamedTuple, Optional
 
 import numpy as np
-import scipy.linalg as sla
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+# scipy (linalg, sparse: 0.3-0.6 s to import) is imported where a large network needs it, not
+# here: a small adjustment (a calibration, a ring of photos) runs on numpy alone
 
 CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
 DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elimination
@@ -52,6 +52,8 @@ BLOCK = 512  # rows and columns of the cache-sized blocks of the symmetrisations
 SPARSE_ABOVE = 3000  # reduced systems larger than this are factored sparse when sparse enough
 SPARSE_DENSITY = 0.08  # ... i.e. with at most this share of nonzeros
 SPARSE_PIVOT_RTOL = 1e-13  # a sparse factor's pivot below this times the largest: not positive definite
+NUMPY_FACTOR_MAX = 400  # reduced systems up to this size are factored by numpy (no scipy import)
+SPARSE_SEGMENTS_ABOVE = 20000  # rows from which segment sums are a sparse product (faster; scipy)
 
 
 class Scatter:
@@ -75,7 +77,7 @@ class Scatter:
             summ = None
             if len(starts) < len(o):
                 grp = np.cumsum(np.r_[True, k[1:] != k[:-1]]) - 1
-                summ = segment_sum_matrix(grp, len(starts))
+                summ = SegmentSum(grp, len(starts))
             self.chunks.append((o, summ, flat))
 
     def add(self, T, blocks_of, scale=1.0):
@@ -142,7 +144,7 @@ class GroupedProducts:
         blocks Y transposed.  Q's block is fetched once per group and applied to
         all the group's Y blocks with one product; the sums over the pairs of a
         target are one sparse summation per chunk."""
-        import scipy.sparse as sp
+        import scipy.sparse as sp  # large networks only (the pair-by-pair elimination)
 
         k = YT.shape[1]
         Lr, Lc = self.Lr, self.Lc
@@ -168,11 +170,35 @@ def rows_first(X):
     return np.ascontiguousarray(X.transpose(1, 0, 2))
 
 
-def segment_sum_matrix(group, n_groups):
-    """Sparse (n_groups x n) matrix summing the rows of each group: ``M @ X``
-    sums X (n, ...) by group, much faster than np.add.reduceat on small blocks."""
-    n = len(group)
-    return sp.csr_matrix((np.ones(n), (group, np.arange(n))), shape=(n_groups, n))
+class SegmentSum:
+    """Sums the rows of an (n, m) array by contiguous groups (``group`` sorted,
+    every group present): ``S @ X`` is (n_groups, m).  numpy's reduceat for few
+    rows, a sparse summation matrix (scipy, much faster on many small groups)
+    for many; both add the rows of a group in order."""
+
+    def __init__(self, group: np.ndarray, n_groups: int):
+        group = np.asarray(group)
+        n = len(group)
+        self.shape = (int(n_groups), n)
+        self._starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]]) if n else np.zeros(0, int)
+        contiguous = n == 0 or (np.all(np.diff(group) >= 0) and len(self._starts) == n_groups
+                                and group[0] == 0)
+        self._csr = None
+        if n > SPARSE_SEGMENTS_ABOVE or not contiguous:
+            import scipy.sparse as sp
+            self._csr = sp.csr_matrix((np.ones(n), (group, np.arange(n))), shape=self.shape)
+
+    def __matmul__(self, X: np.ndarray) -> np.ndarray:
+        if self._csr is not None:
+            return self._csr @ X
+        if not self.shape[1]:
+            return np.zeros((self.shape[0],) + X.shape[1:])
+        return np.add.reduceat(X, self._starts, axis=0)
+
+
+def segment_sum_matrix(group, n_groups) -> SegmentSum:
+    """The summation of rows by group (:class:`SegmentSum`): ``M @ X`` sums X (n, ...) by group."""
+    return SegmentSum(group, n_groups)
 
 
 def seg_sum(M, X):
@@ -523,8 +549,9 @@ def symmetrise_in_place(T, n, block=BLOCK):
 
 # -- solving the reduced system ------------------------------------------------------
 class Factor:
-    """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix
-    (dense LAPACK, or SuperLU for large sparse systems)."""
+    """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix:
+    numpy for small systems (no scipy import), LAPACK through scipy for larger
+    ones, SuperLU for large sparse ones."""
 
     def __init__(self, S, sparse_above=SPARSE_ABOVE):
         n = S.shape[0]
@@ -536,9 +563,18 @@ class Factor:
         Ss *= self.scale[None, :]
         self.sparse = False
         self._Ss = None
+        self._numpy = n <= NUMPY_FACTOR_MAX
+        if self._numpy:  # a small system: numpy's Cholesky (the check and the pivots), LU to solve
+            L = np.linalg.cholesky(Ss)
+            self._Ss = Ss
+            self.min_pivot = float(np.min(np.diag(L)) ** 2) if n else 1.0
+            return
+        import scipy.linalg as sla
         if n > sparse_above:
             nnz = np.count_nonzero(Ss)
             if nnz < SPARSE_DENSITY * n * n:
+                import scipy.sparse as sp
+                import scipy.sparse.linalg as spla
                 self.sparse = True
                 self._Ss = Ss  # kept for a dense inverse
                 A = sp.csc_matrix(Ss)
@@ -555,21 +591,30 @@ class Factor:
 
     def solve(self, b):
         bs = b * (self.scale if b.ndim == 1 else self.scale[:, None])
-        x = self.lu.solve(bs) if self.sparse else sla.cho_solve(self.cf, bs, check_finite=False)
+        if self._numpy:
+            x = np.linalg.solve(self._Ss, bs) if len(bs) else bs
+        elif self.sparse:
+            x = self.lu.solve(bs)
+        else:
+            import scipy.linalg as sla
+            x = sla.cho_solve(self.cf, bs, check_finite=False)
         return x * (self.scale if b.ndim == 1 else self.scale[:, None])
 
     def inverse(self):
         """The full inverse (dense), for the covariance of the reduced unknowns:
         LAPACK's inverse from the Cholesky factor (dpotri, a third of the work of
-        solving for the identity); a sparse factor is replaced by a dense one."""
-        if self.sparse:
-            cf = sla.cho_factor(self._Ss, lower=False, check_finite=False)[0]
+        solving for the identity); a sparse factor is replaced by a dense one;
+        a small system: numpy's inverse."""
+        if self._numpy:
+            X = np.linalg.inv(self._Ss) if len(self._Ss) else self._Ss.copy()
+            X = 0.5 * (X + X.T)
         else:
-            cf = self.cf[0]
-        X, info = sla.lapack.dpotri(cf, lower=0, overwrite_c=False)
-        if info != 0:
-            raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
-        X = symmetric_from_upper(X)
+            import scipy.linalg as sla
+            cf = sla.cho_factor(self._Ss, lower=False, check_finite=False)[0] if self.sparse else self.cf[0]
+            X, info = sla.lapack.dpotri(cf, lower=0, overwrite_c=False)
+            if info != 0:
+                raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
+            X = symmetric_from_upper(X)
         X *= self.scale[:, None]
         X *= self.scale[None, :]
         return X

@@ -153,7 +153,7 @@ def weak_points(prob: Problem, lin: Linearised) -> list[str]:
 def coupling_matrix(st: Structure, Yp: np.ndarray, Yc: np.ndarray):
     """M (n1 x 3 n_points, sparse CSC): column block j is Y_j = W_j U_j^-1 of point j,
     so that cov(reduced, point j) = -Q M_j and Q_jj = U_j^-1 + M_j^T Q M_j."""
-    import scipy.sparse as sp
+    import scipy.sparse as sp  # a large network only
     ne = st.n_e
     npts = st.n_e_points
     three = np.arange(3)
