@@ -25,21 +25,19 @@ import numpy as np
 
 # The add-on's one door into the solver: every solver module it uses is imported here.
 try:  # inside the installed extension (the solver is the add-on's sibling package)
-    from .. import solver
-    from ..solver.sensor import camera as _cm, targets, undistort as _undist
+    from ..solver.sensor import targets, undistort as _undist
     from ..solver.geometry import epipolar, rotation as _rot
     from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
     from ..solver import pipeline, result as _result
-    from ..solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 except ImportError:  # a source checkout, with the repository root on sys.path
-    import solver
-    from solver.sensor import camera as _cm, targets, undistort as _undist
+    from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
     from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
     from solver import pipeline, result as _result
-    from solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 
-__all__ = ["solver", "ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
+__all__ = ["ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
            "solve", "read_tables", "write_tables", "write_report", "camera_model", "undistort_marks_px"]
 
 #: control coordinates larger than this are shifted by a whole-number offset
@@ -438,19 +436,8 @@ def read_tables(folder: str) -> Project:
 
 
 def write_tables(project: Project, folder: str) -> None:
-    """Write the project tables; photo paths are made relative to the folder where possible."""
-    from dataclasses import replace
-    folder = os.path.abspath(folder)
-    photos = []
-    for ph in project.photos:
-        path = ph.path
-        if path and os.path.isabs(path):
-            try:
-                path = os.path.relpath(path, folder)
-            except ValueError:  # another drive (Windows)
-                pass
-        photos.append(replace(ph, path=path.replace(os.sep, "/")))
-    _tables.write_project(replace(project, photos=photos), folder)
+    """Write the project tables; photo paths relative to the folder (solver.io.tables.rebase_photo_paths)."""
+    _tables.write_project(project, folder)
 
 
 def write_report(result, path: str) -> bool:
@@ -465,11 +452,6 @@ def undistort_marks_px(cam_props, xy_px) -> np.ndarray:
     return _undist.undistort_points_px(np.asarray(xy_px, float), camera_model(cam_props))
 
 
-def distort_px(cam_props, xy_px) -> np.ndarray:
-    """From the undistorted photo back to the photo."""
-    return _undist.distort_points_px(np.asarray(xy_px, float), camera_model(cam_props))
-
-
 def has_distortion(cam_props) -> bool:
     return _undist.has_distortion(camera_model(cam_props).params)
 
@@ -479,82 +461,26 @@ def undistort_image(pixels: np.ndarray, cam_props) -> np.ndarray:
     return _undist.undistort_image(pixels, camera_model(cam_props))
 
 
-def project_points_px(crp, photo, xyz_rel) -> np.ndarray:
-    """Where object points (relative to the offset) appear on a photo (pixels, with distortion),
-    nan behind the camera.  For predictions in the Image Editor."""
-    cam = crp.cameras.get(photo.camera)
-    if cam is None or not photo.oriented:
-        return np.full((len(xyz_rel), 2), np.nan)
-    model = camera_model(cam)
-    R = np.array(photo.R, float).reshape(3, 3)
-    X0 = np.array(photo.center, float)
-    X = np.asarray(xyz_rel, float).reshape(-1, 3)
-    uvw = _cm.camera_coordinates(R, X0, X)
-    out = np.full((len(X), 2), np.nan)
-    front = uvw[:, 2] < 0
-    if front.any():
-        out[front] = _cm.project_to_pixel(model, R, X0, X[front])
-    return out
-
-
-# -- interchange (added by the interchange helper: addon/interchange.py) ---------------------------------
+# -- interchange ----------------------------------------------------------------------------------
 def result_from_scene(crp):
     """The last solve of ``crp`` as a solver Result (for the exports and the report):
-    the project rebuilt from the properties, the solved values from the result JSON,
-    the residuals and flags from the marks.  Raises ProjectError without a result."""
+    the project rebuilt from the properties, the solved values from the result JSON
+    (``Result.from_dict``), the residuals and flags from the marks (a flag keeps the
+    JSON's w and reason).  Raises ProjectError without a result."""
     if not crp.result.valid or not crp.result.json:
         raise ProjectError("there is no solve result yet: solve first")
     project, index = project_from_scene(crp, no_control=False)
-    data = json.loads(crp.result.json)
-    r = _result.empty_result(project)
-    keys = PARAM_KEYS
-    val = lambda v: np.nan if v is None else float(v)  # noqa: E731
-    r.camera_std = np.full((len(project.cameras), 10), np.nan)
-    for k, cam in enumerate(project.cameras):
-        d = data.get("cameras", {}).get(cam.id)
-        if d is None:
-            continue
-        r.camera_params[k] = [val(d.get(key)) for key in keys]
-        r.camera_std[k] = [val(d.get("std", {}).get(key)) for key in keys]
-        if "correlation" in d:
-            c = d["correlation"]
-            r.camera_corr[k] = (list(c["parameters"]), np.array([[val(v) for v in row] for row in c["matrix"]]))
-    r.X0_std = np.full((project.n_photos, 3), np.nan)
-    for i, ph in enumerate(project.photos):
-        d = data.get("photos", {}).get(ph.id)
-        if d is None:
-            continue
-        r.photo_ok[i] = True
-        r.R[i] = np.array(d["R"], float)
-        r.X0[i] = np.array(d["center"], float)
-        if d.get("std_center"):
-            r.X0_std[i] = [val(v) for v in d["std_center"]]
-        r.method[i] = d.get("method", "")
-    r.xyz_std = np.full((project.n_points, 3), np.nan)
-    for j, pid in enumerate(project.point_ids):
-        d = data.get("points", {}).get(pid)
-        if d is None:
-            continue
-        r.point_ok[j] = True
-        r.xyz[j] = np.array(d["xyz"], float)
-        if d.get("std"):
-            r.xyz_std[j] = [val(v) for v in d["std"]]
     n = len(project.marks)
-    r.residuals_px = np.full((n, 2), np.nan)
-    r.used_marks = np.zeros(n, bool)
+    residuals, used, flags = np.full((n, 2), np.nan), np.zeros(n, bool), []
     for t, (pi, mi) in enumerate(index.marks):
         m = crp.photos[pi].marks[mi]
         if m.has_residual:
-            r.residuals_px[t] = tuple(m.residual)
-            r.used_marks[t] = True
+            residuals[t] = tuple(m.residual)
+            used[t] = True
         if m.flagged:
-            r.flagged.append({"photo": crp.photos[pi].name, "point": m.point, "residual_px": np.array(m.residual),
-                              "mark": t})
-    for key in ("stage", "message", "datum"):
-        setattr(r, key, data.get(key, getattr(r, key)) or "")
-    r.converged, r.iterations = bool(data.get("converged")), int(data.get("iterations") or 0)
-    r.sigma0, r.rms_px, r.redundancy = val(data.get("sigma0")), val(data.get("rms_px")), int(data.get("redundancy") or 0)
-    r.unoriented, r.unpositioned = dict(data.get("unoriented", {})), dict(data.get("unpositioned", {}))
-    r.screened, r.warnings = list(data.get("screened", [])), list(data.get("warnings", []))
-    r.timing = {k: val(v) for k, v in data.get("timing_s", {}).items()}
+            flags.append((t, crp.photos[pi].name, m.point, np.array(m.residual, float)))
+    r = _result.Result.from_dict(json.loads(crp.result.json), project, residuals_px=residuals, used_marks=used)
+    known = {(fl.get("photo"), fl.get("point")): fl for fl in r.flagged}
+    r.flagged = [{**known.get((photo, point), {}), "photo": photo, "point": point, "residual_px": v, "mark": t}
+                 for t, photo, point, v in flags]
     return r

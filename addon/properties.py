@@ -24,8 +24,8 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, IntVectorProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
-#: the camera parameters, in the solver's order (solver.project.PARAM_NAMES)
-PARAM_NAMES = ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
+from .bridge import PARAM_NAMES  # the camera parameters, in the solver's order (solver.project.PARAM_NAMES)
+
 PARAM_LABELS = {"c": "Principal distance c (mm)", "x0": "Principal point x0 (mm)",
                 "y0": "Principal point y0 (mm)", "k1": "Radial k1", "k2": "Radial k2", "k3": "Radial k3",
                 "p1": "Decentring p1", "p2": "Decentring p2", "b1": "Affinity b1", "b2": "Shear b2"}
@@ -64,9 +64,9 @@ class CRP_Camera(PropertyGroup):
         # the last solve
         "solved": BoolProperty(name="Solved", description="The values below come from the last solve",
                                default=False),
-        "solved_params": FloatVectorProperty(name="Solved", size=10, precision=9,
-                                             description="Solved c x0 y0 k1 k2 k3 p1 p2 b1 b2"),
-        "solved_std": FloatVectorProperty(name="Std", size=10, precision=9,
+        "solved_params": FloatVectorProperty(name="Solved", size=len(PARAM_NAMES), precision=9,
+                                             description="Solved " + " ".join(PARAM_NAMES)),
+        "solved_std": FloatVectorProperty(name="Std", size=len(PARAM_NAMES), precision=9,
                                           description="Standard deviations of the solved parameters (0 = fixed)"),
     }
 

@@ -384,20 +384,3 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
             _remove_object(obj)
             counts["removed"] += 1
     return counts
-
-
-def remove_scene(scene):
-    """Remove our collections and their objects (only those we made)."""
-    cols = collections(scene, create=False)
-    for role in ("cameras", "points", "precision"):
-        c = cols.get(role)
-        if c is None:
-            continue
-        for o in list(c.objects):
-            if any(k in o for k in ("crp_photo", "crp_point", "crp_ellipsoid")):
-                _remove_object(o)
-        if not c.objects and not c.children:
-            bpy.data.collections.remove(c)
-    root = cols.get("root")
-    if root is not None and not root.objects and not root.children:
-        bpy.data.collections.remove(root)

@@ -39,7 +39,7 @@ if REPO not in sys.path:
 import bpy  # noqa: E402
 
 from solver.sensor import camera as cm  # noqa: E402
-from solver.project import Camera, Photo, make_project  # noqa: E402
+from solver.project import PARAM_KEYS, Camera, Photo, make_project  # noqa: E402
 from solver.simulate import look_at  # noqa: E402
 from solver.io.tables import write_project  # noqa: E402
 
@@ -410,8 +410,7 @@ def main(argv=None):
         "about": "the true cameras and points of the sample (scripts/make_sample.py); object frame in metres,"
                  " R turns object vectors into the camera frame (project.py)",
         "camera": {"camera": "cam", "width_px": WIDTH, "height_px": HEIGHT, "pixel_mm": PIXEL_MM,
-                   **{k: float(params[i]) for i, k in enumerate(("c_mm", "x0_mm", "y0_mm", "k1", "k2", "k3",
-                                                                 "p1", "p2", "b1", "b2"))}},
+                   **{k: float(params[i]) for i, k in enumerate(PARAM_KEYS)}},
         "photos": {p.id: {"center": centres[i].tolist(), "R": Rs[i].tolist()} for i, p in enumerate(photos)},
         "points": {ids[j]: {"xyz": xyz[j].tolist(), "normal": normals[j].tolist(), "marked": ids[j] not in few}
                    for j in range(len(xyz))},

@@ -25,11 +25,16 @@ from typing import Optional
 
 import numpy as np
 
-#: The camera parameters, in the order used by every parameter vector.
+#: The camera parameters, in the order used by every parameter vector: THE one
+#: list; every other list of parameter names (the result's keys, the tables'
+#: columns, the add-on's properties, the report, the calibration file, the
+#: formats) derives from it (tests/solver/test_param_names.py checks them all).
 PARAM_NAMES = ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
 PARAM_INDEX = {name: i for i, name in enumerate(PARAM_NAMES)}
-#: Keys under which the result reports each parameter.
-PARAM_KEYS = ("c_mm", "x0_mm", "y0_mm", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
+#: The parameters that are lengths in mm (the others are coefficients of mm powers, or pure numbers).
+LENGTH_PARAMS = ("c", "x0", "y0")
+#: Keys under which the result and the calibration file report each parameter: c_mm, x0_mm, y0_mm, k1, ...
+PARAM_KEYS = tuple(n + "_mm" if n in LENGTH_PARAMS else n for n in PARAM_NAMES)
 
 
 class ProjectError(ValueError):

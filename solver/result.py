@@ -150,3 +150,74 @@ def empty_result(project: Project) -> Result:
                   camera_params=np.array([c.params for c in project.cameras], float).reshape(-1, 10),
                   R=np.full((m, 3, 3), np.nan), X0=np.full((m, 3), np.nan), xyz=np.full((n, 3), np.nan),
                   photo_ok=np.zeros(m, bool), point_ok=np.zeros(n, bool), method=[""] * m)
+
+
+# -- the inverse of Result.to_dict ---------------------------------------------------------------
+def _result_from_dict(cls, data: dict, project: Project, *, residuals_px: Optional[np.ndarray] = None,
+                      used_marks: Optional[np.ndarray] = None) -> "Result":
+    """The Result of a contract JSON (``to_dict``) for its project: the inverse
+    of :meth:`Result.to_dict`, so that ``Result.from_dict(r.to_dict(), P,
+    residuals_px=r.residuals_px, used_marks=r.used_marks).to_dict() ==
+    r.to_dict()``.  The JSON holds no per-mark residuals (the photos' RMS and
+    the points' rays follow from them): pass them when you have them (the
+    add-on keeps them on its marks).  null becomes nan; photos and points the
+    JSON does not list are not oriented / positioned; ids the project does
+    not have are ignored."""
+    r = empty_result(project)
+    num = lambda v: np.nan if v is None else float(v)  # noqa: E731
+    vec = lambda vs: np.array([num(v) for v in vs], float)  # noqa: E731
+    ncam, m, n = len(project.cameras), project.n_photos, project.n_points
+    cams = data.get("cameras") or {}
+    if any("std" in d for d in cams.values()):
+        r.camera_std = np.full((ncam, len(PARAM_KEYS)), np.nan)
+    for k, cam in enumerate(project.cameras):
+        d = cams.get(cam.id)
+        if d is None:
+            continue
+        r.camera_params[k] = [num(d.get(key)) for key in PARAM_KEYS]
+        if "std" in d:
+            r.camera_std[k] = [num(d["std"].get(key)) for key in PARAM_KEYS]
+        if "correlation" in d:
+            c = d["correlation"]
+            r.camera_corr[k] = (list(c["parameters"]), np.array([vec(row) for row in c["matrix"]], float))
+    photos = data.get("photos") or {}
+    if any("std_center" in d for d in photos.values()):
+        r.X0_std = np.full((m, 3), np.nan)
+    for i, ph in enumerate(project.photos):
+        d = photos.get(ph.id)
+        if d is None:
+            continue
+        r.photo_ok[i] = True
+        r.R[i] = [vec(row) for row in d["R"]]
+        r.X0[i] = vec(d["center"])
+        r.method[i] = d.get("method", "")
+        if "std_center" in d:
+            r.X0_std[i] = vec(d["std_center"])
+    points = data.get("points") or {}
+    if any("std" in d for d in points.values()):
+        r.xyz_std = np.full((n, 3), np.nan)
+    for j, pid in enumerate(project.point_ids):
+        d = points.get(pid)
+        if d is None:
+            continue
+        r.point_ok[j] = True
+        r.xyz[j] = vec(d["xyz"])
+        if "std" in d:
+            r.xyz_std[j] = vec(d["std"])
+    r.residuals_px = None if residuals_px is None else np.array(residuals_px, float).reshape(-1, 2)
+    r.used_marks = None if used_marks is None else np.array(used_marks, bool)
+    r.flagged = [{k: (np.array([num(x) for x in v], float) if k == "residual_px" else v) for k, v in fl.items()}
+                 for fl in data.get("flagged") or []]
+    r.stage = data.get("stage", r.stage)
+    r.converged = bool(data.get("converged", False))
+    r.iterations = int(data.get("iterations") or 0)
+    r.message, r.datum = str(data.get("message") or ""), str(data.get("datum") or "")
+    r.sigma0, r.rms_px = num(data.get("sigma0")), num(data.get("rms_px"))
+    r.redundancy = int(data.get("redundancy") or 0)
+    r.unoriented, r.unpositioned = dict(data.get("unoriented") or {}), dict(data.get("unpositioned") or {})
+    r.screened, r.warnings = list(data.get("screened") or []), list(data.get("warnings") or [])
+    r.timing = {k: num(v) for k, v in (data.get("timing_s") or {}).items()}
+    return r
+
+
+Result.from_dict = classmethod(_result_from_dict)

@@ -27,6 +27,7 @@ import os
 import numpy as np
 
 from ..project import PARAM_KEYS, PARAM_NAMES, Camera, ProjectError
+from .outputs import atomic_write
 from .text import read_text
 
 FORMAT = "cr_photogrammetry camera calibration"
@@ -71,12 +72,8 @@ def calibration_from_result(result, camera_index: int = 0, *, name: str = "", no
 
 
 def write_calibration(path, data: dict) -> None:
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1)
-        f.write("\n")
-    os.replace(tmp, path)
+    """Write a calibration file (strict JSON, atomically)."""
+    atomic_write(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
 def read_calibration(path) -> dict:

@@ -2,7 +2,6 @@
 export options of ``python -m solver solve``); see solver/cli.py."""
 from __future__ import annotations
 
-import os
 import sys
 from dataclasses import replace
 
@@ -56,27 +55,11 @@ def run_import(args) -> int:
         if bad:
             raise ProjectError(f"--estimate: unknown parameter(s) {' '.join(bad)}")
         P = replace(P, cameras=[replace(c, estimate=est) for c in P.cameras])
-    write_tables_rebased(P, args.output)
+    from .tables import write_project
+    write_project(P, args.output)
     print(f"wrote {args.output}: {len(P.cameras)} camera(s), {P.n_photos} photos, {P.n_points} points,"
           f" {len(P.marks)} marks, {len(P.control)} control points", file=sys.stderr)
     return 0
-
-
-def write_tables_rebased(project, folder) -> None:
-    """Write the tables with the photo paths made relative to the new folder."""
-    from .tables import write_project
-    folder = os.path.abspath(folder)
-    photos = []
-    for ph in project.photos:
-        path = ph.path
-        if path:
-            full = path if os.path.isabs(path) else os.path.join(project.root or os.getcwd(), path)
-            try:
-                path = os.path.relpath(os.path.normpath(full), folder).replace(os.sep, "/")
-            except ValueError:  # another drive
-                path = full
-        photos.append(replace(ph, path=path))
-    write_project(replace(project, photos=photos, root=folder), folder)
 
 
 def export_after_solve(result, args) -> None:

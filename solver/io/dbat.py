@@ -21,7 +21,7 @@ from __future__ import annotations
 import os
 import xml.parsers.expat
 
-from ..project import Camera, Photo, Project, ProjectError, make_project
+from ..project import PARAM_NAMES, Camera, Photo, Project, ProjectError, make_project
 from .text import TextFile, read_text
 from .photomodeler import pm_camera
 
@@ -172,8 +172,7 @@ def _camera(node: _Node, name: str, estimate) -> Camera:
             est += [f"k{i}" for i in range(1, min(nK, 3) + 1)]
         if estimate.get("P"):
             est += [f"p{i}" for i in range(1, min(nP, 2) + 1)]
-    order = ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
-    return pm_camera(W, H, focal, None, (sw, sh), id=cid, estimate=tuple(e for e in order if e in est))
+    return pm_camera(W, H, focal, None, (sw, sh), id=cid, estimate=tuple(e for e in PARAM_NAMES if e in est))
 
 
 def _io_estimate(doc: _Node, name: str) -> dict:

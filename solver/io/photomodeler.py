@@ -38,7 +38,8 @@ import re
 
 import numpy as np
 
-from ..project import PARAM_NAMES, Camera, Photo, Project, ProjectError, make_project
+from ..project import Camera, Photo, Project, ProjectError, make_project
+from ..sensor.camera import param_vector
 from .text import TextFile, read_text
 
 #: columns of the 2D table the importer needs
@@ -72,13 +73,8 @@ def pm_camera(width_px: int, height_px: int, focal_mm: float, principal_point_mm
     xp, yp = map(float, principal_point_mm)
     K = tuple(K) + (0.0,) * (3 - len(K))
     P = tuple(P) + (0.0,) * (2 - len(P))
-    p = np.zeros(len(PARAM_NAMES))
-    p[0] = focal_mm
-    p[1] = (xp / pix_x - W / 2) * pix_y
-    p[2] = fh / 2 - yp
-    p[3:6] = K[:3]
-    p[6], p[7] = P[0], P[1]
-    p[8] = pix_x / pix_y - 1.0
+    p = param_vector({"c": focal_mm, "x0": (xp / pix_x - W / 2) * pix_y, "y0": fh / 2 - yp, "k1": K[0], "k2": K[1],
+                      "k3": K[2], "p1": P[0], "p2": P[1], "b1": pix_x / pix_y - 1.0})
     return Camera(str(id), W, H, pix_y, p, tuple(estimate))
 
 

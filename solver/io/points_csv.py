@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 
 import numpy as np
 
 from ..project import ProjectError
-from .text import TextFile
+from .outputs import Staging
+from .text import Table
 
 HEADER = ("point", "X", "Y", "Z", "sX", "sY", "sZ", "rays", "kind", "dX", "dY", "dZ")
 
@@ -45,40 +45,29 @@ def point_rows(result) -> list:
 
 
 def write_points_csv(result, path) -> int:
-    """Write the table; returns the number of points."""
+    """Write the table (atomically); returns the number of points."""
     rows = point_rows(result)
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+    with Staging() as st, st.open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(HEADER)
         w.writerows(rows)
-    os.replace(tmp, path)
     return len(rows)
 
 
 def read_points_csv(path) -> dict:
     """``{id: {"xyz", "std", "rays", "kind", "diff"}}`` of a table written by
     :func:`write_points_csv` (or any CSV with point, X, Y, Z columns)."""
-    t = TextFile(path)
-    lines = list(t.data_lines())
-    if not lines:
-        raise ProjectError(f"{t.name}: no header row")
-    hno, hdr = lines[0]
-    col = {h: j for j, h in enumerate(t.split(hno, hdr))}
-    missing = [c for c in ("point", "X", "Y", "Z") if c not in col]
-    if missing:
-        raise ProjectError(f"{t.name}, line {hno}: missing column(s) {', '.join(missing)}")
-    out = {}
-    get = lambda no, f, c, req: t.number(no, f, col[c], c, required=req) if c in col else math.nan  # noqa: E731
-    for no, line in lines[1:]:
-        f = t.split(no, line)
-        pid = t.cell(no, f, col["point"], "point")
-        if pid in out:
-            raise ProjectError(f"{t.name}, line {no}: point {pid} is listed twice")
-        out[pid] = {"xyz": np.array([get(no, f, c, True) for c in "XYZ"]),
-                    "std": np.array([get(no, f, "s" + c, False) for c in "XYZ"]),
-                    "rays": int(np.nan_to_num(get(no, f, "rays", False))),
-                    "kind": f[col["kind"]] if "kind" in col and col["kind"] < len(f) else "",
-                    "diff": np.array([get(no, f, "d" + c, False) for c in "XYZ"])}
+    t = Table(path, ("point", "X", "Y", "Z"))
+    out, seen = {}, {}
+    for no, f in t.rows:
+        pid = t.text(no, f, "point", required=True)
+        if pid in seen:
+            raise ProjectError(f"{t.name}, line {no}: point {pid} is listed twice (also on line {seen[pid]})")
+        seen[pid] = no
+        rays = t.number(no, f, "rays", nonnegative=True)
+        out[pid] = {"xyz": np.array([t.number(no, f, c, required=True) for c in "XYZ"]),
+                    "std": np.array([t.number(no, f, "s" + c, nonnegative=True) for c in "XYZ"]),
+                    "rays": int(np.nan_to_num(rays)),
+                    "kind": t.text(no, f, "kind"),
+                    "diff": np.array([t.number(no, f, "d" + c) for c in "XYZ"])}
     return out

@@ -23,6 +23,7 @@ import numpy as np
 from ..project import PARAM_NAMES
 from ..sensor import camera as cm
 from ..geometry import rotation
+from .outputs import atomic_write
 
 #: unit of each parameter in the report
 PARAM_UNITS = {"c": "mm", "x0": "mm", "y0": "mm", "k1": "mm⁻²", "k2": "mm⁻⁴", "k3": "mm⁻⁶", "p1": "mm⁻¹",
@@ -559,9 +560,4 @@ def render_report(result, title: str | None = None) -> str:
 
 def write_report(result, path) -> None:
     """Write the HTML report of a solve to ``path``."""
-    text = render_report(result)
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    atomic_write(path, render_report(result))

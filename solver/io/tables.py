@@ -6,13 +6,15 @@ project is either returned whole or a ProjectError is raised.
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
+from dataclasses import replace
 
 import numpy as np
 
-from ..project import PARAM_NAMES, Camera, Photo, Project, ProjectError, make_project
+from ..project import PARAM_INDEX, PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, make_project
+from .outputs import Staging
+from .text import Table
 
 REQUIRED = {
     "cameras.csv": ("camera", "width_px", "height_px", "pixel_mm", "focal_mm"),
@@ -24,165 +26,150 @@ REQUIRED = {
 }
 
 
-class _Table:
-    """Rows of one CSV file with their line numbers, and typed cell access."""
-
-    def __init__(self, path: str, text: str):
-        self.path = path
-        self.name = os.path.basename(path)
-        lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")]
-        if not lines:
-            raise ProjectError(f"{self.name}: the file is empty (no header row)")
-        reader = csv.reader(io.StringIO("\n".join(ln for _, ln in lines)))
-        rows = list(reader)
-        self.header = [h.strip() for h in rows[0]]
-        self.rows = [(lines[k][0], r) for k, r in enumerate(rows[1:], start=1)]
-        self.col = {h: j for j, h in enumerate(self.header)}
-        missing = [c for c in REQUIRED.get(self.name, ()) if c not in self.col]
-        if missing:
-            raise ProjectError(f"{self.name}, line {lines[0][0]}: missing column(s) {', '.join(missing)}")
-
-    def has(self, column: str) -> bool:
-        return column in self.col
-
-    def text(self, line, row, column, default=""):
-        j = self.col.get(column)
-        if j is None or j >= len(row):
-            return default
-        return row[j].strip()
-
-    def number(self, line, row, column, default=math.nan, required=False):
-        s = self.text(line, row, column)
-        if s == "":
-            if required:
-                raise ProjectError(f"{self.name}, line {line}, column {column}: a value is required")
-            return default
-        try:
-            v = float(s)
-        except ValueError:
-            raise ProjectError(f"{self.name}, line {line}, column {column}: {s!r} is not a number") from None
-        if not math.isfinite(v):
-            raise ProjectError(f"{self.name}, line {line}, column {column}: {s!r} is not a finite number")
-        return v
-
-
 def _read(folder: str, name: str, required: bool):
     path = os.path.join(folder, name)
     if not os.path.exists(path):
         if required:
             raise ProjectError(f"{name}: not found in {folder}")
         return None
-    try:
-        with open(path, encoding="utf-8-sig") as f:
-            text = f.read()
-    except UnicodeDecodeError as e:
-        raise ProjectError(f"{name}: not UTF-8 text ({e})") from None
-    try:
-        return _Table(path, text)
-    except csv.Error as e:
-        raise ProjectError(f"{name}: not a valid CSV file ({e})") from None
+    t = Table(path, REQUIRED[name], what=name)
+    if required and not t.rows:
+        raise ProjectError(f"{name}: the table has a header (line {t.header_line}) but no rows")
+    return t
+
+
+def _unique(t: Table, line: int, key, seen: dict, what: str) -> None:
+    """A key (an id, a pair of ids) may appear once: the second is an error naming both lines."""
+    if key in seen:
+        raise ProjectError(f"{t.name}, line {line}: {what} is listed twice (also on line {seen[key]}); which row is"
+                           " meant?")
+    seen[key] = line
+
+
+def _id(t: Table, line: int, r: list, column: str) -> str:
+    return t.text(line, r, column, required=True)
+
+
+def _param_column(name: str, prefix: str = "") -> str:
+    """The cameras.csv column of a parameter: its result key (x0_mm, k1, ...; c is
+    focal_mm), with the prefix "s" for its prior (sc_mm, sk1, ...)."""
+    key = PARAM_KEYS[PARAM_INDEX[name]]
+    return "focal_mm" if (name == "c" and not prefix) else prefix + key
 
 
 def read_project(folder: str) -> Project:
-    """Read a project-tables folder into a Project."""
+    """Read a project-tables folder into a Project (validated: see the module)."""
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
-        raise ProjectError(f"{folder}: not a folder")
+        raise ProjectError(f"{folder}: not a folder" if os.path.exists(folder) else f"{folder}: folder not found")
     t = _read(folder, "cameras.csv", True)
     cameras, cam_of = [], {}
     for line, r in t.rows:
-        cid = t.text(line, r, "camera")
-        if not cid:
-            raise ProjectError(f"cameras.csv, line {line}, column camera: empty id")
-        if cid in cam_of:
-            raise ProjectError(f"cameras.csv, line {line}: camera {cid!r} is listed twice")
-        w = t.number(line, r, "width_px", required=True)
-        h = t.number(line, r, "height_px", required=True)
-        pix = t.number(line, r, "pixel_mm", required=True)
-        f = t.number(line, r, "focal_mm", required=True)
-        for col, v in (("width_px", w), ("height_px", h), ("pixel_mm", pix), ("focal_mm", f)):
-            if v <= 0:
-                raise ProjectError(f"cameras.csv, line {line}, column {col}: must be positive, not {v:g}")
+        cid = _id(t, line, r, "camera")
+        _unique(t, line, cid, cam_of, f"camera {cid!r}")
+        w = t.number(line, r, "width_px", required=True, positive=True)
+        h = t.number(line, r, "height_px", required=True, positive=True)
+        for col, v in (("width_px", w), ("height_px", h)):
+            if v != int(v):
+                raise ProjectError(f"{t.where_column(line, col)}: {v:g} is not a whole number of pixels")
+        pix = t.number(line, r, "pixel_mm", required=True, positive=True)
+        f = t.number(line, r, "focal_mm", required=True, positive=True)
         params = np.zeros(len(PARAM_NAMES))
         params[0] = f
         for k, name in enumerate(PARAM_NAMES[1:], start=1):
-            col = name + "_mm" if name in ("x0", "y0") else name
-            params[k] = t.number(line, r, col, default=0.0)
+            params[k] = t.number(line, r, _param_column(name), default=0.0)
         est = tuple(t.text(line, r, "estimate").split())
         bad = [e for e in est if e not in PARAM_NAMES]
         if bad:
-            raise ProjectError(f"cameras.csv, line {line}, column estimate: unknown parameter(s) {' '.join(bad)}"
+            raise ProjectError(f"{t.where_column(line, 'estimate')}: unknown parameter(s) {' '.join(bad)}"
                                f" (known: {' '.join(PARAM_NAMES)})")
         prior = np.full(len(PARAM_NAMES), np.nan)
         for k, name in enumerate(PARAM_NAMES):
-            col = "s" + (name + "_mm" if name in ("c", "x0", "y0") else name)
-            prior[k] = t.number(line, r, col)
+            prior[k] = t.number(line, r, _param_column(name, "s"), nonnegative=True)
         cam_of[cid] = len(cameras)
-        cameras.append(Camera(cid, int(round(w)), int(round(h)), pix, params, est,
+        cameras.append(Camera(cid, int(w), int(h), pix, params, est,
                               None if np.all(np.isnan(prior)) else prior))
 
     t = _read(folder, "photos.csv", True)
-    photos, seen = [], set()
+    photos, seen = [], {}
     for line, r in t.rows:
-        pid, cid = t.text(line, r, "photo"), t.text(line, r, "camera")
-        if not pid:
-            raise ProjectError(f"photos.csv, line {line}, column photo: empty id")
-        if pid in seen:
-            raise ProjectError(f"photos.csv, line {line}: photo {pid!r} is listed twice")
+        pid, cid = _id(t, line, r, "photo"), _id(t, line, r, "camera")
+        _unique(t, line, pid, seen, f"photo {pid!r}")
         if cid not in cam_of:
-            raise ProjectError(f"photos.csv, line {line}, column camera: photo {pid!r} names camera {cid!r},"
-                               " which is not in cameras.csv")
-        seen.add(pid)
+            raise ProjectError(f"{t.where_column(line, 'camera')}: photo {pid!r} names camera {cid!r},"
+                               f" which is not in cameras.csv (cameras: {_some(cam_of)})")
         photos.append(Photo(pid, cam_of[cid], t.text(line, r, "path")))
 
     t = _read(folder, "marks.csv", True)
-    photo_ids = {p.id for p in photos}
-    marks, seen = [], set()
+    photo_of = {p.id: p for p in photos}
+    marks, seen = [], {}
     for line, r in t.rows:
-        ph, pt = t.text(line, r, "photo"), t.text(line, r, "point")
-        if ph not in photo_ids:
-            raise ProjectError(f"marks.csv, line {line}, column photo: {ph!r} is not in photos.csv")
-        if not pt:
-            raise ProjectError(f"marks.csv, line {line}, column point: empty id")
-        if (ph, pt) in seen:
-            raise ProjectError(f"marks.csv, line {line}: point {pt!r} is marked twice on photo {ph!r}")
-        seen.add((ph, pt))
-        s = t.number(line, r, "sigma_px", default=1.0)
-        if s <= 0:
-            raise ProjectError(f"marks.csv, line {line}, column sigma_px: must be positive, not {s:g}")
-        marks.append((ph, pt, t.number(line, r, "x_px", required=True), t.number(line, r, "y_px", required=True), s))
+        ph, pt = _id(t, line, r, "photo"), _id(t, line, r, "point")
+        if ph not in photo_of:
+            raise ProjectError(f"{t.where_column(line, 'photo')}: {ph!r} is not in photos.csv"
+                               f" (photos: {_some(photo_of)})")
+        _unique(t, line, (ph, pt), seen, f"the mark of point {pt!r} on photo {ph!r}")
+        s = t.number(line, r, "sigma_px", default=1.0, positive=True)
+        x = t.number(line, r, "x_px", required=True)
+        y = t.number(line, r, "y_px", required=True)
+        cam = cameras[photo_of[ph].camera]
+        for col, v, size in (("x_px", x, cam.width_px), ("y_px", y, cam.height_px)):
+            if not 0.0 <= v <= size:
+                raise ProjectError(f"{t.where_column(line, col)}: point {pt!r} on photo {ph!r} at {v:g} px is"
+                                   f" outside the {cam.width_px} x {cam.height_px} px image of camera {cam.id!r}"
+                                   " (pixels from the top-left corner, x right, y down)")
+        marks.append((ph, pt, x, y, s))
+    marked = {m[1] for m in marks}
 
-    control = []
+    control, ctrl_line = [], {}
     t = _read(folder, "control.csv", False)
     if t is not None:
         for line, r in t.rows:
-            pt = t.text(line, r, "point")
+            pt = _id(t, line, r, "point")
+            _unique(t, line, pt, ctrl_line, f"control point {pt!r}")
             xyz = [t.number(line, r, c) for c in "XYZ"]
-            sig = [t.number(line, r, "s" + c, default=0.0) for c in "XYZ"]
+            sig = [t.number(line, r, "s" + c, default=0.0, nonnegative=True) for c in "XYZ"]
             if all(math.isnan(v) for v in xyz):
-                raise ProjectError(f"control.csv, line {line}: point {pt!r} has no coordinate")
-            if any(s < 0 for s in sig):
-                raise ProjectError(f"control.csv, line {line}: negative standard deviation for point {pt!r}")
+                raise ProjectError(f"control.csv, line {line}: point {pt!r} has no coordinate (X, Y and Z are"
+                                   " blank or missing)")
             control.append((pt, *xyz, *sig))
 
     scalebars = []
     t = _read(folder, "scalebars.csv", False)
     if t is not None:
+        seen = {}
         for line, r in t.rows:
-            a, b = t.text(line, r, "point_a"), t.text(line, r, "point_b")
-            d = t.number(line, r, "distance", required=True)
-            if d <= 0 or a == b:
-                raise ProjectError(f"scalebars.csv, line {line}: a scale bar needs two different points and a"
-                                   " positive distance")
-            scalebars.append((a, b, d, t.number(line, r, "sigma", default=0.0)))
+            a, b = _id(t, line, r, "point_a"), _id(t, line, r, "point_b")
+            if a == b:
+                raise ProjectError(f"scalebars.csv, line {line}: a scale bar needs two different points, not"
+                                   f" {a!r} twice")
+            _unique(t, line, frozenset((a, b)), seen, f"the scale bar {a}-{b}")
+            for q in (a, b):
+                if q not in marked:
+                    raise ProjectError(f"scalebars.csv, line {line}: point {q!r} of the scale bar {a}-{b} is not"
+                                       " marked on any photo")
+            d = t.number(line, r, "distance", required=True, positive=True)
+            scalebars.append((a, b, d, t.number(line, r, "sigma", default=0.0, nonnegative=True)))
 
     checks = []
     t = _read(folder, "checkpoints.csv", False)
     if t is not None:
+        seen = {}
         for line, r in t.rows:
-            checks.append((t.text(line, r, "point"), *[t.number(line, r, c, required=True) for c in "XYZ"]))
+            pt = _id(t, line, r, "point")
+            _unique(t, line, pt, seen, f"check point {pt!r}")
+            if pt in ctrl_line:
+                raise ProjectError(f"checkpoints.csv, line {line}: point {pt!r} is also a control point"
+                                   f" (control.csv, line {ctrl_line[pt]}); a check point must not take part in"
+                                   " the solution")
+            checks.append((pt, *[t.number(line, r, c, required=True) for c in "XYZ"]))
 
     return make_project(cameras, photos, marks, control, scalebars, checks, root=os.path.abspath(folder))
+
+
+def _some(ids, n: int = 8) -> str:
+    ids = list(ids)
+    return ", ".join(ids[:n]) + (f", ... ({len(ids)} in all)" if len(ids) > n else "")
 
 
 def _fmt(v) -> str:
@@ -193,41 +180,78 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def _write(path, header, rows):
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+def _write(st: Staging, path, header, rows):
+    with st.open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
         for r in rows:
             w.writerow([_fmt(v) for v in r])
-    os.replace(tmp, path)
 
 
-def write_project(project: Project, folder: str) -> None:
-    """Write a Project as a project-tables folder (creating it)."""
-    os.makedirs(folder, exist_ok=True)
-    P = project
-    _write(os.path.join(folder, "cameras.csv"),
-           ["camera", "width_px", "height_px", "pixel_mm", "focal_mm", "estimate", "x0_mm", "y0_mm",
-            "k1", "k2", "k3", "p1", "p2", "b1", "b2"],
+def rebase_photo_paths(project: Project, folder: str) -> Project:
+    """The project with its photo paths made relative to ``folder`` (the one
+    rebaser of photo paths; every table writer uses it).
+
+    An absolute path becomes relative to ``folder`` (it stays absolute when it
+    is on another drive); a relative path is first resolved against the
+    project's ``root`` (the folder it was read from); without a root it is
+    taken as relative to ``folder`` already and kept.  Separators are written
+    as ``/`` so that the tables read the same on every system."""
+    folder = os.path.abspath(os.fspath(folder))
+    photos = []
+    for ph in project.photos:
+        path = ph.path
+        if path:
+            full = path if os.path.isabs(path) else (os.path.join(project.root, path) if project.root else None)
+            if full is not None:
+                try:
+                    path = os.path.relpath(os.path.normpath(full), folder)
+                except ValueError:  # another drive (Windows)
+                    path = os.path.normpath(full)
+            path = path.replace(os.sep, "/")
+        photos.append(replace(ph, path=path))
+    return replace(project, photos=photos, root=folder)
+
+
+def write_project(project: Project, folder: str, staging: Staging | None = None) -> None:
+    """Write a Project as a project-tables folder (creating it), the photo
+    paths rebased to the folder (:func:`rebase_photo_paths`).  All tables are
+    renamed into place together once every one is written (or, given a
+    ``staging``, when the caller commits it); a table the project does not
+    have (no control, ...) is removed only then, so that an old one cannot
+    mix with the new tables."""
+    if staging is None:
+        with Staging() as st:
+            return write_project(project, folder, st)
+    st = staging
+    P = rebase_photo_paths(project, folder)
+    priors = [c.prior_sigma if c.prior_sigma is not None else np.full(len(PARAM_NAMES), np.nan) for c in P.cameras]
+    with_prior = [k for k in range(len(PARAM_NAMES)) if any(np.isfinite(p[k]) for p in priors)]
+    _write(st, os.path.join(folder, "cameras.csv"),
+           ["camera", "width_px", "height_px", "pixel_mm", _param_column("c"), "estimate",
+            *[_param_column(n) for n in PARAM_NAMES[1:]], *[_param_column(PARAM_NAMES[k], "s") for k in with_prior]],
            [[c.id, c.width_px, c.height_px, float(c.pixel_mm), float(c.params[0]), " ".join(c.estimate),
-             *[float(v) for v in c.params[1:]]] for c in P.cameras])
-    _write(os.path.join(folder, "photos.csv"), ["photo", "camera", "path"],
+             *[float(v) for v in c.params[1:]], *[float(p[k]) for k in with_prior]] for c, p in zip(P.cameras, priors)])
+    _write(st, os.path.join(folder, "photos.csv"), ["photo", "camera", "path"],
            [[p.id, P.cameras[p.camera].id, p.path] for p in P.photos])
     m = P.marks
-    _write(os.path.join(folder, "marks.csv"), ["photo", "point", "x_px", "y_px", "sigma_px"],
+    _write(st, os.path.join(folder, "marks.csv"), ["photo", "point", "x_px", "y_px", "sigma_px"],
            [[P.photos[m.photo[i]].id, P.point_ids[m.point[i]], float(m.xy_px[i, 0]), float(m.xy_px[i, 1]),
              float(m.sigma_px[i])] for i in range(len(m))])
+    for name, n in (("control.csv", len(P.control)), ("scalebars.csv", len(P.scalebars)),
+                    ("checkpoints.csv", len(P.checkpoints))):
+        if not n:
+            st.remove(os.path.join(folder, name))
     if len(P.control):
-        _write(os.path.join(folder, "control.csv"), ["point", "X", "Y", "Z", "sX", "sY", "sZ"],
+        _write(st, os.path.join(folder, "control.csv"), ["point", "X", "Y", "Z", "sX", "sY", "sZ"],
                [[P.point_ids[P.control.point[i]], *map(float, P.control.xyz[i]), *map(float, P.control.sigma[i])]
                 for i in range(len(P.control))])
     if len(P.scalebars):
         s = P.scalebars
-        _write(os.path.join(folder, "scalebars.csv"), ["point_a", "point_b", "distance", "sigma"],
+        _write(st, os.path.join(folder, "scalebars.csv"), ["point_a", "point_b", "distance", "sigma"],
                [[P.point_ids[s.a[i]], P.point_ids[s.b[i]], float(s.distance[i]), float(s.sigma[i])]
                 for i in range(len(s))])
     if len(P.checkpoints):
         q = P.checkpoints
-        _write(os.path.join(folder, "checkpoints.csv"), ["point", "X", "Y", "Z"],
+        _write(st, os.path.join(folder, "checkpoints.csv"), ["point", "X", "Y", "Z"],
                [[P.point_ids[q.point[i]], *map(float, q.xyz[i])] for i in range(len(q))])

@@ -418,7 +418,7 @@ def test_reconstruct_script_reports_bad_tables(tmp_path):
     out = tmp_path / "out.blend"
     p = subprocess.run([sys.executable, os.path.join(REPO, "scripts", "reconstruct.py"), str(tmp_path), str(out)],
                        capture_output=True, text=True, timeout=120, cwd=REPO)
-    assert p.returncode == 2 and "cameras.csv, line 2, column focal_mm" in p.stderr
+    assert p.returncode == 2 and "cameras.csv, line 2, column 5 (focal_mm)" in p.stderr
     assert not out.exists()
 
 

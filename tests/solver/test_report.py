@@ -9,6 +9,7 @@ import pytest
 from solver.sensor import camera as cm
 from solver import simulate
 from solver.io.report import render_report, write_report
+from solver.project import PARAM_NAMES
 from solver.result import empty_result
 
 
@@ -44,7 +45,7 @@ def rich_result():
     r.camera_std = np.full((1, 10), np.nan)
     est = P.cameras[0].estimated_mask()
     r.camera_std[0, est] = np.abs(r.camera_params[0, est]) * 0.01 + 1e-6
-    names = [n for n, e in zip(("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2"), est) if e]
+    names = [n for n, e in zip(PARAM_NAMES, est) if e]
     C = np.eye(len(names))
     C[3, 4] = C[4, 3] = -0.97
     r.camera_corr = {0: (names, C)}
