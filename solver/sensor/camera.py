@@ -17,8 +17,10 @@ import numpy as np
 from ..project import PARAM_INDEX, Camera
 
 #: Positions of the parameters in a parameter vector (PARAM_NAMES order).
-C, X0, Y0, K1, K2, K3, P1, P2, B1, B2 = (PARAM_INDEX[k] for k in ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2",
-                                                                  "b1", "b2"))
+C, X0, Y0 = PARAM_INDEX["c"], PARAM_INDEX["x0"], PARAM_INDEX["y0"]
+K1, K2, K3 = PARAM_INDEX["k1"], PARAM_INDEX["k2"], PARAM_INDEX["k3"]
+P1, P2 = PARAM_INDEX["p1"], PARAM_INDEX["p2"]
+B1, B2 = PARAM_INDEX["b1"], PARAM_INDEX["b2"]
 
 
 # -- pixel <-> image frame ----------------------------------------------------
