@@ -294,6 +294,7 @@ def _result_from_dict(cls, data: dict, project: Project, *, residuals_px: Option
     r.unoriented, r.unpositioned = dict(data.get("unoriented") or {}), dict(data.get("unpositioned") or {})
     r.screened, r.warnings = list(data.get("screened") or []), list(data.get("warnings") or [])
     r.timing = {k: num(v) for k, v in (data.get("timing_s") or {}).items()}
+    r.scalebars = {k: {kk: num(vv) for kk, vv in v.items()} for k, v in (data.get("scalebars") or {}).items()}
     return r
 
 
