@@ -1,0 +1,251 @@
+"""Blunder handling that ends in a clean solution (solver/adjustment/blunders.py),
+tried as a user would: the bundled sample with one mark 600 px off, 10 % of the
+marks off by 5-40 px, two point ids swapped on a photo, x and y swapped on a
+photo.  The default solve must return the answer without the wrong marks:
+check points within 0.1 mm of sample/truth.json, c within 0.01 mm, the injected
+blunders flagged (at least 90 %) with at most 0.5 % false alarms, each flag
+with its reason, normalised residual and residual in the solution returned."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from solver import simulate, solve
+from solver.adjustment.bundle import adjust
+from solver.project import replace
+from solver.result import to_json
+
+from adjustment_support import truth_start
+
+CHECK_MM = 0.1
+C_MM = 0.01
+CRIT = 4.0
+
+
+def _check(P, r, truth):
+    """Check point errors (mm) and the error of c (mm) of a solve against the truth."""
+    err = []
+    for q in range(len(P.checkpoints)):
+        j = P.checkpoints.point[q]
+        err.append(1000 * np.linalg.norm(r.xyz[j] - np.array(truth["points"][P.point_ids[j]]["xyz"])))
+    return np.array(err), abs(r.camera_params[0, 0] - truth["camera"]["c_mm"])
+
+
+def _flag_stats(r, injected):
+    flagged = {f["mark"] for f in r.flagged}
+    inj = set(np.flatnonzero(injected).tolist())
+    good = len(injected) - len(inj)
+    return len(flagged & inj) / max(len(inj), 1), len(flagged - inj) / good
+
+
+def _assert_flags_consistent(r):
+    """Every flag: reason, excluded, strict-JSON numbers, above the critical value
+    in the solution returned; left out of it (unused, no residual in the arrays)."""
+    for f in r.flagged:
+        assert f["reason"] and f["excluded"] is True
+        assert np.all(np.isfinite(f["residual_px"]))
+        assert not r.used_marks[f["mark"]] and np.all(np.isnan(r.residuals_px[f["mark"]]))
+        if np.isfinite(f["w"]):
+            assert f["w"] > CRIT
+    json.loads(to_json(r.to_dict()), parse_constant=lambda c: pytest.fail(f"{c} in the result JSON"))
+
+
+def _with_xy(P, xy):
+    return P.with_marks(replace(P.marks, xy_px=xy))
+
+
+def test_one_mark_600_px_off(sample_project, sample_truth):
+    P = sample_project
+    xy = P.marks.xy_px.copy()
+    k = 17
+    xy[k, 0] += 600
+    r = solve(_with_xy(P, xy))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    assert [f["mark"] for f in r.flagged] == [k]
+    f = r.flagged[0]
+    # in the image plane of the measured point (the correction form): 600 px times the local scale
+    assert f["residual_px"][0] == pytest.approx(600, rel=0.02) and f["w"] > 100
+    _assert_flags_consistent(r)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ten_percent_blunders(sample_project, sample_truth, seed):
+    P = sample_project
+    g = np.random.default_rng(seed)
+    xy = P.marks.xy_px.copy()
+    n = int(round(0.1 * len(xy)))
+    idx = g.choice(len(xy), n, replace=False)
+    ang, mag = g.uniform(0, 2 * np.pi, n), g.uniform(5, 40, n)
+    xy[idx] += np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
+    injected = np.zeros(len(xy), bool)
+    injected[idx] = True
+    r = solve(_with_xy(P, xy))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    hit, false = _flag_stats(r, injected)
+    assert hit >= 0.9 and false <= 0.005, (hit, false)
+    _assert_flags_consistent(r)
+    # the returned sigma0 is the clean solution's (the blunders no longer inflate it)
+    clean = solve(P)
+    assert r.sigma0 == pytest.approx(clean.sigma0, rel=0.15)
+
+
+def test_swapped_point_ids_are_named(sample_project, sample_truth):
+    P = sample_project
+    mk = P.marks
+    sel = np.flatnonzero(mk.photo == 3)
+    a, b = sel[2], sel[7]
+    pt = mk.point.copy()
+    pt[a], pt[b] = pt[b], pt[a]
+    r = solve(P.with_marks(replace(mk, point=pt)))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    assert sorted(f["mark"] for f in r.flagged) == sorted([a, b])
+    ids = sorted([P.point_ids[mk.point[a]], P.point_ids[mk.point[b]]])
+    for f in r.flagged:
+        assert f"point ids {ids[0]} and {ids[1]} swapped on photo {P.photos[3].id}" in f["reason"], f["reason"]
+    _assert_flags_consistent(r)
+
+
+def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth):
+    P = sample_project
+    mk = P.marks
+    i = 3
+    sel = np.flatnonzero(mk.photo == i)
+    xy = mk.xy_px.copy()
+    xy[sel] = xy[sel][:, ::-1]
+    r = solve(_with_xy(P, xy))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    # none of the photo's marks is used: flagged, or outside the image (screened)
+    assert not r.used_marks[sel].any()
+    photo = P.photos[i].id
+    assert photo in r.unoriented
+    reasons = {f["reason"] for f in r.flagged}
+    assert reasons and all(f"x and y swapped on photo {photo}" in why for why in reasons), reasons
+    inside = [k for k in sel if 0 <= xy[k, 1] <= P.cameras[0].height_px]
+    assert {f["mark"] for f in r.flagged} <= set(inside) and len(r.flagged) >= 0.8 * len(inside)
+    _assert_flags_consistent(r)
+
+
+def test_keep_flagged_returns_the_least_squares_solution(sample_project):
+    P = sample_project
+    xy = P.marks.xy_px.copy()
+    xy[17, 0] += 600
+    Q = _with_xy(P, xy)
+    kept = solve(Q, keep_flagged=True)
+    clean = solve(Q)
+    assert kept.used_marks.sum() == clean.used_marks.sum() + 1
+    assert [f["mark"] for f in kept.flagged] == [17] and kept.flagged[0]["excluded"] is False
+    assert kept.sigma0 > 50 * clean.sigma0  # the blunder is in it
+    # the flag is the same: residual and w from the clean solution
+    assert kept.flagged[0]["w"] == pytest.approx(clean.flagged[0]["w"], rel=1e-6)
+
+
+# -- synthetic networks -----------------------------------------------------------------------
+def test_ring_blunders_flagged_and_the_solution_is_the_clean_one():
+    P, T = simulate.ring_network(20, 150, sigma_px=0.3, rng=0, blunder_fraction=0.02)
+    Pc, Tc = simulate.ring_network(20, 150, sigma_px=0.3, rng=0)
+    r = adjust(P, truth_start(P, T), datum="inner")
+    assert r.converged, r.message
+    injected = T["blunder"]
+    hit, false = _flag_stats(r, injected)
+    assert hit == 1.0 and false <= 0.005, (hit, false)
+    _assert_flags_consistent(r)
+    rc = adjust(Pc, truth_start(Pc, Tc), datum="inner", blunders=False)
+    assert abs(r.sigma0 - rc.sigma0) < 0.02
+    dz = (r.camera_params[0] - rc.camera_params[0])[:3] / r.camera_std[0, :3]
+    assert np.all(np.abs(dz) < 0.5), dz
+    # the statistics are the clean solution's: redundancy without the flagged marks
+    assert r.redundancy == rc.redundancy - 2 * len(r.flagged) + 2 * (len(P.marks) - len(Pc.marks))
+
+
+def test_redundancy_numbers_sum_to_the_redundancy():
+    """The redundancy numbers (diagonal of I - J N^-1 J^T) of all marks sum to the
+    redundancy of the network (trace of the residuals' projector)."""
+    P, T = simulate.ring_network(12, 60, sigma_px=0.3, rng=4, estimate=("c", "x0", "y0", "k1"))
+    r = adjust(P, truth_start(P, T), datum="minimal")
+    assert r.converged and not r.flagged
+    rn = r.redundancy_numbers[r.used_marks]
+    assert np.all((rn >= 0) & (rn <= 1))
+    assert np.sum(rn) == pytest.approx(r.redundancy, rel=1e-9)
+
+
+def test_two_ray_points_are_said_to_have_no_redundancy():
+    """Points on two photos only: their marks share one discrepancy, so they are
+    not tested (no NaN or infinite w, no flags), and the result says so."""
+    P, T = simulate.ring_network(16, 120, sigma_px=0.3, rng=9, estimate=("c", "x0", "y0", "k1"))
+    mk = P.marks
+    keep = np.ones(len(mk), bool)
+    two = np.arange(0, 40)  # the first 40 points keep only their first two marks
+    for j in two:
+        on = np.flatnonzero(mk.point == j)
+        keep[on[2:]] = False
+    Q = P.with_marks(mk.subset(keep))
+    xy = Q.marks.xy_px.copy()
+    k = int(np.flatnonzero(Q.marks.point == 3)[0])
+    xy[k] += 30.0  # a blunder on a two-ray point: it cannot be told from its partner
+    Q = _with_xy(Q, xy)
+    st = truth_start(Q, T)
+    r = adjust(Q, st, datum="inner")
+    assert r.converged, r.message
+    assert all(np.isfinite(f["w"]) for f in r.flagged)
+    assert not r.flagged, r.flagged
+    assert any("only two rays" in w and "no redundancy" in w for w in r.warnings), r.warnings
+    _assert_flags_consistent(r)
+
+
+def test_a_mark_outside_the_image_is_not_used(sample_project, sample_truth):
+    P = sample_project
+    xy = P.marks.xy_px.copy()
+    k = 30
+    xy[k] = (P.cameras[0].width_px + 50.0, 20.0)
+    r = solve(_with_xy(P, xy))
+    assert r.converged and not r.used_marks[k]
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM
+    assert any(s["mark"] == k and "outside" in s["reason"] for s in r.screened)
+
+
+# -- the result: scale bars, strict JSON, timing --------------------------------------------------
+def test_scale_bar_length_and_std_timing_split(sample_project, sample_truth):
+    P = sample_project
+    r = solve(P)
+    d = json.loads(to_json(r.to_dict()))
+    sb = d["scalebars"]
+    key = f"{P.point_ids[P.scalebars.a[0]]}-{P.point_ids[P.scalebars.b[0]]}"
+    bar = sb[key]
+    assert bar["given"] == pytest.approx(P.scalebars.distance[0])
+    assert 0 < bar["std"] < P.scalebars.sigma[0]  # the photos add to the bar's own sigma
+    assert abs(bar["length"] - bar["given"]) < 4 * P.scalebars.sigma[0]
+    a, b = (np.array(sample_truth["points"][P.point_ids[i]]["xyz"]) for i in (P.scalebars.a[0], P.scalebars.b[0]))
+    assert abs(bar["length"] - np.linalg.norm(a - b)) < 4 * bar["std"]
+    t = d["timing_s"]
+    assert set(t) == {"approximation", "adjustment", "precision", "blunders", "total"}
+    assert t["total"] >= t["approximation"] + t["adjustment"] + t["precision"] + t["blunders"] - 1e-6
+
+
+# -- the gauge of free networks ---------------------------------------------------------------------
+@pytest.mark.parametrize("rot, pos, pts, most", [(0.05, 0.2, 0.1, 20), (0.2, 0.5, 0.3, 40)])
+def test_free_network_converges_from_a_poor_start(rot, pos, pts, most):
+    """The Helmert basis of the inner constraints renewed with the state, the
+    temporary datum on well-determined points: a 3 px ring from a start 0.2 rad and
+    half a metre off in another scale converges (with the basis of the start it
+    did not within 100 iterations)."""
+    P, T = simulate.ring_network(20, 200, sigma_px=3.0, rng=5)
+    st = truth_start(P, T, rot=rot, pos=pos, pts=pts)
+    st.xyz *= 1.3
+    st.X0 *= 1.3
+    r = adjust(P, st, datum="inner", blunders=False, max_iterations=100)
+    assert r.converged and r.iterations <= most, r.message
+    assert 0.9 < r.sigma0 < 1.1
+    D = r.adjustment.problem.datum
+    rays = np.bincount(P.marks.point, minlength=P.n_points)
+    assert np.all(rays[np.any(D.temp_fixed, axis=1)] >= 3)
