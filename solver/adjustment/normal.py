@@ -396,18 +396,21 @@ class Linearisation:
     """The products of one linearisation (Jacobians fixed), from which the
     reduced system is formed for any damping."""
 
-    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None, AC=None):
+    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None, ACB=None):
+        """``ACB``: A, C and B side by side in one (n, 2, 6+K+3) array whose views A,
+        C and B are (then every per-mark product is one batched product)."""
         self.st = st
         ne = st.n_e
         n1 = st.n1
         self.e = e
         self.A, self.B, self.C = A, B, C  # the weighted Jacobians (photo, point, camera)
+        if ACB is None:
+            ACB = np.concatenate([A, C, B], axis=2)
+        L = A.shape[2] + C.shape[2]  # photo and camera columns
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
-        Jr = np.take(np.concatenate([A, C], axis=2) if AC is None else AC, st.by_photo, 0)
-        L = Jr.shape[2]
-        Jr = Jr.reshape(-1, L)
+        Jr = np.take(ACB[:, :, :L], st.by_photo, 0).reshape(-1, L)
         if st.photo_runs:
             grams = np.stack([Jr[2 * i0:2 * i1].T @ Jr[2 * i0:2 * i1] for i0, i1, _ in st.photo_runs])
             np.add.at(T.reshape(-1), st.photo_gram_flat, 0.5 * grams.reshape(-1))
@@ -420,22 +423,26 @@ class Linearisation:
             st.s_BB.add(T, lambda it: BB[it], 0.5)
         self.T_direct = T
         self.V_diag = 2.0 * np.diag(T)[: st.n_red].copy()
-        g = -_tvec(A, e)
-        rhs = np.bincount(st.pidx.ravel(), g.ravel(), minlength=n1)
-        gc = -_tvec(C, e)
-        rhs += np.bincount(st.cidx.ravel(), gc.ravel(), minlength=n1)
+        # every mark's J^T e at once: photo, camera and point parts
+        Je = -_tvec(ACB, e)  # (n, 6+K+3)
+        na = A.shape[2]
+        rhs = np.bincount(st.pidx.ravel(), Je[:, :na].ravel(), minlength=n1)
+        rhs += np.bincount(st.cidx.ravel(), Je[:, na:L].ravel(), minlength=n1)
         if len(rp):
-            gb = -_tvec(B[rp], e[rp])
-            rhs += np.bincount(st.ridx.ravel(), gb.ravel(), minlength=n1)
+            rhs += np.bincount(st.ridx.ravel(), Je[rp, L:].ravel(), minlength=n1)
         self.g_red = rhs
-        # point part
-        Be, Ae, Ce, ee = B[:ne], A[:ne], C[:ne], e[:ne]
+        # point part: [A C B]^T B of the eliminated marks in one batched product
         if ne:
-            U = seg_sum(st.sum_pt, _tdot(Be, Be))
-            gp = -seg_sum(st.sum_pt, _tvec(Be, ee))
+            JB = _tdot(ACB[:ne], B[:ne])  # (ne, 6+K+3, 3)
+            U = seg_sum(st.sum_pt, JB[:, L:])
+            gp = seg_sum(st.sum_pt, Je[:ne, L:])
+            self.Wp = JB[:, :na]  # (ne, 6, 3)
+            self.Wc = seg_sum(st.sum_unit, JB[:, na:L])  # camera units (nu, K, 3)
         else:
             U = np.zeros((0, 3, 3))
             gp = np.zeros((0, 3))
+            self.Wp = np.zeros((0, na, 3))
+            self.Wc = np.zeros((0, st.K, 3))
         di = np.arange(3)
         if pt_prior_w is not None:
             U[:, di, di] += pt_prior_w
@@ -445,9 +452,6 @@ class Linearisation:
             gp[pt_fixed] = 0.0
         self.U, self.g_pt = U, gp
         self.U_diag = U[:, di, di].copy()
-        self.Wp = _tdot(Ae, Be)  # (ne, 6, 3)
-        WcM = _tdot(Ce, Be)  # (ne, K, 3)
-        self.Wc = seg_sum(st.sum_unit, WcM) if ne else np.zeros((0, st.K, 3))
         self._Wt = None  # W in the layout of the pair products (built on first use)
         self._Wd = None  # dense W of the dense elimination (built on first use)
 

@@ -347,7 +347,7 @@ class Problem:
     def weighted_jacobians(self, cam_params, R, X0, xyz, wt: Optional[np.ndarray] = None):
         """Residuals v (mm), uvw, and with the weights ``wt`` (default self.wt) the
         weighted residuals e and Jacobians A (photo), B (point), C (camera), and
-        A and C side by side in one array AC (A and C are views of it)."""
+        A, C and B side by side in one array ACB (A, C and B are views of it)."""
         st = self.st
         key = (cam_params, R, X0, xyz)
         last = self._jac
@@ -373,16 +373,18 @@ class Problem:
         w = (self.wt if wt is None else wt)[:, None]
         e = v * w
         w3 = w[:, :, None]
-        # photo and camera columns side by side (one array, views A and C): the
-        # direct part of the normal matrix takes them photo by photo in one gather
-        AC = np.empty(Jp.shape[:2] + (Jp.shape[2] + Jc.shape[2],))
-        np.multiply(Jp, w3, out=AC[:, :, :Jp.shape[2]])
-        np.multiply(Jc, w3, out=AC[:, :, Jp.shape[2]:])
-        return v, uvw, e, AC[:, :, :Jp.shape[2]], Jx * w3, AC[:, :, Jp.shape[2]:], AC
+        # photo, camera and point columns side by side (one array, views A, C and B): the
+        # per-mark products of the normal equations are then one batched product each
+        na, nc, nb = Jp.shape[2], Jc.shape[2], Jx.shape[2]
+        ACB = np.empty(Jp.shape[:2] + (na + nc + nb,))
+        np.multiply(Jp, w3, out=ACB[:, :, :na])
+        np.multiply(Jc, w3, out=ACB[:, :, na:na + nc])
+        np.multiply(Jx, w3, out=ACB[:, :, na + nc:])
+        return v, uvw, e, ACB[:, :, :na], ACB[:, :, na + nc:], ACB[:, :, na:na + nc], ACB
 
     def linearise(self, state: State) -> Linearised:
         cam_params, R, X0, xyz = state
-        v, uvw, e, A, B, C, AC = self.weighted_jacobians(cam_params, R, X0, xyz)
+        v, uvw, e, A, B, C, ACB = self.weighted_jacobians(cam_params, R, X0, xyz)
         D = self.datum
         pw = self.pt_prior_w_e
         pg = None
@@ -390,7 +392,7 @@ class Problem:
             pe = self.e_points
             dd = np.where(pw > 0, xyz[pe] - np.nan_to_num(D.prior_xyz[pe]), 0.0)
             pg = -pw * dd
-        lin = Linearisation(self.st, e, A, C, B, pw if pg is not None else None, pg, self.pt_fixed_e, AC=AC)
+        lin = Linearisation(self.st, e, A, C, B, pw if pg is not None else None, pg, self.pt_fixed_e, ACB=ACB)
         cost_x, Sx, gx = self.extra_terms(cam_params, xyz)
         gf = lin.g_red[: self.n_red] + gx
         if len(self.red_fixed):
