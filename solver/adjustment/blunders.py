@@ -17,17 +17,22 @@ A single least-squares pass spreads a gross error over its neighbours
 problem (the structure of the normal equations is never rebuilt; left-out
 marks are weights of zero, warm starts throughout):
 
-1. normalised residuals of the least-squares solution, over a robust sigma0
-   (1.4826 x median |w|); nothing more if none exceeds the critical value;
-2. robust reweighting (weights min(1, (ROBUST_C/|w|)^2)) by one
-   Levenberg-Marquardt run that renews the weights after every step and stops
-   once the marks beyond the critical value stay the same;
+1. normalised residuals of the least-squares solution (its covariance: the
+   precision's when nothing is found), over a robust sigma0 (1.4826 x median
+   |w|, then the RMS of those within the critical value); nothing more if none
+   exceeds the critical value;
+2. if the least-squares solution is visibly distorted (its sigma0 well above
+   the robust one, or many marks beyond): robust reweighting (weights
+   min(1, (ROBUST_C/|w|)^2)) by one Levenberg-Marquardt run that renews the
+   weights after every step and stops once the marks beyond the critical value
+   hardly change (a loose tolerance: the clean passes finish the job);
 3. clean passes: the marks beyond the critical value left out (weight zero;
-   points left with one ray and photos with fewer than three marks are frozen
-   and reported), adjusted, and every mark tested again in that solution:
-   used marks by their normalised residual, left-out ones by their
-   standardised predicted residual; until the flagged set is the set of marks
-   beyond the critical value (at most CLEAN_PASSES).
+   points left with one ray and photos with fewer than three marks are frozen:
+   intersected or oriented anew from the clean network, the candidates that fit
+   go back), one Gauss-Newton step, every mark tested again in that solution:
+   used marks by their normalised residual, left-out ones by their standardised
+   predicted residual; until the set stays (at most CLEAN_PASSES), then the last
+   pass converged: the solution returned.
 
 What cannot be tested is said so instead of flagged: a coordinate whose
 redundancy number is below MIN_TESTABLE_REDUNDANCY, and every mark of a
@@ -69,27 +74,21 @@ ROBUST_TRIGGER_SIGMA = 1.2
 ROBUST_TRIGGER_SHARE = 0.01
 #: clean passes at most (each may take back false alarms or add marks that a larger blunder hid)
 CLEAN_PASSES = 3
-#: the clean passes before the last take this many LM steps (a test needs the solution to a
-#: fraction of a sigma, which one Gauss-Newton step from the previous pass gives), the last
-#: one converges; the robust reweighting converges to PASS_TOLERANCE (sigmas of estimable functions)
-PASS_ITERATIONS = 1
+#: the robust reweighting converges to this tolerance (sigmas of estimable functions); the clean
+#: passes before the last take one Gauss-Newton step (a test needs the solution to a fraction
+#: of a sigma, which one step from the previous pass gives), the last one converges
 PASS_TOLERANCE = 1e-2
 #: the inlier threshold of a frozen photo's resection, in critical values (its orientation
 #: from the clean points alone is less precise than the adjustment's)
 REORIENT_SIGMAS = 2.0
 #: a mark taken back goes out again only beyond this times the critical value
 RETURN_FACTOR = 1.25
+#: the damping of the warm-started iterations is at least this
+WARM_LAMBDA_FLOOR = 1e-12
 #: a robust sigma0 from the median absolute normalised residual: 1.4826 = 1/Phi^-1(3/4)
 MAD_TO_SIGMA = 1.4826
-#: then renewed as the RMS of the residuals within the critical value (fixed-point steps),
-#: corrected for the truncation: E[z^2 | |z| < c] of a standard normal z, square-rooted
+#: then renewed as the RMS of the residuals within the critical value (fixed-point steps)
 TRIM_STEPS = 3
-
-
-def TRIM_CORRECTION(c: float) -> float:  # noqa: N802 - a constant of c
-    from math import erf, exp, pi, sqrt
-    p = erf(c / sqrt(2.0))
-    return sqrt(max(1.0 - 2.0 * c * exp(-c * c / 2.0) / sqrt(2.0 * pi) / p, 1e-12))
 #: a coordinate with a redundancy number below this cannot be tested (its residual shows
 #: almost nothing of an error in it, and dividing by sqrt(r) magnifies rounding)
 MIN_TESTABLE_REDUNDANCY = 1e-3
@@ -102,9 +101,6 @@ ID_RATIO = 10.0
 SWAP_TEST_SHARE = 0.5
 #: ... and named when the marks with x and y exchanged agree with one orientation (this share)
 SWAP_INLIER_SHARE = 0.8
-
-
-_DEBUG = bool(__import__("os").environ.get("CRP_DEBUG_BLUNDERS"))
 
 
 class Jacobians(NamedTuple):
@@ -180,6 +176,14 @@ def _jacobians(lin: Linearised) -> Jacobians:
     return Jacobians(lin.normal.A, lin.normal.B, lin.normal.C)
 
 
+def truncated_normal_rms(c: float) -> float:
+    """sqrt(E[z^2 | |z| < c]) of a standard normal z: the RMS of the residuals kept
+    within c sigma is this many sigma."""
+    from math import erf, exp, pi, sqrt
+    p = erf(c / sqrt(2.0))
+    return sqrt(max(1.0 - 2.0 * c * exp(-c * c / 2.0) / sqrt(2.0 * pi) / p, 1e-12))
+
+
 def robust_sigma(w: np.ndarray, crit: Optional[float] = None) -> float:
     """sigma0 from normalised residuals ``w`` (1 when there are none): the median
     absolute value times 1.4826; with ``crit``, then the root mean square of those
@@ -194,7 +198,7 @@ def robust_sigma(w: np.ndarray, crit: Optional[float] = None) -> float:
             inside = a[a < crit * s]
             if not len(inside):
                 break
-            s = max(float(np.sqrt(np.mean(inside ** 2)) / TRIM_CORRECTION(crit)), 1e-12)
+            s = max(float(np.sqrt(np.mean(inside ** 2)) / truncated_normal_rms(crit)), 1e-12)
     return s
 
 
@@ -263,65 +267,16 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         out.warnings += _two_ray_notes(prob, testable, none)
         return out
     state = run.state
+    # warm starts: the clean passes start from the damping the adjustment ended with
+    lm_opt = dict(opt.lm(), lambda0=min(opt.lambda0, max(run.lam, WARM_LAMBDA_FLOOR)))
     if s0_ls > ROBUST_TRIGGER_SIGMA * s_rob or np.count_nonzero(cand) > ROBUST_TRIGGER_SHARE * np.count_nonzero(testable):
         # robust reweighting from the least-squares solution (redundancy numbers of that solution)
         sq_r = np.sqrt(np.maximum(r0, MIN_TESTABLE_REDUNDANCY))
-        state = _robust(prob, run.state, opt, tau, sq_r, testable, crit)
+        state = _robust(prob, run.state, opt.lm(), tau, sq_r, testable, crit)  # new weights: cold damping
         wc = np.abs(_residuals(prob, state)[1]) / sq_r
         cand = testable & (np.max(wc, axis=1) / robust_sigma(wc[testable], crit) > crit)
-    # clean passes: the test's sigma0 is the first clean solution's, held for the re-tests
-    # (a sigma0 that drops as marks go out would flag ever more marks near the critical value);
-    # the passes converge loosely (a test needs the residuals to a fraction of a sigma), the
-    # last one fully; a mark taken back once goes out again only clearly beyond (no cycles)
-    found = None
-    settled = False
-    s0_test = None
-    back = np.zeros_like(cand)
-    loose = dict(opt.lm(), max_iterations=PASS_ITERATIONS)
-    final = False
-    for k in range(CLEAN_PASSES + 1):
-        prob.leave_out(cand)
-        try:
-            cl = iterate(prob, state, **(opt.lm() if final else loose))
-            if not (cl.converged or (not final and cl.status == Termination.MAX_ITERATIONS)):
-                break
-            t = time.perf_counter()
-            cov = covariance(prob, cl.lin, cl.state)
-            t_cov = time.perf_counter() - t
-        except np.linalg.LinAlgError:
-            break
-        v, e, q = mark_statistics(prob, cl.state, cov, wt0)
-        s0 = s0_test = _sigma0(prob, cl.lin.cost) if s0_test is None else s0_test
-        ok = _testable(prob, cand)
-        tau = test_statistics(e, q, cand, s0)
-        found = (cand, cl, cov, v, e, q, s0, ok, t_cov, k + 1)
-        state = cl.state
-        beyond = ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))
-        new = beyond | (cand & ~ok)
-        if not final and prob.frozen_photo.any():
-            # a photo the candidates left with too few marks: oriented anew from the clean
-            # points, the candidates that fit that orientation go back
-            fits, state = _reorient_frozen(prob, state, new, s0, crit)
-            new &= ~fits
-        if not final and prob.frozen_point.any():
-            # a point the candidates left with one ray: the candidate that agrees best with
-            # its other rays goes back (a swamped good mark of a three-ray point)
-            fits, state = _reintersect_frozen(prob, state, new, s0, crit)
-            new &= ~fits
-        if _DEBUG:
-            print(f"clean pass {k}{' (final)' if final else ''}: {cl.iterations} it, {cand.sum()} out, s0 {s0:.4f}, "
-                  f"new {np.count_nonzero(new & ~cand)} back {np.count_nonzero(cand & ~new)}")
-        if final:
-            settled = np.array_equal(new, cand)
-            break
-        back |= cand & ~new
-        if np.array_equal(new, cand) or k == CLEAN_PASSES - 1:
-            final = True  # converge fully with this set
-            if not np.array_equal(new, cand):
-                cand = new
-            continue
-        cand = new
-    if found is None:  # the clean pass failed: the candidates on the least-squares solution
+    passes = _clean_passes(prob, state, lm_opt, cand, crit)
+    if passes is None:  # no clean solution: the candidates on the least-squares solution
         prob.leave_out(none)
         out.flagged[prob.mark_idx] = cand
         out.warnings.append("the solution without the flagged marks did not converge: they are kept")
@@ -329,20 +284,97 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         out.reasons = {int(prob.mark_idx[k]): "normalised residual above the critical value in the robust "
                        "solution" for k in np.flatnonzero(cand)}
         return out
-    flagged_s, cl, cov, v, e, q, s0, ok, t_cov, passes = found
-    if not settled:
-        prob.leave_out(flagged_s)  # the solved set (the last pass's proposal was not solved)
-        moved = int(np.count_nonzero(cand != flagged_s))
-        out.warnings.append(f"the blunder detection did not settle within {CLEAN_PASSES} passes: "
-                            f"{moved} marks are near the critical value")
-    res = _screening(prob, v, e, q, flagged_s, ok, s0, cov, cl, n_marks)
-    res.passes, res.seconds_covariance = passes, t_cov
+    cp = passes
+    res = _screening(prob, cp.v, cp.e, cp.q, cp.out, cp.testable, cp.s0, cp.cov, cp.run, n_marks)
+    res.passes, res.seconds_covariance = cp.passes, cp.seconds_covariance
     res.covariance_ls, res.redundancy_ls, res.seconds_covariance_ls = out.covariance, out.redundancy, \
         out.seconds_covariance
-    res.warnings = out.warnings + _two_ray_notes(prob, ok, flagged_s)
-    res.reasons = _reasons(prob, cl.state, res, flagged_s, s0, crit)
-    _suspect_points(prob, res, flagged_s)
+    res.warnings = out.warnings + _two_ray_notes(prob, cp.testable, cp.out)
+    if cp.unsettled:
+        res.warnings.append(f"the blunder detection did not settle within {CLEAN_PASSES} passes: "
+                            f"{cp.unsettled} marks are near the critical value")
+    res.reasons = _reasons(prob, cp.run.state, res, cp.out, cp.s0, crit)
+    _suspect_points(prob, res, cp.out)
     return res
+
+
+class _Pass(NamedTuple):
+    """The last (converged) clean pass: the marks left out, the solution and its statistics."""
+
+    out: np.ndarray
+    run: LMRun
+    cov: Covariance
+    v: np.ndarray
+    e: np.ndarray
+    q: np.ndarray
+    s0: float
+    testable: np.ndarray
+    seconds_covariance: float
+    passes: int
+    unsettled: int  # marks the final test would still move (0: settled)
+
+
+def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float):
+    """The clean passes (module docstring, 3): leave the candidates out, adjust,
+    test every mark again, until the set stays.  The test's sigma0 is the first
+    clean solution's, held for the re-tests (a sigma0 that drops as marks go out
+    would flag ever more marks near the critical value); the passes take one
+    Gauss-Newton step each (a test needs the residuals to a fraction of a sigma),
+    the last converges fully; a mark taken back goes out again only beyond
+    RETURN_FACTOR times the critical value (no cycles).  None when no converged
+    clean solution was reached."""
+    wt0 = prob.wt0
+    s0_test = None
+    back = np.zeros_like(cand)
+    final = False
+    for k in range(CLEAN_PASSES + 1):
+        prob.leave_out(cand)
+        try:
+            if final:  # converged: the solution returned
+                cl = iterate(prob, state, **lm_opt)
+                if not cl.converged:
+                    return None
+                t = time.perf_counter()
+                cov = covariance(prob, cl.lin, cl.state)
+                t_cov = time.perf_counter() - t
+                v, e, q = mark_statistics(prob, cl.state, cov, wt0)
+                cost = cl.lin.cost
+                state = cl.state
+            else:  # one Gauss-Newton step, tested with the cofactors of its start
+                lin = prob.linearise(state)
+                cov = covariance(prob, lin, state)
+                _, _, q = mark_statistics(prob, state, cov, wt0)
+                step = prob.damped_step(lin, lm_opt["lambda0"])
+                if step is None:
+                    return None
+                new_state = prob.update(state, step)
+                cost, behind = prob.evaluate(new_state)
+                if not np.isfinite(cost) or behind > lin.violations:
+                    return None
+                state = new_state
+                v, e = _residuals(prob, state)
+        except np.linalg.LinAlgError:
+            return None
+        s0 = s0_test = _sigma0(prob, cost) if s0_test is None else s0_test
+        ok = _testable(prob, cand)
+        tau = test_statistics(e, q, cand, s0)
+        new = (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok)
+        if final:
+            return _Pass(cand, cl, cov, v, e, q, s0, ok, t_cov, k + 1, int(np.count_nonzero(new != cand)))
+        if prob.frozen_photo.any():
+            # a photo the candidates left with too few marks: oriented anew from the clean
+            # points, the candidates that fit that orientation go back
+            fits, state = _reorient_frozen(prob, state, new, s0, crit)
+            new &= ~fits
+        if prob.frozen_point.any():
+            # a point the candidates left with one ray: the candidate that agrees best with
+            # its other rays goes back (a swamped good mark of a three-ray point)
+            fits, state = _reintersect_frozen(prob, state, new, s0, crit)
+            new &= ~fits
+        back |= cand & ~new
+        final = np.array_equal(new, cand) or k == CLEAN_PASSES - 1  # then converge fully with this set
+        cand = new
+    return None
 
 
 def flag_entries(project: Project, scr: Screening, excluded: bool) -> list:
@@ -462,7 +494,7 @@ def _screening(prob: Problem, v, e, q, out_s, ok, s0, cov, run, n_marks) -> Scre
     return Screening(flagged, w, res_px, red, {}, run, cov)
 
 
-def _robust(prob: Problem, state: State, opt: AdjustOptions, tau: np.ndarray, sq_r: np.ndarray,
+def _robust(prob: Problem, state: State, lm_opt: dict, tau: np.ndarray, sq_r: np.ndarray,
             testable: np.ndarray, crit: float) -> State:
     """Robust reweighting on the same problem, warm-started from the least-squares
     solution: weights min(1, (ROBUST_C / tau)^2), tau the normalised residuals
@@ -481,8 +513,6 @@ def _robust(prob: Problem, state: State, opt: AdjustOptions, tau: np.ndarray, sq
         fl = testable & (t_ > crit)
         changed = int(np.count_nonzero(fl != flagged[0]))
         moving = changed > max(ROBUST_SETTLED_MIN, ROBUST_SETTLED_SHARE * np.count_nonzero(fl))
-        if _DEBUG:
-            print(f"robust step: {fl.sum()} beyond, {changed} changed")
         weights[:] = new
         flagged[0] = fl
         prob.wt = wt0 * np.sqrt(weights)
@@ -490,8 +520,8 @@ def _robust(prob: Problem, state: State, opt: AdjustOptions, tau: np.ndarray, sq
 
     prob.wt = wt0 * np.sqrt(weights)
     try:
-        rr = iterate(prob, state, **dict(opt.lm(), max_iterations=ROBUST_ITERATIONS,
-                                         tolerance=max(opt.tolerance, PASS_TOLERANCE)), reweight=reweight)
+        rr = iterate(prob, state, **dict(lm_opt, max_iterations=ROBUST_ITERATIONS,
+                                         tolerance=max(lm_opt["tolerance"], PASS_TOLERANCE)), reweight=reweight)
     finally:
         prob.wt = wt0.copy()
     return rr.state

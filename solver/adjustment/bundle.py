@@ -17,16 +17,25 @@ least.
   the 3x3 point blocks (solver/adjustment/normal.py), Jacobi-scaled and
   Cholesky-factored.  Rotation updates are multiplicative (R <- exp([d]x) R),
   so no angle is ever singular.
-* Convergence: when no parameter changes by more than ``tolerance`` times its
-  (conditional) standard deviation, or the cost stops decreasing (relative
-  1e-12).  Divergence (damping beyond 1e10, no convergence within
+* Convergence: when no estimable function changes by more than ``tolerance``
+  times its standard deviation (``sqrt(d^T N d) / sigma0``, the same in every
+  datum: sound for free networks), or the cost stops decreasing (relative
+  1e-12).  Free networks: every step is projected onto the inner-constraint
+  datum with the Helmert basis of the current state (problem.py).  Divergence (damping beyond 1e10, no convergence within
   ``max_iterations``, points behind their cameras, non-finite values) stops
   the iteration and is reported: ``converged`` False, ``status`` (an
   ``lm.Termination``) and ``message`` saying why, with the last consistent
   state (never a half-updated one).
 * Options: :class:`solver.adjustment.options.AdjustOptions` (validated).
+* Blunders (blunders.py): the solution returned is the clean one, the flagged
+  marks left out (weight zero) and reported with their residuals, normalised
+  residuals and reasons (``keep_flagged``: the least-squares solution of all
+  marks instead).
 * Datum: datum.py; statistics: precision.py; blunders: blunders.py (this
   module orchestrates them; they never call back into it).
+* Timing (``result.timing``): adjustment (setup, the least-squares iteration,
+  rank check), precision (the covariance of the solution returned), blunders
+  (the rest of the detection).
 """
 from __future__ import annotations
 

@@ -336,17 +336,22 @@ class Structure:
         return self._pair_scatters
 
     def qy_products(self):
-        """GroupedProducts of every ordered pair (mark a, unit b) of a point with the
-        block of Q at a's reduced columns (photo and camera) x b's (built on first
-        use): the rows of Q Y_j at each mark's columns (precision.covariance)."""
+        """GroupedProducts for the rows of Q Y_j (built on first use): every ordered
+        pair of units of a point, the block of Q at the first's columns x the
+        second's; the first a mark (its photo columns) or a camera unit (its camera
+        columns), the second a mark or a camera unit: (mark, mark), (mark, camera
+        unit), (camera unit, mark), (camera unit, camera unit)."""
         if self._qy_products is None:
             G, n1, ne = GroupedProducts, self.n1, self.n_e
-            idx = np.concatenate([self.pidx[:ne], self.cidx[:ne]], axis=1)
-            pe = self.pidx[:ne]
+            pe, u = self.pidx[:ne], self.uidx
             a = np.concatenate([self.pp_eq, self.pp_a, self.pp_b])
             b = np.concatenate([self.pp_eq, self.pp_b, self.pp_a])
-            self._qy_products = (G(a, b, idx[a], pe[b], n1), G(self.pc_a, self.pc_u, idx[self.pc_a],
-                                                                  self.uidx[self.pc_u], n1))
+            ua = np.concatenate([self.cc_eq, self.cc_a, self.cc_b])
+            ub = np.concatenate([self.cc_eq, self.cc_b, self.cc_a])
+            self._qy_products = (G(a, b, pe[a], pe[b], n1),
+                                 G(self.pc_a, self.pc_u, pe[self.pc_a], u[self.pc_u], n1),
+                                 G(self.pc_u, self.pc_a, u[self.pc_u], pe[self.pc_a], n1),
+                                 G(ua, ub, u[ua], u[ub], n1))
         return self._qy_products
 
     def dense_points(self, Xp, Xc):

@@ -238,11 +238,15 @@ def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[R
             # the rows of Q Y_j at every mark's columns, R_a = ((Q Y_j)[cols_a])^T, summed over
             # the ordered pairs (mark, unit) of each point, Q's blocks taken once per photo pair;
             # Y_j^T Q Y_j from them (and the marks' cofactors: blunders.mark_cofactors)
-            g_mm, g_mc = st.qy_products()
-            Rq = g_mm.row_sums(Q1, np.ascontiguousarray(Yp.transpose(0, 2, 1)), ne)
-            Rq += g_mc.row_sums(Q1, np.ascontiguousarray(Yc.transpose(0, 2, 1)), ne)
-            extra = seg_sum(st.sum_pt, np.matmul(Rq[:, :, :PHOTO_UNKNOWNS], Yp))
-            extra += seg_sum(st.sum_pu, np.matmul(Rq[st.unit_start, :, PHOTO_UNKNOWNS:], Yc))
+            g_mm, g_mc, g_cm, g_cc = st.qy_products()
+            YpT = np.ascontiguousarray(Yp.transpose(0, 2, 1))
+            YcT = np.ascontiguousarray(Yc.transpose(0, 2, 1))
+            nu = len(st.unit_lp)
+            Rp = g_mm.row_sums(Q1, YpT, ne) + g_mc.row_sums(Q1, YcT, ne)  # photo rows of each mark
+            Rc = g_cm.row_sums(Q1, YpT, nu) + g_cc.row_sums(Q1, YcT, nu)  # camera rows of each unit
+            Rq = np.concatenate([Rp, Rc[st.mk_unit]], axis=2)  # (ne, 3, 6+K)
+            extra = seg_sum(st.sum_pt, np.matmul(Rp, Yp))
+            extra += seg_sum(st.sum_pu, np.matmul(Rc, Yc))
             extra = 0.5 * (extra + extra.transpose(0, 2, 1))  # Y_j^T Q Y_j, symmetric
         else:
             M = coupling_matrix(st, Yp, Yc)
