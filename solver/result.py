@@ -113,13 +113,15 @@ class Result:
             photos[ph.id] = d
         rays = self.point_rays()
         points = {}
-        for j, pid in enumerate(P.point_ids):
-            if not self.point_ok[j]:
-                continue
-            d = {"xyz": _list(self.xyz[j]), "rays": int(rays[j])}
-            if self.xyz_std is not None:
-                d["std"] = _list(self.xyz_std[j])
-            points[pid] = d
+        ok = np.flatnonzero(self.point_ok)
+        xyz, ray_l = _list(self.xyz[ok]), rays[ok].tolist()  # whole arrays at once (large projects)
+        std = _list(self.xyz_std[ok]) if self.xyz_std is not None else None
+        ids = P.point_ids
+        for t, j in enumerate(ok.tolist()):
+            d = {"xyz": xyz[t], "rays": ray_l[t]}
+            if std is not None:
+                d["std"] = std[t]
+            points[ids[j]] = d
         checks = {}
         for q in range(len(P.checkpoints)):
             j = P.checkpoints.point[q]
@@ -175,21 +177,26 @@ def brief_report(d: dict, n_photos: Optional[int] = None) -> str:
     return f"{head}: {', '.join(figures)}"
 
 
+#: dicts and lists of the result JSON with at most this many entries are written one entry a line
+JSON_LINES_MAX = 2000
+
+
 def to_json(d: dict) -> str:
     """The result JSON as text: strict (NaN or infinity raise ValueError: to_dict
-    writes them as null), one line per top-level key and per entry of the
-    photos, points, flagged marks... (readable, diff-able), each line written by
-    json's C encoder (indentation would make json use its slow Python encoder)."""
+    writes them as null), one line per top-level key and, up to JSON_LINES_MAX
+    entries, per entry of the photos, points, flagged marks... (readable,
+    diff-able), all of it written by json's C encoder (indentation would make json
+    use its slow Python encoder; a large table is one line)."""
     import json
 
     enc = json.JSONEncoder(allow_nan=False, separators=(", ", ": "))
     lines = []
     for key, value in d.items():
         head = f" {enc.encode(key)}: "
-        if isinstance(value, dict) and value and key not in ("timing_s",):
+        if isinstance(value, dict) and 0 < len(value) <= JSON_LINES_MAX and key != "timing_s":
             items = [f"  {enc.encode(k)}: {enc.encode(v)}" for k, v in value.items()]
             lines.append(head + "{\n" + ",\n".join(items) + "}")
-        elif isinstance(value, list) and value:
+        elif isinstance(value, list) and 0 < len(value) <= JSON_LINES_MAX:
             lines.append(head + "[\n" + ",\n".join(f"  {enc.encode(v)}" for v in value) + "]")
         else:
             lines.append(head + enc.encode(value))
@@ -217,7 +224,10 @@ def _num(v):
 
 
 def _list(a):
+    """Nested lists of floats, None where not finite (strict JSON)."""
     a = np.asarray(a, float)
+    if np.all(np.isfinite(a)):
+        return a.tolist()
     return [_list(x) for x in a] if a.ndim > 1 else [_num(x) for x in a]
 
 
