@@ -16,6 +16,8 @@ def _solve(args) -> int:
     result = solve(project, no_control=args.no_control, approx_only=args.approx_only,
                    drop_flagged=args.drop_flagged)
     data = result.to_dict()
+    from .measure import add_record
+    add_record(data, result, args.project)  # what `python -m solver measure` needs to rebuild the covariance
     text = json.dumps(data, indent=1)
     if args.output == "-":
         sys.stdout.write(text + "\n")
@@ -99,6 +101,9 @@ def main(argv=None) -> int:
     c.add_argument("--photo", required=True, help="the photo's id (photos.csv)")
     c.add_argument("-o", "--output", default="-", help="JSON file (default: standard output)")
     c.set_defaults(func=_calibrate_photo)
+    from .io.tables import read_project
+    from .measure import add_parser as add_measure_parser
+    add_measure_parser(sub, read_project)
     args = ap.parse_args(argv)
     try:
         return args.func(args)

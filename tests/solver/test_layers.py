@@ -20,6 +20,7 @@ LAYERS = {
     "approximation": 5,
     "adjustment": 5,
     "pipeline": 6,
+    "measure": 6,
     "io": 6,
     "cli": 7,
     "__main__": 8,
