@@ -14,6 +14,7 @@ _MODULES = (
     "marking",      # the marking tool in the Image Editor
     "drawing",      # overlays: marks, predictions, epipolar lines, residuals
     "panels",       # the UI
+    "modelling",    # points mesh, faces, fits, photo textures, measurements, scene axes (its own panel)
 )
 
 _loaded = []

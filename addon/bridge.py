@@ -29,12 +29,18 @@ try:  # inside the installed extension (the solver is the add-on's sibling packa
     from ..solver.geometry import epipolar, rotation as _rot
     from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
     from ..solver import pipeline, result as _result
+    from ..solver import measure  # modelling: measurements with their joint covariance
+    from ..solver.geometry import fitting  # modelling: planes, cylinders, rectangles
+    from ..solver.sensor import camera as sensor_camera  # modelling: projection onto the undistorted photos
     from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 except ImportError:  # a source checkout, with the repository root on sys.path
     from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
     from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
     from solver import pipeline, result as _result
+    from solver import measure  # modelling: measurements with their joint covariance
+    from solver.geometry import fitting  # modelling: planes, cylinders, rectangles
+    from solver.sensor import camera as sensor_camera  # modelling: projection onto the undistorted photos
     from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 
 __all__ = ["ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",

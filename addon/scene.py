@@ -383,4 +383,6 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
         if name not in wanted:
             _remove_object(obj)
             counts["removed"] += 1
+    from .modelling import sync as sync_model  # the points mesh, fits and textures follow the points
+    counts["model"] = sync_model(scene)
     return counts
