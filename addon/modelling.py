@@ -485,7 +485,8 @@ def _material(crp, a: str, b: str = ""):
         return mat
     mat = mat or bpy.data.materials.new(name)
     mat["crp_photos"] = f"{a}|{b}"
-    mat.use_nodes = True
+    if bpy.app.version < (5, 0, 0):  # node materials are the only kind from 5.0 on
+        mat.use_nodes = True
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
