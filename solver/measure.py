@@ -45,13 +45,12 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from .adjustment import datum as dm
-from .adjustment import precision as prec
-from .adjustment.options import AdjustOptions
-from .adjustment.problem import Problem
 from .geometry import fitting
 from .project import Project, ProjectError
 from .result import Result
+
+# The adjustment (and so scipy) is imported where it is used: the add-on's bridge
+# imports this module when it loads, and the add-on must load fast.
 
 #: a rebuilt adjustment's sigma0 may differ from the JSON's by this (relative) at most
 SIGMA0_RTOL = 1e-6
@@ -66,10 +65,10 @@ RECORD_KEY = "measure"
 class Precision:
     """An adjustment at its solved state, for the covariance of any set of points."""
 
-    problem: Problem
+    problem: "Problem"  # solver.adjustment.problem.Problem
     lin: object  # the adjustment.problem.Linearised of the solved state
     state: tuple  # (camera_params, R, X0, xyz)
-    covariance: prec.Covariance
+    covariance: "Covariance"  # solver.adjustment.precision.Covariance
     sigma0: float
 
     def _solve(self, H: np.ndarray) -> np.ndarray:
@@ -119,6 +118,8 @@ class Precision:
 
     def _inner(self, Q: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """The S-transformation of the points' cofactors onto the inner-constraint datum."""
+        from .adjustment import datum as dm
+
         prob = self.problem
         _, R, X0, xyz = self.state
         F = prob.datum.free
@@ -143,6 +144,8 @@ class Precision:
 
 def precision_of(result: Result) -> Precision:
     """The Precision of a live solve (``result.adjustment``)."""
+    from .adjustment import precision as prec
+
     adj = getattr(result, "adjustment", None)
     if adj is None or result.stage != "adjustment":
         raise ProjectError("the result is not a bundle adjustment: measurements need its covariance")
@@ -160,6 +163,10 @@ def rebuild(project: Project, result: Result, *, datum: Optional[str] = None, da
     """The adjustment of ``result`` (solved values, ``used_marks``) set up anew on
     ``project`` and linearised once at the solved state: no iteration.  Raises
     ProjectError when ``expected_sigma0`` is given and the recomputed one differs."""
+    from .adjustment import precision as prec
+    from .adjustment.options import AdjustOptions
+    from .adjustment.problem import Problem
+
     opt = AdjustOptions(datum=datum, datum_points=None if datum_points is None else tuple(datum_points))
     prob = Problem(project, result, result.used_marks, opt.datum, opt.datum_points)
     ph = prob.ph_adj

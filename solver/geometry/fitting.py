@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 #: parameters of a plane (offset and two tilts) and of a cylinder (radius, 2 axis
 #: position, 2 axis direction): what the residuals' degrees of freedom lose
@@ -175,6 +174,8 @@ def fit_cylinder(xyz, *, axis=None) -> CylinderFit:
     principal directions is tried, the best fit kept).  Levenberg-Marquardt
     (scipy's least_squares, analytic Jacobian) on a minimal parametrisation:
     the axis shifted across itself, tilted, and the radius."""
+    from scipy.optimize import least_squares  # (here: the add-on loads this module at start)
+
     x = np.asarray(xyz, float).reshape(-1, 3)
     n = len(x)
     if n < CYLINDER_PARAMETERS:
