@@ -36,7 +36,6 @@ the Model panel (filled from the Points list).
 from __future__ import annotations
 
 import json
-import math
 import re
 
 import bmesh
@@ -44,7 +43,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, PointerProperty, StringProperty
 from bpy.types import Operator, Panel, PropertyGroup
-from mathutils import Matrix, Vector
+from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from . import bridge

@@ -19,8 +19,8 @@ from addon_support import REPO  # noqa: E402
 from addon import bridge, modelling, operators  # noqa: E402
 from solver import measure as solver_measure  # noqa: E402
 from solver.adjustment.bundle import adjust  # noqa: E402
-from solver.project import PARAM_KEYS, Marks  # noqa: E402
-from solver.sensor import camera as cm  # noqa: E402
+from solver.project import Marks  # noqa: E402
+from measure_support import true_marks  # noqa: E402
 
 SAMPLE = os.path.join(REPO, "sample")
 PLATE = ("2", "3", "10", "9")  # four tie points of the plate (z = 0.0004 m in the truth)
@@ -157,19 +157,6 @@ def test_best_photo_per_face_and_seam_blend(solved):
         assert scene.crp.photos[names[k]].oriented
 
 
-def _true_marks(project, truth):
-    cam = project.cameras[0]
-    tp = np.array([truth["camera"][k] for k in PARAM_KEYS])
-    txyz = np.array([truth["points"][p]["xyz"] for p in project.point_ids])
-    m = project.marks
-    ideal = np.zeros_like(m.xy_px)
-    for i, ph in enumerate(project.photos):
-        k = m.photo == i
-        t = truth["photos"][ph.id]
-        ideal[k] = cm.project_to_pixel(cam, np.array(t["R"]), np.array(t["center"]), txyz[m.point[k]], params=tp)
-    return ideal, txyz
-
-
 def test_measured_distance_std_agrees_with_30_noise_redraws(solved, sample_truth):
     """crp.measure on 30 scenes solved from redrawn marks (true projections plus
     N(0, sigma_px)): the spread of the distance about its true value agrees with the
@@ -177,7 +164,7 @@ def test_measured_distance_std_agrees_with_30_noise_redraws(solved, sample_truth
     scene = solved
     crp = scene.crp
     project, index = bridge.project_from_scene(crp)
-    ideal, txyz = _true_marks(project, sample_truth)
+    ideal, txyz = true_marks(project, sample_truth)
     m = project.marks
     start = adjust(project.with_marks(Marks(m.photo, m.point, ideal, m.sigma_px)), bridge.solve(project),
                    blunders=False)

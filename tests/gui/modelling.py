@@ -12,7 +12,6 @@ the Model & Measure panel.
 """
 import os
 import sys
-import traceback
 
 import bpy
 
@@ -25,8 +24,6 @@ try:
 except ImportError:  # Debian's Blender in blender-matrix: the bpy venv's (same Python 3.13)
     import glob
     sys.path += glob.glob("/opt/bpy/lib/python3*/site-packages")
-if bpy.app.timers.is_registered(look.runner):  # only this script's steps run
-    bpy.app.timers.unregister(look.runner)
 STATE = {}
 
 #: faces of the plate (tie and control points) and the top of box A
@@ -75,7 +72,7 @@ def step_setup():
     r3d.view_perspective = 'PERSP'
     r3d.view_location = Vector((0.0, 0.0, 0.05))
     r3d.view_rotation = Euler((0.95, 0.0, 0.6)).to_quaternion()
-    r3d.view_distance = 1.6
+    r3d.view_distance = 1.25
     sidebar_tab(area)
     if mesh is not None:
         bpy.context.view_layer.objects.active = mesh
@@ -85,7 +82,7 @@ def step_setup():
 def step_solid_shot():
     shot("model_textured_solid.png", crop="1300x880+0+30")
     STATE["area"].spaces.active.shading.type = 'MATERIAL'  # the blend shows here (EEVEE compiles its shaders)
-    return 40.0
+    return 150.0
 
 
 def step_model_shot():
@@ -111,21 +108,5 @@ def step_panel_shot():
     return None
 
 
-STEPS = [step_setup, step_solid_shot, step_model_shot, step_look_through_shot, step_panel_shot]
-
-
-def runner():
-    if not STEPS:
-        log("done")
-        bpy.ops.wm.quit_blender()
-        return None
-    step = STEPS.pop(0)
-    try:
-        delay = step()
-    except Exception:
-        log("step", step.__name__, "failed:\n" + traceback.format_exc())
-        delay = 0.5
-    return delay if delay is not None else 0.5
-
-
-bpy.app.timers.register(runner, first_interval=10.0)
+look.STEPS[:] = [step_setup, step_solid_shot, step_model_shot, step_look_through_shot, step_panel_shot]
+# look.py's timer runs these steps (instead of its own) and quits Blender after the last

@@ -16,8 +16,8 @@ from solver import measure
 from solver.adjustment.bundle import adjust
 from solver.io.tables import read_project
 from solver.pipeline import solve
-from solver.project import PARAM_KEYS, Marks, ProjectError
-from solver.sensor import camera as cm
+from measure_support import true_marks
+from solver.project import Marks, ProjectError
 
 #: neighbouring tie points (box top; plate) whose errors are strongly correlated
 NEAR_PAIRS = (("30", "31"), ("2", "3"))
@@ -63,25 +63,12 @@ def test_cross_blocks_match_the_dense_formula(solved):
     assert np.max(np.abs(Z - Q)) < 1e-9 * np.max(np.abs(Q))
 
 
-def _true_marks(P, truth):
-    cam = P.cameras[0]
-    tp = np.array([truth["camera"][k] for k in PARAM_KEYS])
-    txyz = np.array([truth["points"][p]["xyz"] for p in P.point_ids])
-    m = P.marks
-    ideal = np.zeros_like(m.xy_px)
-    for i, ph in enumerate(P.photos):
-        k = m.photo == i
-        t = truth["photos"][ph.id]
-        ideal[k] = cm.project_to_pixel(cam, np.array(t["R"]), np.array(t["center"]), txyz[m.point[k]], params=tp)
-    return ideal, txyz
-
-
 def test_distance_std_agrees_with_the_spread_of_noise_redraws(sample_dir, sample_truth):
     """30 redraws of the marks (true projections + N(0, sigma_px)): the spread of
     a distance between neighbouring points about its true value agrees with its
     standard deviation within 15 %, and ignoring the correlation would not."""
     P = read_project(sample_dir)
-    ideal, txyz = _true_marks(P, sample_truth)
+    ideal, txyz = true_marks(P, sample_truth)
     g = np.random.default_rng(SEED)
     m = P.marks
     start = solve(P.with_marks(Marks(m.photo, m.point, ideal, m.sigma_px)), blunders=False)
