@@ -7,8 +7,8 @@ points mesh appears), makes faces over the plate and the top of box A from the
 points (crp.face_from_points, crp.rectangle_from_points), fits a plane through
 plate points (crp.fit_plane), textures every face with its best photo and a
 seam blend (crp.project_photo), measures (crp.measure), and takes screenshots:
-the textured model in Material Preview, the same looking through a photo, and
-the Model & Measure panel.
+the textured model in the Solid view and in Material Preview, and looking
+through photo IMG_03 (the model over its photo).
 """
 import os
 import sys
@@ -96,17 +96,8 @@ def step_model_shot():
 
 def step_look_through_shot():
     shot("model_textured_look_through.png", crop="1300x880+0+30")
-    from addon import panels
-    panels.HIDDEN.update({"CRP_PT_project", "CRP_PT_photos", "CRP_PT_points", "CRP_PT_control", "CRP_PT_frame",
-                          "CRP_PT_solve", "CRP_PT_flagged", "CRP_PT_cameras", "CRP_PT_display", "CRP_PT_scene"})
-    STATE["area"].tag_redraw()
-    return 2.0
-
-
-def step_panel_shot():
-    shot("model_panel_measurements.png", crop="560x880+740+30")
     return None
 
 
-look.STEPS[:] = [step_setup, step_solid_shot, step_model_shot, step_look_through_shot, step_panel_shot]
+look.STEPS[:] = [step_setup, step_solid_shot, step_model_shot, step_look_through_shot]
 # look.py's timer runs these steps (instead of its own) and quits Blender after the last
