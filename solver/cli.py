@@ -12,21 +12,14 @@ def _solve(args) -> int:
     from .io.tables import read_project
     from .pipeline import solve
 
+    from .io.convert import check_outputs, project_inputs, write_solve_outputs
+    check_outputs(args, inputs=project_inputs(args.project))  # before any work: a bad output path is exit 2
     project = read_project(args.project)
     result = solve(project, no_control=args.no_control, approx_only=args.approx_only,
                    drop_flagged=args.drop_flagged)
     data = result.to_dict()
     text = json.dumps(data, indent=1)
-    if args.output == "-":
-        sys.stdout.write(text + "\n")
-    else:
-        with open(args.output, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-    if args.report:
-        from .io.report import write_report
-        write_report(result, args.report)
-    from .io.convert import export_after_solve
-    export_after_solve(result, args)
+    write_solve_outputs(result, text, args)  # all outputs staged, then renamed together
     s0 = data["sigma0"]
     print(f"{data['stage']}: {'converged' if data['converged'] else 'NOT converged'}"
           f" after {data['iterations']} iterations; sigma0 {s0 if s0 is None else round(s0, 4)},"
@@ -51,6 +44,8 @@ def _calibrate_photo(args) -> int:
     from .project import PARAM_NAMES
     from .io.tables import read_project
 
+    from .io.convert import check_outputs, project_inputs
+    check_outputs(args, (("output", "-o", False),), inputs=project_inputs(args.project))
     project = read_project(args.project)
     ids = [p.id for p in project.photos]
     if args.photo not in ids:
@@ -75,8 +70,8 @@ def _calibrate_photo(args) -> int:
     if args.output == "-":
         sys.stdout.write(text + "\n")
     else:
-        with open(args.output, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+        from .io.outputs import atomic_write
+        atomic_write(args.output, text + "\n")
     print(f"photo {data['photo']}: {data['method']}; c {data['interior']['c']:.4f} mm, rms {data['rms_px']:.3f} px "
           f"from {data['n_points']} control points", file=sys.stderr)
     for w in data["warnings"]:

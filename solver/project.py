@@ -156,6 +156,8 @@ class Project:
     checkpoints: Checkpoints = field(default_factory=lambda: Checkpoints(_empty_int(), np.zeros((0, 3))))
     frame: Optional[UserFrame] = None
     root: str = ""  # folder the project was read from (for photo paths)
+    #: what an importer assumed where its files did not say (shown to the user; not part of the tables)
+    notes: list = field(default_factory=list)
 
     # -- lookups -----------------------------------------------------------
     @property

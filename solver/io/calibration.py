@@ -27,7 +27,7 @@ import os
 import numpy as np
 
 from ..project import PARAM_KEYS, PARAM_NAMES, Camera, ProjectError
-from .outputs import atomic_write
+from .outputs import Staging, staged
 from .text import read_text
 
 FORMAT = "cr_photogrammetry camera calibration"
@@ -71,9 +71,10 @@ def calibration_from_result(result, camera_index: int = 0, *, name: str = "", no
     return calibration_dict(cam, result.camera_params[camera_index], std, corr, name=name, note=note, source=src)
 
 
-def write_calibration(path, data: dict) -> None:
-    """Write a calibration file (strict JSON, atomically)."""
-    atomic_write(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
+def write_calibration(path, data: dict, staging: Staging | None = None) -> None:
+    """Write a calibration file (strict JSON; atomically, or into ``staging``)."""
+    with staged(staging) as st:
+        st.write_text(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
 def read_calibration(path) -> dict:

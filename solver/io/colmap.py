@@ -27,6 +27,7 @@ import numpy as np
 from ..project import ProjectError
 from ..sensor import undistort as ud
 from .images import read_image, write_png
+from .outputs import Staging, staged
 
 F = np.diag([1.0, -1.0, -1.0])
 
@@ -82,24 +83,36 @@ def _image_name(photo, write_images: bool) -> str:
 
 
 def write_colmap(result, folder, *, images: bool = True, reader=None, writer=None, used_only: bool = True,
-                 progress=None) -> dict:
+                 progress=None, staging: Staging | None = None) -> dict:
     """Write the COLMAP model (and, with ``images``, the undistorted photos).
 
     reader(path) -> array (h, w[, c]) reads a photo (default: PNG/PPM here,
     other formats with Pillow); writer(path, array) writes one (default PNG;
     the file name always ends in .png).  Photos that are not oriented are left
     out; points need to be solved and marks used by the adjustment
-    (``used_only``).  progress(fraction) is called after each photo.
+    (``used_only``).  progress(fraction) is called after each photo.  Every
+    file is staged and renamed into place once all are written (or when the
+    caller commits ``staging``): a failure leaves an existing model as it was.
     Returns ``{"images": n written, "skipped": {photo id:
     reason}, "points": n, "cameras": n, "folder": path}``.
     """
+    with staged(staging) as st:
+        return _write_colmap(result, os.fspath(folder), images, reader or read_image, writer, used_only, progress, st)
+
+
+def _write_colmap(result, folder, images, reader, writer, used_only, progress, st: Staging) -> dict:
     P = result.project
-    folder = os.fspath(folder)
     model = os.path.join(folder, "sparse", "0")
     img_dir = os.path.join(folder, "images")
-    os.makedirs(model, exist_ok=True)
-    reader = reader or read_image
-    writer = writer or write_png
+    if writer is None:
+        def writer(path, image):
+            write_png(path, image, staging=st)
+    else:
+        user_writer = writer
+
+        def writer(path, image):  # the caller's writer, through a temporary file
+            tmp = st.path(path)
+            user_writer(tmp, image)
     cams = P.cameras
     params = np.asarray(result.camera_params, float)
     oriented = [i for i in range(P.n_photos) if result.photo_ok[i]]
@@ -142,7 +155,6 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
     colour = np.full((P.n_points, 3), 128, np.uint8)
     coloured = np.zeros(P.n_points, bool)
     if images:
-        os.makedirs(img_dir, exist_ok=True)
         for n_done, i in enumerate(oriented):
             if progress is not None:
                 progress(n_done / len(oriented))
@@ -180,7 +192,7 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
     for k, cam in enumerate(cams):
         fx, fy, cx, cy = pinhole(cam, params[k])
         lines.append(f"{k + 1} PINHOLE {cam.width_px} {cam.height_px} {_n(fx)} {_n(fy)} {_n(cx)} {_n(cy)}")
-    _write(os.path.join(model, "cameras.txt"), lines)
+    _write(st, os.path.join(model, "cameras.txt"), lines)
 
     # images.txt: every mark of the photo is a POINT2D; its index is used by the tracks
     point_id = np.where(result.point_ok, np.arange(P.n_points) + 1, -1)
@@ -202,7 +214,7 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
             if pid > 0:
                 track[int(m.point[s])].append((i + 1, n))
         lines.append(" ".join(pts))
-    _write(os.path.join(model, "images.txt"), lines)
+    _write(st, os.path.join(model, "images.txt"), lines)
 
     # points3D.txt
     lines = ["# 3D point list with one line of data per point:",
@@ -219,7 +231,7 @@ def write_colmap(result, folder, *, images: bool = True, reader=None, writer=Non
                     + " ".join(f"{a} {b}" for a, b in track[j]))
         n_points += 1
     lines.append(f"# Number of points: {n_points}")
-    _write(os.path.join(model, "points3D.txt"), lines + body)
+    _write(st, os.path.join(model, "points3D.txt"), lines + body)
     return {"images": written, "skipped": skipped, "points": n_points, "cameras": len(cams), "folder": folder}
 
 
@@ -228,8 +240,5 @@ def _n(v) -> str:
     return repr(float(v))
 
 
-def _write(path, lines):
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-        f.write("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+def _write(st: Staging, path, lines):
+    st.write_text(path, "\n".join(lines) + "\n", newline="\n")

@@ -2,18 +2,22 @@
 export options of ``python -m solver solve``); see solver/cli.py."""
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import replace
 
 from ..project import ProjectError
+from .outputs import Staging, check_output_path
 
 
 def add_import_parser(sub) -> None:
     s = sub.add_parser("import", help="turn another program's project into project tables",
                        description="Convert a PhotoModeler table export or a DBAT script into a project-tables"
                        " folder (then: python -m solver solve FOLDER).")
-    s.add_argument("kind", choices=("photomodeler", "dbat"))
-    s.add_argument("file", help="PhotoModeler's 2D point table, or the DBAT script (.xml)")
+    s.add_argument("kind", choices=("photomodeler", "dbat", "jaicov"))
+    s.add_argument("file", nargs="+", help="PhotoModeler's 2D point table(s) (several: e.g. the SmartPoints and the"
+                   " control marks of one project), the DBAT script (.xml), or one of JAICOV's / AICON's files"
+                   " (.ior .eor .obc .phc .scale: the others are found beside it)")
     s.add_argument("-o", "--output", required=True, help="the project-tables folder to write")
     s.add_argument("--points3d", help="PhotoModeler: the 3D point table (control from its Control rows)")
     s.add_argument("--control", help="PhotoModeler: a control file id, name, X, Y, Z[, sX, sY, sZ]")
@@ -22,6 +26,7 @@ def add_import_parser(sub) -> None:
     s.add_argument("--estimate", default="", help="parameters to estimate, e.g. 'c x0 y0 k1 k2 p1 p2' (default: the"
                    " file's choice; PhotoModeler: none, the camera is calibrated)")
     s.add_argument("--images", help="where the photos are")
+    s.add_argument("--dbat-dir", help="DBAT: its installation folder (for $DBAT in the script's paths)")
     s.add_argument("--sigma-px", type=float, help="a-priori precision of the marks (px)")
     s.set_defaults(func=run_import)
 
@@ -34,6 +39,7 @@ def add_export_options(s) -> None:
 
 
 def run_import(args) -> int:
+    check_outputs(args, (("output", "-o", True),))
     if args.kind == "photomodeler":
         from .photomodeler import read_photomodeler, read_pm_export_camera
         cam = None
@@ -46,8 +52,14 @@ def run_import(args) -> int:
         P = read_photomodeler(args.file, args.points3d, args.control, args.pm_report, cam, sigma_px=args.sigma_px,
                               images_dir=args.images)
     else:
-        from .dbat import read_dbat
-        P = read_dbat(args.file, images_dir=args.images)
+        if len(args.file) > 1:
+            raise ProjectError(f"import {args.kind}: one file, not {len(args.file)}")
+        if args.kind == "dbat":
+            from .dbat import read_dbat
+            P = read_dbat(args.file[0], dbat_dir=args.dbat_dir, images_dir=args.images)
+        else:
+            from .jaicov import read_jaicov
+            P = read_jaicov(args.file[0])
     if args.estimate:
         from ..project import PARAM_NAMES
         est = tuple(args.estimate.split())
@@ -57,25 +69,75 @@ def run_import(args) -> int:
         P = replace(P, cameras=[replace(c, estimate=est) for c in P.cameras])
     from .tables import write_project
     write_project(P, args.output)
+    for note in P.notes:
+        print(f"note: {note}", file=sys.stderr)
     print(f"wrote {args.output}: {len(P.cameras)} camera(s), {P.n_photos} photos, {P.n_points} points,"
           f" {len(P.marks)} marks, {len(P.control)} control points", file=sys.stderr)
     return 0
 
 
-def export_after_solve(result, args) -> None:
-    if getattr(args, "points", None):
-        from .points_csv import write_points_csv
-        n = write_points_csv(result, args.points)
-        print(f"wrote {n} points to {args.points}", file=sys.stderr)
-    if getattr(args, "calibration", None):
-        from .calibration import calibration_from_result, write_calibration
-        write_calibration(args.calibration, calibration_from_result(result, 0))
-        print(f"wrote the calibration of camera {result.project.cameras[0].id} to {args.calibration}",
-              file=sys.stderr)
-    if getattr(args, "colmap", None):
-        from .colmap import write_colmap
-        info = write_colmap(result, args.colmap, images=not args.no_images)
-        print(f"wrote the COLMAP model to {args.colmap}: {info['points']} points, {info['images']} undistorted"
-              " photos", file=sys.stderr)
-        for pid, why in info["skipped"].items():
-            print(f"photo {pid} not written: {why}", file=sys.stderr)
+#: the outputs of ``solve``: (argument, option, a folder?)
+SOLVE_OUTPUTS = (("output", "-o", False), ("report", "--report", False), ("points", "--points", False),
+                 ("calibration", "--calibration", False), ("colmap", "--colmap", True))
+
+
+def check_outputs(args, outputs=SOLVE_OUTPUTS, inputs=()) -> None:
+    """Check every output path of a command before any work (outputs.check_output_path):
+    a missing folder, a folder where a file is wanted, a file where a folder is
+    wanted, a place that cannot be written, two outputs on one path, an output on
+    an input file -- all a ProjectError (exit 2) before anything is read or solved."""
+    seen = {}
+    protected = {os.path.realpath(p): p for p in inputs}
+    for attr, label, folder in outputs:
+        path = getattr(args, attr, None)
+        if not path or path == "-":
+            continue
+        full = os.path.realpath(check_output_path(path, folder=folder, what=label))
+        if full in seen:
+            raise ProjectError(f"{label} {path}: the same path as {seen[full]}")
+        if full in protected:
+            raise ProjectError(f"{label} {path}: is an input of this command ({protected[full]}); it would be"
+                               " overwritten")
+        seen[full] = label
+
+
+def project_inputs(folder) -> list:
+    """The table files of a project folder (outputs must not overwrite them)."""
+    from .tables import REQUIRED
+    return [os.path.join(folder, name) for name in REQUIRED]
+
+
+def write_solve_outputs(result, text: str, args) -> None:
+    """Write the result JSON ``text`` (-o), and the report, points, calibration and
+    COLMAP model the options ask for, all staged and renamed into place together
+    once every one is written: a failure leaves every existing file as it was."""
+    messages = []
+    try:
+        with Staging() as st:
+            if args.output and args.output != "-":
+                st.write_text(args.output, text + "\n")
+            if getattr(args, "report", None):
+                from .report import write_report
+                write_report(result, args.report, staging=st)
+            if getattr(args, "points", None):
+                from .points_csv import write_points_csv
+                n = write_points_csv(result, args.points, staging=st)
+                messages.append(f"wrote {n} points to {args.points}")
+            if getattr(args, "calibration", None):
+                from .calibration import calibration_from_result, write_calibration
+                write_calibration(args.calibration, calibration_from_result(result, 0), staging=st)
+                messages.append(f"wrote the calibration of camera {result.project.cameras[0].id} to"
+                                f" {args.calibration}")
+            if getattr(args, "colmap", None):
+                from .colmap import write_colmap
+                info = write_colmap(result, args.colmap, images=not args.no_images, staging=st)
+                messages.append(f"wrote the COLMAP model to {args.colmap}: {info['points']} points,"
+                                f" {info['images']} undistorted photos")
+                messages += [f"photo {pid} not written: {why}" for pid, why in info["skipped"].items()]
+    except OSError as e:
+        raise ProjectError(f"{e.filename or 'output'}: cannot be written ({e.strerror}); no output was changed")\
+            from None
+    if args.output == "-":
+        sys.stdout.write(text + "\n")
+    for msg in messages:
+        print(msg, file=sys.stderr)

@@ -14,12 +14,14 @@ import zlib
 import numpy as np
 
 from ..project import ProjectError
+from .outputs import Staging, staged
 
 _PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def write_png(path, image: np.ndarray) -> None:
-    """An 8-bit PNG (grey, grey+alpha, RGB or RGBA) from uint8 or float (0-255) data."""
+def write_png(path, image: np.ndarray, staging: Staging | None = None) -> None:
+    """An 8-bit PNG (grey, grey+alpha, RGB or RGBA) from uint8 or float (0-255) data
+    (atomically, or into ``staging``)."""
     a = np.asarray(image)
     if a.dtype != np.uint8:
         a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
@@ -34,10 +36,8 @@ def write_png(path, image: np.ndarray) -> None:
 
     data = _PNG + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, ctype, 0, 0, 0)) + \
         chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    tmp = os.fspath(path) + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    with staged(staging) as st:
+        st.write_bytes(path, data)
 
 
 def _read_png(data: bytes, name: str) -> np.ndarray:

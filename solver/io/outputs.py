@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from contextlib import contextmanager
 
 from ..project import ProjectError
 
@@ -163,3 +164,13 @@ def atomic_write(path, data, *, newline: str | None = None) -> None:
             st.write_bytes(path, bytes(data))
         else:
             st.write_text(path, data, newline=newline)
+
+
+@contextmanager
+def staged(staging: Staging | None = None):
+    """The given staging (the caller commits it), or a new one committed at the end."""
+    if staging is not None:
+        yield staging
+        return
+    with Staging() as st:
+        yield st

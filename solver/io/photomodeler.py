@@ -40,7 +40,7 @@ import numpy as np
 
 from ..project import Camera, Photo, Project, ProjectError, make_project
 from ..sensor.camera import param_vector
-from .text import TextFile, read_text
+from .text import UTF8_OR_ANSI, Table, TextFile, read_text
 
 #: columns of the 2D table the importer needs
 MARK_COLUMNS = ("Object Point ID", "Photo #", "X (pixels)", "Y (pixels)")
@@ -82,13 +82,13 @@ def read_pm_export_camera(path) -> Camera:
     """The camera of a PhotoModeler export written through DBAT's template
     (``camcal-pmexport.txt``): line 2 ``tol maxiter width_px height_px``, line 4
     ``c xp yp format_w format_h K1 K2 K3 P1 P2``."""
-    t = TextFile(path, comment="")
+    t = TextFile(path, comment="", sep=None, encodings=UTF8_OR_ANSI)
     lines = t.lines
     if len(lines) < 4:
         raise ProjectError(f"{t.name}: too short for a PhotoModeler export (needs 4 header lines)")
     no2, l2 = lines[1]
     no4, l4 = lines[3]
-    f2, f4 = l2.split(), l4.split()
+    f2, f4 = t.split(no2, l2), t.split(no4, l4)
     vals2 = [t.number(no2, f2, j, name) for j, name in ((2, "width_px"), (3, "height_px"))]
     names4 = ("c", "xp", "yp", "format_w", "format_h", "K1", "K2", "K3", "P1", "P2")
     v = [t.number(no4, f4, j, name) for j, name in enumerate(names4)]
@@ -110,7 +110,7 @@ def read_report(path) -> dict:
     "cameras": [{"name", "width_px", "height_px", "calibration": {...}}],
     "units": "meters"}``; calibration keys c xp yp fw fh K1 K2 K3 P1 P2 (mm),
     present only when the report lists them."""
-    text = read_text(path)
+    text = read_text(path, UTF8_OR_ANSI)
     if not text.strip():
         raise ProjectError(f"{os.path.basename(path)}: the file is empty")
     photos, cameras, units = {}, [], ""
@@ -176,103 +176,116 @@ def report_camera(report: dict, index: int = 0, id: str = "1") -> Camera | None:
 
 
 # -- the tables -----------------------------------------------------------------------------------
-def _header(t: TextFile, required, what: str):
-    """Find the header row (PhotoModeler writes a few unit lines above it)."""
-    need = [c.lower() for c in required]
-    first = None
-    for no, line in t.data_lines():
-        fields = t.split(no, line)
-        low = [f.lower() for f in fields]
-        if low and low[0] == need[0]:
-            missing = [c for c, n in zip(required, need) if n not in low]
-            if missing:
-                raise ProjectError(f"{t.name}, line {no}: missing column(s) {', '.join(missing)} in the header of"
-                                   f" the {what}")
-            return no, {f: j for j, f in enumerate(low)}
-        first = first or no
-    raise ProjectError(f"{t.name}: no header row starting with {required[0]!r} found; is this PhotoModeler's"
-                       f" {what}?")
+#: PhotoModeler's marking precisions (px): its sub-pixel markers (circular/LSM/centroid targets,
+#: coded targets, sub-pixel corners and templates) and every other mark (manual, SmartPoints,
+#: "Non-sub-pixel")
+SUBPIXEL_SIGMA_PX, PIXEL_SIGMA_PX = 0.1, 1.0
+_SUBPIXEL_WORDS = ("sub-pixel", "subpixel", "sub pixel", "lsm", "circular", "centroid", "target", "coded")
+_NOT_SUBPIXEL_WORDS = ("non-sub", "non sub", "nonsub", "not sub", "no sub")
 
 
-def _rows(t: TextFile, header_line: int):
-    for no, line in t.data_lines():
-        if no > header_line:
-            yield no, t.split(no, line)
+def mark_type_sigma(kind: str) -> float:
+    """The a-priori precision of a mark from its "Mark Type": 0.1 px for PhotoModeler's
+    sub-pixel markers, 1 px for the others (a "Non-sub-pixel" mark is one of them)."""
+    k = kind.strip().lower()
+    if any(w in k for w in _NOT_SUBPIXEL_WORDS):
+        return PIXEL_SIGMA_PX
+    return SUBPIXEL_SIGMA_PX if any(w in k for w in _SUBPIXEL_WORDS) else PIXEL_SIGMA_PX
+
+
+def _table(path, required, what: str) -> Table:
+    first = required[0].lower()
+    t = Table(path, required, find_header=lambda low: bool(low) and low[0] == first, what=what,
+              encodings=UTF8_OR_ANSI)
+    t.end_check("PhotoModeler's tables")
+    return t
 
 
 def read_marks_table(path, sigma_px=None) -> list:
-    """Rows ``(line, photo number, point id, x_px, y_px, sigma_px)`` of the 2D table.
+    """Rows ``(file, line, photo number, point id, x_px, y_px, sigma_px, mark type)`` of a 2D table.
 
-    sigma_px: the a-priori precision of a mark; by default 0.1 px for
-    sub-pixel marks (mark types with LSM, circular, target or sub-pixel in the
-    name) and 1 px for the others."""
-    t = TextFile(path)
-    hno, col = _header(t, MARK_COLUMNS, "2D point table (Object Point ID, Photo #, X (pixels), Y (pixels))")
-    jp, jf, jx, jy = (col[c.lower()] for c in MARK_COLUMNS)
-    jt = col.get("mark type")
+    sigma_px: the a-priori precision of every mark; by default from its mark
+    type (:func:`mark_type_sigma`; 1 px without a Mark Type column)."""
+    t = _table(path, MARK_COLUMNS, "2D point table (Object Point ID, Photo #, X (pixels), Y (pixels))")
     out, seen = [], {}
-    for no, f in _rows(t, hno):
-        pt = t.cell(no, f, jp, "Object Point ID")
-        ph = str(t.integer(no, f, jf, "Photo #"))
-        x = t.number(no, f, jx, "X (pixels)")
-        y = t.number(no, f, jy, "Y (pixels)")
+    for no, f in t.rows:
+        pt = t.text(no, f, "Object Point ID", required=True)
+        ph = str(t.integer(no, f, t.col["Photo #"], "Photo #", positive=True))
+        x = t.number(no, f, "X (pixels)", required=True)
+        y = t.number(no, f, "Y (pixels)", required=True)
         if (ph, pt) in seen:
             raise ProjectError(f"{t.name}, line {no}: point {pt} is marked twice on photo {ph}"
                                f" (also on line {seen[ph, pt]})")
         seen[ph, pt] = no
-        if sigma_px is not None:
-            s = float(sigma_px)
-        else:
-            kind = f[jt].lower() if jt is not None and jt < len(f) else ""
-            s = 0.1 if any(k in kind for k in ("lsm", "circ", "target", "sub")) else 1.0
-        out.append((no, ph, pt, x, y, s))
+        kind = t.text(no, f, "Mark Type")
+        s = float(sigma_px) if sigma_px is not None else mark_type_sigma(kind)
+        out.append((t.name, no, ph, pt, x, y, s, kind))
     if not out:
-        raise ProjectError(f"{t.name}: the 2D table has a header but no marks")
+        raise ProjectError(f"{t.name}: the 2D table has a header (line {t.header_line}) but no marks")
     return out
 
 
 def read_points_table(path) -> dict:
     """The 3D table: ``{id: {"xyz": (3,), "precision": (3,) (0 = fixed, nan =
-    not given), "control_name": str, "type": str, "line": int}}``."""
-    t = TextFile(path)
-    hno, col = _header(t, POINT_COLUMNS, "3D point table (Id, Name, ..., X (project units), ...)")
-    jid = col["id"]
-    jxyz = [col[f"{c.lower()} (project units)"] for c in "XYZ"]
-    jprec = [col.get(f"{c.lower()} precision") for c in "XYZ"]
-    jname, jtype = col.get("control name"), col.get("type")
+    not given), "control_name": str, "type": str, "used": bool, "line": int}}``."""
+    t = _table(path, POINT_COLUMNS, "3D point table (Id, Name, ..., X (project units), ...)")
     out = {}
-    for no, f in _rows(t, hno):
-        pid = t.cell(no, f, jid, "Id")
+    for no, f in t.rows:
+        pid = t.text(no, f, "Id", required=True)
         if pid in out:
-            raise ProjectError(f"{t.name}, line {no}: point {pid} is listed twice")
-        xyz = [t.number(no, f, j, f"{c} (project units)") for j, c in zip(jxyz, "XYZ")]
+            raise ProjectError(f"{t.name}, line {no}: point {pid} is listed twice (also on line {out[pid]['line']})")
+        xyz = [t.number(no, f, f"{c} (project units)", required=True) for c in "XYZ"]
         prec = []
-        for j, c in zip(jprec, "XYZ"):
-            s = f[j].strip().lower() if j is not None and j < len(f) else ""
-            prec.append(0.0 if s == "fixed" else t.number(no, f, j, f"{c} Precision", required=False)
-                        if j is not None else math.nan)
+        for c in "XYZ":
+            col = f"{c} Precision"
+            s = t.text(no, f, col).lower()
+            prec.append(0.0 if s == "fixed" else t.number(no, f, col, nonnegative=True))
+        used = t.text(no, f, "Use In Processing", default="yes").lower()
+        if used not in ("yes", "no"):
+            raise ProjectError(f"{t.where_column(no, 'Use In Processing')}: {used!r}, expected yes or no")
         out[pid] = {"xyz": np.array(xyz), "precision": np.array(prec, float),
-                    "control_name": f[jname].strip() if jname is not None and jname < len(f) else "",
-                    "type": f[jtype].strip() if jtype is not None and jtype < len(f) else "", "line": no}
+                    "control_name": t.text(no, f, "Control Name"), "type": t.text(no, f, "Type"),
+                    "used": used == "yes", "line": no}
     return out
 
 
-def read_control_file(path) -> list:
-    """Rows ``(id, X, Y, Z, sX, sY, sZ)`` of a PhotoModeler control file
-    ``id, name, X, Y, Z[, sX, sY, sZ]``; a missing precision means held fixed."""
-    t = TextFile(path)
-    out, seen = [], {}
+#: the layouts of a control file by its number of values: which column holds what
+_CONTROL_LAYOUTS = {4: ("id", "X", "Y", "Z"), 5: ("id", "name", "X", "Y", "Z"),
+                    6: ("id", "name", "X", "Y", "Z", "s"), 7: ("id", "X", "Y", "Z", "sX", "sY", "sZ"),
+                    8: ("id", "name", "X", "Y", "Z", "sX", "sY", "sZ")}
+
+
+def read_control_file(path, notes: list | None = None) -> list:
+    """Rows ``(id, X, Y, Z, sX, sY, sZ)`` of a control file as PhotoModeler imports
+    it: ``id[, name], X, Y, Z[, s | sX, sY, sZ]`` (the layout follows from the
+    number of values, the same on every line); a missing or negative precision
+    means held fixed (PhotoModeler's rule), written as 0."""
+    t = TextFile(path, encodings=UTF8_OR_ANSI)
+    out, seen, layout = [], {}, None
     for no, line in t.data_lines():
         f = t.split(no, line)
+        if layout is None:
+            if len(f) not in _CONTROL_LAYOUTS:
+                raise ProjectError(f"{t.name}, line {no}: {len(f)} values; a control file has id[, name], X, Y, Z"
+                                   f"[, sigma | sX, sY, sZ] (4 to 8 values){t.separator_hint(line)}")
+            layout, first = _CONTROL_LAYOUTS[len(f)], no
+        elif len(f) != len(layout):
+            raise ProjectError(f"{t.name}, line {no}: {len(f)} values, but line {first} has {len(layout)}"
+                               f" ({', '.join(layout)})")
+        col = {name: j for j, name in enumerate(layout)}
         pid = t.cell(no, f, 0, "Id")
         if pid in seen:
             raise ProjectError(f"{t.name}, line {no}: control point {pid} is listed twice (line {seen[pid]})")
         seen[pid] = no
-        xyz = [t.number(no, f, j, c) for j, c in zip((2, 3, 4), "XYZ")]
-        sig = [t.number(no, f, j, "sigma" + c, required=False, default=0.0) for j, c in zip((5, 6, 7), "XYZ")]
-        if any(s < 0 for s in sig):
-            raise ProjectError(f"{t.name}, line {no}: negative precision for control point {pid}")
-        out.append((pid, *xyz, *sig))
+        xyz = [t.number(no, f, col[c], c) for c in "XYZ"]
+        if "s" in col:
+            sig = [t.number(no, f, col["s"], "sigma")] * 3
+        else:
+            sig = [t.number(no, f, col["s" + c], "sigma" + c) if "s" + c in col else 0.0 for c in "XYZ"]
+        if any(s < 0 for s in sig) and notes is not None:
+            notes.append(f"{t.name}, line {no}: a negative precision holds control point {pid} fixed"
+                         " (PhotoModeler's rule)")
+        out.append((pid, *xyz, *[max(s, 0.0) for s in sig]))
     if not out:
         raise ProjectError(f"{t.name}: no control points")
     return out
@@ -283,34 +296,80 @@ def read_photomodeler(points2d, points3d=None, control=None, report=None, camera
                       sigma_px=None, images_dir=None, control_from_3d: bool = True) -> Project:
     """A Project from PhotoModeler's exports.
 
-    points2d: the 2D table (marks).  points3d: the 3D table; its Control rows
-    give the control when no control file is given (``control_from_3d``).
-    control: a control file.  report: the status report (photo names, image
-    size, calibration if listed).  camera: the camera (overrides the report);
-    one camera is used for all photos.  images_dir: where the photo files
-    are (photo paths are relative to the 2D table's folder).
-    Control points that are never marked are left out.  A weighted control
-    point of the 3D table brings PhotoModeler's adjusted coordinates and
-    precisions; give the control file for the a-priori values.
+    points2d: the 2D table (marks), or several (e.g. the SmartPoints and the
+    control marks of one project): their marks are merged, a mark in two of
+    them is an error.  points3d: the 3D table; its Control rows give the
+    control when no control file is given (``control_from_3d``), its points
+    not used in processing are left out (a control point that is not used
+    becomes a check point).  control: a control file.  report: the status
+    report (photo names, image size, calibration if listed).  camera: the
+    camera (overrides the report); one camera is used for all photos.
+    images_dir: where the photo files are (photo paths are relative to the
+    first 2D table's folder).  Control points that are never marked are left
+    out.  A weighted control point of the 3D table brings PhotoModeler's
+    adjusted coordinates and precisions; give the control file for the
+    a-priori values.  What the import assumed is in ``Project.notes``.
     """
-    marks = read_marks_table(points2d, sigma_px)
+    tables = [points2d] if isinstance(points2d, (str, os.PathLike)) else list(points2d)
+    if not tables:
+        raise ProjectError("no 2D point table given")
+    notes = []
+    marks, where = [], {}
+    for path in tables:
+        for row in read_marks_table(path, sigma_px):
+            name, no, ph, pt = row[:4]
+            if (ph, pt) in where:
+                raise ProjectError(f"{name}, line {no}: point {pt} on photo {ph} is also marked in"
+                                   f" {where[ph, pt][0]}, line {where[ph, pt][1]}")
+            where[ph, pt] = (name, no)
+            marks.append(row)
+    if sigma_px is None:
+        kinds = {}
+        for m in marks:
+            kinds.setdefault((m[7] or "(no mark type)", m[6]), 0)
+            kinds[m[7] or "(no mark type)", m[6]] += 1
+        notes.append("mark precision from the mark type: " + ", ".join(
+            f"{k} {s:g} px ({n} marks)" for (k, s), n in sorted(kinds.items())))
     rep = read_report(report) if report is not None else None
     if camera is None and rep is not None:
         camera = report_camera(rep)
+        if camera is not None:
+            notes.append(f"camera from the status report {os.path.basename(report)}")
+    first = tables[0]
     if camera is None:
         why = "" if rep is None else (" (the report lists no calibration)" if rep["cameras"] else
                                       " (the report lists no camera)")
-        raise ProjectError(f"{os.path.basename(points2d)}: PhotoModeler's tables carry no camera{why}; give one"
+        raise ProjectError(f"{os.path.basename(first)}: PhotoModeler's tables carry no camera{why}; give one"
                            " (pm_camera(...) or read_pm_export_camera(...))")
-    root = os.path.dirname(os.path.abspath(points2d))
+    for name, no, ph, pt, x, y, *_ in marks:
+        for col, v, size in ((3, x, camera.width_px), (4, y, camera.height_px)):
+            if not 0.0 <= v <= size:
+                raise ProjectError(f"{name}, line {no}, column {col} ({'XY'[col - 3]} (pixels)): point {pt} on"
+                                   f" photo {ph} at {v:g} px is outside the {camera.width_px} x {camera.height_px}"
+                                   " px image of the camera")
+    root = os.path.dirname(os.path.abspath(first))
     names = rep["photos"] if rep is not None else {}
-    t_name = os.path.basename(points2d)
     if names:
-        for no, ph, pt, *_ in marks:
+        for name, no, ph, pt, *_ in marks:
             if ph not in names:
-                raise ProjectError(f"{t_name}, line {no}, column 2 (Photo #): photo {ph} is not among the photos"
+                raise ProjectError(f"{name}, line {no}, column 2 (Photo #): photo {ph} is not among the photos"
                                    f" of {os.path.basename(report)} ({', '.join(sorted(names, key=int))})")
-    numbers = sorted({m[1] for m in marks}, key=int)
+    pts = read_points_table(points3d) if points3d is not None else None
+    checks = []
+    if pts is not None:
+        unused = {pid for pid, d in pts.items() if not d["used"]}
+        as_check = sorted(pid for pid in unused if pts[pid]["type"].lower() == "control")
+        unused -= set(as_check)
+        if unused:
+            dropped = [m for m in marks if m[3] in unused]
+            marks = [m for m in marks if m[3] not in unused]
+            notes.append(f"{len(unused)} points of {os.path.basename(points3d)} are not used in processing: their"
+                         f" {len(dropped)} marks are left out")
+        if as_check:
+            checks = [(pid, *map(float, pts[pid]["xyz"])) for pid in as_check]
+            notes.append(f"control points not used in processing become check points (their marks are kept as tie"
+                         f" points): {', '.join(as_check)}")
+    numbers = sorted({m[2] for m in marks}, key=int)
     photos = []
     for ph in numbers:
         path = ""
@@ -318,17 +377,21 @@ def read_photomodeler(points2d, points3d=None, control=None, report=None, camera
             file = names[ph]
             path = os.path.relpath(os.path.join(os.path.abspath(images_dir), file), root) if images_dir else file
         photos.append(Photo(ph, 0, path))
-    marked = {m[2] for m in marks}
+    marked = {m[3] for m in marks}
     ctrl = []
     if control is not None:
-        ctrl = [r for r in read_control_file(control) if r[0] in marked]
-    elif points3d is not None and control_from_3d:
-        pts = read_points_table(points3d)
+        ctrl = [r for r in read_control_file(control, notes) if r[0] in marked]
+    elif pts is not None and control_from_3d:
         for pid, d in pts.items():
-            if d["type"].lower() == "control" and pid in marked:
+            if d["type"].lower() == "control" and d["used"] and pid in marked:
                 prec = np.where(np.isnan(d["precision"]), 0.0, d["precision"])
                 ctrl.append((pid, *map(float, d["xyz"]), *map(float, prec)))
-    elif points3d is not None:
-        read_points_table(points3d)  # still check it
-    cam = camera
-    return make_project([cam], photos, [m[1:] for m in marks], ctrl, root=root)
+        if any(any(v != 0 for v in r[4:]) for r in ctrl):
+            notes.append(f"weighted control from {os.path.basename(points3d)}: PhotoModeler's adjusted coordinates"
+                         " and precisions (give the control file for the a-priori values)")
+    checks = [r for r in checks if r[0] in marked]
+    if not ctrl:
+        notes.append("no control: the solution is a free network")
+    P = make_project([camera], photos, [m[2:7] for m in marks], ctrl, checkpoint_rows=checks, root=root)
+    P.notes = notes
+    return P

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from ..project import ProjectError
-from .outputs import Staging
+from .outputs import Staging, staged
 from .text import Table
 
 HEADER = ("point", "X", "Y", "Z", "sX", "sY", "sZ", "rays", "kind", "dX", "dY", "dZ")
@@ -44,10 +44,10 @@ def point_rows(result) -> list:
     return rows
 
 
-def write_points_csv(result, path) -> int:
-    """Write the table (atomically); returns the number of points."""
+def write_points_csv(result, path, staging: Staging | None = None) -> int:
+    """Write the table (atomically, or into ``staging``); returns the number of points."""
     rows = point_rows(result)
-    with Staging() as st, st.open(path, "w", newline="") as f:
+    with staged(staging) as st, st.open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(HEADER)
         w.writerows(rows)

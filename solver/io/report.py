@@ -23,7 +23,7 @@ import numpy as np
 from ..project import PARAM_NAMES
 from ..sensor import camera as cm
 from ..geometry import rotation
-from .outputs import atomic_write
+from .outputs import Staging, staged
 
 #: unit of each parameter in the report
 PARAM_UNITS = {"c": "mm", "x0": "mm", "y0": "mm", "k1": "mm⁻²", "k2": "mm⁻⁴", "k3": "mm⁻⁶", "p1": "mm⁻¹",
@@ -558,6 +558,8 @@ def render_report(result, title: str | None = None) -> str:
             + "".join(parts) + "</body></html>\n")
 
 
-def write_report(result, path) -> None:
-    """Write the HTML report of a solve to ``path``."""
-    atomic_write(path, render_report(result))
+def write_report(result, path, staging: Staging | None = None) -> None:
+    """Write the HTML report of a solve to ``path`` (atomically, or into ``staging``)."""
+    text = render_report(result)
+    with staged(staging) as st:
+        st.write_text(path, text)

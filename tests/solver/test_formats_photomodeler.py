@@ -149,7 +149,7 @@ def _line_of(text, start):
 @pytest.mark.parametrize("case, edit, expect", [
     ("truncated line", lambda t: t.replace("2,5,330.056929,836.292587,0.048372,-0.022235,0.053238,LSM Circular,"
                                            "Default,White, ", "2,5,330.05"),
-     "line {n}, column 4 (Y (pixels)): a value is required"),
+     "line {n}, column 4 (Y (pixels)): the line ends after 3 values, but the header (line 4) has 11"),
     ("non-number", lambda t: t.replace("2,5,330.056929,", "2,5,33O.056929,"),
      "line {n}, column 3 (X (pixels)): '33O.056929' is not a number"),
     ("unknown photo", lambda t: t.replace("2,5,330.056929,", "2,55,330.056929,"),
@@ -192,29 +192,83 @@ def test_no_camera_is_a_clear_error():
 
 
 # -- the sample solved ----------------------------------------------------------------------------
-def test_pm_sample_solved_within_photomodelers_precisions():
-    """Imported with PhotoModeler's calibration (held fixed, as in its project) and
-    solved: the points agree with PhotoModeler's coordinates within its stated
-    precisions, and the residuals are PhotoModeler's (RMS 0.229 px in its report)."""
+OWN_CAMERA = PM / "fixed-no-orient-pmexport.txt"
+
+
+def _solve_keeping_flags(P):
+    """A solve whose solution keeps every mark, as PhotoModeler's does."""
     from solver.pipeline import solve
-    P = _project()
-    r = solve(P)
+    try:
+        return solve(P, keep_flagged=True)
+    except TypeError as e:  # a solver whose default keeps the flagged marks
+        if "keep_flagged" not in str(e):
+            raise
+        return solve(P)
+
+
+def _pm_residuals():
+    """PhotoModeler's residual of every mark (its 2D table), on the photo, x right and y down."""
+    rows = {}
+    lines = F2D.read_text().splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("Object Point ID"))
+    for ln in lines[start + 1:]:
+        if ln.strip():
+            f = ln.split(",")
+            rows[(f[1], f[0])] = (-float(f[4]), float(f[5]))  # PhotoModeler's x residual is computed - measured
+    return rows
+
+
+def test_pm_sample_solved_with_its_own_camera():
+    """Imported with the project's own camera (the template export, held fixed as in
+    PhotoModeler) and solved: every point within 0.1 of PhotoModeler's sigmas, our
+    precisions PhotoModeler's within 1 %, and the residuals PhotoModeler's.
+
+    RMS definitions: PhotoModeler's "Overall RMS: 0.229 pixels" is the RMS of the
+    length of the residual vector of each mark ON THE PHOTO (its 2D table's
+    "Residual Vector"); computed the same way from our solution (the measured
+    mark minus the projection of the solved point through the camera and its
+    distortion) it is 0.2292 px.  The result's ``rms_px`` is per coordinate and
+    in the corrected (ideal) image, pixel for pixel, so it is larger by the
+    local scale of the distortion (1.04 here) and smaller by sqrt(2)."""
+    from solver.sensor import camera as cm
+    P = pm.read_photomodeler(F2D, F3D, CTRL, REPORT, camera=pm.read_pm_export_camera(OWN_CAMERA))
+    assert P.cameras[0].params[0] == 7.4693 and P.cameras[0].estimate == ()
+    r = _solve_keeping_flags(P)
     assert r.converged
-    v = np.linalg.norm(r.residuals_px[r.used_marks], axis=1)
-    assert np.sqrt(np.mean(v ** 2)) == pytest.approx(0.229, abs=0.001)  # "Overall RMS: 0.229 pixels"
     pts = pm.read_points_table(F3D)
     free = [j for j, pid in enumerate(P.point_ids) if pts[pid]["type"] != "Control"]
     assert len(free) == 96
-    d = np.array([r.xyz[j] - pts[P.point_ids[j]]["xyz"] for j in free])
-    prec = np.array([pts[P.point_ids[j]]["precision"] for j in free])
-    z = d / prec
-    assert np.all(np.abs(z) < 2.0), np.abs(z).max(axis=0)  # every coordinate within 2 of PM's sigmas
-    assert np.all(np.mean(np.abs(z) <= 1, axis=0) >= 0.9)  # at least 90 % within one sigma
-    assert np.all(np.sqrt(np.mean(z ** 2, axis=0)) < 0.6)
-    # our precisions are PhotoModeler's, within 10 %
-    if r.xyz_std is not None:
-        ratio = np.median(np.array([r.xyz_std[j] for j in free]) / prec, axis=0)
-        assert np.all(np.abs(ratio - 1) < 0.1), ratio
+    z = np.array([(r.xyz[j] - pts[P.point_ids[j]]["xyz"]) / pts[P.point_ids[j]]["precision"] for j in free])
+    assert np.abs(z).max() < 0.1, np.abs(z).max(axis=0)  # PhotoModeler's coordinates, to 0.03 of its sigmas
+    ratio = np.median(np.array([r.xyz_std[j] for j in free]) / np.array([pts[P.point_ids[j]]["precision"]
+                                                                       for j in free]), axis=0)
+    assert np.all(np.abs(ratio - 1) < 0.01), ratio
+    m = P.marks
+    on_photo = np.full((len(m), 2), np.nan)
+    for i in range(P.n_photos):
+        sel = m.photo == i
+        on_photo[sel] = m.xy_px[sel] - cm.project_to_pixel(P.cameras[0], r.R[i], r.X0[i], r.xyz[m.point[sel]],
+                                                           r.camera_params[0])
+    rms_vector = float(np.sqrt(np.mean(np.sum(on_photo ** 2, axis=1))))
+    assert rms_vector == pytest.approx(0.229, abs=0.0006)  # "Overall RMS: 0.229 pixels"
+    theirs = _pm_residuals()
+    assert rms_vector == pytest.approx(np.sqrt(np.mean([a * a + b * b for a, b in theirs.values()])), rel=1e-3)
+    v = np.array([theirs[(P.photos[m.photo[t]].id, P.point_ids[m.point[t]])] for t in range(len(m))])
+    assert np.abs(on_photo - v).max() < 0.005  # mark by mark (the table prints 6 decimals of PM's solution)
+    # the result's rms_px: per coordinate, in the corrected image
+    assert r.rms_px == pytest.approx(np.sqrt(np.nanmean(r.residuals_px[r.used_marks] ** 2)))
+    assert r.rms_px > rms_vector / np.sqrt(2)
+
+
+def test_with_the_camcal_camera_the_points_move():
+    """The camcal calibration (another session of the same camera) is not this
+    project's: the points then move by up to 1.6 of PhotoModeler's sigmas."""
+    r = _solve_keeping_flags(_project())
+    P = r.project
+    pts = pm.read_points_table(F3D)
+    z = np.array([(r.xyz[j] - pts[pid]["xyz"]) / pts[pid]["precision"] for j, pid in enumerate(P.point_ids)
+                  if pts[pid]["type"] != "Control"])
+    assert 1.0 < np.abs(z).max() < 2.0
 
 
 def test_decentring_signs_match_dbat_and_photomodeler():
@@ -227,3 +281,97 @@ def test_decentring_signs_match_dbat_and_photomodeler():
     for k in (6, 7):  # p1, p2
         assert r.camera_params[0, k] == pytest.approx(dbat.params[k], rel=0.05)
     assert r.camera_params[0, 0] == pytest.approx(7.457, abs=0.002)  # DBAT: 7.457 +- 0.00105 mm
+
+
+# -- mark types, several tables, what the 3D table says -------------------------------------------
+@pytest.mark.parametrize("kind, sigma", [("LSM Circular", 0.1), ("Sub-pixel Target", 0.1), ("Coded Target", 0.1),
+                                         ("Centroid", 0.1), ("Non-sub-pixel", 1.0), ("Non Sub-pixel", 1.0),
+                                         ("Normal", 1.0), ("SmartPoint", 1.0), ("", 1.0)])
+def test_mark_type_precision(kind, sigma):
+    assert pm.mark_type_sigma(kind) == sigma
+
+
+def _split_2d(tmp_path):
+    """The 2D table cut in two: the marks of the control points, and the others."""
+    lines = [ln.rstrip("\r") for ln in F2D.read_bytes().decode().split("\n")]
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Object Point ID"))
+    head, rows = lines[:k + 1], [ln for ln in lines[k + 1:] if ln]
+    ctrl = [ln for ln in rows if ln.split(",")[0] in ("1001", "1002", "1003", "1004")]
+    other = [ln.replace("LSM Circular", "Non-sub-pixel") for ln in rows if ln not in ctrl]
+    a, b = tmp_path / "ctrl-2dpts.txt", tmp_path / "smart-2dpts.txt"
+    a.write_text("\n".join(head + ctrl + [""]))
+    b.write_text("\n".join(head + other + [""]))
+    return a, b, len(ctrl), len(other)
+
+
+def test_several_2d_tables_at_once(tmp_path):
+    a, b, n_ctrl, n_other = _split_2d(tmp_path)
+    cam = pm.read_pm_export_camera(OWN_CAMERA)
+    P = pm.read_photomodeler([b, a], F3D, CTRL, REPORT, camera=cam)
+    Q = pm.read_photomodeler(F2D, F3D, CTRL, REPORT, camera=cam)
+    key = lambda R: {(R.photos[R.marks.photo[i]].id, R.point_ids[R.marks.point[i]]): (*R.marks.xy_px[i],)  # noqa
+                     for i in range(len(R.marks))}
+    assert key(P) == key(Q) and len(P.marks) == n_ctrl + n_other == 2074
+    sig = {P.point_ids[P.marks.point[i]]: P.marks.sigma_px[i] for i in range(len(P.marks))}
+    assert sig["1001"] == 0.1 and sig["2"] == 1.0  # each table's mark type
+    assert len(P.control) == 4
+    assert any("Non-sub-pixel 1 px" in n for n in P.notes), P.notes
+    # a mark in two tables is an error naming both
+    with pytest.raises(ProjectError, match=r"ctrl-2dpts.txt, line \d+: point 1001 on photo \d+ is also marked in"
+                                           r" ctrl-2dpts.txt, line \d+"):
+        pm.read_photomodeler([a, a], F3D, CTRL, REPORT, camera=cam)
+
+
+def test_points_not_used_in_processing(tmp_path):
+    """PhotoModeler leaves a point that is not 'used in processing' out of its
+    solution: so do we, and a control point so set becomes a check point."""
+    text = F3D.read_bytes().decode()
+    rows = text.split("\r\r\n")
+    for k, ln in enumerate(rows):
+        f = ln.split(",")
+        if f[0] in ("1003", "7"):
+            rows[k] = ln.replace(",Control,yes,", ",Control,no,").replace(",Regular,yes,", ",Regular,no,")
+    (tmp_path / F3D.name).write_bytes("\r\r\n".join(rows).encode())
+    P = pm.read_photomodeler(F2D, tmp_path / F3D.name, None, REPORT, camera=pm.read_pm_export_camera(OWN_CAMERA))
+    assert "7" not in P.point_ids
+    assert sorted(P.point_ids[j] for j in P.control.point) == ["1001", "1002", "1004"]
+    assert [P.point_ids[j] for j in P.checkpoints.point] == ["1003"]
+    assert any("not used in processing" in n for n in P.notes)
+
+
+@pytest.mark.parametrize("body, expect", [
+    ("1001, 0, 1, 0\n1002, 1, 1, 0\n", [(0, 1, 0, 0, 0, 0), (1, 1, 0, 0, 0, 0)]),
+    ("1001, CP1, 0, 1, 0, 0.002\n1002, CP2, 1, 1, 0, -1\n", [(0, 1, 0, .002, .002, .002), (1, 1, 0, 0, 0, 0)]),
+    ("1001, 0, 1, 0, 0.001, 0.002, 0.003\n1002, 1, 1, 0, 0.001, 0.002, 0.003\n",
+     [(0, 1, 0, .001, .002, .003), (1, 1, 0, .001, .002, .003)]),
+])
+def test_control_file_layouts(tmp_path, body, expect):
+    f = tmp_path / "ctrl.txt"
+    f.write_text("# a control file\n" + body)
+    notes = []
+    rows = pm.read_control_file(f, notes)
+    assert [r[1:] for r in rows] == expect
+    assert ("-1" in body) == bool(notes)  # a negative precision holds the point fixed, and says so
+
+
+def test_control_file_with_mixed_layouts(tmp_path):
+    f = tmp_path / "ctrl.txt"
+    f.write_text("1001, CP1, 0, 1, 0\n1002, 1, 1, 0\n")
+    with pytest.raises(ProjectError, match=r"ctrl.txt, line 2: 4 values, but line 1 has 5"):
+        pm.read_control_file(f)
+
+
+def test_truncated_tables_are_errors(tmp_path):
+    """A table cut off (an interrupted copy, a full disk) is an error, never a
+    shorter project: PhotoModeler ends every line, so a last line without its
+    line break is cut, wherever the cut falls."""
+    cam = pm.read_pm_export_camera(OWN_CAMERA)
+    raw = F2D.read_bytes()
+    for cut in (len(raw) // 3, raw.rindex(b"\r\r\n", 0, len(raw) // 2) + 3 - 3):
+        (tmp_path / F2D.name).write_bytes(raw[:cut])
+        with pytest.raises(ProjectError, match=r"2dpts.txt, line \d+(, column \d+ \(.*\))?: (the file ends in the middle|the line ends)"):
+            pm.read_photomodeler(tmp_path / F2D.name, F3D, CTRL, REPORT, camera=cam)
+    raw3 = F3D.read_bytes()
+    (tmp_path / F3D.name).write_bytes(raw3[:len(raw3) - 40])
+    with pytest.raises(ProjectError, match=r"3dpts.txt, line \d+"):
+        pm.read_photomodeler(F2D, tmp_path / F3D.name, None, REPORT, camera=cam)
