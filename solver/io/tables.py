@@ -32,7 +32,7 @@ def _read(folder: str, name: str, required: bool):
         if required:
             raise ProjectError(f"{name}: not found in {folder}")
         return None
-    t = Table(path, REQUIRED[name], what=name)
+    t = Table(path, REQUIRED[name])
     if required and not t.rows:
         raise ProjectError(f"{name}: the table has a header (line {t.header_line}) but no rows")
     return t
@@ -63,10 +63,10 @@ def read_project(folder: str) -> Project:
     if not os.path.isdir(folder):
         raise ProjectError(f"{folder}: not a folder" if os.path.exists(folder) else f"{folder}: folder not found")
     t = _read(folder, "cameras.csv", True)
-    cameras, cam_of = [], {}
+    cameras, cam_of, cam_line = [], {}, {}
     for line, r in t.rows:
         cid = _id(t, line, r, "camera")
-        _unique(t, line, cid, cam_of, f"camera {cid!r}")
+        _unique(t, line, cid, cam_line, f"camera {cid!r}")
         w = t.number(line, r, "width_px", required=True, positive=True)
         h = t.number(line, r, "height_px", required=True, positive=True)
         for col, v in (("width_px", w), ("height_px", h)):
