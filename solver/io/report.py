@@ -28,6 +28,8 @@ from .outputs import Staging, staged
 #: unit of each parameter in the report
 PARAM_UNITS = {"c": "mm", "x0": "mm", "y0": "mm", "k1": "mm⁻²", "k2": "mm⁻⁴", "k3": "mm⁻⁶", "p1": "mm⁻¹",
                "p2": "mm⁻¹", "b1": "", "b2": ""}
+#: the critical value of the normalised residuals when the result does not say (solver.adjustment's default)
+DEFAULT_CRITICAL_VALUE = 4.0
 PARAM_LABELS = {"c": "principal distance c", "x0": "principal point x0", "y0": "principal point y0",
                 "k1": "radial k1", "k2": "radial k2", "k3": "radial k3", "p1": "decentring p1",
                 "p2": "decentring p2", "b1": "affinity b1", "b2": "shear b2"}
@@ -468,27 +470,62 @@ def _worst(result, n=20) -> str:
             f"<th>vy px</th><th>|v| px</th><th>|v|/σ</th></tr>{rows}</table></section>")
 
 
+def _critical_value(result) -> float:
+    """The critical value the blunder detection used (the result's, else the adjustment's default)."""
+    v = getattr(result, "critical_value", None)
+    if v is None:
+        v = getattr(getattr(result, "options", None), "critical_value", None)
+    return float(v) if v is not None else DEFAULT_CRITICAL_VALUE
+
+
 def _flagged(result) -> str:
+    """The flagged marks with residuals against the solution this report shows (the same
+    residuals as the plots and the largest-residuals table), w explained, and each
+    flag's w set against the critical value in force."""
+    crit = _critical_value(result)
+    m, res, used, size = _mark_arrays(result)
     if not result.flagged:
-        body = "<p class='note'>No mark is flagged.</p>"
+        body = f"<p class='note'>No mark is flagged (critical value k = {_g(crit, 3)}).</p>"
     else:
+        skip = ("photo", "point", "residual_px", "mark", "w")
         keys = []
         for f in result.flagged:
             for k in f:
-                if k not in keys and k not in ("photo", "point", "residual_px", "mark"):
+                if k not in keys and k not in skip:
                     keys.append(k)
         head = "".join(f"<th>{_e(k)}</th>" for k in keys)
-        rows = []
+        rows, below = [], 0
         for f in result.flagged:
-            r = np.asarray(f.get("residual_px", (np.nan, np.nan)), float).reshape(-1)
+            t = f.get("mark")
+            own = np.asarray(f.get("residual_px", (np.nan, np.nan)), float).reshape(-1)[:2]
+            v = res[t] if t is not None and 0 <= t < len(m) and np.all(np.isfinite(res[t])) else np.full(2, np.nan)
+            in_solution = bool(t is not None and 0 <= t < len(m) and used[t])
+            w = f.get("w")
+            if isinstance(w, (int, float)) and _ok(w) and w < crit:
+                below += 1
+            verdict = ("–" if not isinstance(w, (int, float)) or not _ok(w) else
+                       (f"above k" if w >= crit else "below k"))
             extra = "".join(f"<td>{_g(f[k], 3) if isinstance(f.get(k), (int, float)) else _e(f.get(k, ''))}</td>"
                             for k in keys)
             rows.append(f"<tr><td>{_e(f.get('photo', ''))}</td><td>{_e(f.get('point', ''))}</td>"
-                        f"<td>{_f(r[0], 3)}</td><td>{_f(r[1] if len(r) > 1 else np.nan, 3)}</td>"
-                        f"<td>{_f(float(np.hypot(*r[:2])) if len(r) > 1 else np.nan, 3)}</td>{extra}</tr>")
-        body = (f"<table><tr><th>photo</th><th>point</th><th>vx px</th><th>vy px</th><th>|v| px</th>{head}</tr>"
-                f"{''.join(rows)}</table>")
-    return f"<section id='flagged'><h2>Flagged marks</h2>{body}</section>"
+                        f"<td>{_f(v[0], 3)}</td><td>{_f(v[1], 3)}</td><td>{_f(float(np.hypot(*v)), 3)}</td>"
+                        f"<td>{'yes' if in_solution else 'no'}</td>"
+                        f"<td>{_f(float(np.hypot(*own)) if own.size == 2 else np.nan, 3)}</td>"
+                        f"<td class='strong'>{_g(w, 3) if isinstance(w, (int, float)) else '–'}</td>"
+                        f"<td class='t'>{verdict}</td>{extra}</tr>")
+        note = (f"<p class='note'>vx, vy, |v|: the residual of the mark (measured minus computed, px) against the"
+                f" solution this report shows, as in the plots and the largest residuals; “used”: whether the mark"
+                f" takes part in that solution. “|v| clean”: its residual against the solution without the flagged"
+                f" marks (the size of the blunder). w: the normalised residual of the mark’s worse coordinate, the"
+                f" residual divided by its standard deviation σ0·σ·√r (σ the mark’s a-priori precision, r its"
+                f" redundancy number, σ0 estimated robustly): Baarda’s w-test statistic, or Pope’s τ. A mark is"
+                f" flagged when w exceeds the critical value k = {_g(crit, 3)}"
+                + (f"; {below} flag(s) have w below k: they were found by the robust passes and kept flagged by the"
+                   " final check of their predicted residual" if below else "") + ".</p>")
+        body = (f"<table><tr><th>photo</th><th>point</th><th>vx px</th><th>vy px</th><th>|v| px</th><th>used</th>"
+                f"<th>|v| clean px</th><th>w</th><th>w vs k</th>{head}</tr>{''.join(rows)}</table>{note}")
+    return (f"<section id='flagged'><h2>Flagged marks</h2><p class='sub'>{len(result.flagged)} marks flagged;"
+            f" critical value k = <span id='critical-value'>{_g(crit, 3)}</span>.</p>{body}</section>")
 
 
 def _checkpoints(result) -> str:

@@ -181,3 +181,27 @@ def test_camcal_report(tmp_path):
     assert m is not None
     assert float(m.group(2)) == pytest.approx(116.2, abs=0.5)
     assert 80 < float(m.group(1)) < 90  # the length of the correction vector is smaller
+
+
+def test_flagged_table_uses_the_solution_shown_and_the_critical_value():
+    """The flagged marks' residuals are those of the solution the report shows (the
+    plots' and the largest residuals'), w is explained, and a flag whose w is below
+    the critical value is not presented as above it."""
+    r = rich_result()
+    big = r.flagged[0]["mark"]
+    other = int(np.nanargmin(np.linalg.norm(r.residuals_px, axis=1)))
+    r.flagged[0]["residual_px"] = np.array([9.0, -9.0])  # against the clean solution: the blunder's size
+    r.flagged.append({"photo": r.project.photos[r.project.marks.photo[other]].id,
+                      "point": r.project.point_ids[r.project.marks.point[other]],
+                      "residual_px": np.array([0.5, 0.1]), "mark": other, "w": 3.85})
+    r.critical_value = 4.0
+    text = render_report(r)
+    flagged = text[text.index("id='flagged'"):text.index("id='checkpoints'")]
+    v = r.residuals_px[big]
+    assert f"<td>{v[0]:.3f}</td><td>{v[1]:.3f}</td><td>{np.hypot(*v):.3f}</td><td>yes</td><td>12.728</td>" in flagged
+    assert "<td class='strong'>4.20</td><td class='t'>above k</td>" in flagged
+    assert "<td class='strong'>3.85</td><td class='t'>below k</td>" in flagged
+    assert "1 flag(s) have w below k" in flagged
+    assert "normalised residual" in flagged and "redundancy number" in flagged and "k = 4" in flagged
+    worst = text[text.index("id='worst'"):text.index("id='flagged'")]
+    assert f"<td class='strong'>{np.hypot(*v):.3f}</td>" in worst  # the same residual in both tables
