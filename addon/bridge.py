@@ -27,13 +27,13 @@ import numpy as np
 try:  # inside the installed extension (the solver is the add-on's sibling package)
     from ..solver.sensor import targets, undistort as _undist
     from ..solver.geometry import epipolar, rotation as _rot
-    from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
+    from ..solver.io import calibration, colmap, dbat, jaicov, photomodeler, points_csv, report, tables as _tables
     from ..solver import pipeline, result as _result
     from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 except ImportError:  # a source checkout, with the repository root on sys.path
     from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
-    from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
+    from solver.io import calibration, colmap, dbat, jaicov, photomodeler, points_csv, report, tables as _tables
     from solver import pipeline, result as _result
     from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 

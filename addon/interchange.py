@@ -1,8 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """File > Import / Export entries for other programs' files and the camera library.
 
-Import: PhotoModeler's table exports, DBAT script projects, camera calibration
-files.  Export: a COLMAP model with undistorted photos, the points with their
+Import: PhotoModeler's table exports, DBAT script projects, JAICOV / AICON
+projects, camera calibration files (what an importer assumed is reported).  Export: a COLMAP model with undistorted photos, the points with their
 precisions as CSV, a camera calibration file, the HTML report.  Everything
 goes through the bridge to ``solver.io.text`` and ``solver.io.report``; a bad file
 is reported with its name, line and column and changes nothing.
@@ -14,8 +14,8 @@ import os
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
-from bpy.types import Operator
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.types import Operator, OperatorFileListElement
 
 from . import bridge
 
@@ -48,6 +48,8 @@ def _replace_project(op, context, project, what):
     crp = _crp(context)
     bridge.scene_from_project(crp, project)
     _attach_images(crp)
+    for note in getattr(project, "notes", []):  # what the importer assumed where the files did not say
+        op.report({'INFO'}, f"{what}: {note}")
     op.report({'INFO'}, f"Imported {what}: {len(project.cameras)} camera(s), {project.n_photos} photos, "
               f"{project.n_points} points, {len(project.marks)} marks, {len(project.control)} control points")
 
@@ -96,6 +98,9 @@ class CRP_OT_import_photomodeler(Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     filepath: StringProperty(subtype='FILE_PATH', description="PhotoModeler's 2D point table (one row per mark)")
+    files: CollectionProperty(type=OperatorFileListElement, options={'HIDDEN', 'SKIP_SAVE'},
+                              description="Several 2D tables of one project (e.g. SmartPoints and control marks)")
+    directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
     filter_glob: StringProperty(default="*.txt;*.csv", options={'HIDDEN'})
     find_siblings: BoolProperty(name="Find the other files", default=True,
                                 description="Look beside the 2D table for the 3D table (*3dpts*), the report"
@@ -116,7 +121,8 @@ class CRP_OT_import_photomodeler(Operator):
     format_w_mm: FloatProperty(name="Format width (mm)", default=0.0, min=0.0, precision=5)
     format_h_mm: FloatProperty(name="Format height (mm)", default=0.0, min=0.0, precision=5)
     sigma_px: FloatProperty(name="Mark sigma (px)", default=0.0, min=0.0, precision=3,
-                            description="0 = 0.1 px for sub-pixel marks, 1 px for the others")
+                            description="0 = from each mark's type: 0.1 px for PhotoModeler's sub-pixel markers,"
+                            " 1 px for the others (Non-sub-pixel, manual, SmartPoints)")
     images_dir: StringProperty(name="Photos folder", subtype='DIR_PATH',
                                description="Where the photo files are (default: beside the tables)")
 
@@ -141,13 +147,15 @@ class CRP_OT_import_photomodeler(Operator):
     def execute(self, context):
         pm = _fmt("photomodeler")
         path = bpy.path.abspath(self.filepath)
+        tables = [os.path.join(bpy.path.abspath(self.directory), f.name) for f in self.files if f.name]
+        tables = tables if len(tables) > 1 else [path]
         p3, ctrl, rep = (bpy.path.abspath(p) if p else "" for p in (self.points3d, self.control, self.report_file))
         if self.find_siblings:
             p3 = p3 or _sibling(path, ("3dpts", "3d points", "3dpoints"))
             rep = rep or _sibling(path, ("pmreport", "report"))
             ctrl = ctrl or _sibling(path, ("ctrlpts", "control"))
         try:
-            project = pm.read_photomodeler(path, p3 or None, ctrl or None, rep or None, self._camera(context, pm),
+            project = pm.read_photomodeler(tables, p3 or None, ctrl or None, rep or None, self._camera(context, pm),
                                            sigma_px=self.sigma_px or None,
                                            images_dir=bpy.path.abspath(self.images_dir) if self.images_dir else None)
         except bridge.ProjectError as e:
@@ -178,6 +186,34 @@ class CRP_OT_import_dbat(Operator):
         try:
             project = _fmt("dbat").read_dbat(path, dbat_dir=bpy.path.abspath(self.dbat_dir) if self.dbat_dir else None,
                                              images_dir=bpy.path.abspath(self.images_dir) if self.images_dir else None)
+        except bridge.ProjectError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        _replace_project(self, context, project, os.path.basename(path))
+        return {'FINISHED'}
+
+
+class CRP_OT_import_jaicov(Operator):
+    """Import a JAICOV / AICON 3D Studio project (.ior .eor .obc .phc .scale of one name), replacing the current
+    project"""
+    bl_idname = "crp.import_jaicov"
+    bl_label = "Import JAICOV / AICON Project"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: StringProperty(subtype='FILE_PATH')
+    filter_glob: StringProperty(default="*.ior;*.eor;*.obc;*.phc;*.scale", options={'HIDDEN'})
+    sigma_mm: FloatProperty(name="Mark sigma (mm)", default=0.0, min=0.0, precision=5,
+                            description="0 = each mark's sqrt(sx sy) from the .phc, as JAICOV weighs them;"
+                            " AICON's a-priori is 0.0005 mm")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        try:
+            project = _fmt("jaicov").read_jaicov(path, sigma_mm=self.sigma_mm or None)
         except bridge.ProjectError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
@@ -451,6 +487,7 @@ def menu_import(self, context):
         layout.operator("crp.import_tables", text="Photogrammetry Project Tables (folder)")
     layout.operator(CRP_OT_import_photomodeler.bl_idname, text="PhotoModeler Tables (.txt)")
     layout.operator(CRP_OT_import_dbat.bl_idname, text="DBAT Script (.xml)")
+    layout.operator(CRP_OT_import_jaicov.bl_idname, text="JAICOV / AICON Project (.ior .phc ...)")
     layout.operator(CRP_OT_import_calibration.bl_idname, text="Camera Calibration (.json)")
 
 
@@ -465,7 +502,7 @@ def menu_export(self, context):
     layout.operator(CRP_OT_export_report.bl_idname, text="Photogrammetry Report (.html)")
 
 
-classes = (CRP_OT_import_photomodeler, CRP_OT_import_dbat, CRP_OT_import_calibration, CRP_OT_export_report,
+classes = (CRP_OT_import_photomodeler, CRP_OT_import_dbat, CRP_OT_import_jaicov, CRP_OT_import_calibration, CRP_OT_export_report,
            CRP_OT_export_points_csv, CRP_OT_export_calibration, CRP_OT_export_colmap)
 
 

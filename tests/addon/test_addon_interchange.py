@@ -125,3 +125,29 @@ def test_menus_list_the_entries():
     from addon import interchange
     assert interchange.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
     assert interchange.menu_export in bpy.types.TOPBAR_MT_file_export._dyn_ui_initialize()
+
+
+@pytest.mark.skipif(not (SHARED / "jaicov-example" / "example.phc").exists(), reason=f"shared data not found at {SHARED}")
+def test_import_jaicov(scene):
+    crp = scene.crp
+    path = SHARED / "jaicov-example" / "example.ior"
+    assert bpy.ops.crp.import_jaicov(filepath=str(path), sigma_mm=0.0005) == {'FINISHED'}
+    assert len(crp.photos) == 115 and len(crp.scalebars) == 1
+    assert sum(len(ph.marks) for ph in crp.photos) == 9972
+    assert crp.cameras[0].est_k3 and not crp.cameras[0].est_b1
+
+
+def test_result_from_scene_keeps_the_flags_w_and_reason(scene, tmp_path):
+    r = _solved_scene(scene, tmp_path)
+    crp = scene.crp
+    import json
+    data = json.loads(crp.result.json)
+    ph, m = crp.photos[0], crp.photos[0].marks[0]
+    m.flagged = True
+    data["flagged"] = [{"photo": ph.name, "point": m.point, "residual_px": [1.0, 2.0], "w": 5.5, "reason": "x"}]
+    crp.result.json = json.dumps(data)
+    back = bridge.result_from_scene(crp)
+    assert len(back.flagged) == 1
+    fl = back.flagged[0]
+    assert (fl["photo"], fl["point"], fl["w"], fl["reason"]) == (ph.name, m.point, 5.5, "x")
+    assert np.allclose(fl["residual_px"], tuple(m.residual))  # the residual of the solution in the scene
