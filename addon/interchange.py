@@ -165,7 +165,26 @@ class CRP_OT_import_photomodeler(Operator):
         return {'FINISHED'}
 
 
-class CRP_OT_import_dbat(Operator):
+class _ImportFile:
+    """A file import: the file browser, then ``read(path)`` -> Project replaces the project
+    whole, or the error is reported and nothing changes."""
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        try:
+            project = self.read(path)
+        except bridge.ProjectError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        _replace_project(self, context, project, os.path.basename(path))
+        return {'FINISHED'}
+
+
+class CRP_OT_import_dbat(_ImportFile, Operator):
     """Import a DBAT script project (XML with its mark, image and control lists), replacing the current project"""
     bl_idname = "crp.import_dbat"
     bl_label = "Import DBAT Script"
@@ -177,23 +196,12 @@ class CRP_OT_import_dbat(Operator):
                                description="Where to look for photos that are not where the script says")
     dbat_dir: StringProperty(name="DBAT folder", subtype='DIR_PATH', description="For $DBAT in the script's paths")
 
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
-
-    def execute(self, context):
-        path = bpy.path.abspath(self.filepath)
-        try:
-            project = _fmt("dbat").read_dbat(path, dbat_dir=bpy.path.abspath(self.dbat_dir) if self.dbat_dir else None,
-                                             images_dir=bpy.path.abspath(self.images_dir) if self.images_dir else None)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
-        _replace_project(self, context, project, os.path.basename(path))
-        return {'FINISHED'}
+    def read(self, path):
+        return _fmt("dbat").read_dbat(path, dbat_dir=bpy.path.abspath(self.dbat_dir) if self.dbat_dir else None,
+                                      images_dir=bpy.path.abspath(self.images_dir) if self.images_dir else None)
 
 
-class CRP_OT_import_jaicov(Operator):
+class CRP_OT_import_jaicov(_ImportFile, Operator):
     """Import a JAICOV / AICON 3D Studio project (.ior .eor .obc .phc .scale of one name), replacing the current
     project"""
     bl_idname = "crp.import_jaicov"
@@ -206,19 +214,8 @@ class CRP_OT_import_jaicov(Operator):
                             description="0 = each mark's sqrt(sx sy) from the .phc, as JAICOV weighs them;"
                             " AICON's a-priori is 0.0005 mm")
 
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
-
-    def execute(self, context):
-        path = bpy.path.abspath(self.filepath)
-        try:
-            project = _fmt("jaicov").read_jaicov(path, sigma_mm=self.sigma_mm or None)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
-        _replace_project(self, context, project, os.path.basename(path))
-        return {'FINISHED'}
+    def read(self, path):
+        return _fmt("jaicov").read_jaicov(path, sigma_mm=self.sigma_mm or None)
 
 
 class CRP_OT_import_calibration(Operator):

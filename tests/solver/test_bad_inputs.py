@@ -47,8 +47,21 @@ def _edit(path: Path, old: str, new: str, count: int = 1) -> None:
     path.write_bytes(text.replace(old, new, count).encode("utf-8"))
 
 
-def _line(path: Path, start: str) -> int:
-    return next(i for i, ln in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if ln.startswith(start))
+def _edit_case(name, file, old, new, expect):
+    def case(d):
+        _edit(d / file, old, new)
+        return expect
+    case.__name__ = name
+    return case
+
+
+def _refused(p: subprocess.CompletedProcess, expect: str, root: Path, before: dict) -> None:
+    """Exit 2, no traceback, the message expected, and every file as it was."""
+    import re
+    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
+    assert "Traceback" not in p.stderr
+    assert re.search(expect, p.stderr), p.stderr
+    assert _snapshot(root) == before  # nothing written, nothing lost
 
 
 # -- the project tables: (name, edit(folder) -> expected message regex) ------------------------------
@@ -67,105 +80,10 @@ def t_header_only(d):
     return r"marks.csv: the table has a header \(line 1\) but no rows"
 
 
-def t_missing_column(d):
-    _edit(d / "marks.csv", "photo,point,x_px,y_px", "photo,point,x,y_px")
-    return r"marks.csv, line 1: missing column\(s\) x_px"
-
-
-def t_case_of_a_column(d):
-    _edit(d / "marks.csv", "photo,point,x_px,y_px", "Photo,point,x_px,y_px")
-    return r"marks.csv, line 1: missing column\(s\) photo \(found 'Photo' for 'photo': the names are case-sensitive"
-
-
-def t_duplicate_column(d):
-    _edit(d / "marks.csv", "photo,point,x_px,y_px,sigma_px", "photo,point,x_px,y_px,x_px")
-    return r"marks.csv, line 1, column 5: the column 'x_px' is there twice \(also column 3\)"
-
-
 def t_semicolons(d):
     text = (d / "marks.csv").read_text().replace(",", ";")
     (d / "marks.csv").write_text(text)
     return r"marks.csv, line 1: missing column\(s\) .*separated by semicolons, not commas"
-
-
-def t_stray_quote(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", 'IMG_01,"6,50.1946')
-    return r"marks.csv, line 3, column 8: this quote is not closed on its line"
-
-
-def t_quote_inside_value(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", 'IMG_01,6",50.1946')
-    return r"marks.csv, line 3, column 9: a quote inside a value that is not quoted"
-
-
-def t_text_after_quote(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", 'IMG_01,"6"x,50.1946')
-    return r"marks.csv, line 3, column 11: text after the closing quote"
-
-
-def t_short_row(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756,0.1", "IMG_01,6,50.1946,817.756")
-    return r"marks.csv, line 3, column 5 \(sigma_px\): the line ends after 4 values, but the header \(line 1\) has 5"
-
-
-def t_long_row(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756,0.1", "IMG_01,6,50,1946,817.756,0.1")
-    return r"marks.csv, line 3, column 6: 6 values, but the header \(line 1\) has 5 columns"
-
-
-def t_not_a_number(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", "IMG_01,6,5O.1946")
-    return r"marks.csv, line 3, column 3 \(x_px\): '5O.1946' is not a number"
-
-
-def t_decimal_comma(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756", 'IMG_01,6,"50,1946",817.756')
-    return r"marks.csv, line 3, column 3 \(x_px\): '50,1946' is not a number \(a decimal comma"
-
-
-def t_not_finite(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756", "IMG_01,6,50.1946,inf")
-    return r"marks.csv, line 3, column 4 \(y_px\): 'inf' is not a finite number"
-
-
-def t_nan(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756", "IMG_01,6,nan,817.756")
-    return r"marks.csv, line 3, column 3 \(x_px\): 'nan' is not a finite number"
-
-
-def t_negative_sigma(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756,0.1", "IMG_01,6,50.1946,817.756,-0.1")
-    return r"marks.csv, line 3, column 5 \(sigma_px\): must be positive, not -0.1"
-
-
-def t_mark_outside(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946,817.756", "IMG_01,6,50.1946,1817.756")
-    return r"marks.csv, line 3, column 4 \(y_px\): point '6' on photo 'IMG_01' at 1817.76 px is outside the 1600 x 1200"
-
-
-def t_duplicate_mark(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", "IMG_01,5,50.1946")
-    return r"marks.csv, line 3: the mark of point '5' on photo 'IMG_01' is listed twice \(also on line 2\)"
-
-
-def t_unknown_photo(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", "IMG_1,6,50.1946")
-    return r"marks.csv, line 3, column 1 \(photo\): 'IMG_1' is not in photos.csv"
-
-
-def t_empty_point(d):
-    _edit(d / "marks.csv", "IMG_01,6,50.1946", "IMG_01,,50.1946")
-    return r"marks.csv, line 3, column 2 \(point\): a value is required \(empty\)"
-
-
-def t_unknown_camera(d):
-    _edit(d / "photos.csv", "IMG_02,cam,", "IMG_02,kam,")
-    return r"photos.csv, line 3, column 2 \(camera\): photo 'IMG_02' names camera 'kam', which is not in cameras.csv"
-
-
-def t_duplicate_photo(d):
-    _edit(d / "photos.csv", "IMG_02,cam,", "IMG_01,cam,")
-    return r"photos.csv, line 3: photo 'IMG_01' is listed twice \(also on line 2\)"
 
 
 def t_duplicate_camera(d):
@@ -174,65 +92,10 @@ def t_duplicate_camera(d):
     return r"cameras.csv, line 3: camera 'cam' is listed twice \(also on line 2\)"
 
 
-def t_fractional_width(d):
-    _edit(d / "cameras.csv", "cam,1600,", "cam,1600.5,")
-    return r"cameras.csv, line 2, column 2 \(width_px\): 1600.5 is not a whole number of pixels"
-
-
-def t_zero_pixel(d):
-    _edit(d / "cameras.csv", ",0.015,", ",0,")
-    return r"cameras.csv, line 2, column 4 \(pixel_mm\): must be positive, not 0"
-
-
-def t_negative_focal(d):
-    _edit(d / "cameras.csv", ",20.0,", ",-20.0,")
-    return r"cameras.csv, line 2, column 5 \(focal_mm\): must be positive, not -20.0"
-
-
-def t_unknown_estimate(d):
-    _edit(d / "cameras.csv", "c x0 y0 k1 k2", "c x0 y0 k1 k4")
-    return r"cameras.csv, line 2, column 6 \(estimate\): unknown parameter\(s\) k4"
-
-
 def t_duplicate_control(d):
     text = (d / "control.csv").read_text()
     (d / "control.csv").write_text(text + text.splitlines()[1].replace("-0.45", "-0.46") + "\n")
     return r"control.csv, line \d+: control point '1' is listed twice \(also on line 2\)"
-
-
-def t_control_without_coordinates(d):
-    _edit(d / "control.csv", "1,-0.45,-0.32,0.0004", "1,,,")
-    return r"control.csv, line 2: point '1' has no coordinate"
-
-
-def t_negative_control_sigma(d):
-    _edit(d / "control.csv", "1,-0.45,-0.32,0.0004,0.0", "1,-0.45,-0.32,0.0004,-0.01")
-    return r"control.csv, line 2, column 5 \(sX\): must not be negative"
-
-
-def t_scalebar_same_point(d):
-    _edit(d / "scalebars.csv", "13,16,", "13,13,")
-    return r"scalebars.csv, line 2: a scale bar needs two different points, not '13' twice"
-
-
-def t_scalebar_unmarked(d):
-    _edit(d / "scalebars.csv", "13,16,", "13,999,")
-    return r"scalebars.csv, line 2: point '999' of the scale bar 13-999 is not marked on any photo"
-
-
-def t_scalebar_distance(d):
-    _edit(d / "scalebars.csv", ",0.9,", ",-0.9,")
-    return r"scalebars.csv, line 2, column 3 \(distance\): must be positive"
-
-
-def t_check_is_control(d):
-    _edit(d / "checkpoints.csv", "34,", "1,")
-    return r"checkpoints.csv, line 2: point '1' is also a control point \(control.csv, line 2\)"
-
-
-def t_duplicate_check(d):
-    _edit(d / "checkpoints.csv", "41,", "34,")
-    return r"checkpoints.csv, line 3: check point '34' is listed twice \(also on line 2\)"
 
 
 def t_not_utf8(d):
@@ -252,7 +115,73 @@ def t_table_is_a_folder(d):
     return r"control.csv: is a folder, not a file"
 
 
-TABLE_CASES = [f for name, f in sorted(globals().items()) if name.startswith("t_")]
+#: edits of the project tables: (case, file, old text, new text, the message expected)
+TABLE_EDITS = [
+    ("t_missing_column", "marks.csv", "photo,point,x_px,y_px", "photo,point,x,y_px",
+     r"marks.csv, line 1: missing column\(s\) x_px"),
+    ("t_case_of_a_column", "marks.csv", "photo,point,x_px,y_px", "Photo,point,x_px,y_px",
+     r"marks.csv, line 1: missing column\(s\) photo \(found 'Photo' for 'photo': the names are case-sensitive"),
+    ("t_duplicate_column", "marks.csv", "photo,point,x_px,y_px,sigma_px", "photo,point,x_px,y_px,x_px",
+     r"marks.csv, line 1, column 5: the column 'x_px' is there twice \(also column 3\)"),
+    ("t_stray_quote", "marks.csv", "IMG_01,6,50.1946", 'IMG_01,"6,50.1946',
+     r"marks.csv, line 3, column 8: this quote is not closed on its line"),
+    ("t_quote_inside_value", "marks.csv", "IMG_01,6,50.1946", 'IMG_01,6",50.1946',
+     r"marks.csv, line 3, column 9: a quote inside a value that is not quoted"),
+    ("t_text_after_quote", "marks.csv", "IMG_01,6,50.1946", 'IMG_01,"6"x,50.1946',
+     r"marks.csv, line 3, column 11: text after the closing quote"),
+    ("t_short_row", "marks.csv", "IMG_01,6,50.1946,817.756,0.1", "IMG_01,6,50.1946,817.756",
+     r"marks.csv, line 3, column 5 \(sigma_px\): the line ends after 4 values, but the header \(line 1\) has 5"),
+    ("t_long_row", "marks.csv", "IMG_01,6,50.1946,817.756,0.1", "IMG_01,6,50,1946,817.756,0.1",
+     r"marks.csv, line 3, column 6: 6 values, but the header \(line 1\) has 5 columns"),
+    ("t_not_a_number", "marks.csv", "IMG_01,6,50.1946", "IMG_01,6,5O.1946",
+     r"marks.csv, line 3, column 3 \(x_px\): '5O.1946' is not a number"),
+    ("t_decimal_comma", "marks.csv", "IMG_01,6,50.1946,817.756", 'IMG_01,6,"50,1946",817.756',
+     r"marks.csv, line 3, column 3 \(x_px\): '50,1946' is not a number \(a decimal comma"),
+    ("t_not_finite", "marks.csv", "IMG_01,6,50.1946,817.756", "IMG_01,6,50.1946,inf",
+     r"marks.csv, line 3, column 4 \(y_px\): 'inf' is not a finite number"),
+    ("t_nan", "marks.csv", "IMG_01,6,50.1946,817.756", "IMG_01,6,nan,817.756",
+     r"marks.csv, line 3, column 3 \(x_px\): 'nan' is not a finite number"),
+    ("t_negative_sigma", "marks.csv", "IMG_01,6,50.1946,817.756,0.1", "IMG_01,6,50.1946,817.756,-0.1",
+     r"marks.csv, line 3, column 5 \(sigma_px\): must be positive, not -0.1"),
+    ("t_mark_outside", "marks.csv", "IMG_01,6,50.1946,817.756", "IMG_01,6,50.1946,1817.756",
+     r"marks.csv, line 3, column 4 \(y_px\): point '6' on photo 'IMG_01' at 1817.76 px is outside the 1600 x 1200"),
+    ("t_duplicate_mark", "marks.csv", "IMG_01,6,50.1946", "IMG_01,5,50.1946",
+     r"marks.csv, line 3: the mark of point '5' on photo 'IMG_01' is listed twice \(also on line 2\)"),
+    ("t_unknown_photo", "marks.csv", "IMG_01,6,50.1946", "IMG_1,6,50.1946",
+     r"marks.csv, line 3, column 1 \(photo\): 'IMG_1' is not in photos.csv"),
+    ("t_empty_point", "marks.csv", "IMG_01,6,50.1946", "IMG_01,,50.1946",
+     r"marks.csv, line 3, column 2 \(point\): a value is required \(empty\)"),
+    ("t_unknown_camera", "photos.csv", "IMG_02,cam,", "IMG_02,kam,",
+     r"photos.csv, line 3, column 2 \(camera\): photo 'IMG_02' names camera 'kam', which is not in cameras.csv"),
+    ("t_duplicate_photo", "photos.csv", "IMG_02,cam,", "IMG_01,cam,",
+     r"photos.csv, line 3: photo 'IMG_01' is listed twice \(also on line 2\)"),
+    ("t_fractional_width", "cameras.csv", "cam,1600,", "cam,1600.5,",
+     r"cameras.csv, line 2, column 2 \(width_px\): 1600.5 is not a whole number of pixels"),
+    ("t_zero_pixel", "cameras.csv", ",0.015,", ",0,",
+     r"cameras.csv, line 2, column 4 \(pixel_mm\): must be positive, not 0"),
+    ("t_negative_focal", "cameras.csv", ",20.0,", ",-20.0,",
+     r"cameras.csv, line 2, column 5 \(focal_mm\): must be positive, not -20.0"),
+    ("t_unknown_estimate", "cameras.csv", "c x0 y0 k1 k2", "c x0 y0 k1 k4",
+     r"cameras.csv, line 2, column 6 \(estimate\): unknown parameter\(s\) k4"),
+    ("t_control_without_coordinates", "control.csv", "1,-0.45,-0.32,0.0004", "1,,,",
+     r"control.csv, line 2: point '1' has no coordinate"),
+    ("t_negative_control_sigma", "control.csv", "1,-0.45,-0.32,0.0004,0.0", "1,-0.45,-0.32,0.0004,-0.01",
+     r"control.csv, line 2, column 5 \(sX\): must not be negative"),
+    ("t_scalebar_same_point", "scalebars.csv", "13,16,", "13,13,",
+     r"scalebars.csv, line 2: a scale bar needs two different points, not '13' twice"),
+    ("t_scalebar_unmarked", "scalebars.csv", "13,16,", "13,999,",
+     r"scalebars.csv, line 2: point '999' of the scale bar 13-999 is not marked on any photo"),
+    ("t_scalebar_distance", "scalebars.csv", ",0.9,", ",-0.9,",
+     r"scalebars.csv, line 2, column 3 \(distance\): must be positive"),
+    ("t_check_is_control", "checkpoints.csv", "34,", "1,",
+     r"checkpoints.csv, line 2: point '1' is also a control point \(control.csv, line 2\)"),
+    ("t_duplicate_check", "checkpoints.csv", "41,", "34,",
+     r"checkpoints.csv, line 3: check point '34' is listed twice \(also on line 2\)"),
+]
+
+
+TABLE_CASES = ([f for name, f in sorted(globals().items()) if name.startswith("t_")]
+               + [_edit_case(*e) for e in TABLE_EDITS])
 
 
 @pytest.mark.parametrize("case", TABLE_CASES, ids=[f.__name__[2:] for f in TABLE_CASES])
@@ -264,11 +193,7 @@ def test_bad_project_tables(tmp_path, case):
     expect = case(d)
     before = _snapshot(tmp_path)
     p = _run(["solve", str(d), "-o", str(old), "--report", str(tmp_path / "r.html")], tmp_path)
-    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
-    assert "Traceback" not in p.stderr
-    import re
-    assert re.search(expect, p.stderr), p.stderr
-    assert _snapshot(tmp_path) == before  # nothing written, nothing lost
+    _refused(p, expect, tmp_path, before)
 
 
 # -- other programs' files -------------------------------------------------------------------------------
@@ -308,37 +233,37 @@ def pm_truncated_3d(d):
     return r"fixed-no-orient-3dpts.txt, line \d+"
 
 
-def pm_not_a_number(d):
-    _edit(d / "fixed-no-orient-2dpts.txt", "2,5,330.056929,", "2,5,33O.056929,")
-    return r"fixed-no-orient-2dpts.txt, line 9, column 3 \(X \(pixels\)\): '33O.056929' is not a number"
-
-
-def pm_unknown_photo(d):
-    _edit(d / "fixed-no-orient-2dpts.txt", "2,5,330.056929,", "2,55,330.056929,")
-    return r"fixed-no-orient-2dpts.txt, line 9, column 2 \(Photo #\): photo 55 is not among the photos"
-
-
-def pm_mark_outside(d):
-    _edit(d / "fixed-no-orient-2dpts.txt", "2,5,330.056929,", "2,5,3300.056929,")
-    return r"fixed-no-orient-2dpts.txt, line 9, column 3 \(X \(pixels\)\): point 2 on photo 5 at 3300.06 px is outside"
-
-
-def pm_control_layout(d):
-    _edit(d / "ctrlpts-fixed.txt", "1003, CP3, 0.00, 0.00, 0.00", "1003, 0.00, 0.00, 0.00")
-    return r"ctrlpts-fixed.txt, line 4: 4 values, but line 2 has 5"
-
-
-def pm_duplicate_point_3d(d):
-    _edit(d / "fixed-no-orient-3dpts.txt", '\n3," "', '\n2," "')
-    return r"fixed-no-orient-3dpts.txt, line 6: point 2 is listed twice \(also on line 5\)"
+PM2D, PM3D, PMCTRL = "fixed-no-orient-2dpts.txt", "fixed-no-orient-3dpts.txt", "ctrlpts-fixed.txt"
+#: edits of PhotoModeler's files: (case, file, old text, new text, the message expected)
+PM_EDITS = [
+    ("pm_not_a_number", PM2D, "2,5,330.056929,", "2,5,33O.056929,",
+     r"fixed-no-orient-2dpts.txt, line 9, column 3 \(X \(pixels\)\): '33O.056929' is not a number"),
+    ("pm_unknown_photo", PM2D, "2,5,330.056929,", "2,55,330.056929,",
+     r"fixed-no-orient-2dpts.txt, line 9, column 2 \(Photo #\): photo 55 is not among the photos"),
+    ("pm_mark_outside", PM2D, "2,5,330.056929,", "2,5,3300.056929,",
+     r"fixed-no-orient-2dpts.txt, line 9, column 3 \(X \(pixels\)\): point 2 on photo 5 at 3300.06 px is outside"),
+    ("pm_control_layout", PMCTRL, "1003, CP3, 0.00, 0.00, 0.00", "1003, 0.00, 0.00, 0.00",
+     r"ctrlpts-fixed.txt, line 4: 4 values, but line 2 has 5"),
+    ("pm_duplicate_point_3d", PM3D, '\n3," "', '\n2," "',
+     r"fixed-no-orient-3dpts.txt, line 6: point 2 is listed twice \(also on line 5\)"),
+]
+MARKS = "measurements/markpts.txt"
+#: edits of DBAT's files, the same way
+DB_EDITS = [
+    ("db_unknown_format", "camcaldemo.xml", 'format="im,id,x,y,sxy"', 'format="im,id,x,y,s"',
+     r"camcaldemo.xml, line \d+, column \d+: the format 'im,id,x,y,s' has unknown part\(s\) s"),
+    ("db_image_not_listed", MARKS, " 1,    4, 1638.5148", " 99,    4, 1638.5148",
+     r"markpts.txt, line 5, column 1 \(im\): image 99 is not in the image list"),
+    ("db_broken_xml", "camcaldemo.xml", "</cameras>", "</camera>",
+     r"camcaldemo.xml, line \d+, column \d+: not well-formed XML"),
+    ("db_row_length", MARKS, " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4, 1638.5148, 1454.0811",
+     r"markpts.txt, line 5: 4 values, but the format 'im,id,x,y,sxy' has 5"),
+]
 
 
 def _dbat_copy(tmp_path):
-    d = tmp_path / "dbat"
-    shutil.copytree(CAMCAL / "dbat", d)
-    for p in d.rglob("*"):
-        p.chmod(0o644 if p.is_file() else 0o755)
-    return d
+    from io_support import writable_copy
+    return writable_copy(CAMCAL / "dbat", tmp_path / "dbat")
 
 
 def db_billion_laughs(d):
@@ -354,26 +279,6 @@ def db_missing_marks(d):
     return r"camcaldemo.xml, line \d+, column \d+: measurements/markpts.txt not found"
 
 
-def db_unknown_format(d):
-    _edit(d / "camcaldemo.xml", 'format="im,id,x,y,sxy"', 'format="im,id,x,y,s"')
-    return r"camcaldemo.xml, line \d+, column \d+: the format 'im,id,x,y,s' has unknown part\(s\) s"
-
-
-def db_image_not_listed(d):
-    _edit(d / "measurements" / "markpts.txt", " 1,    4, 1638.5148", " 99,    4, 1638.5148")
-    return r"markpts.txt, line 5, column 1 \(im\): image 99 is not in the image list"
-
-
-def db_broken_xml(d):
-    _edit(d / "camcaldemo.xml", "</cameras>", "</camera>")
-    return r"camcaldemo.xml, line \d+, column \d+: not well-formed XML"
-
-
-def db_row_length(d):
-    _edit(d / "measurements" / "markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4, 1638.5148, 1454.0811")
-    return r"markpts.txt, line 5: 4 values, but the format 'im,id,x,y,sxy' has 5"
-
-
 def jc_missing_file(d):
     (d / "example.eor").unlink()
     return r"example.eor: not found beside example.ior"
@@ -385,7 +290,9 @@ def jc_bad_number(d):
 
 
 IMPORT_CASES = ([("photomodeler", f) for n, f in sorted(globals().items()) if n.startswith("pm_")]
+                + [("photomodeler", _edit_case(*e)) for e in PM_EDITS]
                 + [("dbat", f) for n, f in sorted(globals().items()) if n.startswith("db_")]
+                + [("dbat", _edit_case(*e)) for e in DB_EDITS]
                 + [("jaicov", f) for n, f in sorted(globals().items()) if n.startswith("jc_")])
 
 
@@ -414,11 +321,7 @@ def test_bad_imports(tmp_path, kind, case):
     t0 = time.perf_counter()
     p = _run(args, tmp_path)
     assert time.perf_counter() - t0 < 30
-    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
-    assert "Traceback" not in p.stderr
-    import re
-    assert re.search(expect, p.stderr), p.stderr
-    assert _snapshot(tmp_path) == before
+    _refused(p, expect, tmp_path, before)
 
 
 # -- outputs ------------------------------------------------------------------------------------------------
@@ -445,12 +348,8 @@ def test_bad_outputs(tmp_path, name, args, expect):
     (tmp_path / "old.json").write_text("an earlier result\n")
     before = _snapshot(tmp_path)
     p = _run(["solve", str(d), *args(tmp_path)], tmp_path)
-    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
-    assert "Traceback" not in p.stderr
-    import re
-    assert re.search(expect, p.stderr), p.stderr
+    _refused(p, expect, tmp_path, before)
     assert "sigma0" not in p.stderr  # refused before the solve
-    assert _snapshot(tmp_path) == before
 
 
 def test_import_onto_a_file(tmp_path):

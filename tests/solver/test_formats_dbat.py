@@ -1,6 +1,5 @@
 """DBAT script projects: the camcal script is the camcal project."""
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -46,11 +45,8 @@ def test_camcal_script_is_the_camcal_project():
 
 
 def _copy(tmp_path):
-    d = tmp_path / "dbat"
-    shutil.copytree(CAMCAL / "dbat", d)
-    for p in d.rglob("*"):
-        p.chmod(0o644 if p.is_file() else 0o755)
-    return d
+    from io_support import writable_copy
+    return writable_copy(CAMCAL / "dbat", tmp_path / "dbat")
 
 
 def _edit(path, old, new):
@@ -68,6 +64,10 @@ def test_weighted_control(tmp_path):
     assert os.path.exists(Path(P.root) / P.photos[0].path)
 
 
+MARKS, CTRL = "measurements/markpts.txt", "reference/camcal-fixed.txt"
+MARK = " 1,    4, 1638.5148, 1454.0811, 0.1"  # line 5 of the mark list
+
+
 @pytest.mark.parametrize("file, old, new, expect", [
     ("camcaldemo.xml", "<operations>", "<operations", r"camcaldemo.xml, line \d+, column \d+: not well-formed XML"),
     ("camcaldemo.xml", '<document dbat_script_version="1.0.0">', "<document>", r"line 2, column 1: not a DBAT script"),
@@ -75,22 +75,16 @@ def test_weighted_control(tmp_path):
      r"camcaldemo.xml, line \d+, column \d+: <image> '2272;1704' is not a number"),
     ("camcaldemo.xml", "<focal>7.5</focal>", "", r"camcaldemo.xml, line \d+, column \d+: <camera> has neither <focal>"),
     ("camcaldemo.xml", 'format="im,id,x,y,sxy"', 'format="im,id,x,sxy"', r"lacks y"),
-    ("measurements/markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4, 1638.5148",
-     r"markpts.txt, line 5: 3 values, but the format 'im,id,x,y,sxy' has 5"),
-    ("measurements/markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4, 1638.5148, 1454.O811, 0.1",
-     r"markpts.txt, line 5, column 4 \(y\): '1454.O811' is not a number"),
-    ("measurements/markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 99,    4, 1638.5148, 1454.0811, 0.1",
-     r"markpts.txt, line 5, column 1 \(im\): image 99 is not in the image list"),
-    ("reference/camcal-fixed.txt", "1003,CP3,0,0,0", "1003,CP3,0,0", r"camcal-fixed.txt, line 6: 4 values"),
-    ("reference/camcal-fixed.txt", "1003,CP3,0,0,0", "1003,CP3,0,0,O", r"camcal-fixed.txt, line 6, column 5 \(z\)"),
-    ("reference/camcal-fixed.txt", "1003,CP3,0,0,0", "1002,CP3,0,0,0", r"camcal-fixed.txt, line 6: point 1002 is"
-     r" listed twice \(line 5\)"),
-    ("measurements/markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4, 1638.5148, 1454.0811, -0.1",
-     r"markpts.txt, line 5, column 5 \(sxy\): must be positive"),
-    ("measurements/markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4, 2638.5148, 1454.0811, 0.1",
-     r"markpts.txt, line 5, column 3 \(x\): point 4 on image 1 at 2638.51 px is outside the 2272 x 1704 px"),
-    ("measurements/markpts.txt", " 1,    4, 1638.5148, 1454.0811, 0.1", " 1,    4a, 1638.5148, 1454.0811, 0.1",
-     r"markpts.txt, line 5, column 2 \(id\): '4a' is not a whole number"),
+    (MARKS, MARK, " 1,    4, 1638.5148", r"markpts.txt, line 5: 3 values, but the format 'im,id,x,y,sxy' has 5"),
+    (MARKS, MARK, MARK.replace("1454.0811", "1454.O811"), r"markpts.txt, line 5, column 4 \(y\): '1454.O811' is not"),
+    (MARKS, MARK, MARK.replace(" 1,", " 99,"), r"markpts.txt, line 5, column 1 \(im\): image 99 is not in the image"),
+    (MARKS, MARK, MARK.replace("0.1", "-0.1"), r"markpts.txt, line 5, column 5 \(sxy\): must be positive"),
+    (MARKS, MARK, MARK.replace("1638", "2638"), r"markpts.txt, line 5, column 3 \(x\): point 4 on image 1 at 2638.51"
+                                               r" px is outside the 2272 x 1704 px"),
+    (MARKS, MARK, MARK.replace("4,", "4a,"), r"markpts.txt, line 5, column 2 \(id\): '4a' is not a whole number"),
+    (CTRL, "1003,CP3,0,0,0", "1003,CP3,0,0", r"camcal-fixed.txt, line 6: 4 values"),
+    (CTRL, "1003,CP3,0,0,0", "1003,CP3,0,0,O", r"camcal-fixed.txt, line 6, column 5 \(z\)"),
+    (CTRL, "1003,CP3,0,0,0", "1002,CP3,0,0,0", r"camcal-fixed.txt, line 6: point 1002 is listed twice \(line 5\)"),
     ("camcaldemo.xml", 'format="im,id,x,y,sxy"', 'format="im,id,x,y,sigma"', r"unknown part\(s\) sigma"),
     ("camcaldemo.xml", "<model>3</model>", "<model>-3</model>", r"only DBAT's backward"),
     ("camcaldemo.xml", "<skew>false</skew>", "<skew>maybe</skew>", r"<skew> must be true or false"),

@@ -18,16 +18,20 @@ REPORT, CTRL = PM / "fixed-no-orient-pmreport.txt", PM / "ctrlpts-fixed.txt"
 EXPORT = CAMCAL / "dbat" / "camcal-pmexport.txt"
 
 
-def _raw_marks():
-    """The 2D table read naively, for comparison."""
+def _raw_2d(columns=(2, 3)):
+    """The 2D table read naively, for comparison: {(photo, point): the given columns as floats}."""
     rows = {}
     lines = F2D.read_text().splitlines()
     start = next(i for i, ln in enumerate(lines) if ln.startswith("Object Point ID"))
     for ln in lines[start + 1:]:
         if ln.strip():
             f = ln.split(",")
-            rows[(f[1], f[0])] = (float(f[2]), float(f[3]))
+            rows[(f[1], f[0])] = tuple(float(f[j]) for j in columns)
     return rows
+
+
+def _raw_marks():
+    return _raw_2d()
 
 
 def _project(**kw):
@@ -207,15 +211,9 @@ def _solve_keeping_flags(P):
 
 
 def _pm_residuals():
-    """PhotoModeler's residual of every mark (its 2D table), on the photo, x right and y down."""
-    rows = {}
-    lines = F2D.read_text().splitlines()
-    start = next(i for i, ln in enumerate(lines) if ln.startswith("Object Point ID"))
-    for ln in lines[start + 1:]:
-        if ln.strip():
-            f = ln.split(",")
-            rows[(f[1], f[0])] = (-float(f[4]), float(f[5]))  # PhotoModeler's x residual is computed - measured
-    return rows
+    """PhotoModeler's residual of every mark (its 2D table), on the photo, x right and y down
+    (PhotoModeler's x residual is computed minus measured)."""
+    return {k: (-vx, vy) for k, (vx, vy) in _raw_2d((4, 5)).items()}
 
 
 def test_pm_sample_solved_with_its_own_camera():
