@@ -112,10 +112,11 @@ def write_solve_outputs(result, text: str, args) -> None:
     COLMAP model the options ask for, all staged and renamed into place together
     once every one is written: a failure leaves every existing file as it was."""
     messages = []
+    text = text if text.endswith("\n") else text + "\n"
     try:
         with Staging() as st:
             if args.output and args.output != "-":
-                st.write_text(args.output, text + "\n")
+                st.write_text(args.output, text)
             if getattr(args, "report", None):
                 from .report import write_report
                 write_report(result, args.report, staging=st)
@@ -138,6 +139,6 @@ def write_solve_outputs(result, text: str, args) -> None:
         raise ProjectError(f"{e.filename or 'output'}: cannot be written ({e.strerror}); no output was changed")\
             from None
     if args.output == "-":
-        sys.stdout.write(text + "\n")
+        sys.stdout.write(text)
     for msg in messages:
         print(msg, file=sys.stderr)
