@@ -20,12 +20,8 @@ def _solve(args) -> int:
     data = result.to_dict()
     text = json.dumps(data, indent=1)
     write_solve_outputs(result, text, args)  # all outputs staged, then renamed together
-    s0 = data["sigma0"]
-    print(f"{data['stage']}: {'converged' if data['converged'] else 'NOT converged'}"
-          f" after {data['iterations']} iterations; sigma0 {s0 if s0 is None else round(s0, 4)},"
-          f" rms {data['rms_px'] if data['rms_px'] is None else round(data['rms_px'], 3)} px;"
-          f" {len(data['photos'])}/{project.n_photos} photos, {len(data['points'])} points;"
-          f" {len(data['flagged'])} flagged marks", file=sys.stderr)
+    from .result import brief_report
+    print(brief_report(data, project.n_photos), file=sys.stderr)
     for pid, why in data["unoriented"].items():
         print(f"photo {pid} not oriented: {why}", file=sys.stderr)
     for w in data["warnings"]:
