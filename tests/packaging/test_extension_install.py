@@ -9,7 +9,8 @@ repository:
 
 1. "Install from Disk": ``bpy.ops.extensions.package_install_files`` of the
    Linux zip into the user repository, enabled on install, preferences saved.
-2. A restart: the saved preferences enable the add-on again; scipy may come
+2. A restart: the saved preferences enable the add-on again (bpy 4.2: they
+   list it, and it is enabled by name, see SOLVE); scipy may come
    *only* from the extension's own site-packages, where Blender installed the
    bundled wheel (a meta-path finder hides the development environment's
    scipy); the bundled sample is reconstructed headless through
@@ -66,9 +67,18 @@ assert "scipy" not in sys.modules
 
 import bpy
 
-bpy.ops.wm.read_userpref()  # what a restart of Blender does: enable the saved add-ons
 module = "bl_ext.user_default.cr_photogrammetry"
-enabled = module in bpy.context.preferences.addons
+if bpy.app.version >= (4, 5, 0):  # (4.3 and 4.4 not tried)
+    bpy.ops.wm.read_userpref()  # what a restart of Blender does: enable the saved add-ons
+    enabled = module in bpy.context.preferences.addons
+else:
+    # bpy 4.2: read_userpref crashes without a GPU context (it reloads the icon
+    # textures, UI_icons_reload_internal_textures); the saved preferences must
+    # list the add-on, and it is enabled as Blender's start-up enables them
+    import addon_utils
+    with open(os.path.join(bpy.utils.resource_path("USER"), "config", "userpref.blend"), "rb") as f:
+        enabled = module.encode() + b"\0" in f.read()
+    addon_utils.enable(module, default_set=True)
 ext = importlib.import_module(module)
 headless = importlib.import_module(module + ".addon.headless")
 for ob in list(bpy.data.objects):  # an empty scene
