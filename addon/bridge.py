@@ -39,6 +39,8 @@ except ImportError:  # a source checkout, with the repository root on sys.path
     from solver import pipeline, result as _result
     from solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 
+from .precision import double, doubles, set_double, set_doubles
+
 __all__ = ["solver", "ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
            "solve", "read_tables", "write_tables", "write_report", "camera_model", "undistort_marks_px"]
 
@@ -60,9 +62,9 @@ class Index:
 def camera_model(cam_props, solved=True) -> Camera:
     """A solver Camera from a crp camera (its solved values when ``solved`` and there are any)."""
     params = np.array(cam_props.best_params() if solved else cam_props.values(), float)
-    prior = np.array([getattr(cam_props, "prior_" + n) for n in PARAM_NAMES], float)
+    prior = np.array(cam_props.priors(), float)
     prior[prior <= 0] = np.nan
-    return Camera(cam_props.name, int(cam_props.width_px), int(cam_props.height_px), float(cam_props.pixel_mm),
+    return Camera(cam_props.name, int(cam_props.width_px), int(cam_props.height_px), cam_props.pixel_size(),
                   params, cam_props.estimate(), None if np.all(np.isnan(prior)) else prior)
 
 
@@ -94,7 +96,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
         if c.name in names:
             raise ProjectError(f"camera {c.name!r} is listed twice")
         names.add(c.name)
-        if c.c <= 0:
+        if double(c, "c") <= 0:
             raise ProjectError(f"camera {c.name!r}: the principal distance c must be positive (type a first value)")
     photos, mark_rows = [], []
     used_cams = []
@@ -122,12 +124,13 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
             if m.point in seen:
                 raise ProjectError(f"photo {ph.name!r}: point {m.point!r} is marked twice")
             seen.add(m.point)
-            if not (math.isfinite(m.x_px) and math.isfinite(m.y_px)):
+            x, y = m.xy()
+            if not (math.isfinite(x) and math.isfinite(y)):
                 raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} is not a number")
-            if not (0 <= m.x_px <= w and 0 <= m.y_px <= h):
-                raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} at ({m.x_px:.1f}, "
-                                   f"{m.y_px:.1f}) px is outside the {w} x {h} px image")
-            mark_rows.append((ph.name, m.point, float(m.x_px), float(m.y_px), float(m.sigma_px)))
+            if not (0 <= x <= w and 0 <= y <= h):
+                raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} at ({x:.1f}, "
+                                   f"{y:.1f}) px is outside the {w} x {h} px image")
+            mark_rows.append((ph.name, m.point, x, y, double(m, "sigma_px")))
             idx.marks.append((i, j))
         photos.append(Photo(ph.name, cam_of[ph.camera], _abspath(ph.filepath)))
         idx.photos.append(i)
@@ -145,7 +148,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
         if p.name not in marked:
             idx.warnings.append(f"{p.kind.lower()} point {p.name!r} is not marked on any photo and is left out")
             continue
-        xyz = np.array(p.control, float) + off
+        xyz = np.array(doubles(p, "control")) + off
         if p.kind == 'CHECK':
             check_rows.append((p.name, *xyz))
             continue
@@ -153,7 +156,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
             continue
         use = np.array(p.used_axes())
         xyz[~use] = np.nan
-        sig = np.array(p.control_sigma, float)
+        sig = np.array(doubles(p, "control_sigma"))
         if np.any(sig < 0):
             raise ProjectError(f"control point {p.name!r}: a standard deviation is negative")
         control_rows.append((p.name, *xyz, *sig))
@@ -161,12 +164,13 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
     for s in crp.scalebars:
         if not s.a or not s.b or s.a == s.b:
             raise ProjectError(f"scale bar {s.a!r}-{s.b!r}: it needs two different points")
-        if s.distance <= 0:
+        distance = double(s, "distance")
+        if distance <= 0:
             raise ProjectError(f"scale bar {s.a}-{s.b}: the distance must be positive")
         for q in (s.a, s.b):
             if q not in marked:
                 raise ProjectError(f"scale bar {s.a}-{s.b}: point {q!r} is not marked on any photo")
-        bars.append((s.a, s.b, float(s.distance), float(s.sigma)))
+        bars.append((s.a, s.b, distance, double(s, "sigma")))
     project = make_project(cameras, photos, mark_rows, control_rows, bars, check_rows)
     f = crp.frame
     if f.use:
@@ -182,7 +186,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
                                   plane=pidx(f.plane, "plane point", False), plane_is_z=bool(f.plane_is_z),
                                   distance_a=pidx(f.distance_a, "distance point", False),
                                   distance_b=pidx(f.distance_b, "distance point", False),
-                                  distance=float(f.distance) if f.distance > 0 else None)
+                                  distance=double(f, "distance") if double(f, "distance") > 0 else None)
     return project, idx
 
 
@@ -214,12 +218,13 @@ def scene_from_project(crp, project: Project) -> None:
     for cam in P.cameras:
         c = crp.cameras.add()
         c.name = cam.id
-        c.width_px, c.height_px, c.pixel_mm = cam.width_px, cam.height_px, cam.pixel_mm
+        c.width_px, c.height_px = cam.width_px, cam.height_px
+        set_double(c, "pixel_mm", cam.pixel_mm)
+        c.set_values(cam.params)
         for k, n in enumerate(PARAM_NAMES):
-            setattr(c, n, float(cam.params[k]))
             setattr(c, "est_" + n, n in cam.estimate)
             if cam.prior_sigma is not None and np.isfinite(cam.prior_sigma[k]):
-                setattr(c, "prior_" + n, float(cam.prior_sigma[k]))
+                set_double(c, "prior_" + n, cam.prior_sigma[k])
     m = P.marks
     order = np.lexsort((m.point, m.photo))
     by_photo = {i: [] for i in range(P.n_photos)}
@@ -235,8 +240,8 @@ def scene_from_project(crp, project: Project) -> None:
         for t in by_photo[i]:
             mk = p.marks.add()
             mk.point = P.point_ids[m.point[t]]
-            mk.x_px, mk.y_px = float(m.xy_px[t, 0]), float(m.xy_px[t, 1])
-            mk.sigma_px = float(m.sigma_px[t])
+            mk.set_xy(m.xy_px[t, 0], m.xy_px[t, 1])
+            set_double(mk, "sigma_px", m.sigma_px[t])
     kind = {}
     for q in range(len(P.control)):
         kind[int(P.control.point[q])] = ("CONTROL", q)
@@ -250,17 +255,18 @@ def scene_from_project(crp, project: Project) -> None:
         k, q = kind[j]
         pt.kind = k
         if k == "CHECK":
-            pt.control = P.checkpoints.xyz[q] - off
+            set_doubles(pt, "control", P.checkpoints.xyz[q] - off)
             continue
         xyz = P.control.xyz[q]
         have = np.isfinite(xyz)
         pt.control_use = 'FULL' if have.all() else ('Z' if have[2] and not have[0] else 'XY')
-        pt.control = np.where(have, xyz - off, 0.0)
-        pt.control_sigma = np.nan_to_num(P.control.sigma[q])
+        set_doubles(pt, "control", np.where(have, xyz - off, 0.0))
+        set_doubles(pt, "control_sigma", np.nan_to_num(P.control.sigma[q]))
     for b in range(len(P.scalebars)):
         s = crp.scalebars.add()
         s.a, s.b = P.point_ids[P.scalebars.a[b]], P.point_ids[P.scalebars.b[b]]
-        s.distance, s.sigma = float(P.scalebars.distance[b]), float(P.scalebars.sigma[b])
+        set_double(s, "distance", P.scalebars.distance[b])
+        set_double(s, "sigma", P.scalebars.sigma[b])
     crp.frame.use = P.frame is not None
     if P.frame is not None:
         f = crp.frame
@@ -269,7 +275,7 @@ def scene_from_project(crp, project: Project) -> None:
         f.origin, f.x_axis, f.plane = name(P.frame.origin), name(P.frame.x_axis), name(P.frame.plane)
         f.plane_is_z = P.frame.plane_is_z
         f.distance_a, f.distance_b = name(P.frame.distance_a), name(P.frame.distance_b)
-        f.distance = P.frame.distance or 0.0
+        set_double(f, "distance", P.frame.distance or 0.0)
     crp.active_photo_index = 0 if len(crp.photos) else -1
     crp.active_point_index = 0 if len(crp.points) else -1
     crp.active_camera_index = 0 if len(crp.cameras) else -1
@@ -319,25 +325,25 @@ def apply_result(crp, result, index: Index) -> None:
     for k, ci in enumerate(index.cameras):
         c = crp.cameras[ci]
         c.solved = True
-        c.solved_params = [_f(v) for v in result.camera_params[k]]
+        set_doubles(c, "solved_params", [_f(v) for v in result.camera_params[k]])
         std = result.camera_std[k] if result.camera_std is not None else np.zeros(10)
-        c.solved_std = [_f(v) for v in std]
+        set_doubles(c, "solved_std", [_f(v) for v in std])
     rms = result.photo_rms_px()
     for i, pi in enumerate(index.photos):
         ph = crp.photos[pi]
         ph.method = result.method[i] if i < len(result.method) else ""
         ph.oriented = bool(result.photo_ok[i])
         ph.reason = str(result.unoriented.get(ph.name, ""))
-        ph.rms_px = _f(rms[i])
+        set_double(ph, "rms_px", _f(rms[i]))
         if not ph.oriented:
             continue
         R = result.R[i]
-        ph.R = [float(v) for v in R.ravel()]
-        ph.center = result.X0[i] - off
-        ph.angles_deg = np.degrees(_rot.to_opk(R))
-        ph.center_std = np.nan_to_num(result.X0_std[i]) if result.X0_std is not None else (0, 0, 0)
-        ph.angle_std_deg = np.degrees(np.nan_to_num(result.angle_std[i])) if result.angle_std is not None \
-            else (0, 0, 0)
+        set_doubles(ph, "R", R.ravel())
+        set_doubles(ph, "center", result.X0[i] - off)
+        set_doubles(ph, "angles_deg", np.degrees(_rot.to_opk(R)))
+        set_doubles(ph, "center_std", np.nan_to_num(result.X0_std[i]) if result.X0_std is not None else (0, 0, 0))
+        set_doubles(ph, "angle_std_deg", np.degrees(np.nan_to_num(result.angle_std[i]))
+                    if result.angle_std is not None else (0, 0, 0))
     rays = result.point_rays()
     cov = getattr(result, "xyz_cov", None)
     check_of = {P.point_ids[P.checkpoints.point[q]]: q for q in range(len(P.checkpoints))}
@@ -349,21 +355,21 @@ def apply_result(crp, result, index: Index) -> None:
         if not result.point_ok[j]:
             continue
         pt.solved = True
-        pt.xyz = result.xyz[j] - off
-        pt.std = np.nan_to_num(result.xyz_std[j]) if result.xyz_std is not None else (0, 0, 0)
+        set_doubles(pt, "xyz", result.xyz[j] - off)
+        set_doubles(pt, "std", np.nan_to_num(result.xyz_std[j]) if result.xyz_std is not None else (0, 0, 0))
         pt.rays = int(rays[j])
         if cov is not None and np.all(np.isfinite(cov[j])):
             C = cov[j]
-            pt.cov = (C[0, 0], C[1, 1], C[2, 2], C[0, 1], C[0, 2], C[1, 2])
+            set_doubles(pt, "cov", (C[0, 0], C[1, 1], C[2, 2], C[0, 1], C[0, 2], C[1, 2]))
             pt.has_cov = True
         if pid in check_of:
-            pt.check_diff = result.xyz[j] - P.checkpoints.xyz[check_of[pid]]
+            set_doubles(pt, "check_diff", result.xyz[j] - P.checkpoints.xyz[check_of[pid]])
     if result.residuals_px is not None:
         for t, (pi, mi) in enumerate(index.marks):
             v = result.residuals_px[t]
             m = crp.photos[pi].marks[mi]
             if np.all(np.isfinite(v)):
-                m.residual = v
+                set_doubles(m, "residual", v)
                 m.has_residual = True
     r = crp.result
     for fl in result.flagged:
@@ -374,15 +380,15 @@ def apply_result(crp, result, index: Index) -> None:
         item = r.flagged.add()
         item.photo, item.point = str(fl.get("photo", "")), str(fl.get("point", ""))
         v = np.asarray(fl.get("residual_px", (0.0, 0.0)), float)
-        item.residual = np.nan_to_num(v)
-        item.size = _f(np.hypot(*v))
-        item.w = _f(fl.get("w", 0.0))
+        set_doubles(item, "residual", np.nan_to_num(v))
+        set_double(item, "size", _f(np.hypot(*v)))
+        set_double(item, "w", _f(fl.get("w", 0.0)))
     r.valid = True
     r.stage = result.stage
     r.converged = bool(result.converged)
     r.message = str(result.message)[:1000]
-    r.sigma0 = _f(result.sigma0)
-    r.rms_px = _f(result.rms_px)
+    set_double(r, "sigma0", _f(result.sigma0))
+    set_double(r, "rms_px", _f(result.rms_px))
     r.redundancy = int(result.redundancy)
     r.iterations = int(result.iterations)
     r.datum = str(result.datum)
@@ -486,8 +492,8 @@ def project_points_px(crp, photo, xyz_rel) -> np.ndarray:
     if cam is None or not photo.oriented:
         return np.full((len(xyz_rel), 2), np.nan)
     model = camera_model(cam)
-    R = np.array(photo.R, float).reshape(3, 3)
-    X0 = np.array(photo.center, float)
+    R = np.array(doubles(photo, "R")).reshape(3, 3)
+    X0 = np.array(doubles(photo, "center"))
     X = np.asarray(xyz_rel, float).reshape(-1, 3)
     uvw = _cm.camera_coordinates(R, X0, X)
     out = np.full((len(X), 2), np.nan)

@@ -30,6 +30,7 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from . import bridge, viewmath
+from .precision import double, doubles
 
 _handle = None
 
@@ -85,7 +86,7 @@ def _orientation(crp, photo):
     if cam is None or not photo.oriented:
         return None
     model = bridge.camera_model(cam)
-    return model, np.array(photo.R, float).reshape(3, 3), np.array(photo.center, float)
+    return model, np.array(doubles(photo, "R")).reshape(3, 3), np.array(doubles(photo, "center"))
 
 
 def overlay_geometry(crp, photo, want_epipolar=True):
@@ -105,7 +106,7 @@ def overlay_geometry(crp, photo, want_epipolar=True):
     marked = {m.point for m in photo.marks}
     names = [p.name for p in crp.points if p.solved and p.name not in marked]
     if names:
-        xyz = np.array([tuple(crp.points[n].xyz) for n in names], float)
+        xyz = np.array([doubles(crp.points[n], "xyz") for n in names], float)
         xy, vis = epi.predict_px(model, R, X0, xyz)
         out["pred_names"] = [n for n, v in zip(names, vis) if v]
         out["pred_xy"] = xy[vis]
@@ -126,7 +127,7 @@ def overlay_geometry(crp, photo, want_epipolar=True):
         o = _orientation(crp, other)
         if o is None:
             continue
-        curves = epi.epipolar_polyline(o[0], o[1], o[2], (m.x_px, m.y_px), model, R, X0)
+        curves = epi.epipolar_polyline(o[0], o[1], o[2], m.xy(), model, R, X0)
         if curves:
             out["epipolar"][name] = curves
         if len(out["epipolar"]) >= 200:  # enough to guide; keep the redraw fast
@@ -229,15 +230,15 @@ def draw_photo_overlay(context):
             _text(mid[0] + 6, mid[1] + 6, f"{active} (epipolar)", COL_EPI_ACTIVE, font_size)
 
     marks = list(photo.marks)
-    xy = np.array([(m.x_px, m.y_px) for m in marks], float).reshape(-1, 2)
+    xy = np.array([m.xy() for m in marks], float).reshape(-1, 2)
     reg = vm.px_to_region(xy) if len(marks) else np.zeros((0, 2))
 
     # residual vectors
     if st.show_residuals and len(marks):
         idx = [k for k, m in enumerate(marks) if m.has_residual]
         if idx:
-            v = np.array([tuple(marks[k].residual) for k in idx], float)
-            sig = np.array([marks[k].sigma_px for k in idx], float)
+            v = np.array([doubles(marks[k], "residual") for k in idx], float)
+            sig = np.array([double(marks[k], "sigma_px") for k in idx], float)
             a, b = viewmath.residual_segments(xy[idx], v, st.residual_scale)
             ra, rb = vm.px_to_region(a), vm.px_to_region(b)
             coords = np.stack([ra, rb], axis=1).reshape(-1, 2)

@@ -222,9 +222,10 @@ class CRP_OT_import_calibration(Operator):
                 return {'CANCELLED'}
             item = p.cameras.get(name) or p.cameras.add()
             item.name = name
-            item.width_px, item.height_px, item.pixel_mm = cam.width_px, cam.height_px, cam.pixel_mm
+            item.width_px, item.height_px = cam.width_px, cam.height_px
+            bridge.set_double(item, "pixel_mm", cam.pixel_mm)
             for n, v in values.items():
-                setattr(item, n, v)
+                bridge.set_double(item, n, v)
             item.note = str(data.get("source", {}).get("note", os.path.basename(path)))
             self.report({'INFO'}, f"Camera {name!r} is in the library")
             return {'FINISHED'}
@@ -239,9 +240,10 @@ class CRP_OT_import_calibration(Operator):
                 any(ph.camera == target.name for ph in crp.photos):
             self.report({'WARNING'}, f"{os.path.basename(path)} is for {cam.width_px} x {cam.height_px} px photos;"
                         f" camera {target.name!r} had {target.width_px} x {target.height_px} px")
-        target.width_px, target.height_px, target.pixel_mm = cam.width_px, cam.height_px, cam.pixel_mm
+        target.width_px, target.height_px = cam.width_px, cam.height_px
+        bridge.set_double(target, "pixel_mm", cam.pixel_mm)
         for n, v in values.items():
-            setattr(target, n, v)
+            bridge.set_double(target, n, v)
             setattr(target, "est_" + n, False)
         target.solved = False
         self.report({'INFO'}, f"Camera {target.name!r} set from {os.path.basename(path)} (calibrated, all fixed)")

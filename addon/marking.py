@@ -32,6 +32,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
 from bpy.types import Operator, PropertyGroup, WorkSpaceTool
 
 from . import bridge, drawing, viewmath
+from .precision import set_double
 
 REFINE_ITEMS = (
     ('NONE', "None", "Keep the mark where it was clicked"),
@@ -136,10 +137,10 @@ def add_mark(crp, photo, point, x, y, sigma=None):
     if k < 0:
         m = photo.marks.add()
         m.point = point
-        m.sigma_px = sigma if sigma is not None else crp.settings.default_sigma_px
+        set_double(m, "sigma_px", sigma if sigma is not None else crp.settings.default_sigma_px)
         k = len(photo.marks) - 1
     m = photo.marks[k]
-    m.x_px, m.y_px = x, y
+    m.set_xy(x, y)
     m.has_residual = False
     m.flagged = False
     photo.active_mark_index = k
@@ -163,7 +164,7 @@ def _editor_state(context):
 def _mark_under_cursor(photo, vm, cursor, radius):
     if not len(photo.marks):
         return -1
-    xy = np.array([(m.x_px, m.y_px) for m in photo.marks], float)
+    xy = np.array([m.xy() for m in photo.marks], float)
     return viewmath.nearest(vm.px_to_region(xy), cursor, radius)
 
 
@@ -367,12 +368,12 @@ class CRP_OT_mark_refine(Operator):
         for k in ks:
             m = photo.marks[k]
             try:
-                x, y = refine_position(crp, photo, (m.x_px, m.y_px), self.kind, self.radius)
+                x, y = refine_position(crp, photo, m.xy(), self.kind, self.radius)
             except ValueError as e:
                 failed.append(f"{m.point} ({e})")
                 continue
-            shift.append(np.hypot(x - m.x_px, y - m.y_px))
-            m.x_px, m.y_px = x, y
+            shift.append(np.hypot(x - m.xy()[0], y - m.xy()[1]))
+            m.set_xy(x, y)
             m.has_residual = m.flagged = False
             moved += 1
         if failed:
@@ -417,7 +418,7 @@ class CRP_OT_show_mark(Operator):
         if photo.image is not None:
             space.image = photo.image
         if k >= 0:
-            centre_view_on(context, area, crp, photo, (photo.marks[k].x_px, photo.marks[k].y_px), self.zoom)
+            centre_view_on(context, area, crp, photo, photo.marks[k].xy(), self.zoom)
         _redraw(context)
         return {'FINISHED'}
 
@@ -491,7 +492,7 @@ class CRP_OT_mark_click(Operator):
                 set_active_point(crp, m.point)
                 self._photo = photo.name
                 self._k = k
-                self._orig = (m.x_px, m.y_px)
+                self._orig = m.xy()
                 self._last = cursor
                 self._moved = False
                 context.window_manager.modal_handler_add(self)
@@ -542,8 +543,8 @@ class CRP_OT_mark_click(Operator):
             now = (float(event.mouse_region_x), float(event.mouse_region_y))
             d = vm.region_to_px(now) - vm.region_to_px(self._last)
             f = 0.1 if event.shift else 1.0
-            m.x_px += f * d[0]
-            m.y_px += f * d[1]
+            x, y = m.xy()
+            m.set_xy(x + f * d[0], y + f * d[1])
             self._last = now
             self._moved = True
             _redraw(context)
@@ -554,7 +555,7 @@ class CRP_OT_mark_click(Operator):
                 m.has_residual = m.flagged = False
             return {'FINISHED'}
         if event.type in {'RIGHTMOUSE', 'ESC'}:
-            m.x_px, m.y_px = self._orig
+            m.set_xy(*self._orig)
             context.workspace.status_text_set(None)
             _redraw(context)
             return {'CANCELLED'}

@@ -9,6 +9,7 @@ import bpy
 from bpy.props import CollectionProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import AddonPreferences, PropertyGroup
 
+from .precision import double, set_double
 from .properties import PARAM_NAMES
 
 ROOT_PACKAGE = __package__.rpartition(".")[0] or __package__
@@ -26,21 +27,24 @@ class CRP_LibraryCamera(PropertyGroup):
     }
 
     def params(self):
-        return [getattr(self, n) for n in PARAM_NAMES]
+        """The calibration (doubles) in PARAM_NAMES order."""
+        return [double(self, n) for n in PARAM_NAMES]
 
     def copy_to(self, cam):
         """Copy this calibration into a scene camera (crp.cameras item), all fixed."""
-        cam.width_px, cam.height_px, cam.pixel_mm = self.width_px, self.height_px, self.pixel_mm
+        cam.width_px, cam.height_px = self.width_px, self.height_px
+        set_double(cam, "pixel_mm", double(self, "pixel_mm"))
+        cam.set_values(self.params())
         for n in PARAM_NAMES:
-            setattr(cam, n, getattr(self, n))
             setattr(cam, "est_" + n, False)
 
     def copy_from(self, cam, use_solved=True):
         """Take a scene camera's calibration (its solved values if any)."""
-        self.width_px, self.height_px, self.pixel_mm = cam.width_px, cam.height_px, cam.pixel_mm
+        self.width_px, self.height_px = cam.width_px, cam.height_px
+        set_double(self, "pixel_mm", cam.pixel_size())
         vals = cam.best_params() if use_solved else cam.values()
         for n, v in zip(PARAM_NAMES, vals):
-            setattr(self, n, v)
+            set_double(self, n, v)
 
 
 class CRP_Preferences(AddonPreferences):

@@ -18,11 +18,26 @@ therefore held *relative to* ``crp.offset`` (a whole-number shift, int32),
 which the bridge adds back before solving (in float64) and which the scene
 leaves out (the Blender scene is in the shifted frame, like any georeferenced
 scene).  ``crp.offset`` is (0, 0, 0) unless the imported control is large.
+
+Double precision.  Blender float properties hold 32 bits: near X 9000 m a
+float32 step is 0.5 mm, on an 8000 px photo 0.0005 px.  Every value listed in
+:data:`DOUBLES` is therefore kept as a 64-bit IDProperty under the property's
+own name (``item["x_px"] = 1234.5678``): Blender's RNA accepts a double
+IDProperty for a float property, so the UI shows and edits it as before (at
+float precision: a value typed in the UI is rounded to float32), while
+:func:`double` / :func:`doubles` read, and :func:`set_double` /
+:func:`set_doubles` write, all 64 bits.  The doubles are saved in the .blend,
+kept by undo and survive a reload.  Code that reads or writes these values for
+computation must go through these four functions (or the methods built on
+them: ``CRP_Mark.xy``, ``CRP_Camera.values`` ...); ``item.x_px`` is the float32
+view.  Assigning through RNA (``item.x_px = v``) stores float32 precision.
 """
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
                        IntProperty, IntVectorProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
+
+from .precision import double, doubles, set_double, set_doubles  # noqa: F401  (re-exported)
 
 #: the camera parameters, in the solver's order (solver.project.PARAM_NAMES)
 PARAM_NAMES = ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
@@ -71,15 +86,26 @@ class CRP_Camera(PropertyGroup):
     }
 
     def values(self):
-        """The known / first values as a list in PARAM_NAMES order."""
-        return [getattr(self, n) for n in PARAM_NAMES]
+        """The known / first values (doubles) as a list in PARAM_NAMES order."""
+        return [double(self, n) for n in PARAM_NAMES]
+
+    def set_values(self, values):
+        for n, v in zip(PARAM_NAMES, values, strict=True):
+            set_double(self, n, v)
+
+    def priors(self):
+        """A-priori standard deviations (doubles) in PARAM_NAMES order, 0 = none."""
+        return [double(self, "prior_" + n) for n in PARAM_NAMES]
+
+    def pixel_size(self) -> float:
+        return double(self, "pixel_mm")
 
     def estimate(self):
         return tuple(n for n in PARAM_NAMES if getattr(self, "est_" + n))
 
     def best_params(self):
-        """The solved values when there are any, else the known / first values."""
-        return list(self.solved_params) if self.solved else self.values()
+        """The solved values when there are any, else the known / first values (doubles)."""
+        return doubles(self, "solved_params") if self.solved else self.values()
 
 
 # -- photos and marks -----------------------------------------------------------------
@@ -97,6 +123,14 @@ class CRP_Mark(PropertyGroup):
     has_residual: BoolProperty(name="Has residual", default=False)
     flagged: BoolProperty(name="Flagged", description="The last solve flagged this mark as a likely blunder",
                           default=False)
+
+    def xy(self):
+        """(x, y) in pixels, doubles."""
+        return double(self, "x_px"), double(self, "y_px")
+
+    def set_xy(self, x, y):
+        set_double(self, "x_px", x)
+        set_double(self, "y_px", y)
 
 
 class CRP_Photo(PropertyGroup):
@@ -281,6 +315,18 @@ class CRP_Scene(PropertyGroup):
             k += 1
         return str(k)
 
+
+#: the float properties kept in double precision, per class (see the module docstring)
+DOUBLES = {
+    "CRP_Camera": ("pixel_mm", *PARAM_NAMES, *("prior_" + n for n in PARAM_NAMES), "solved_params", "solved_std"),
+    "CRP_Mark": ("x_px", "y_px", "sigma_px", "residual"),
+    "CRP_Photo": ("R", "center", "center_std", "angles_deg", "angle_std_deg", "rms_px"),
+    "CRP_Point": ("control", "control_sigma", "xyz", "std", "cov", "check_diff"),
+    "CRP_ScaleBar": ("distance", "sigma"),
+    "CRP_Frame": ("distance",),
+    "CRP_Flag": ("residual", "size", "w"),
+    "CRP_Result": ("sigma0", "rms_px"),
+}
 
 classes = (CRP_Text, CRP_Camera, CRP_Mark, CRP_Photo, CRP_Point, CRP_ScaleBar, CRP_Frame, CRP_Settings,
            CRP_Flag, CRP_Result, CRP_Scene)

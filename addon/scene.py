@@ -30,6 +30,7 @@ import numpy as np
 from mathutils import Matrix
 
 from . import bridge
+from .precision import doubles
 
 ROOT_NAME = "Photogrammetry"
 ROLE = "crp_role"  # custom property on our collections: root / cameras / points / precision
@@ -94,18 +95,18 @@ def camera_name(photo_id: str) -> str:
 
 def photo_matrix(photo) -> Matrix:
     """matrix_world of a photo's camera: rotation R^T (camera -> world), translation X0."""
-    R = np.array(photo.R, float).reshape(3, 3)
+    R = np.array(doubles(photo, "R")).reshape(3, 3)
     M = np.eye(4)
     M[:3, :3] = R.T
-    M[:3, 3] = np.array(photo.center, float)
+    M[:3, 3] = doubles(photo, "center")
     return Matrix(M.tolist())
 
 
 def set_camera_data(cam_data, cam_props):
     """Lens, sensor and shift of a Blender camera from the crp camera's solved values."""
     p = cam_props.best_params()
-    w_mm = cam_props.width_px * cam_props.pixel_mm
-    h_mm = cam_props.height_px * cam_props.pixel_mm
+    w_mm = cam_props.width_px * cam_props.pixel_size()
+    h_mm = cam_props.height_px * cam_props.pixel_size()
     cam_data.type = 'PERSP'
     cam_data.lens_unit = 'MILLIMETERS'
     cam_data.lens = p[0]
@@ -187,8 +188,8 @@ def undistorted_image(photo, cam_props, directory=None):
     if not bridge.has_distortion(cam_props):
         return img
     w, h = cam_props.width_px, cam_props.height_px
-    params = ",".join(f"{v:.9g}" for v in cam_props.best_params())
-    key = hashlib.sha1(f"{_source_key(img)}|{w}x{h}@{cam_props.pixel_mm:.9g}|{params}".encode()).hexdigest()[:16]
+    params = ",".join(f"{v:.17g}" for v in cam_props.best_params())
+    key = hashlib.sha1(f"{_source_key(img)}|{w}x{h}@{cam_props.pixel_size():.17g}|{params}".encode()).hexdigest()[:16]
     ext = ".jpg" if img.file_format == 'JPEG' else ".png"
     safe = re.sub(r"[^A-Za-z0-9._-]+", "_", photo.name)
     path = os.path.join(directory or cache_dir(), f"{safe}_{key}{ext}")
@@ -237,8 +238,8 @@ def _set_background(cam_data, image):
 
 # -- the whole scene -----------------------------------------------------------------------
 def scene_extent(crp) -> float:
-    pts = [tuple(p.xyz) for p in crp.points if p.solved]
-    pts += [tuple(ph.center) for ph in crp.photos if ph.oriented]
+    pts = [doubles(p, "xyz") for p in crp.points if p.solved]
+    pts += [doubles(ph, "center") for ph in crp.photos if ph.oriented]
     if len(pts) < 2:
         return 1.0
     a = np.array(pts, float)
@@ -262,17 +263,17 @@ def _unit_sphere():
 
 def _ellipsoid_matrix(pt, scale) -> Matrix:
     if pt.has_cov:
-        xx, yy, zz, xy, xz, yz = pt.cov
+        xx, yy, zz, xy, xz, yz = doubles(pt, "cov")
         C = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]], float)
         lam, V = np.linalg.eigh(C)
         if np.linalg.det(V) < 0:
             V[:, 0] = -V[:, 0]
         A = V @ np.diag(np.sqrt(np.clip(lam, 0, None)) * scale)
     else:
-        A = np.diag(np.array(pt.std, float) * scale)
+        A = np.diag(np.array(doubles(pt, "std")) * scale)
     M = np.eye(4)
     M[:3, :3] = A
-    M[:3, 3] = np.array(pt.xyz, float)
+    M[:3, 3] = doubles(pt, "xyz")
     return Matrix(M.tolist())
 
 
@@ -349,7 +350,7 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
         obj.empty_display_type = DISPLAY[pt.kind]
         obj.empty_display_size = size
         obj["crp_kind"] = pt.kind
-        obj.matrix_world = Matrix.Translation(tuple(pt.xyz))
+        obj.matrix_world = Matrix.Translation(doubles(pt, "xyz"))
         obj.show_name = True
         pt.object = obj
         counts["points"] += 1
@@ -367,7 +368,7 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
     if st.show_ellipsoids:
         mesh = _unit_sphere()
         for pt in crp.points:
-            if not pt.solved or not (pt.has_cov or any(s > 0 for s in pt.std)):
+            if not pt.solved or not (pt.has_cov or any(s > 0 for s in doubles(pt, "std"))):
                 continue
             wanted.add(pt.name)
             obj = have.get(pt.name)
