@@ -12,7 +12,7 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from . import bridge, exif
+from . import bridge, exif, properties
 from . import scene as crp_scene
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
@@ -274,10 +274,17 @@ _running = {"op": None}
 
 
 def apply_and_build(context_scene, result, index, *, backgrounds=True, cache=None):
-    """After a successful solve: write the result into crp and update the scene."""
+    """After a successful solve: write the result into crp and update the scene, all
+    or nothing: if either fails or is interrupted, crp's previous solution and the
+    previous scene are left exactly as they were and the error propagates."""
     crp = context_scene.crp
-    bridge.apply_result(crp, result, index)
-    return crp_scene.build_scene(context_scene, backgrounds=backgrounds, cache=cache)
+    before = properties.snapshot_solution(crp)
+    try:
+        bridge.apply_result(crp, result, index)
+        return crp_scene.build_scene(context_scene, backgrounds=backgrounds, cache=cache)
+    except BaseException:
+        properties.restore_solution(crp, before)
+        raise
 
 
 def solve_scene(scene, *, backgrounds=True, cache=None, **options):

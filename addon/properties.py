@@ -316,6 +316,74 @@ class CRP_Scene(PropertyGroup):
         return str(k)
 
 
+# -- the solution held in crp, for all-or-nothing updates ------------------------------------------
+#: what a solve and a scene build change, per collection of crp
+SOLUTION = {
+    "cameras": ("solved", "solved_params", "solved_std"),
+    "photos": ("method", "oriented", "reason", "rms_px", "R", "center", "center_std", "angles_deg",
+               "angle_std_deg", "object", "image"),
+    "points": ("reason", "solved", "xyz", "std", "cov", "has_cov", "rays", "check_diff", "object"),
+}
+MARK_SOLUTION = ("residual", "has_residual", "flagged")
+RESULT_FIELDS = ("valid", "stage", "converged", "message", "sigma0", "rms_px", "redundancy", "iterations", "datum",
+                 "n_oriented", "n_points", "time_s", "active_flag_index", "json")
+FLAG_FIELDS = ("photo", "point", "residual", "size", "w")
+_ABSENT = object()
+
+
+def _raw(item, name):
+    """A property's stored value exactly (64-bit floats, ID pointers), or _ABSENT if never set."""
+    if item.bl_rna.properties[name].type == 'FLOAT':
+        v = item.get(name, _ABSENT)
+        return v.to_list() if hasattr(v, "to_list") else v
+    return getattr(item, name)
+
+
+def _put(item, name, value):
+    if item.bl_rna.properties[name].type != 'FLOAT':
+        setattr(item, name, value)
+    elif value is _ABSENT:
+        item.pop(name, None)
+    else:
+        item[name] = value
+
+
+def snapshot_solution(crp) -> dict:
+    """Everything a solve and a scene build change in ``crp`` (see :data:`SOLUTION`), exactly."""
+    snap = {key: [[_raw(it, n) for n in names] for it in getattr(crp, key)] for key, names in SOLUTION.items()}
+    snap["marks"] = [[[_raw(m, n) for n in MARK_SOLUTION] for m in ph.marks] for ph in crp.photos]
+    r = crp.result
+    snap["result"] = [_raw(r, n) for n in RESULT_FIELDS]
+    snap["warnings"] = [w.name for w in r.warnings]
+    snap["flagged"] = [[_raw(f, n) for n in FLAG_FIELDS] for f in r.flagged]
+    return snap
+
+
+def restore_solution(crp, snap) -> None:
+    """Put ``crp`` back as :func:`snapshot_solution` found it (points added since are removed)."""
+    while len(crp.points) > len(snap["points"]):
+        crp.points.remove(len(crp.points) - 1)
+    for key, names in SOLUTION.items():
+        for it, values in zip(getattr(crp, key), snap[key]):
+            for n, v in zip(names, values):
+                _put(it, n, v)
+    for ph, marks in zip(crp.photos, snap["marks"]):
+        for m, values in zip(ph.marks, marks):
+            for n, v in zip(MARK_SOLUTION, values):
+                _put(m, n, v)
+    r = crp.result
+    r.warnings.clear()
+    for w in snap["warnings"]:
+        r.warnings.add().name = w
+    r.flagged.clear()
+    for values in snap["flagged"]:
+        f = r.flagged.add()
+        for n, v in zip(FLAG_FIELDS, values):
+            _put(f, n, v)
+    for n, v in zip(RESULT_FIELDS, snap["result"]):
+        _put(r, n, v)
+
+
 #: the float properties kept in double precision, per class (see the module docstring)
 DOUBLES = {
     "CRP_Camera": ("pixel_mm", *PARAM_NAMES, *("prior_" + n for n in PARAM_NAMES), "solved_params", "solved_std"),

@@ -27,7 +27,7 @@ import tempfile
 
 import bpy
 import numpy as np
-from mathutils import Matrix
+from mathutils import Matrix, Vector
 
 from . import bridge
 from .precision import doubles
@@ -47,16 +47,21 @@ def _find_collection(role, parent=None):
     return None
 
 
-def collections(scene, create=True) -> dict:
-    """Our collections by role (root, cameras, points, precision), created and linked if missing."""
+def collections(scene, create=True, tx=None) -> dict:
+    """Our collections by role (root, cameras, points, precision), created and linked if missing
+    (``tx``: a :class:`Transaction` that removes them again on rollback)."""
     root = _find_collection("root")
     if root is None:
         if not create:
             return {}
         root = bpy.data.collections.new(ROOT_NAME)
         root[ROLE] = "root"
+        if tx is not None:
+            tx.created(root)
     if create and root.name not in scene.collection.children and not _in_tree(scene.collection, root):
         scene.collection.children.link(root)
+        if tx is not None:
+            tx.on_rollback(lambda: root.name in scene.collection.children and scene.collection.children.unlink(root))
     out = {"root": root}
     for role, name in CHILDREN:
         c = _find_collection(role, root)
@@ -64,6 +69,8 @@ def collections(scene, create=True) -> dict:
             c = bpy.data.collections.new(name)
             c[ROLE] = role
             root.children.link(c)
+            if tx is not None:
+                tx.created(c)
         out[role] = c
     return out
 
@@ -86,6 +93,87 @@ def _remove_object(obj):
             bpy.data.meshes.remove(data)
 
 
+# -- all or nothing ----------------------------------------------------------------------------
+class Transaction:
+    """The changes of one scene build, undone together when the build fails.
+
+    Attributes are set through :meth:`set` (the old value is kept), new
+    data-blocks are announced with :meth:`created` (removed on rollback),
+    removals of our old objects wait in :meth:`remove` until :meth:`commit`,
+    and anything else registers its own undo with :meth:`on_rollback`."""
+
+    def __init__(self):
+        self._undo = []  # callables, run in reverse order on rollback
+        self._remove = []
+
+    def set(self, target, attr, value):
+        old = getattr(target, attr)
+        if isinstance(old, (str, int, float, bool, type(None), bpy.types.ID)):
+            pass
+        elif isinstance(old, (Matrix, Vector)):  # views into the data: keep a copy
+            old = old.copy()
+        else:
+            old = tuple(old)
+        setattr(target, attr, value)
+        self._undo.append(lambda: setattr(target, attr, old))
+
+    def set_item(self, target, key, value):
+        had, old = key in target, target.get(key)
+        target[key] = value
+        self._undo.append(lambda: target.__setitem__(key, old) if had else target.pop(key, None))
+
+    def created(self, datablock):
+        self._undo.append(lambda: _remove_datablock(datablock))
+
+    def on_rollback(self, undo):
+        self._undo.append(undo)
+
+    def remove(self, obj):
+        self._remove.append(obj)
+
+    def commit(self):
+        for obj in self._remove:
+            _remove_object(obj)
+        self._undo.clear()
+        self._remove.clear()
+
+    def rollback(self):
+        while self._undo:
+            try:
+                self._undo.pop()()
+            except (ReferenceError, RuntimeError, KeyError):  # already gone
+                pass
+        self._remove.clear()
+
+
+def _remove_datablock(db):
+    if isinstance(db, bpy.types.Object):
+        _remove_object(db)
+    elif isinstance(db, bpy.types.Collection):
+        bpy.data.collections.remove(db)
+    elif isinstance(db, bpy.types.Image):
+        bpy.data.images.remove(db)
+    elif isinstance(db, bpy.types.Camera):
+        bpy.data.cameras.remove(db)
+    elif isinstance(db, bpy.types.Mesh):
+        bpy.data.meshes.remove(db)
+
+
+def _save_backgrounds(tx, cam_data):
+    """Undo for _set_background: the camera's background list as it was."""
+    before = [(bg.source, bg.image, bg.frame_method, bg.alpha, bg.display_depth) for bg in cam_data.background_images]
+    show = cam_data.show_background_images
+
+    def undo():
+        bgs = cam_data.background_images
+        bgs.clear()
+        for source, image, method, alpha, depth in before:
+            bg = bgs.new()
+            bg.source, bg.image, bg.frame_method, bg.alpha, bg.display_depth = source, image, method, alpha, depth
+        cam_data.show_background_images = show
+    tx.on_rollback(undo)
+
+
 # -- camera geometry -------------------------------------------------------------------------
 def camera_name(photo_id: str) -> str:
     """The camera object of a photo is "Photo <id>", so that it never takes the
@@ -102,26 +190,26 @@ def photo_matrix(photo) -> Matrix:
     return Matrix(M.tolist())
 
 
-def set_camera_data(cam_data, cam_props):
-    """Lens, sensor and shift of a Blender camera from the crp camera's solved values."""
+def camera_data_values(cam_props) -> dict:
+    """Lens, sensor and shift of a Blender camera from the crp camera's solved values
+    (attribute name -> value, in the order to set them)."""
     p = cam_props.best_params()
     w_mm = cam_props.width_px * cam_props.pixel_size()
     h_mm = cam_props.height_px * cam_props.pixel_size()
-    cam_data.type = 'PERSP'
-    cam_data.lens_unit = 'MILLIMETERS'
-    cam_data.lens = p[0]
-    if cam_props.width_px >= cam_props.height_px:
-        cam_data.sensor_fit = 'HORIZONTAL'
-        cam_data.sensor_width = w_mm
-        cam_data.sensor_height = h_mm
-        size = w_mm
-    else:
-        cam_data.sensor_fit = 'VERTICAL'
-        cam_data.sensor_height = h_mm
-        cam_data.sensor_width = w_mm
-        size = h_mm
-    cam_data.shift_x = -p[1] / size
-    cam_data.shift_y = -p[2] / size
+    landscape = cam_props.width_px >= cam_props.height_px
+    size = w_mm if landscape else h_mm
+    return {"type": 'PERSP', "lens_unit": 'MILLIMETERS', "lens": p[0],
+            "sensor_fit": 'HORIZONTAL' if landscape else 'VERTICAL', "sensor_width": w_mm, "sensor_height": h_mm,
+            "shift_x": -p[1] / size, "shift_y": -p[2] / size}
+
+
+def set_camera_data(cam_data, cam_props, tx=None):
+    """Lens, sensor and shift of a Blender camera from the crp camera's solved values."""
+    for attr, value in camera_data_values(cam_props).items():
+        if tx is None:
+            setattr(cam_data, attr, value)
+        else:
+            tx.set(cam_data, attr, value)
 
 
 def look_through(scene, photo):
@@ -157,14 +245,25 @@ def cache_dir() -> str:
     return d
 
 
-def photo_image(photo):
+def _load_image(path, tx=None):
+    before = len(bpy.data.images)
+    img = bpy.data.images.load(path, check_existing=True)
+    if tx is not None and len(bpy.data.images) > before:
+        tx.created(img)
+    return img
+
+
+def photo_image(photo, tx=None):
     """The photo's Blender image (loaded from its file if needed), or None."""
     img = photo.image
     if img is None and photo.filepath:
         path = bpy.path.abspath(photo.filepath)
         if os.path.exists(path):
-            img = bpy.data.images.load(path, check_existing=True)
-            photo.image = img
+            img = _load_image(path, tx)
+            if tx is None:
+                photo.image = img
+            else:
+                tx.set(photo, "image", img)
     return img
 
 
@@ -178,11 +277,12 @@ def _source_key(img) -> str:
     return hashlib.sha1(buf.tobytes()).hexdigest()
 
 
-def undistorted_image(photo, cam_props, directory=None):
+def undistorted_image(photo, cam_props, directory=None, tx=None):
     """The photo undistorted by its camera's solved distortion, as a Blender image;
     made once per (photo, camera parameters) and cached on disk.  Without
-    distortion, the photo itself."""
-    img = photo_image(photo)
+    distortion, the photo itself.  ``tx``: a Transaction that removes the images
+    this loads again on rollback."""
+    img = photo_image(photo, tx)
     if img is None:
         return None
     if not bridge.has_distortion(cam_props):
@@ -214,12 +314,14 @@ def undistorted_image(photo, cam_props, directory=None):
         tmp.file_format = 'JPEG' if ext == ".jpg" else 'PNG'
         tmp.save()
         bpy.data.images.remove(tmp)
-    und = bpy.data.images.load(path, check_existing=True)
+    und = _load_image(path, tx)
     und["crp_undistorted_of"] = photo.name
     return und
 
 
-def _set_background(cam_data, image):
+def _set_background(cam_data, image, tx=None):
+    if tx is not None:
+        _save_backgrounds(tx, cam_data)
     cam_data.show_background_images = image is not None
     bgs = cam_data.background_images
     while len(bgs) > 1:
@@ -247,12 +349,14 @@ def scene_extent(crp) -> float:
     return ext if ext > 0 else 1.0
 
 
-def _unit_sphere():
+def _unit_sphere(tx=None):
     for m in bpy.data.meshes:
         if m.get(ROLE) == "ellipsoid":
             return m
     import bmesh
     mesh = bpy.data.meshes.new("CRP ellipsoid")
+    if tx is not None:
+        tx.created(mesh)
     bm = bmesh.new()
     bmesh.ops.create_uvsphere(bm, u_segments=24, v_segments=12, radius=1.0)
     bm.to_mesh(mesh)
@@ -278,16 +382,51 @@ def _ellipsoid_matrix(pt, scale) -> Matrix:
 
 
 def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
-    """Create or update the "Photogrammetry" collection from ``scene.crp``.
+    """Create or update the "Photogrammetry" collection from ``scene.crp``, all or
+    nothing: when anything fails (or the build is interrupted), every object,
+    collection, image and pointer is as it was before and the error propagates.
     ``cache``: folder for the undistorted photos (default: :func:`cache_dir`).
     Returns counts {cameras, points, ellipsoids, removed} and warnings (list of text)."""
+    tx = Transaction()
+    try:
+        counts = _build(scene, tx, True if backgrounds is None else backgrounds, cache)
+    except BaseException:
+        tx.rollback()
+        raise
+    tx.commit()
+    _settle_names(scene)
+    return counts
+
+
+def _settle_names(scene):
+    """Objects made while an old one of the same name still existed got a ".001"
+    suffix: give them their names now that the old ones are gone."""
+    cols = collections(scene, create=False)
+    for role, key, name_of in (("cameras", "crp_photo", camera_name), ("points", "crp_point", str)):
+        c = cols.get(role)
+        for obj in (c.objects if c is not None else ()):
+            want = name_of(obj.get(key, ""))
+            if obj.get(key) is not None and obj.name != want and bpy.data.objects.get(want) is None:
+                obj.name = want
+
+
+def _build(scene, tx, backgrounds, cache) -> dict:
     crp = scene.crp
     st = crp.settings
-    if backgrounds is None:
-        backgrounds = True
-    cols = collections(scene)
+    cols = collections(scene, tx=tx)
     ext = scene_extent(crp)
     counts = {"cameras": 0, "points": 0, "ellipsoids": 0, "removed": 0, "warnings": []}
+
+    def new_object(name, data, key, value, coll):
+        obj = bpy.data.objects.new(name, data)
+        tx.created(obj)
+        obj[key] = value
+        coll.objects.link(obj)
+        return obj
+
+    def rename(obj, name):
+        if obj.name != name and bpy.data.objects.get(name) is None:
+            tx.set(obj, "name", name)
 
     # cameras
     have = _our_objects(cols["cameras"], "crp_photo")
@@ -301,34 +440,34 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
         name = camera_name(ph.name)
         if obj is None or obj.type != 'CAMERA':
             if obj is not None:
-                _remove_object(obj)
+                tx.remove(obj)
             data = bpy.data.cameras.new(name)
-            obj = bpy.data.objects.new(name, data)
-            obj["crp_photo"] = ph.name
-            cols["cameras"].objects.link(obj)
-        elif obj.name != name and bpy.data.objects.get(name) is None:
-            obj.name = name
-        set_camera_data(obj.data, cam_props)
-        obj.data.display_size = 0.05 * ext
-        obj.data.clip_start = min(0.1, 1e-3 * ext)
-        obj.data.clip_end = max(100.0, 100.0 * ext)
-        obj.matrix_world = photo_matrix(ph)
+            tx.created(data)
+            obj = new_object(name, data, "crp_photo", ph.name, cols["cameras"])
+        else:
+            rename(obj, name)
+        set_camera_data(obj.data, cam_props, tx)
+        tx.set(obj.data, "display_size", 0.05 * ext)
+        tx.set(obj.data, "clip_start", min(0.1, 1e-3 * ext))
+        tx.set(obj.data, "clip_end", max(100.0, 100.0 * ext))
+        tx.set(obj, "matrix_world", photo_matrix(ph))
         if backgrounds:
             try:
-                img = undistorted_image(ph, cam_props, cache) if st.undistort_backgrounds else photo_image(ph)
+                img = undistorted_image(ph, cam_props, cache, tx) if st.undistort_backgrounds \
+                    else photo_image(ph, tx)
             except (ValueError, RuntimeError, OSError) as e:  # a background never stops the scene
                 counts["warnings"].append(f"photo {ph.name}: no undistorted background ({e})")
-                img = photo_image(ph) if not isinstance(e, ValueError) else None
-            _set_background(obj.data, img)
-        ph.object = obj
+                img = photo_image(ph, tx) if not isinstance(e, ValueError) else None
+            _set_background(obj.data, img, tx)
+        tx.set(ph, "object", obj)
         counts["cameras"] += 1
     for name, obj in have.items():
         if name not in wanted:
-            _remove_object(obj)
+            tx.remove(obj)
             counts["removed"] += 1
     for ph in crp.photos:
-        if ph.name not in wanted:
-            ph.object = None
+        if ph.name not in wanted and ph.object is not None:
+            tx.set(ph, "object", None)
 
     # points
     size = st.empty_size if st.empty_size > 0 else 0.01 * ext
@@ -341,48 +480,44 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
         obj = have.get(pt.name)
         if obj is None or obj.type != 'EMPTY':
             if obj is not None:
-                _remove_object(obj)
-            obj = bpy.data.objects.new(pt.name, None)
-            obj["crp_point"] = pt.name
-            cols["points"].objects.link(obj)
-        elif obj.name != pt.name and bpy.data.objects.get(pt.name) is None:
-            obj.name = pt.name
-        obj.empty_display_type = DISPLAY[pt.kind]
-        obj.empty_display_size = size
-        obj["crp_kind"] = pt.kind
-        obj.matrix_world = Matrix.Translation(doubles(pt, "xyz"))
-        obj.show_name = True
-        pt.object = obj
+                tx.remove(obj)
+            obj = new_object(pt.name, None, "crp_point", pt.name, cols["points"])
+        else:
+            rename(obj, pt.name)
+        tx.set(obj, "empty_display_type", DISPLAY[pt.kind])
+        tx.set(obj, "empty_display_size", size)
+        tx.set_item(obj, "crp_kind", pt.kind)
+        tx.set(obj, "matrix_world", Matrix.Translation(doubles(pt, "xyz")))
+        tx.set(obj, "show_name", True)
+        tx.set(pt, "object", obj)
         counts["points"] += 1
     for name, obj in have.items():
         if name not in wanted:
-            _remove_object(obj)
+            tx.remove(obj)
             counts["removed"] += 1
     for pt in crp.points:
-        if pt.name not in wanted:
-            pt.object = None
+        if pt.name not in wanted and pt.object is not None:
+            tx.set(pt, "object", None)
 
     # precision ellipsoids
     have = _our_objects(cols["precision"], "crp_ellipsoid")
     wanted = set()
     if st.show_ellipsoids:
-        mesh = _unit_sphere()
+        mesh = _unit_sphere(tx)
         for pt in crp.points:
             if not pt.solved or not (pt.has_cov or any(s > 0 for s in doubles(pt, "std"))):
                 continue
             wanted.add(pt.name)
             obj = have.get(pt.name)
             if obj is None:
-                obj = bpy.data.objects.new(pt.name + " precision", mesh)
-                obj["crp_ellipsoid"] = pt.name
+                obj = new_object(pt.name + " precision", mesh, "crp_ellipsoid", pt.name, cols["precision"])
                 obj.display_type = 'WIRE'
                 obj.hide_render = True
-                cols["precision"].objects.link(obj)
-            obj.matrix_world = _ellipsoid_matrix(pt, st.ellipsoid_scale)
+            tx.set(obj, "matrix_world", _ellipsoid_matrix(pt, st.ellipsoid_scale))
             counts["ellipsoids"] += 1
     for name, obj in have.items():
         if name not in wanted:
-            _remove_object(obj)
+            tx.remove(obj)
             counts["removed"] += 1
     return counts
 
