@@ -202,10 +202,24 @@ def choose_offset(xyz: np.ndarray) -> np.ndarray:
     return off
 
 
+#: Blender keeps at most 63 bytes of an item's name (MAX_NAME): a longer id would be cut
+_MAX_NAME_BYTES = 63
+
+
+def _check_names(P: Project) -> None:
+    for what, ids in (("camera", [c.id for c in P.cameras]), ("photo", [p.id for p in P.photos]),
+                      ("point", list(P.point_ids))):
+        for i in ids:
+            if len(str(i).encode("utf-8")) > _MAX_NAME_BYTES:
+                raise ProjectError(f"{what} {str(i)!r} has a name of {len(str(i).encode('utf-8'))} bytes; "
+                                   f"Blender keeps at most {_MAX_NAME_BYTES}: shorten it")
+
+
 def scene_from_project(crp, project: Project) -> None:
     """Replace the cameras, photos, points and scale bars of ``crp`` by a
     Project's (the result of an earlier solve is cleared)."""
     P = project
+    _check_names(P)  # before anything is cleared: the import is all or nothing
     known = np.concatenate([P.control.xyz, P.checkpoints.xyz]) if len(P.control) + len(P.checkpoints) else \
         np.zeros((0, 3))
     off = choose_offset(known)

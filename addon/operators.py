@@ -22,6 +22,17 @@ def _crp(context):
     return context.scene.crp
 
 
+def user_message(e: BaseException) -> str:
+    """What the add-on reports for an error: a ProjectError's message verbatim (what
+    the command line prints after "error: "), a file error with its file, anything
+    else by its type and message; never a traceback."""
+    if isinstance(e, bridge.ProjectError):
+        return str(e)
+    if isinstance(e, OSError) and e.filename:
+        return f"{e.filename}: {e.strerror or e}"
+    return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+
+
 def _has_marks(crp):
     return any(len(ph.marks) for ph in crp.photos)
 
@@ -211,8 +222,8 @@ class CRP_OT_import_tables(Operator):
         crp = _crp(context)
         try:
             P = import_tables(crp, bpy.path.abspath(self.directory))
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Imported {len(P.cameras)} camera(s), {P.n_photos} photos, {P.n_points} points, "
                     f"{len(P.marks)} marks")
@@ -235,8 +246,8 @@ class CRP_OT_load_sample(Operator):
     def execute(self, context):
         try:
             P = import_tables(_crp(context), SAMPLE_DIR)  # read only: nothing is written there
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Sample: {P.n_photos} photos, {P.n_points} points; press Solve")
         return {'FINISHED'}
@@ -262,8 +273,8 @@ class CRP_OT_export_tables(Operator):
         try:
             project, _ = bridge.project_from_scene(crp, no_control=False)
             bridge.write_tables(project, bpy.path.abspath(self.directory))
-        except (bridge.ProjectError, OSError) as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Wrote the project tables to {self.directory}")
         return {'FINISHED'}
@@ -324,8 +335,8 @@ class CRP_OT_solve(Operator):
     def execute(self, context):  # synchronous (scripts, redo)
         try:
             result = solve_scene(context.scene)
-        except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
-            self.report({'ERROR'}, f"Solve failed: {e}")
+        except Exception as e:  # noqa: BLE001 - reported; the scene and the result are as they were
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         _report_result(self, _crp(context), result.scene_counts)
         return {'FINISHED'}
@@ -334,8 +345,8 @@ class CRP_OT_solve(Operator):
         crp = _crp(context)
         try:
             project, self._index = bridge.project_from_scene(crp)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self._stop = False
         self._stage, self._fraction = "starting", 0.0
@@ -390,13 +401,13 @@ class CRP_OT_solve(Operator):
             self.report({'WARNING'}, "Solve cancelled: nothing was changed")
             return {'CANCELLED'}
         if self._error is not None:
-            self.report({'ERROR'}, f"Solve failed: {self._error}")
+            self.report({'ERROR'}, user_message(self._error))
             return {'CANCELLED'}
         try:
             bridge.check_result(self._result)
             built = apply_and_build(context.scene, self._result, self._index)
-        except (ValueError, RuntimeError, OSError) as e:
-            self.report({'ERROR'}, f"Solve failed: {e}")
+        except Exception as e:  # noqa: BLE001 - reported; the scene and the result are as they were
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         _report_result(self, _crp(context), built)
         return {'FINISHED'}
@@ -420,8 +431,8 @@ class CRP_OT_build_scene(Operator):
     def execute(self, context):
         try:
             n = crp_scene.build_scene(context.scene)
-        except (ValueError, RuntimeError, OSError) as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported; the scene is as it was
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"{n['cameras']} cameras, {n['points']} points")
         for w in n["warnings"][:5]:

@@ -117,6 +117,20 @@ class Transaction:
         setattr(target, attr, value)
         self._undo.append(lambda: setattr(target, attr, old))
 
+    def set_matrix(self, obj, matrix):
+        """obj.matrix_world = matrix; undone through the transform channels it
+        decomposes into (restoring a matrix would round the rotation)."""
+        old = {a: getattr(obj, a).copy() for a in ("location", "rotation_euler", "rotation_quaternion", "scale")}
+        old["rotation_axis_angle"] = tuple(obj.rotation_axis_angle)
+        mode = obj.rotation_mode
+        obj.matrix_world = matrix
+
+        def undo():
+            obj.rotation_mode = mode
+            for a, v in old.items():
+                setattr(obj, a, v)
+        self._undo.append(undo)
+
     def set_item(self, target, key, value):
         had, old = key in target, target.get(key)
         target[key] = value
@@ -450,7 +464,7 @@ def _build(scene, tx, backgrounds, cache) -> dict:
         tx.set(obj.data, "display_size", 0.05 * ext)
         tx.set(obj.data, "clip_start", min(0.1, 1e-3 * ext))
         tx.set(obj.data, "clip_end", max(100.0, 100.0 * ext))
-        tx.set(obj, "matrix_world", photo_matrix(ph))
+        tx.set_matrix(obj, photo_matrix(ph))
         if backgrounds:
             try:
                 img = undistorted_image(ph, cam_props, cache, tx) if st.undistort_backgrounds \
@@ -487,7 +501,7 @@ def _build(scene, tx, backgrounds, cache) -> dict:
         tx.set(obj, "empty_display_type", DISPLAY[pt.kind])
         tx.set(obj, "empty_display_size", size)
         tx.set_item(obj, "crp_kind", pt.kind)
-        tx.set(obj, "matrix_world", Matrix.Translation(doubles(pt, "xyz")))
+        tx.set_matrix(obj, Matrix.Translation(doubles(pt, "xyz")))
         tx.set(obj, "show_name", True)
         tx.set(pt, "object", obj)
         counts["points"] += 1
@@ -513,7 +527,7 @@ def _build(scene, tx, backgrounds, cache) -> dict:
                 obj = new_object(pt.name + " precision", mesh, "crp_ellipsoid", pt.name, cols["precision"])
                 obj.display_type = 'WIRE'
                 obj.hide_render = True
-            tx.set(obj, "matrix_world", _ellipsoid_matrix(pt, st.ellipsoid_scale))
+            tx.set_matrix(obj, _ellipsoid_matrix(pt, st.ellipsoid_scale))
             counts["ellipsoids"] += 1
     for name, obj in have.items():
         if name not in wanted:

@@ -6,11 +6,18 @@
 
 From the source checkout the add-on is registered from the repository; in a
 Blender where the extension is installed and enabled, the installed one is used.
+
+Exit status as the solver's command line: 0 done, 2 bad input (the message
+names the file, line, photo or point; also an output that cannot be written,
+checked before the solve: then nothing is left behind), 3 not converged.
 """
 import argparse
 import importlib
 import os
 import sys
+
+EXIT_BAD_INPUT = 2
+EXIT_NOT_CONVERGED = 3
 
 
 def _args(argv):
@@ -51,14 +58,17 @@ def main(argv=None):
     crp_scene.crp.settings.no_control = a.no_control
     try:
         result = headless.reconstruct(a.project_dir, a.blend, a.report, backgrounds=not a.no_backgrounds)
-    except ValueError as e:  # ProjectError is a ValueError
-        print(f"reconstruct: {e}", file=sys.stderr)
-        return 2
+    except ValueError as e:  # ProjectError (bad input, an output that cannot be written) is a ValueError
+        print(f"reconstruct: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print(f"reconstruct: {result.stage}, sigma0 {result.sigma0:.3f}, RMS {result.rms_px:.3f} px, "
           f"{int(result.photo_ok.sum())}/{len(result.photo_ok)} photos, {int(result.point_ok.sum())} points "
           f"-> {os.path.abspath(a.blend)}")
     for w in result.warnings:
         print(f"reconstruct: warning: {w}")
+    if result.stage == "adjustment" and not result.converged:
+        print("reconstruct: the adjustment did not converge (the .blend holds its last state)", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     return 0
 
 
