@@ -105,6 +105,7 @@ class Transaction:
     def __init__(self):
         self._undo = []  # callables, run in reverse order on rollback
         self._remove = []
+        self._done = []  # callables, run on commit
 
     def set(self, target, attr, value):
         old = getattr(target, attr)
@@ -142,14 +143,21 @@ class Transaction:
     def on_rollback(self, undo):
         self._undo.append(undo)
 
+    def on_commit(self, done):
+        """``done()`` runs once the build has succeeded (e.g. to drop a kept copy)."""
+        self._done.append(done)
+
     def remove(self, obj):
         self._remove.append(obj)
 
     def commit(self):
         for obj in self._remove:
             _remove_object(obj)
+        for done in self._done:
+            done()
         self._undo.clear()
         self._remove.clear()
+        self._done.clear()
 
     def rollback(self):
         while self._undo:
@@ -158,6 +166,7 @@ class Transaction:
             except (ReferenceError, RuntimeError, KeyError):  # already gone
                 pass
         self._remove.clear()
+        self._done.clear()
 
 
 def _remove_datablock(db):
@@ -533,6 +542,28 @@ def _build(scene, tx, backgrounds, cache) -> dict:
         if name not in wanted:
             tx.remove(obj)
             counts["removed"] += 1
+    _keep_model_meshes(cols, tx)
     from .modelling import sync as sync_model  # the points mesh, fits and textures follow the points
     counts["model"] = sync_model(scene)
     return counts
+
+
+def _keep_model_meshes(cols, tx):
+    """The modelling objects (the points mesh, fitted planes and cylinders) are changed
+    in place by the modelling sync: keep a copy of each mesh and transform, put back if
+    the build rolls back."""
+    roles = {"crp_photo", "crp_point", "crp_ellipsoid"}
+    root = cols.get("root")
+    for obj in (root.all_objects if root is not None else ()):
+        if obj.type != 'MESH' or roles & set(obj.keys()):
+            continue
+        mesh, copy, matrix = obj.data, obj.data.copy(), obj.matrix_world.copy()
+
+        def undo(obj=obj, mesh=mesh, copy=copy, matrix=matrix):
+            obj.data = copy
+            copy.name = mesh.name
+            obj.matrix_world = matrix
+            if mesh.users == 0:
+                bpy.data.meshes.remove(mesh)
+        tx.on_rollback(undo)
+        tx.on_commit(lambda copy=copy: bpy.data.meshes.remove(copy) if copy.users == 0 else None)

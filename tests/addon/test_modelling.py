@@ -238,3 +238,25 @@ def test_scene_axes_from_points(solved):
     assert worst <= 1e-9 * extent
     crp.settings.no_control = False
     assert not bpy.ops.crp.set_origin.poll()  # the control fixes the frame
+
+
+def test_a_build_failing_in_the_model_sync_leaves_the_mesh_as_it_was(solved, monkeypatch):
+    """The points mesh is part of the all-or-nothing scene build: a failure after its
+    vertices were moved puts them (and the face) back."""
+    scene = solved
+    bpy.ops.crp.face_from_points(points=" ".join(PLATE))
+    obj = modelling.points_object(scene, create=False)
+    before = [tuple(v.co) for v in obj.data.vertices], len(obj.data.polygons)
+    for m in scene.crp.photos["IMG_02"].marks:
+        m.x_px += 0.5
+    real = modelling._write
+
+    def fail_after_moving(*args, **kwargs):  # the moved vertices are in the mesh, then it fails
+        real(*args, **kwargs)
+        raise RuntimeError("Boom: injected failure in the model sync")
+    monkeypatch.setattr(modelling, "_write", fail_after_moving)
+    with pytest.raises(RuntimeError, match="Boom"):
+        operators.solve_scene(scene, backgrounds=False)
+    obj = modelling.points_object(scene, create=False)
+    assert ([tuple(v.co) for v in obj.data.vertices], len(obj.data.polygons)) == before
+    assert sum(o.get("crp_role") == "points_mesh" for o in bpy.data.objects) == 1
