@@ -195,3 +195,33 @@ def project_truth_errors(result, truth):
 def angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     """The angle (deg) of the rotation between two rotation matrices."""
     return float(np.degrees(np.linalg.norm(rotation.log_so3(Ra @ Rb.T))))
+
+
+def facade_network(n_positions=14, n_points=600, *, sigma_px=0.5, rng=0, distance=15.0, width=30.0,
+                   height=15.0, estimate=("c", "x0", "y0", "k1", "k2", "p1", "p2"), c=20.0,
+                   k1=-1.0e-4, k2=5e-8, blunder_fraction=0.0, **camera_params):
+    """A building facade photographed from the street: a wall ``width`` x ``height`` m
+    with 0.5 m of relief (recessed windows, balconies), ``2 n_positions`` photos
+    from ``distance`` m in a row along it, two per position (one level, one
+    tilted up and rolled by 90 degrees), each turned toward the part of the
+    facade in front of it; a 7152 x 5368 px camera (36 x 27 mm, c = 20 mm)
+    with strong radial distortion (about 170 px in the corners)."""
+    g = np.random.default_rng(rng)
+    x = g.uniform(0, width, n_points)
+    zf = g.uniform(0, height, n_points)
+    depth = np.where(g.random(n_points) < 0.3, -0.5 * g.random(n_points), 0.5 * g.random(n_points) ** 2)
+    xyz = np.column_stack([x, depth, zf])  # facade in the x-z plane, the street at y = -distance
+    params = {"k1": k1, "k2": k2, "p1": 0.0, "p2": 0.0, "x0": 0.05, "y0": -0.04}
+    params.update(camera_params)
+    cam = default_camera(width_px=7152, height_px=5368, pixel_mm=0.005, c=c, estimate=estimate, **params)
+    X0, R = [], []
+    for k in range(n_positions):
+        px = width * (k + 0.5) / n_positions
+        for tilt in (0, 1):
+            pos = np.array([px + g.normal(0, 0.5), -distance + g.normal(0, 0.5), 1.6 + 4.0 * tilt])
+            target = np.array([px + g.normal(0, 2.0) + (k - n_positions / 2) * 0.3, 0.0,
+                               height * (0.35 + 0.3 * tilt) + g.normal(0, 0.5)])
+            X0.append(pos)
+            R.append(look_at(pos, target, roll_deg=90.0 * tilt))
+    return build([cam], [0] * len(X0), np.array(R), np.array(X0), xyz, sigma_px=sigma_px, rng=g,
+                 blunder_fraction=blunder_fraction)

@@ -112,8 +112,9 @@ class Observations:
 
     Per mark (arrays of the project's mark count): ``photo``, ``point``,
     ``cam``, ``xy`` (px), ``valid``; through the current camera parameters
-    ``ideal`` (mm), ``d`` (reduced vector), ``px_to_red`` (reduced units per
-    pixel) and ``floor_red`` (the least screening threshold, reduced units)."""
+    ``xb`` (mm, relative to the principal point), ``ideal`` (mm, corrected),
+    ``d`` (reduced vector), ``px_to_red`` (reduced units per pixel) and
+    ``floor_red`` (the least screening threshold, reduced units)."""
 
     def __init__(self, project: Project, params: np.ndarray):
         P = project
@@ -142,13 +143,16 @@ class Observations:
         n = len(self.photo)
         self.d = np.full((n, 3), np.nan)
         self.ideal = np.full((n, 2), np.nan)
+        self.xb = np.full((n, 2), np.nan)
         self.px_to_red = np.zeros(n)
         for k, cam in enumerate(self.P.cameras):
             sel = self.valid & (self.cam == k)
             if not sel.any():
                 continue
             p = self.params[k]
-            ideal = cm.undistort(cm.pixel_to_image(self.xy[sel], cam), p)
+            mm = cm.pixel_to_image(self.xy[sel], cam)
+            self.xb[sel] = mm - p[1:3]
+            ideal = cm.undistort(mm, p)
             self.ideal[sel] = ideal
             self.d[sel] = reduced_vectors(ideal, p[0])
             self.px_to_red[sel] = cam.pixel_mm / p[0]

@@ -5,9 +5,10 @@ by adjusting all oriented photos and positioned points together, in the
 network's frame (state.py) and in reduced units: the residual of a mark is
 ``d - proj`` with ``proj = -(p0, p1) / p2``, ``p = R (X - X0)``; a photo's
 unknowns are a small rotation (left-multiplied, ``R <- exp([w]) R``) and its
-centre, a point's its three coordinates.  The interior orientation is fixed,
-the weights are Huber's (estimators.resection.huber_weights), the free datum
-is held by the damping.
+centre, a point's its three coordinates, and a camera's the principal
+distance and leading radial terms it estimates (lens.py; the other interior
+terms stay fixed).  The weights are Huber's
+(estimators.resection.huber_weights), the free datum is held by the damping.
 
 The points are eliminated (the reduced camera system, a Schur complement of
 6x6 photo blocks, :class:`ReducedCameraSystem`), solved densely for a small
@@ -16,9 +17,9 @@ works on a thinned set of points (:func:`thin`) and the points left out are
 intersected again afterwards.
 
 This is deliberately not the bundle adjustment's machinery
-(adjustment/normal.py): no camera parameters, no weights from sigmas, no
-datum, sparse camera blocks, and a fixed damping schedule; it shares the
-pose Jacobian and the Huber weights with the resection.
+(adjustment/normal.py): a few interior terms at most, no weights from
+sigmas, no datum, sparse camera blocks, and a fixed damping schedule; it
+shares the pose Jacobian and the Huber weights with the resection.
 """
 from __future__ import annotations
 
@@ -26,7 +27,9 @@ import numpy as np
 
 from ..estimators.resection import huber_weights, pose_jacobian
 from ..geometry import rotation
+from .lens import interior_unknowns
 from .observations import Observations
+from .screening import RAYLEIGH_MEDIAN
 from .state import Network
 from .triangulation import triangulate
 
@@ -71,6 +74,19 @@ def robust_cost(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
     k = th / 3.0
     cost = float(np.sum(np.where(wt > 0, np.where(rn <= k, rn ** 2, 2 * k * rn - k * k), 0.0)))
     return cost, (live, ph, pt, R, p, w, r, wt)
+
+
+def robust_sd(r: np.ndarray, wt: np.ndarray) -> float:
+    """The robust standard deviation (reduced units) of the weighted residuals r (n, 2)."""
+    rn = np.linalg.norm(r, axis=1)
+    return float(np.median(rn[wt > 0])) / RAYLEIGH_MEDIAN if np.any(wt > 0) else 0.0
+
+
+def stated_sd(obs: Observations, live: np.ndarray) -> float:
+    """The marks' stated standard deviation (median, reduced units; 1 px where none is stated)."""
+    sig = np.asarray(obs.P.marks.sigma_px, float)[live]
+    sig = np.where(np.isfinite(sig) & (sig > 0), sig, 1.0)
+    return float(np.median(sig * obs.px_to_red[live])) if len(live) else 0.0
 
 
 def thin(net: Network, obs: Observations, use: np.ndarray, per_photo: int = POLISH_POINTS) -> np.ndarray:
@@ -137,13 +153,18 @@ class ReducedCameraSystem:
         S = U - W V^-1 W^T,  S dc = gc - W V^-1 gx,  dx = V^-1 (gx - W^T dc)
 
     U (6x6 per photo) and V (3x3 per point) block diagonal, W one 6x3 block
-    per mark.  ``ci``, ``pj``: the photo and point (local indices) of each mark."""
+    per mark.  ``ci``, ``pj``: the photo and point (local indices) of each mark.
 
-    def __init__(self, Jc, Jx, wt, r, ci, pj, mc: int, npt: int):
+    With interior unknowns (Ji (n, 2, Q), lens.InteriorUnknowns) the reduced
+    system gets a border of Q rows and columns (dense: Q is a few per
+    camera), and a prior of weight ``prior_w`` (Q,) at the offsets
+    ``prior_off`` (Q,) from its centre."""
+
+    def __init__(self, Jc, Jx, wt, r, ci, pj, mc: int, npt: int, Ji=None, prior_w=None, prior_off=None):
         import scipy.sparse as sp
 
         n = len(wt)
-        self.mc, self.npt, self.pj = mc, npt, pj
+        self.mc, self.npt, self.pj, self.ci = mc, npt, pj, ci
         Wc = Jc * wt[:, None, None]
         Wx = Jx * wt[:, None, None]
         WcT = Wc.transpose(0, 2, 1)
@@ -171,6 +192,20 @@ class ReducedCameraSystem:
         self.dU = np.einsum("nii->ni", self.U0)
         self.dV = np.einsum("nii->ni", self.V0)
         self.dense = 6 * mc * 3 * npt <= DENSE_MAX_ELEMS and mc <= DENSE_MAX_PHOTOS
+        self.Q = 0 if Ji is None else Ji.shape[2]
+        if self.Q:
+            Q = self.Q
+            WiT = (Ji * wt[:, None, None]).transpose(0, 2, 1)  # (n,Q,2)
+            Upik = (WcT @ Ji).reshape(n, 6 * Q)
+            self.Upi = np.column_stack([np.bincount(ci, Upik[:, q], minlength=mc)
+                                        for q in range(6 * Q)]).reshape(mc, 6, Q)
+            self.Uii = np.einsum("nqa,nab->qb", WiT, Ji)
+            Wik = (WiT @ Jx).reshape(n, 3 * Q)
+            self.Wi = np.column_stack([np.bincount(pj, Wik[:, q], minlength=npt)
+                                       for q in range(3 * Q)]).reshape(npt, Q, 3)
+            self.gi = np.einsum("nqa,na->q", WiT, r) - prior_w * prior_off
+            self.prior_w = prior_w
+            self.dUi = np.diag(self.Uii).copy()
 
     def csr(self, blocks: np.ndarray):
         """The (6 mc x 3 npt) sparse matrix of per-mark 6x3 blocks."""
@@ -180,22 +215,15 @@ class ReducedCameraSystem:
                              shape=(6 * self.mc, 3 * self.npt))
 
     def solve(self, lam: float):
-        """The increments (dc (mc, 6), dx (npt, 3)) for the damping lam
+        """The increments (dc (mc, 6), dx (npt, 3), di (Q,)) for the damping lam
         (Levenberg-Marquardt on the diagonal), or None when the system cannot be solved."""
         import scipy.sparse as sp
         import scipy.sparse.linalg as spl
 
-        mc, npt, dU, dV = self.mc, self.npt, self.dU, self.dV
-        U = self.U0 + (lam * dU + TIKHONOV * (dU.max() + 1e-30))[:, :, None] * np.eye(6)
-        V = self.V0 + (lam * dV + TIKHONOV * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
-        Vinv = np.linalg.inv(V)
-        Y = self.Wk @ Vinv[self.pj]  # (n,6,3)
-        Ysp = self.csr(Y)
-        e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
-        Usp = sp.csr_matrix((U.reshape(-1), ((np.arange(mc)[:, None] * 6 + e6r).ravel(),
-                                              (np.arange(mc)[:, None] * 6 + e6c).ravel())),
-                            shape=(6 * mc, 6 * mc))
-        rhs = self.gc.ravel() - Ysp @ self.gx.ravel()
+        mc, npt = self.mc, self.npt
+        Vinv, Y, Ysp, Usp, rhs = self._reduce(lam)
+        if self.Q:
+            return self._solve_bordered(lam, Vinv, Y, Ysp, Usp, rhs)
         try:
             if self.dense:  # a small network: the reduced system as a dense matrix (BLAS)
                 S = Usp.toarray() - Ysp.toarray() @ self.WspT.toarray()
@@ -210,14 +238,91 @@ class ReducedCameraSystem:
             return None
         t = self.gx.ravel() - self.Wsp.T @ dc.ravel()
         dx = (Vinv @ t.reshape(npt, 3, 1))[:, :, 0]
-        return dc, dx
+        return dc, dx, np.zeros(0)
+
+    def _reduce(self, lam: float):
+        """The damped blocks and the poses' part of the reduced system:
+        (V^-1, Y = W V^-1 per mark, Y sparse, U sparse, right-hand side)."""
+        import scipy.sparse as sp
+
+        mc, dU, dV = self.mc, self.dU, self.dV
+        U = self.U0 + (lam * dU + TIKHONOV * (dU.max() + 1e-30))[:, :, None] * np.eye(6)
+        V = self.V0 + (lam * dV + TIKHONOV * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
+        Vinv = np.linalg.inv(V)
+        Y = self.Wk @ Vinv[self.pj]  # (n,6,3)
+        Ysp = self.csr(Y)
+        e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
+        Usp = sp.csr_matrix((U.reshape(-1), ((np.arange(mc)[:, None] * 6 + e6r).ravel(),
+                                              (np.arange(mc)[:, None] * 6 + e6c).ravel())),
+                            shape=(6 * mc, 6 * mc))
+        rhs = self.gc.ravel() - Ysp @ self.gx.ravel()
+        return Vinv, Y, Ysp, Usp, rhs
+
+    def _bordered(self, lam, Vinv, Y, Ysp, Usp, rhs):
+        """The reduced system with the interior border (dense or sparse) and its
+        right-hand side."""
+        import scipy.sparse as sp
+
+        mc, Q = self.mc, self.Q
+        Wi, pj = self.Wi, self.pj
+        Ui = self.Uii + np.diag(lam * self.dUi + TIKHONOV * (self.dUi.max() + 1e-30) + self.prior_w)
+        # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
+        YW = (Y @ Wi[pj].transpose(0, 2, 1)).reshape(-1, 6 * Q)
+        Spi = self.Upi - np.column_stack([np.bincount(self.ci, YW[:, q], minlength=mc)
+                                          for q in range(6 * Q)]).reshape(mc, 6, Q)
+        Zi = Wi @ Vinv  # (npt, Q, 3)
+        Sii = Ui - np.einsum("jqa,jpa->qp", Zi, Wi)
+        rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
+        Spi = Spi.reshape(6 * mc, Q)
+        b = np.concatenate([rhs, rhs_i])
+        if self.dense:
+            Spp = Usp.toarray() - Ysp.toarray() @ self.WspT.toarray()
+            return np.block([[Spp, Spi], [Spi.T, Sii]]), b
+        Spp = Usp - Ysp @ self.WspT
+        return sp.bmat([[Spp, sp.csr_matrix(Spi)], [sp.csr_matrix(Spi.T), sp.csr_matrix(Sii)]], format="csc"), b
+
+    def _solve_any(self, S, b):
+        import scipy.sparse.linalg as spl
+
+        return np.linalg.solve(S, b) if self.dense else spl.spsolve(S, b)
+
+    def _solve_bordered(self, lam, Vinv, Y, Ysp, Usp, rhs):
+        """solve() with the interior border."""
+        mc, npt = self.mc, self.npt
+        try:
+            sol = self._solve_any(*self._bordered(lam, Vinv, Y, Ysp, Usp, rhs))
+        except Exception:
+            return None
+        if not np.all(np.isfinite(sol)):
+            return None
+        dc, di = sol[:6 * mc].reshape(mc, 6), sol[6 * mc:]
+        t = self.gx - (self.Wsp.T @ dc.ravel()).reshape(npt, 3) - np.einsum("jqa,q->ja", self.Wi, di)
+        dx = (Vinv @ t[:, :, None])[:, :, 0]
+        return dc, dx, di
+
+    def interior_cofactors(self) -> np.ndarray | None:
+        """(Q, Q) block of the inverse of the undamped system at the interior
+        terms (their cofactors: times the marks' variance, their covariance);
+        None when it cannot be solved."""
+        try:
+            S, _ = self._bordered(0.0, *self._reduce(0.0))
+            E = np.zeros((S.shape[0], self.Q))
+            E[-self.Q:] = np.eye(self.Q)
+            X = np.asarray(self._solve_any(S, E)).reshape(S.shape[0], self.Q)[-self.Q:]
+        except Exception:
+            return None
+        return X if np.all(np.isfinite(X)) else None
 
 
-def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 3) -> None:
+def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 3,
+           with_interior: bool = True) -> None:
     """A few Levenberg-Marquardt steps on all oriented photos and known points
-    at once (interior orientation fixed, Huber weights): removes the drift a
-    long chain of resections leaves in large blocks.  Updates net in place
-    (its damping ``net.lam`` carries over to the next polish)."""
+    at once (Huber weights): removes the drift a long chain of resections
+    leaves in large blocks.  With ``with_interior`` the principal distance
+    and the leading radial terms of the cameras that estimate them and have
+    enough oriented photos are estimated too (lens.py; obs is reduced again
+    through them).  Updates net (and obs) in place; the damping
+    ``net.lam`` carries over to the next polish."""
     cams = np.flatnonzero(net.oriented)
     if len(cams) < 2:
         return
@@ -225,6 +330,7 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
     full_use = use
     use = thin(net, obs, use)
     thinned = int(use.sum()) < int(full_use.sum())
+    interior = interior_unknowns(net, obs, use) if with_interior else None
     for it in range(iterations):
         cost0, lin = robust_cost(net, obs, use, th_red)
         live, ph, pt, R, p, w, r, wt = lin
@@ -238,23 +344,46 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
         Jx = -Jc[:, :, 3:]
         ci = np.searchsorted(cams, ph)
         pts, pj = np.unique(pt, return_inverse=True)
-        system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts))
+        system = None
+        while interior is not None:
+            sd_marks = robust_sd(r, wt)
+            prior_w, off = (sd_marks / interior.sigma) ** 2, interior.offsets(obs.params)
+            system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts),
+                                         interior.jacobian(obs, live), prior_w, off)
+            if it > 0:
+                break
+            # the terms the network's geometry determines, judged once a polish
+            determined = interior.determined(system.interior_cofactors(), stated_sd(obs, live))
+            if determined.all():
+                break
+            interior = interior.subset(determined)
+        if interior is None:
+            system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts))
+        else:
+            cost0 += float(np.sum(prior_w * off ** 2))
         saved = (net.R.copy(), net.X0.copy(), net.xyz.copy())
+        params0 = obs.params
         accepted = False
         for _ in range(TRIES):
             step = system.solve(lam)
             if step is not None:
-                dc, dx = step
+                dc, dx, di = step
                 net.R[cams] = rotation.orthonormalise(
                     np.einsum("nij,njk->nik", rotation.exp_so3(dc[:, :3]), saved[0][cams]))
                 net.X0[cams] = saved[1][cams] + dc[:, 3:]
                 net.xyz[pts] = saved[2][pts] + dx
+                if interior is not None:
+                    obs.set_params(interior.apply(params0, di))
                 cost1, _ = robust_cost(net, obs, use, th_red)
+                if interior is not None:
+                    cost1 += float(np.sum(prior_w * (off + di) ** 2))
                 if cost1 < cost0:
                     accepted = True
                     lam = max(lam / LAMBDA_DOWN, LAMBDA_MIN)
                     break
             net.R, net.X0, net.xyz = (a_.copy() for a_ in saved)
+            if interior is not None:
+                obs.set_params(params0)
             lam *= LAMBDA_UP
         net.lam = lam
         if not accepted or cost1 > (1 - MIN_DECREASE) * cost0:

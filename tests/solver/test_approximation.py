@@ -235,6 +235,65 @@ def test_user_frame():
 
 
 # -- the real calibration project ----------------------------------------------------------------------
+# -- an unknown lens: c from EXIF a few percent off, no distortion --------------------------------
+def _user_start(project, c_factor):
+    """The start a user has: c off by c_factor, principal point and distortion 0."""
+    cam = project.cameras[0]
+    p = np.zeros_like(cam.params)
+    p[0] = cam.params[0] * c_factor
+    return replace(project, cameras=[replace(cam, params=p)])
+
+
+@pytest.mark.parametrize("c_factor", [1.04, 0.96])
+def test_facade_with_strong_distortion_from_exif_c(c_factor):
+    # 28 photos of a 30 x 15 m facade from the street, 7152 x 5368 px, about 170 px of
+    # radial distortion in the corners: without estimating the lens the approximation
+    # was 5.8 deg and 10.9 % (c 4 % long) / 4.7 deg and 6.7 % (short) off
+    project, truth = simulate.facade_network()
+    assert project.n_photos == 28 and project.cameras[0].width_px == 7152
+    r = approximate(_user_start(project, c_factor))
+    assert r.photo_ok.all() and r.point_ok.all()
+    dang, dpos = compare(r, truth)
+    assert dang < 1.0 and dpos < 0.01
+    c, k1 = r.camera_params[0, 0], r.camera_params[0, 3]
+    assert abs(c / 20.0 - 1) < 0.01 and abs(k1 / -1e-4 - 1) < 0.1
+    assert r.rms_px < 1.0
+
+
+def test_planar_target_with_strong_distortion_from_exif_c():
+    # 20 photos of a flat 1 x 1 m target, about 220 px of radial distortion in the corners,
+    # c 3 % short: 0.5 deg and 4.6 % off without estimating the lens
+    project, truth = simulate.ring_network(20, 120, planar=True, rng=6, k1=-1.5e-3, k2=5e-6)
+    r = approximate(_user_start(project, 0.97))
+    assert r.photo_ok.all() and r.point_ok.all()
+    dang, dpos = compare(r, truth)
+    assert dang < 1.0 and dpos < 0.01
+    assert abs(r.camera_params[0, 0] / 12.0 - 1) < 0.01
+
+
+def test_sixty_photos_with_strong_distortion_from_exif_c():
+    # 60 photos, 600 points (36000 marks), about 180 px of radial distortion: 0.4 deg and
+    # 4.4 % off without estimating the lens
+    project, truth = simulate.ring_network(60, 600, rng=11, k1=-1.2e-3, k2=3e-6)
+    r = approximate(_user_start(project, 1.05))
+    assert r.photo_ok.all() and r.point_ok.all()
+    dang, dpos = compare(r, truth)
+    assert dang < 1.0 and dpos < 0.01
+    assert abs(r.camera_params[0, 0] / 12.0 - 1) < 0.01
+
+
+def test_interior_the_network_cannot_determine_is_held():
+    # vertical photos of flat terrain do not fix c: the camera asks for c, x0, y0, k1, k2,
+    # the approximation keeps the given values instead of letting them drift
+    project, truth = simulate.aerial_block(3, 8, rng=7)
+    cam = replace(project.cameras[0], estimate=("c", "x0", "y0", "k1", "k2"))
+    r = approximate(_user_start(replace(project, cameras=[cam]), 1.04))
+    assert r.photo_ok.all()
+    assert np.array_equal(r.camera_params[0], _user_start(replace(project, cameras=[cam]), 1.04).cameras[0].params)
+    dang, _ = compare(r, truth)
+    assert dang < 0.5
+
+
 def test_camcal_without_control_from_the_guess(shared):
     from solver.io.tables import read_project
     folder = shared / "data" / "camcal"
@@ -248,8 +307,24 @@ def test_camcal_without_control_from_the_guess(shared):
     C = full.control
     s, R, t = similarity_transform(r.xyz[C.point], C.xyz)
     err = np.linalg.norm(s * r.xyz[C.point] @ R.T + t - C.xyz, axis=1)
-    assert err.max() < 0.005  # m, on a 1 m sheet, with 116 px of distortion unknown
-    assert r.rms_px < 5.0
+    # m, on a 1 m sheet, with 116 px of distortion unknown at the start (3 mm before the lens
+    # was estimated as the network grew)
+    assert err.max() < 0.0015
+    assert r.rms_px < 0.5
+    # the lens as approximated, against the adjustment's (DBAT: c 7.457 mm, k1 4.59e-3)
+    assert abs(r.camera_params[0, 0] / 7.457 - 1) < 0.005 and abs(r.camera_params[0, 3] / 4.59e-3 - 1) < 0.2
+
+
+def test_camcal_approximation_against_its_adjustment(shared):
+    # from c = 7.5 mm and no distortion the approximation was 2.9 deg and 5.8 % of the
+    # distance off the adjusted network; with the lens estimated as it grows, 0.12 deg, 0.12 %
+    from solver.io.tables import read_project
+    from solver.pipeline import solve
+    project = read_project(str(shared / "data" / "camcal"))
+    ref = solve(project)
+    r = approximate(project.without_control())
+    dang, dpos = compare(r, {"xyz": ref.xyz, "R": ref.R, "X0": ref.X0})
+    assert dang < 0.5 and dpos < 0.005
 
 
 def test_cli_approx_only_no_control(shared, tmp_path):
