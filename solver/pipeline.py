@@ -40,4 +40,5 @@ def solve(project: Project, *, no_control: bool = False, approx_only: bool = Fal
     t2 = time.perf_counter()
     result.timing = {**result.timing, "approximation": t1 - t0, "adjustment": t2 - t1, "total": t2 - t0}
     result.screened = approx.screened + result.screened
+    result.warnings = approx.warnings + result.warnings
     return result

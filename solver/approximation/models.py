@@ -39,6 +39,10 @@ MAX_PAIR_POINTS = 300
 MAX_PARTNERS = 3
 #: marks of positioned points for the check of a connected photo by resection
 MIN_CHECK = 3
+#: share of a pair's common points that must agree with its relative orientation (random
+#: marks fit the eight of a minimal pair, never the majority of many), and of a connected
+#: photo's marks of positioned points that must agree with its pose
+PAIR_MAJORITY = 0.5
 
 
 def covisibility(photo: np.ndarray, point: np.ndarray, n_photos: int, n_points: int) -> sp.csr_matrix:
@@ -103,6 +107,27 @@ def connect_model(R_i, X0_i, M, N, B, model_pts, global_pts) -> Connection:
     return Connection(R_j, X0_j, s, len(ratio))
 
 
+def agrees(rep, n_common: int, th: float, px_per_red: float) -> bool:
+    """Whether the best relative orientation of a pair fits: MIN_PAIR agreeing
+    points, the majority of its n_common common points, and the robust rms of
+    its coplanarity residuals within the threshold th (reduced units; random
+    marks give the eight points of a minimal pair, never many within it).
+    Else says why in ``rep.message`` (px_per_red: pixels per reduced unit)."""
+    sol = rep.solutions[0]
+    k = int(sol.inliers.sum())
+    if k >= MIN_PAIR and k >= PAIR_MAJORITY * n_common and sol.rms <= th:
+        return True
+    if not rep.message:
+        if sol.rms > th:
+            rep.message = (f"their {n_common} common points leave coplanarity residuals of "
+                           f"{sol.rms * px_per_red:.0f} px (robust rms; at most {th * px_per_red:.0f} px): "
+                           f"wrong marks or point ids?")
+        else:
+            rep.message = (f"only {k} of their {n_common} common points agree with any relative orientation "
+                           f"({max(MIN_PAIR, int(np.ceil(PAIR_MAJORITY * n_common)))} needed: wrong marks?)")
+    return False
+
+
 def pair_vectors(obs: Observations, use: np.ndarray, i: int, j: int, limit: int = MAX_PAIR_POINTS):
     """The common points of photos i and j and their marks on each:
     (points, marks on i, marks on j) at most ``limit`` of them (a repeatable
@@ -135,12 +160,15 @@ def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: 
             continue
         counts = np.array([Cc[j, p] for p in partners])
         for i in partners[np.argsort(-counts)][:MAX_PARTNERS]:
+            if (int(i), int(j)) in net.failed_pairs:
+                continue
             common, ma, mb, call, maa, mba = pair_vectors(obs, use, int(i), int(j))
             if len(common) < MIN_PAIR:
                 continue
             th = float(np.median(th_red[ma]))
             rep = relative_orientation(obs.d[ma], obs.d[mb], th_dy=th)
-            if not rep.solutions or rep.short_base:
+            if not rep.solutions or rep.short_base or not agrees(rep, len(common), th, 1 / obs.px_to_red[ma[0]]):
+                net.failed_pairs.add((int(i), int(j)))
                 continue
             sol = rep.solutions[0]
             kn = net.known[call]
@@ -155,6 +183,8 @@ def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: 
             R0, X00 = con.R, con.X0
             if len(sel) >= MIN_CHECK:
                 R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=th)
+                if np.count_nonzero(wt > 0) < PAIR_MAJORITY * len(sel):
+                    continue
             net.R[j], net.X0[j] = R0, X00
             net.oriented[j] = True
             net.method[j] = (f"model connection: relative orientation with photo {obs.P.photos[i].id} "

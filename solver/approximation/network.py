@@ -5,7 +5,9 @@ procedure, step by step.  Each step lives in its own module of this package.
 1. The marks are checked (non-finite, outside the image, marked twice) and
    turned into reduced image vectors ``(x/c, y/c, -1)`` through the camera's
    given parameters (c from the camera table; unknown distortion is 0):
-   observations.py.
+   observations.py.  What the marks allow to orient is checked before any
+   geometry: the first pair, the photos that can join it, the blocks, and
+   whether the control lies in the block that is solved (feasibility.py).
 2. A start:
    * with control, photos that see six or more control points are oriented
      directly in the object frame (Bopp & Krauss's exact DLT, Okamoto's DLT
@@ -44,16 +46,17 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..project import Project
+from ..project import Project, ProjectError
 from ..result import Result, empty_result
-from . import frame
+from . import feasibility, frame
 from .control import control_start, orient_leftovers
 from .growth import grow, refine_poses
 from .lens import fit_radial
 from .models import common_counts, connect_by_models, covisibility
 from .observations import Observations
 from .polish import polish
-from .reasons import explain, finish
+from .feasibility import check_cameras
+from .reasons import finish
 from .screening import adaptive_threshold, disagreeing_pairs, far_marks, final_threshold, inliers
 from .seed import datum_model
 from .state import Network
@@ -69,7 +72,8 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     """Approximations of every photo and point of the project (see the module docstring).
 
     progress(stage, fraction): optional callback.
-    Returns a Result with stage "approximation"."""
+    Returns a Result with stage "approximation".  Raises ProjectError, saying
+    what is missing with the numbers, when nothing can be oriented (feasibility.py)."""
     t_start = time.perf_counter()
     P = project
     res = empty_result(P)
@@ -78,6 +82,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     warnings: list = []
     if progress:
         progress("approximation", 0.0)
+    check_cameras(P)
     params = np.array([c.params for c in P.cameras], float).reshape(-1, 10)
     obs = Observations(P, params)
     screened = {k: why for k, why in obs.reason.items()}
@@ -86,7 +91,11 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     th_grow = obs.growth_threshold(GROW_FRACTION)
 
     net = Network.empty(m, n)
-    C = common_counts(covisibility(obs.photo[use], obs.point[use], m, n))
+    A = covisibility(obs.photo[use], obs.point[use], m, n)
+    C = common_counts(A)
+    # -- what can be oriented, before any geometry (ProjectError when nothing can) -----------------
+    feas = feasibility.check(P, obs, use, A, C)
+    warnings += feas.warnings
 
     # -- start by control (DLT or resection from control points), else by a datum model ----------
     offset = control_start(net, obs, use, th_grow)
@@ -97,13 +106,9 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         progress("approximation", 0.1)
     datum = None
     if not in_object_frame:
-        net, datum, why = datum_model(net, obs, use, th_grow, C, warnings)
+        net, datum, why = datum_model(net, obs, use, th_grow, C, feas.allowed)
         if datum is None:
-            res.message = why
-            explain(res, net, obs, use, screened, C, res.message)
-            res.warnings = warnings
-            res.timing = {"approximation": time.perf_counter() - t_start}
-            return res
+            raise ProjectError(why)
     if progress:
         progress("approximation", 0.2)
 
@@ -148,6 +153,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     for k, why in disagreeing_pairs(net, obs, use, th_fin).items():
         screened[k] = why
         use[k] = False
+    feasibility.check_agreement(obs, net.oriented, obs.valid, screened)
     if progress:
         progress("approximation", 0.9)
 
@@ -155,7 +161,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     res.datum = frame.place(P, net, in_object_frame, offset, datum, warnings)
     if len(P.control) and not net.oriented.all():
         orient_leftovers(net, obs, use, th_fin)
-    finish(res, net, obs, use, screened, C, warnings, t_start)
+    finish(res, net, obs, use, screened, C, warnings, t_start, feas.reasons)
     if progress:
         progress("approximation", 1.0)
     return res

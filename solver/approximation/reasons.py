@@ -23,10 +23,12 @@ from .state import MIN_ANGLE_DEG, Network
 
 
 def explain(res: Result, net: Network, obs: Observations, use: np.ndarray, screened: dict, C: sp.spmatrix,
-            general: str) -> None:
+            general: str, out_of_reach: dict | None = None) -> None:
     """Fill ``res.unoriented`` and ``res.unpositioned`` with why each photo and
     point was left out (``general``: the reason that stopped the whole
-    approximation, if one did)."""
+    approximation, if one did; ``out_of_reach``: photo index -> why the
+    feasibility check found it out of reach of the solved block)."""
+    out_of_reach = out_of_reach or {}
     P = obs.P
     m, n = P.n_photos, P.n_points
     nm = np.bincount(obs.photo[use], minlength=m) if m else np.zeros(0, int)
@@ -52,6 +54,8 @@ def explain(res: Result, net: Network, obs: Observations, use: np.ndarray, scree
                 why += f" ({nbad_photo[i]} marks screened out)"
         elif nm[i] < MIN_RESECT:
             why = f"too few marks: {nm[i]} ({MIN_RESECT} or more needed, {MIN_PAIR} to pair with another photo)"
+        elif i in out_of_reach:
+            why = out_of_reach[i]
         elif i in net.fail:
             why = net.fail[i][1]
         elif rowmax[i] == 0:
@@ -93,7 +97,7 @@ def screened_list(obs: Observations, screened: dict) -> list:
 
 
 def finish(res: Result, net: Network, obs: Observations, use: np.ndarray, screened: dict, C: sp.spmatrix,
-           warnings: list, t_start: float) -> Result:
+           warnings: list, t_start: float, out_of_reach: dict | None = None) -> Result:
     """Write the network (object frame) into the result: poses, points,
     residuals (px), screened marks, reasons, message."""
     P = obs.P
@@ -118,7 +122,7 @@ def finish(res: Result, net: Network, obs: Observations, use: np.ndarray, screen
     rr = resid[used]
     res.rms_px = float(np.sqrt(np.mean(rr ** 2))) if len(rr) else float("nan")
     res.screened = screened_list(obs, screened)
-    explain(res, net, obs, use, screened, C, "")
+    explain(res, net, obs, use, screened, C, "", out_of_reach)
     res.warnings = warnings
     n_ok = int(net.oriented.sum())
     res.converged = n_ok >= 2 or (n_ok >= 1 and len(P.control) > 0)

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from ..estimators.coplanarity import PairReport, PairSolution, relative_orientation
 from .growth import grow
-from .models import MIN_PAIR, candidate_pairs, pair_score, pair_vectors
+from .models import MIN_PAIR, agrees, candidate_pairs, pair_score, pair_vectors
 from .observations import Observations
 from .state import Network
 from .triangulation import triangulate
@@ -37,12 +37,15 @@ MIN_TRIED = 3
 AMBIGUITY_PHOTOS = 3
 
 DATUM_METHOD = "relative orientation (linear coplanarity + strict), datum model"
+NEAR_PLANAR_METHOD = ("relative orientation (linear coplanarity: near-planar, search of the near-null space; "
+                      "strict), datum model")
 
 
-def choose_datum(obs: Observations, use: np.ndarray, th_red: np.ndarray, C: sp.csr_matrix):
-    """Orient the candidate pairs and keep the best datum model:
+def choose_datum(obs: Observations, use: np.ndarray, th_red: np.ndarray, C: sp.csr_matrix,
+                 allowed: Optional[np.ndarray] = None):
+    """Orient the candidate pairs (of photos ``allowed``) and keep the best datum model:
     ((score, i, j, PairReport) or None, {(i, j): PairReport} of every pair tried)."""
-    pairs = candidate_pairs(C, MIN_PAIR, limit=DATUM_CANDIDATES)
+    pairs = candidate_pairs(C, MIN_PAIR, limit=DATUM_CANDIDATES, allowed=allowed)
     best = None
     report: dict = {}
     tried = 0
@@ -56,7 +59,7 @@ def choose_datum(obs: Observations, use: np.ndarray, th_red: np.ndarray, C: sp.c
         th = float(np.median(th_red[ma]))
         rep = relative_orientation(obs.d[ma], obs.d[mb], th_dy=th)
         report[(i, j)] = rep
-        if not rep.solutions or rep.short_base:
+        if not rep.solutions or rep.short_base or not agrees(rep, len(common), th, 1 / obs.px_to_red[ma[0]]):
             continue
         sol = rep.solutions[0]
         score = pair_score(int(sol.inliers.sum()), sol.angle)
@@ -92,12 +95,14 @@ def fit_score(net: Network, obs: Observations, use: np.ndarray) -> float:
 
 
 def datum_model(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, C: sp.csr_matrix,
-                warnings: list) -> tuple[Network, Optional[tuple[int, int, PairReport]], str]:
-    """Start the network from the best datum model: (the network, (i, j, its
-    PairReport), ""), or (net, None, why no pair gives a model).  ``net`` is
-    filled when the pair is not ambiguous; otherwise a new network is returned."""
+                allowed: Optional[np.ndarray] = None
+                ) -> tuple[Network, Optional[tuple[int, int, PairReport]], str]:
+    """Start the network from the best datum model among the photos ``allowed``:
+    (the network, (i, j, its PairReport), ""), or (net, None, why no pair gives
+    a model).  ``net`` is filled when the pair is not ambiguous; otherwise a new
+    network is returned."""
     P = obs.P
-    best, report = choose_datum(obs, use, th_red, C)
+    best, report = choose_datum(obs, use, th_red, C, allowed)
     if best is None:
         msgs = [f"photos {P.photos[i].id}-{P.photos[j].id}: {rep.message}" for (i, j), rep in report.items()
                 if rep.message]
@@ -118,8 +123,6 @@ def datum_model(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
         net = trials[0][1]
     else:
         seed_pair(net, obs, use, th_red, i, j, sols[0])
-    if rep.near_planar:
-        warnings.append(f"the datum model (photos {P.photos[i].id}, {P.photos[j].id}) is near-planar: "
-                        "its orientation came from a search of the near-null space of the coplanarity "
-                        "condition")
+    if rep.near_planar:  # said where the method of the pair is, not as a warning: nothing is wrong
+        net.method[i] = net.method[j] = NEAR_PLANAR_METHOD
     return net, (i, j, rep), ""

@@ -36,6 +36,8 @@ class Network:
     method: list  # per photo: how it was oriented
     #: photo -> (marks of known points at the failed attempt, why it failed)
     fail: dict = field(default_factory=dict)
+    #: photo pairs (i, j) whose relative orientation gave no model (not tried again)
+    failed_pairs: set = field(default_factory=set)
     polished: int = 0  # photos oriented at the last polish
     lam: float = LAMBDA0  # Levenberg-Marquardt damping of the last polish
 

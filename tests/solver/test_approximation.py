@@ -195,13 +195,18 @@ def test_duplicate_and_nan_marks_are_handled():
 
 
 def test_photos_without_common_points():
+    from solver.project import ProjectError
     project, truth = simulate.hattori_stereo()
     mk = project.marks
     keep = ~((mk.photo == 1) & np.isin(mk.point, mk.point[mk.photo == 0]))
-    r = approximate(project.with_marks(mk.subset(keep)))
-    assert not r.photo_ok.any()
-    assert set(r.unoriented) == {"1", "2"}
-    assert all(r.unoriented.values())
+    keep[np.flatnonzero(mk.photo == 1)[:5]] = True  # photo 2 keeps five marks of points of photo 1 ...
+    pt = mk.point.copy()
+    pt[np.flatnonzero(mk.photo == 1)[:5]] += 100  # ... under other point ids
+    ids = list(project.point_ids) + [f"x{k}" for k in range(200)]
+    with pytest.raises(ProjectError, match="no two photos share a point: the first pair needs at least 8 common "
+                                           r"points \(2 photos with marks\)"):
+        approximate(replace(project, point_ids=ids, marks=replace(mk, point=pt)).with_marks(
+            replace(mk, point=pt).subset(keep)))
 
 
 # -- control, DLT and the user frame -------------------------------------------------------------
