@@ -25,21 +25,21 @@ import numpy as np
 
 # The add-on's one door into the solver: every solver module it uses is imported here.
 try:  # inside the installed extension (the solver is the add-on's sibling package)
-    from .. import solver
-    from ..solver.sensor import camera as _cm, targets, undistort as _undist
+    from ..solver.sensor import targets, undistort as _undist
     from ..solver.geometry import epipolar, rotation as _rot
-    from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
+    from ..solver.io import calibration, colmap, dbat, jaicov, photomodeler, points_csv, report, tables as _tables
     from ..solver import pipeline, result as _result
-    from ..solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 except ImportError:  # a source checkout, with the repository root on sys.path
-    import solver
-    from solver.sensor import camera as _cm, targets, undistort as _undist
+    from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
-    from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
+    from solver.io import calibration, colmap, dbat, jaicov, photomodeler, points_csv, report, tables as _tables
     from solver import pipeline, result as _result
-    from solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 
-__all__ = ["solver", "ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
+from .precision import double, doubles, set_double, set_doubles
+
+__all__ = ["ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
            "solve", "read_tables", "write_tables", "write_report", "camera_model", "undistort_marks_px"]
 
 #: control coordinates larger than this are shifted by a whole-number offset
@@ -60,9 +60,9 @@ class Index:
 def camera_model(cam_props, solved=True) -> Camera:
     """A solver Camera from a crp camera (its solved values when ``solved`` and there are any)."""
     params = np.array(cam_props.best_params() if solved else cam_props.values(), float)
-    prior = np.array([getattr(cam_props, "prior_" + n) for n in PARAM_NAMES], float)
+    prior = np.array(cam_props.priors(), float)
     prior[prior <= 0] = np.nan
-    return Camera(cam_props.name, int(cam_props.width_px), int(cam_props.height_px), float(cam_props.pixel_mm),
+    return Camera(cam_props.name, int(cam_props.width_px), int(cam_props.height_px), cam_props.pixel_size(),
                   params, cam_props.estimate(), None if np.all(np.isnan(prior)) else prior)
 
 
@@ -94,7 +94,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
         if c.name in names:
             raise ProjectError(f"camera {c.name!r} is listed twice")
         names.add(c.name)
-        if c.c <= 0:
+        if double(c, "c") <= 0:
             raise ProjectError(f"camera {c.name!r}: the principal distance c must be positive (type a first value)")
     photos, mark_rows = [], []
     used_cams = []
@@ -122,12 +122,13 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
             if m.point in seen:
                 raise ProjectError(f"photo {ph.name!r}: point {m.point!r} is marked twice")
             seen.add(m.point)
-            if not (math.isfinite(m.x_px) and math.isfinite(m.y_px)):
+            x, y = m.xy()
+            if not (math.isfinite(x) and math.isfinite(y)):
                 raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} is not a number")
-            if not (0 <= m.x_px <= w and 0 <= m.y_px <= h):
-                raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} at ({m.x_px:.1f}, "
-                                   f"{m.y_px:.1f}) px is outside the {w} x {h} px image")
-            mark_rows.append((ph.name, m.point, float(m.x_px), float(m.y_px), float(m.sigma_px)))
+            if not (0 <= x <= w and 0 <= y <= h):
+                raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} at ({x:.1f}, "
+                                   f"{y:.1f}) px is outside the {w} x {h} px image")
+            mark_rows.append((ph.name, m.point, x, y, double(m, "sigma_px")))
             idx.marks.append((i, j))
         photos.append(Photo(ph.name, cam_of[ph.camera], _abspath(ph.filepath)))
         idx.photos.append(i)
@@ -145,7 +146,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
         if p.name not in marked:
             idx.warnings.append(f"{p.kind.lower()} point {p.name!r} is not marked on any photo and is left out")
             continue
-        xyz = np.array(p.control, float) + off
+        xyz = np.array(doubles(p, "control")) + off
         if p.kind == 'CHECK':
             check_rows.append((p.name, *xyz))
             continue
@@ -153,7 +154,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
             continue
         use = np.array(p.used_axes())
         xyz[~use] = np.nan
-        sig = np.array(p.control_sigma, float)
+        sig = np.array(doubles(p, "control_sigma"))
         if np.any(sig < 0):
             raise ProjectError(f"control point {p.name!r}: a standard deviation is negative")
         control_rows.append((p.name, *xyz, *sig))
@@ -161,12 +162,13 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
     for s in crp.scalebars:
         if not s.a or not s.b or s.a == s.b:
             raise ProjectError(f"scale bar {s.a!r}-{s.b!r}: it needs two different points")
-        if s.distance <= 0:
+        distance = double(s, "distance")
+        if distance <= 0:
             raise ProjectError(f"scale bar {s.a}-{s.b}: the distance must be positive")
         for q in (s.a, s.b):
             if q not in marked:
                 raise ProjectError(f"scale bar {s.a}-{s.b}: point {q!r} is not marked on any photo")
-        bars.append((s.a, s.b, float(s.distance), float(s.sigma)))
+        bars.append((s.a, s.b, distance, double(s, "sigma")))
     project = make_project(cameras, photos, mark_rows, control_rows, bars, check_rows)
     f = crp.frame
     if f.use:
@@ -182,7 +184,7 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
                                   plane=pidx(f.plane, "plane point", False), plane_is_z=bool(f.plane_is_z),
                                   distance_a=pidx(f.distance_a, "distance point", False),
                                   distance_b=pidx(f.distance_b, "distance point", False),
-                                  distance=float(f.distance) if f.distance > 0 else None)
+                                  distance=double(f, "distance") if double(f, "distance") > 0 else None)
     return project, idx
 
 
@@ -198,10 +200,24 @@ def choose_offset(xyz: np.ndarray) -> np.ndarray:
     return off
 
 
+#: Blender keeps at most 63 bytes of an item's name (MAX_NAME): a longer id would be cut
+_MAX_NAME_BYTES = 63
+
+
+def _check_names(P: Project) -> None:
+    for what, ids in (("camera", [c.id for c in P.cameras]), ("photo", [p.id for p in P.photos]),
+                      ("point", list(P.point_ids))):
+        for i in ids:
+            if len(str(i).encode("utf-8")) > _MAX_NAME_BYTES:
+                raise ProjectError(f"{what} {str(i)!r} has a name of {len(str(i).encode('utf-8'))} bytes; "
+                                   f"Blender keeps at most {_MAX_NAME_BYTES}: shorten it")
+
+
 def scene_from_project(crp, project: Project) -> None:
     """Replace the cameras, photos, points and scale bars of ``crp`` by a
     Project's (the result of an earlier solve is cleared)."""
     P = project
+    _check_names(P)  # before anything is cleared: the import is all or nothing
     known = np.concatenate([P.control.xyz, P.checkpoints.xyz]) if len(P.control) + len(P.checkpoints) else \
         np.zeros((0, 3))
     off = choose_offset(known)
@@ -214,12 +230,13 @@ def scene_from_project(crp, project: Project) -> None:
     for cam in P.cameras:
         c = crp.cameras.add()
         c.name = cam.id
-        c.width_px, c.height_px, c.pixel_mm = cam.width_px, cam.height_px, cam.pixel_mm
+        c.width_px, c.height_px = cam.width_px, cam.height_px
+        set_double(c, "pixel_mm", cam.pixel_mm)
+        c.set_values(cam.params)
         for k, n in enumerate(PARAM_NAMES):
-            setattr(c, n, float(cam.params[k]))
             setattr(c, "est_" + n, n in cam.estimate)
             if cam.prior_sigma is not None and np.isfinite(cam.prior_sigma[k]):
-                setattr(c, "prior_" + n, float(cam.prior_sigma[k]))
+                set_double(c, "prior_" + n, cam.prior_sigma[k])
     m = P.marks
     order = np.lexsort((m.point, m.photo))
     by_photo = {i: [] for i in range(P.n_photos)}
@@ -235,8 +252,8 @@ def scene_from_project(crp, project: Project) -> None:
         for t in by_photo[i]:
             mk = p.marks.add()
             mk.point = P.point_ids[m.point[t]]
-            mk.x_px, mk.y_px = float(m.xy_px[t, 0]), float(m.xy_px[t, 1])
-            mk.sigma_px = float(m.sigma_px[t])
+            mk.set_xy(m.xy_px[t, 0], m.xy_px[t, 1])
+            set_double(mk, "sigma_px", m.sigma_px[t])
     kind = {}
     for q in range(len(P.control)):
         kind[int(P.control.point[q])] = ("CONTROL", q)
@@ -250,17 +267,18 @@ def scene_from_project(crp, project: Project) -> None:
         k, q = kind[j]
         pt.kind = k
         if k == "CHECK":
-            pt.control = P.checkpoints.xyz[q] - off
+            set_doubles(pt, "control", P.checkpoints.xyz[q] - off)
             continue
         xyz = P.control.xyz[q]
         have = np.isfinite(xyz)
         pt.control_use = 'FULL' if have.all() else ('Z' if have[2] and not have[0] else 'XY')
-        pt.control = np.where(have, xyz - off, 0.0)
-        pt.control_sigma = np.nan_to_num(P.control.sigma[q])
+        set_doubles(pt, "control", np.where(have, xyz - off, 0.0))
+        set_doubles(pt, "control_sigma", np.nan_to_num(P.control.sigma[q]))
     for b in range(len(P.scalebars)):
         s = crp.scalebars.add()
         s.a, s.b = P.point_ids[P.scalebars.a[b]], P.point_ids[P.scalebars.b[b]]
-        s.distance, s.sigma = float(P.scalebars.distance[b]), float(P.scalebars.sigma[b])
+        set_double(s, "distance", P.scalebars.distance[b])
+        set_double(s, "sigma", P.scalebars.sigma[b])
     crp.frame.use = P.frame is not None
     if P.frame is not None:
         f = crp.frame
@@ -269,7 +287,7 @@ def scene_from_project(crp, project: Project) -> None:
         f.origin, f.x_axis, f.plane = name(P.frame.origin), name(P.frame.x_axis), name(P.frame.plane)
         f.plane_is_z = P.frame.plane_is_z
         f.distance_a, f.distance_b = name(P.frame.distance_a), name(P.frame.distance_b)
-        f.distance = P.frame.distance or 0.0
+        set_double(f, "distance", P.frame.distance or 0.0)
     crp.active_photo_index = 0 if len(crp.photos) else -1
     crp.active_point_index = 0 if len(crp.points) else -1
     crp.active_camera_index = 0 if len(crp.cameras) else -1
@@ -319,25 +337,25 @@ def apply_result(crp, result, index: Index) -> None:
     for k, ci in enumerate(index.cameras):
         c = crp.cameras[ci]
         c.solved = True
-        c.solved_params = [_f(v) for v in result.camera_params[k]]
+        set_doubles(c, "solved_params", [_f(v) for v in result.camera_params[k]])
         std = result.camera_std[k] if result.camera_std is not None else np.zeros(10)
-        c.solved_std = [_f(v) for v in std]
+        set_doubles(c, "solved_std", [_f(v) for v in std])
     rms = result.photo_rms_px()
     for i, pi in enumerate(index.photos):
         ph = crp.photos[pi]
         ph.method = result.method[i] if i < len(result.method) else ""
         ph.oriented = bool(result.photo_ok[i])
         ph.reason = str(result.unoriented.get(ph.name, ""))
-        ph.rms_px = _f(rms[i])
+        set_double(ph, "rms_px", _f(rms[i]))
         if not ph.oriented:
             continue
         R = result.R[i]
-        ph.R = [float(v) for v in R.ravel()]
-        ph.center = result.X0[i] - off
-        ph.angles_deg = np.degrees(_rot.to_opk(R))
-        ph.center_std = np.nan_to_num(result.X0_std[i]) if result.X0_std is not None else (0, 0, 0)
-        ph.angle_std_deg = np.degrees(np.nan_to_num(result.angle_std[i])) if result.angle_std is not None \
-            else (0, 0, 0)
+        set_doubles(ph, "R", R.ravel())
+        set_doubles(ph, "center", result.X0[i] - off)
+        set_doubles(ph, "angles_deg", np.degrees(_rot.to_opk(R)))
+        set_doubles(ph, "center_std", np.nan_to_num(result.X0_std[i]) if result.X0_std is not None else (0, 0, 0))
+        set_doubles(ph, "angle_std_deg", np.degrees(np.nan_to_num(result.angle_std[i]))
+                    if result.angle_std is not None else (0, 0, 0))
     rays = result.point_rays()
     cov = getattr(result, "xyz_cov", None)
     check_of = {P.point_ids[P.checkpoints.point[q]]: q for q in range(len(P.checkpoints))}
@@ -349,21 +367,21 @@ def apply_result(crp, result, index: Index) -> None:
         if not result.point_ok[j]:
             continue
         pt.solved = True
-        pt.xyz = result.xyz[j] - off
-        pt.std = np.nan_to_num(result.xyz_std[j]) if result.xyz_std is not None else (0, 0, 0)
+        set_doubles(pt, "xyz", result.xyz[j] - off)
+        set_doubles(pt, "std", np.nan_to_num(result.xyz_std[j]) if result.xyz_std is not None else (0, 0, 0))
         pt.rays = int(rays[j])
         if cov is not None and np.all(np.isfinite(cov[j])):
             C = cov[j]
-            pt.cov = (C[0, 0], C[1, 1], C[2, 2], C[0, 1], C[0, 2], C[1, 2])
+            set_doubles(pt, "cov", (C[0, 0], C[1, 1], C[2, 2], C[0, 1], C[0, 2], C[1, 2]))
             pt.has_cov = True
         if pid in check_of:
-            pt.check_diff = result.xyz[j] - P.checkpoints.xyz[check_of[pid]]
+            set_doubles(pt, "check_diff", result.xyz[j] - P.checkpoints.xyz[check_of[pid]])
     if result.residuals_px is not None:
         for t, (pi, mi) in enumerate(index.marks):
             v = result.residuals_px[t]
             m = crp.photos[pi].marks[mi]
             if np.all(np.isfinite(v)):
-                m.residual = v
+                set_doubles(m, "residual", v)
                 m.has_residual = True
     r = crp.result
     for fl in result.flagged:
@@ -374,15 +392,15 @@ def apply_result(crp, result, index: Index) -> None:
         item = r.flagged.add()
         item.photo, item.point = str(fl.get("photo", "")), str(fl.get("point", ""))
         v = np.asarray(fl.get("residual_px", (0.0, 0.0)), float)
-        item.residual = np.nan_to_num(v)
-        item.size = _f(np.hypot(*v))
-        item.w = _f(fl.get("w", 0.0))
+        set_doubles(item, "residual", np.nan_to_num(v))
+        set_double(item, "size", _f(np.hypot(*v)))
+        set_double(item, "w", _f(fl.get("w", 0.0)))
     r.valid = True
     r.stage = result.stage
     r.converged = bool(result.converged)
     r.message = str(result.message)[:1000]
-    r.sigma0 = _f(result.sigma0)
-    r.rms_px = _f(result.rms_px)
+    set_double(r, "sigma0", _f(result.sigma0))
+    set_double(r, "rms_px", _f(result.rms_px))
     r.redundancy = int(result.redundancy)
     r.iterations = int(result.iterations)
     r.datum = str(result.datum)
@@ -410,16 +428,11 @@ def check_result(result) -> None:
 
 
 def result_summary(crp) -> str:
+    """The solver's one-line brief report of the last result (solver.result.brief_report)."""
     r = crp.result
-    if not r.valid:
+    if not r.valid or not r.json:
         return "no result"
-    s = (f"{r.stage}: sigma0 {r.sigma0:.3f}, RMS {r.rms_px:.3f} px, {r.n_oriented}/{len(crp.photos)} photos, "
-         f"{r.n_points} points, redundancy {r.redundancy}")
-    if not r.converged and r.stage == "adjustment":
-        s += " (NOT converged)"
-    if len(r.flagged):
-        s += f", {len(r.flagged)} flagged"
-    return s
+    return _result.brief_report(json.loads(r.json), len(crp.photos))
 
 
 # -- the solver's entry points -----------------------------------------------------------------
@@ -438,19 +451,8 @@ def read_tables(folder: str) -> Project:
 
 
 def write_tables(project: Project, folder: str) -> None:
-    """Write the project tables; photo paths are made relative to the folder where possible."""
-    from dataclasses import replace
-    folder = os.path.abspath(folder)
-    photos = []
-    for ph in project.photos:
-        path = ph.path
-        if path and os.path.isabs(path):
-            try:
-                path = os.path.relpath(path, folder)
-            except ValueError:  # another drive (Windows)
-                pass
-        photos.append(replace(ph, path=path.replace(os.sep, "/")))
-    _tables.write_project(replace(project, photos=photos), folder)
+    """Write the project tables; photo paths relative to the folder (solver.io.tables.rebase_photo_paths)."""
+    _tables.write_project(project, folder)
 
 
 def write_report(result, path: str) -> bool:
@@ -465,11 +467,6 @@ def undistort_marks_px(cam_props, xy_px) -> np.ndarray:
     return _undist.undistort_points_px(np.asarray(xy_px, float), camera_model(cam_props))
 
 
-def distort_px(cam_props, xy_px) -> np.ndarray:
-    """From the undistorted photo back to the photo."""
-    return _undist.distort_points_px(np.asarray(xy_px, float), camera_model(cam_props))
-
-
 def has_distortion(cam_props) -> bool:
     return _undist.has_distortion(camera_model(cam_props).params)
 
@@ -479,82 +476,26 @@ def undistort_image(pixels: np.ndarray, cam_props) -> np.ndarray:
     return _undist.undistort_image(pixels, camera_model(cam_props))
 
 
-def project_points_px(crp, photo, xyz_rel) -> np.ndarray:
-    """Where object points (relative to the offset) appear on a photo (pixels, with distortion),
-    nan behind the camera.  For predictions in the Image Editor."""
-    cam = crp.cameras.get(photo.camera)
-    if cam is None or not photo.oriented:
-        return np.full((len(xyz_rel), 2), np.nan)
-    model = camera_model(cam)
-    R = np.array(photo.R, float).reshape(3, 3)
-    X0 = np.array(photo.center, float)
-    X = np.asarray(xyz_rel, float).reshape(-1, 3)
-    uvw = _cm.camera_coordinates(R, X0, X)
-    out = np.full((len(X), 2), np.nan)
-    front = uvw[:, 2] < 0
-    if front.any():
-        out[front] = _cm.project_to_pixel(model, R, X0, X[front])
-    return out
-
-
-# -- interchange (added by the interchange helper: addon/interchange.py) ---------------------------------
+# -- interchange ----------------------------------------------------------------------------------
 def result_from_scene(crp):
     """The last solve of ``crp`` as a solver Result (for the exports and the report):
-    the project rebuilt from the properties, the solved values from the result JSON,
-    the residuals and flags from the marks.  Raises ProjectError without a result."""
+    the project rebuilt from the properties, the solved values from the result JSON
+    (``Result.from_dict``), the residuals and flags from the marks (a flag keeps the
+    JSON's w and reason).  Raises ProjectError without a result."""
     if not crp.result.valid or not crp.result.json:
         raise ProjectError("there is no solve result yet: solve first")
     project, index = project_from_scene(crp, no_control=False)
-    data = json.loads(crp.result.json)
-    r = _result.empty_result(project)
-    keys = PARAM_KEYS
-    val = lambda v: np.nan if v is None else float(v)  # noqa: E731
-    r.camera_std = np.full((len(project.cameras), 10), np.nan)
-    for k, cam in enumerate(project.cameras):
-        d = data.get("cameras", {}).get(cam.id)
-        if d is None:
-            continue
-        r.camera_params[k] = [val(d.get(key)) for key in keys]
-        r.camera_std[k] = [val(d.get("std", {}).get(key)) for key in keys]
-        if "correlation" in d:
-            c = d["correlation"]
-            r.camera_corr[k] = (list(c["parameters"]), np.array([[val(v) for v in row] for row in c["matrix"]]))
-    r.X0_std = np.full((project.n_photos, 3), np.nan)
-    for i, ph in enumerate(project.photos):
-        d = data.get("photos", {}).get(ph.id)
-        if d is None:
-            continue
-        r.photo_ok[i] = True
-        r.R[i] = np.array(d["R"], float)
-        r.X0[i] = np.array(d["center"], float)
-        if d.get("std_center"):
-            r.X0_std[i] = [val(v) for v in d["std_center"]]
-        r.method[i] = d.get("method", "")
-    r.xyz_std = np.full((project.n_points, 3), np.nan)
-    for j, pid in enumerate(project.point_ids):
-        d = data.get("points", {}).get(pid)
-        if d is None:
-            continue
-        r.point_ok[j] = True
-        r.xyz[j] = np.array(d["xyz"], float)
-        if d.get("std"):
-            r.xyz_std[j] = [val(v) for v in d["std"]]
     n = len(project.marks)
-    r.residuals_px = np.full((n, 2), np.nan)
-    r.used_marks = np.zeros(n, bool)
+    residuals, used, flags = np.full((n, 2), np.nan), np.zeros(n, bool), []
     for t, (pi, mi) in enumerate(index.marks):
         m = crp.photos[pi].marks[mi]
         if m.has_residual:
-            r.residuals_px[t] = tuple(m.residual)
-            r.used_marks[t] = True
+            residuals[t] = doubles(m, "residual")
+            used[t] = True
         if m.flagged:
-            r.flagged.append({"photo": crp.photos[pi].name, "point": m.point, "residual_px": np.array(m.residual),
-                              "mark": t})
-    for key in ("stage", "message", "datum"):
-        setattr(r, key, data.get(key, getattr(r, key)) or "")
-    r.converged, r.iterations = bool(data.get("converged")), int(data.get("iterations") or 0)
-    r.sigma0, r.rms_px, r.redundancy = val(data.get("sigma0")), val(data.get("rms_px")), int(data.get("redundancy") or 0)
-    r.unoriented, r.unpositioned = dict(data.get("unoriented", {})), dict(data.get("unpositioned", {}))
-    r.screened, r.warnings = list(data.get("screened", [])), list(data.get("warnings", []))
-    r.timing = {k: val(v) for k, v in data.get("timing_s", {}).items()}
+            flags.append((t, crp.photos[pi].name, m.point, np.array(doubles(m, "residual"), float)))
+    r = _result.Result.from_dict(json.loads(crp.result.json), project, residuals_px=residuals, used_marks=used)
+    known = {(fl.get("photo"), fl.get("point")): fl for fl in r.flagged}
+    r.flagged = [{**known.get((photo, point), {}), "photo": photo, "point": point, "residual_px": v, "mark": t}
+                 for t, photo, point, v in flags]
     return r

@@ -9,7 +9,7 @@ nan marks what is not determined.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -49,6 +49,13 @@ class Result:
     screened: list = field(default_factory=list)  # marks rejected while approximating
     warnings: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    #: why the adjustment stopped: an ``solver.numerics.lm.Termination`` value (0 converged); None: not adjusted
+    status: Optional[int] = None
+    #: (nmarks, 2) redundancy numbers of the marks' coordinates (nan if unused or not computed)
+    redundancy_numbers: Optional[np.ndarray] = None
+    #: the adjustment's problem, final iteration and covariance (solver.adjustment.bundle.AdjustmentState),
+    #: for diagnostics and tests; not part of the JSON
+    adjustment: Any = field(default=None, repr=False, compare=False)
 
     # -- derived figures -------------------------------------------------------
     def photo_rms_px(self) -> np.ndarray:
@@ -70,6 +77,10 @@ class Result:
         used = self.used_marks if self.used_marks is not None else np.ones(len(self.project.marks), bool)
         ok = used & self.photo_ok[self.project.marks.photo]
         return np.bincount(self.project.marks.point[ok], minlength=self.project.n_points)
+
+    def brief_report(self) -> str:
+        """One line: how the solve ended and its main figures (:func:`brief_report`)."""
+        return brief_report(self.to_dict(), self.project.n_photos)
 
     # -- the contract JSON ---------------------------------------------------------
     def to_dict(self) -> dict:
@@ -134,6 +145,33 @@ class Result:
         }
 
 
+def brief_report(d: dict, n_photos: Optional[int] = None) -> str:
+    """The one-line summary of a solve, from its result JSON (``Result.to_dict()``,
+    or the same read back), like Ceres' ``Summary::BriefReport``: the command line
+    and the add-on both print it.  ``n_photos``: how many photos the project has."""
+    stage = d.get("stage") or "result"
+    if stage == "adjustment":
+        head = (f"adjustment {'converged' if d.get('converged') else 'NOT converged'} after "
+                f"{int(d.get('iterations') or 0)} iterations")
+    else:
+        head = stage
+    figures = []
+    if d.get("sigma0") is not None:
+        figures.append(f"sigma0 {d['sigma0']:.4f}")
+    if d.get("rms_px") is not None:
+        figures.append(f"RMS {d['rms_px']:.3f} px")
+    n_ph = len(d.get("photos") or {})
+    figures.append(f"{n_ph}/{n_photos} photos" if n_photos is not None else f"{n_ph} photos")
+    figures.append(f"{len(d.get('points') or {})} points")
+    if stage == "adjustment":
+        figures.append(f"redundancy {int(d.get('redundancy') or 0)}")
+    flagged = d.get("flagged") or []
+    if flagged:
+        n_out = sum(1 for f in flagged if f.get("excluded"))
+        figures.append(f"{len(flagged)} marks flagged" + (f" ({n_out} excluded)" if n_out else ""))
+    return f"{head}: {', '.join(figures)}"
+
+
 def _num(v):
     v = float(v)
     return v if np.isfinite(v) else None
@@ -150,3 +188,74 @@ def empty_result(project: Project) -> Result:
                   camera_params=np.array([c.params for c in project.cameras], float).reshape(-1, 10),
                   R=np.full((m, 3, 3), np.nan), X0=np.full((m, 3), np.nan), xyz=np.full((n, 3), np.nan),
                   photo_ok=np.zeros(m, bool), point_ok=np.zeros(n, bool), method=[""] * m)
+
+
+# -- the inverse of Result.to_dict ---------------------------------------------------------------
+def _result_from_dict(cls, data: dict, project: Project, *, residuals_px: Optional[np.ndarray] = None,
+                      used_marks: Optional[np.ndarray] = None) -> "Result":
+    """The Result of a contract JSON (``to_dict``) for its project: the inverse
+    of :meth:`Result.to_dict`, so that ``Result.from_dict(r.to_dict(), P,
+    residuals_px=r.residuals_px, used_marks=r.used_marks).to_dict() ==
+    r.to_dict()``.  The JSON holds no per-mark residuals (the photos' RMS and
+    the points' rays follow from them): pass them when you have them (the
+    add-on keeps them on its marks).  null becomes nan; photos and points the
+    JSON does not list are not oriented / positioned; ids the project does
+    not have are ignored."""
+    r = empty_result(project)
+    num = lambda v: np.nan if v is None else float(v)  # noqa: E731
+    vec = lambda vs: np.array([num(v) for v in vs], float)  # noqa: E731
+    ncam, m, n = len(project.cameras), project.n_photos, project.n_points
+    cams = data.get("cameras") or {}
+    if any("std" in d for d in cams.values()):
+        r.camera_std = np.full((ncam, len(PARAM_KEYS)), np.nan)
+    for k, cam in enumerate(project.cameras):
+        d = cams.get(cam.id)
+        if d is None:
+            continue
+        r.camera_params[k] = [num(d.get(key)) for key in PARAM_KEYS]
+        if "std" in d:
+            r.camera_std[k] = [num(d["std"].get(key)) for key in PARAM_KEYS]
+        if "correlation" in d:
+            c = d["correlation"]
+            r.camera_corr[k] = (list(c["parameters"]), np.array([vec(row) for row in c["matrix"]], float))
+    photos = data.get("photos") or {}
+    if any("std_center" in d for d in photos.values()):
+        r.X0_std = np.full((m, 3), np.nan)
+    for i, ph in enumerate(project.photos):
+        d = photos.get(ph.id)
+        if d is None:
+            continue
+        r.photo_ok[i] = True
+        r.R[i] = [vec(row) for row in d["R"]]
+        r.X0[i] = vec(d["center"])
+        r.method[i] = d.get("method", "")
+        if "std_center" in d:
+            r.X0_std[i] = vec(d["std_center"])
+    points = data.get("points") or {}
+    if any("std" in d for d in points.values()):
+        r.xyz_std = np.full((n, 3), np.nan)
+    for j, pid in enumerate(project.point_ids):
+        d = points.get(pid)
+        if d is None:
+            continue
+        r.point_ok[j] = True
+        r.xyz[j] = vec(d["xyz"])
+        if "std" in d:
+            r.xyz_std[j] = vec(d["std"])
+    r.residuals_px = None if residuals_px is None else np.array(residuals_px, float).reshape(-1, 2)
+    r.used_marks = None if used_marks is None else np.array(used_marks, bool)
+    r.flagged = [{k: (np.array([num(x) for x in v], float) if k == "residual_px" else v) for k, v in fl.items()}
+                 for fl in data.get("flagged") or []]
+    r.stage = data.get("stage", r.stage)
+    r.converged = bool(data.get("converged", False))
+    r.iterations = int(data.get("iterations") or 0)
+    r.message, r.datum = str(data.get("message") or ""), str(data.get("datum") or "")
+    r.sigma0, r.rms_px = num(data.get("sigma0")), num(data.get("rms_px"))
+    r.redundancy = int(data.get("redundancy") or 0)
+    r.unoriented, r.unpositioned = dict(data.get("unoriented") or {}), dict(data.get("unpositioned") or {})
+    r.screened, r.warnings = list(data.get("screened") or []), list(data.get("warnings") or [])
+    r.timing = {k: num(v) for k, v in (data.get("timing_s") or {}).items()}
+    return r
+
+
+Result.from_dict = classmethod(_result_from_dict)

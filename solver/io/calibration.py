@@ -27,6 +27,7 @@ import os
 import numpy as np
 
 from ..project import PARAM_KEYS, PARAM_NAMES, Camera, ProjectError
+from .outputs import Staging, staged
 from .text import read_text
 
 FORMAT = "cr_photogrammetry camera calibration"
@@ -70,13 +71,10 @@ def calibration_from_result(result, camera_index: int = 0, *, name: str = "", no
     return calibration_dict(cam, result.camera_params[camera_index], std, corr, name=name, note=note, source=src)
 
 
-def write_calibration(path, data: dict) -> None:
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1)
-        f.write("\n")
-    os.replace(tmp, path)
+def write_calibration(path, data: dict, staging: Staging | None = None) -> None:
+    """Write a calibration file (strict JSON; atomically, or into ``staging``)."""
+    with staged(staging) as st:
+        st.write_text(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
 def read_calibration(path) -> dict:
