@@ -265,22 +265,16 @@ def test_facade_with_strong_distortion_from_exif_c(c_factor):
     assert r.rms_px < 1.0
 
 
-def test_planar_target_with_strong_distortion_from_exif_c():
+@pytest.mark.parametrize("network, c_factor", [
     # 20 photos of a flat 1 x 1 m target, about 220 px of radial distortion in the corners,
     # c 3 % short: 0.5 deg and 4.6 % off without estimating the lens
-    project, truth = simulate.ring_network(20, 120, planar=True, rng=6, k1=-1.5e-3, k2=5e-6)
-    r = approximate(_user_start(project, 0.97))
-    assert r.photo_ok.all() and r.point_ok.all()
-    dang, dpos = compare(r, truth)
-    assert dang < 1.0 and dpos < 0.01
-    assert abs(r.camera_params[0, 0] / 12.0 - 1) < 0.01
-
-
-def test_sixty_photos_with_strong_distortion_from_exif_c():
-    # 60 photos, 600 points (36000 marks), about 180 px of radial distortion: 0.4 deg and
-    # 4.4 % off without estimating the lens
-    project, truth = simulate.ring_network(60, 600, rng=11, k1=-1.2e-3, k2=3e-6)
-    r = approximate(_user_start(project, 1.05))
+    (dict(n_photos=20, n_points=120, planar=True, rng=6, k1=-1.5e-3, k2=5e-6), 0.97),
+    # 60 photos, 600 points (36000 marks), about 180 px of radial distortion, c 5 % long:
+    # 0.4 deg and 4.4 % off without estimating the lens
+    (dict(n_photos=60, n_points=600, rng=11, k1=-1.2e-3, k2=3e-6), 1.05)])
+def test_ring_networks_with_strong_distortion_from_exif_c(network, c_factor):
+    project, truth = simulate.ring_network(**network)
+    r = approximate(_user_start(project, c_factor))
     assert r.photo_ok.all() and r.point_ok.all()
     dang, dpos = compare(r, truth)
     assert dang < 1.0 and dpos < 0.01

@@ -63,6 +63,11 @@ def test_two_photos_sharing_six_points():
     drop = (mk.photo == 1) & np.isin(mk.point, on2[6:])
     msg = _refused(project.with_marks(mk.subset(~drop)))
     assert msg == "the first pair needs at least 8 common points; the best pair, 1 and 2, shares 6"
+    # with control points that no two photos see six of, the start from the control is named too
+    from solver.project import Control
+    ctrl = Control(np.arange(4), np.zeros((4, 3)) + np.arange(4)[:, None], np.zeros((4, 3)))
+    msg = _refused(replace(project.with_marks(mk.subset(~drop)), control=ctrl))
+    assert msg.endswith("shares 6, and fewer than two photos see 6 full control points")
 
 
 def test_pure_rotation_pair():
@@ -172,7 +177,9 @@ def test_a_photo_that_joins_no_block_is_named_with_its_numbers():
 def test_cli_exit_2_with_the_message(tmp_path):
     src = REPO / "sample"
     dst = tmp_path / "proj"
-    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("photos"))
+    # the camera, photo and mark tables only (the control and the scale bars name points left out)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("photos", "control.csv", "scalebars.csv",
+                                                            "checkpoints.csv"))
     with open(src / "marks.csv", newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     a = [r_ for r_ in rows if r_["photo"] == "IMG_01"]
@@ -186,7 +193,6 @@ def test_cli_exit_2_with_the_message(tmp_path):
                        cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr
-    # the sample has control: it cannot start from the control either
     assert p.stderr.strip() == ("error: the first pair needs at least 8 common points; the best pair, IMG_01 and "
-                                "IMG_02, shares 6, and fewer than two photos see 6 full control points")
+                                "IMG_02, shares 6")
     assert not (tmp_path / "r.json").exists()
