@@ -331,6 +331,11 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
     use = thin(net, obs, use)
     thinned = int(use.sum()) < int(full_use.sum())
     interior = interior_unknowns(net, obs, use) if with_interior else None
+    judge = None  # the key of the judgement of the interior terms still to be made
+    if interior is not None:
+        judge = (int(net.oriented.sum()), tuple(zip(interior.cam.tolist(), interior.param.tolist())))
+        if net.interior_judged is not None and net.interior_judged[0] == judge:
+            interior, judge = interior.subset(net.interior_judged[1]), None
     for it in range(iterations):
         cost0, lin = robust_cost(net, obs, use, th_red)
         live, ph, pt, R, p, w, r, wt = lin
@@ -350,13 +355,14 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
             prior_w, off = (sd_marks / interior.sigma) ** 2, interior.offsets(obs.params)
             system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts),
                                          interior.jacobian(obs, live), prior_w, off)
-            if it > 0:
+            if judge is None:
                 break
-            # the terms the network's geometry determines, judged once a polish
-            determined = interior.determined(system.interior_cofactors(), stated_sd(obs, live))
-            if determined.all():
-                break
-            interior = interior.subset(determined)
+            # the terms the network's geometry determines, judged once for a set of oriented photos
+            keep = interior.determined(system.interior_cofactors(), stated_sd(obs, live))
+            net.interior_judged = (judge, keep)
+            judge = None
+            if not keep.all():
+                interior = interior.subset(keep)
         if interior is None:
             system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts))
         else:

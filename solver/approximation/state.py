@@ -12,6 +12,7 @@ frame, ``X0`` is the projection centre, so point X is seen along
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -38,6 +39,8 @@ class Network:
     fail: dict = field(default_factory=dict)
     #: photo pairs (i, j) whose relative orientation gave no model (not tried again)
     failed_pairs: set = field(default_factory=set)
+    #: the polish's last judgement of the interior terms: ((oriented photos, terms), which it estimates)
+    interior_judged: Optional[tuple] = None
     polished: int = 0  # photos oriented at the last polish
     lam: float = LAMBDA0  # Levenberg-Marquardt damping of the last polish
 
