@@ -1,18 +1,23 @@
-"""The interior orientation as the network grows: the principal distance and
-the leading radial distortion of each camera.
+"""The interior orientation as the network grows: the principal distance, the
+principal point and the leading radial distortion of each camera.
 
 The camera table gives c (often from EXIF, a few percent off) and usually no
 distortion; what is wrong in them bends the network.  So the polish
 (polish.py) estimates, with the poses and the points, the terms the camera
-estimates among c, k1 and k2 (:class:`InteriorUnknowns`), once the camera has
-enough oriented photos; the marks are then reduced again through the new
-values (Observations.set_params).  The unknowns are normalised so that they
-weigh like the poses: the relative change of c, and the change of the radial
-correction at the image corner as a share of its radius (``k1 r^2``,
-``k2 r^4`` with r the half diagonal, mm).  A weak prior at the camera table's
-values (sigma: the table's prior_sigma, else PRIOR_C / PRIOR_RADIAL) keeps
-a term that the network cannot determine (parallel photos of a flat object)
-where the user put it.
+estimates among c, x0, y0, k1 and k2 (:class:`InteriorUnknowns`), once the
+camera has MIN_INTERIOR_PHOTOS oriented photos; the marks are then reduced
+again through the new values (Observations.set_params).  The unknowns are
+normalised so that they weigh like the poses: the relative change of c, the
+principal point and the change of the radial correction at the image corner
+as shares of its radius (``k1 r^2``, ``k2 r^4``, r the half diagonal, mm).
+
+Only what the network's geometry determines is estimated
+(:meth:`InteriorUnknowns.determined`: the terms' standard deviations from
+marks of their stated precision, at most MAX_SD); a camera whose c is not
+determined (vertical photos of flat terrain) keeps its whole interior as
+given, since the distortion terms would stand in for c.  A weak prior at the
+camera table's values (sigma: the table's prior_sigma, else PRIOR_C,
+PRIOR_PRINCIPAL_POINT, PRIOR_RADIAL) steadies the rest.
 
 :func:`fit_radial` is the older, simpler step: k1, k2 fitted to the residuals
 of the finished network (linear least squares in the image frame, mm,
