@@ -26,22 +26,17 @@ def _solve(args) -> int:
     from .pipeline import solve
     from .result import to_json
 
+    from .io.convert import check_outputs, project_inputs, write_solve_outputs
+    check_outputs(args, inputs=project_inputs(args.project))  # before any work: a bad output path is exit 2
     project = read_project(args.project)
     result = solve(project, no_control=args.no_control, approx_only=args.approx_only,
                    drop_flagged=args.drop_flagged, **({"keep_flagged": True} if args.keep_flagged else {}))
     result.timing["total"] = time.perf_counter() - t0  # from reading the tables to the finished result
     data = result.to_dict()
-    text = to_json(data)
-    if args.output == "-":
-        sys.stdout.write(text)
-    else:
-        with open(args.output, "w", encoding="utf-8") as f:
-            f.write(text)
-    if args.report:
-        from .io.report import write_report
-        write_report(result, args.report)
-    from .io.convert import export_after_solve
-    export_after_solve(result, args)
+    from .measure import add_record
+    add_record(data, result, args.project)  # what `python -m solver measure` needs to rebuild the covariance
+    text = to_json(data)  # strict JSON, json's C encoder (json.dumps(indent=1) is three times slower)
+    write_solve_outputs(result, text, args)  # all outputs staged, then renamed together
     from .result import brief_report
     print(brief_report(data, project.n_photos), file=sys.stderr)
     for pid, why in data["unoriented"].items():
@@ -62,6 +57,8 @@ def _calibrate_photo(args) -> int:
     from .project import PARAM_NAMES
     from .io.tables import read_project
 
+    from .io.convert import check_outputs, project_inputs
+    check_outputs(args, (("output", "-o", False),), inputs=project_inputs(args.project))
     project = read_project(args.project)
     ids = [p.id for p in project.photos]
     if args.photo not in ids:
@@ -86,8 +83,8 @@ def _calibrate_photo(args) -> int:
     if args.output == "-":
         sys.stdout.write(text + "\n")
     else:
-        with open(args.output, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+        from .io.outputs import atomic_write
+        atomic_write(args.output, text + "\n")
     print(f"photo {data['photo']}: {data['method']}; c {data['interior']['c']:.4f} mm, rms {data['rms_px']:.3f} px "
           f"from {data['n_points']} control points", file=sys.stderr)
     for w in data["warnings"]:
@@ -118,6 +115,9 @@ def main(argv=None) -> int:
     c.add_argument("--photo", required=True, help="the photo's id (photos.csv)")
     c.add_argument("-o", "--output", default="-", help="JSON file (default: standard output)")
     c.set_defaults(func=_calibrate_photo)
+    from .io.tables import read_project
+    from .measure import add_parser as add_measure_parser
+    add_measure_parser(sub, read_project)
     args = ap.parse_args(argv)
     try:
         return args.func(args)
