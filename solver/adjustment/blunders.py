@@ -565,8 +565,10 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
         if len(ks) >= max(3, SWAP_TEST_SHARE * n_on):
             why = _xy_swapped(prob, state, i, s0)
             if why:
-                for k in ks:
+                # every mark of the photo is wrong: all flagged (those the candidates left unused too)
+                for k in prob.mark_idx[st.mk_photo == i]:
                     reasons[int(k)] = why
+                    res.flagged[k] = True
                 continue
         if prob.frozen_photo[i]:
             continue

@@ -130,8 +130,11 @@ def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth):
     assert photo in r.unoriented
     reasons = {f["reason"] for f in r.flagged}
     assert reasons and all(f"x and y swapped on photo {photo}" in why for why in reasons), reasons
-    inside = [k for k in sel if 0 <= xy[k, 1] <= P.cameras[0].height_px]
-    assert {f["mark"] for f in r.flagged} <= set(inside) and len(r.flagged) >= 0.8 * len(inside)
+    # every mark of the photo the adjustment had is flagged with that reason (the others are outside
+    # the image, or on points the approximation could not position)
+    had = sel[r.adjustment.problem.used[sel]]
+    assert len(had) >= 0.5 * len(sel)
+    assert {f["mark"] for f in r.flagged} == set(had.tolist())
     _assert_flags_consistent(r)
 
 

@@ -274,7 +274,7 @@ def test_decentring_signs_match_dbat_and_photomodeler():
     so PhotoModeler's/DBAT's coefficients carry over unchanged."""
     from solver.pipeline import solve
     from solver.io.tables import read_project
-    r = solve(read_project(CAMCAL))
+    r = _solve_keeping_flags(read_project(CAMCAL))  # as DBAT: every mark
     dbat = pm.report_camera(pm.read_report(CAMCAL / "dbat" / "camcal-dbat-report.txt"))
     for k in (6, 7):  # p1, p2
         assert r.camera_params[0, k] == pytest.approx(dbat.params[k], rel=0.05)
