@@ -197,9 +197,9 @@ def jaicov_project():
             m = importlib.import_module(mod)
         except ImportError:
             continue
-        for fn in ("read_project", "read_jaicov", "read"):
+        for fn in ("read_jaicov", "read_project", "read"):
             if hasattr(m, fn):
-                return getattr(m, fn)(str(REPO / ".." / "shared" / "data" / "jaicov-example"))
+                return getattr(m, fn)(str(REPO / ".." / "shared" / "data" / "jaicov-example" / "example"))
     raise RuntimeError("no importer of JAICOV's formats (solver.io.jaicov) yet")
 
 
@@ -490,7 +490,7 @@ def main(argv=None):
         name = s if not s.isdigit() else f"grid-{s}"
         try:
             load(name)  # build and cache the network once
-        except (RuntimeError, ImportError) as e:
+        except (RuntimeError, ImportError, ValueError) as e:
             print(f"[{name}] skipped: {e}", file=sys.stderr)
             continue
         approx = None if "approx" in a.skip else run_worker(py, "approx", name, a.approx_cap)

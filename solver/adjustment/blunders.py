@@ -51,7 +51,7 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from ..estimators.resection import resect
-from ..numerics.lm import LMRun, Termination
+from ..numerics.lm import LMRun
 from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col

@@ -6,8 +6,12 @@ points eliminated (solver/normal.py):
 * reduced unknowns (photos, cameras, scale-bar points): ``Q_rr = S^-1``
   (one dense inverse of the reduced matrix);
 * point j: ``Q_jj = U_j^-1 + Y_j^T Q_rr Y_j`` with ``Y_j = W_j U_j^-1``: only
-  the 3x3 diagonal blocks, summed over the pairs of the point's marks and
-  camera units - the full inverse of N is never formed;
+  the 3x3 diagonal blocks, from the rows of ``Q_rr Y_j`` at the columns of
+  each of the point's units (its marks' photo columns, its camera units'
+  camera columns), summed over the ordered pairs of its units with Q's blocks
+  taken once per photo pair (large networks), or one dense product ``Q Y``
+  (small ones); those rows give the marks' cofactors too (blunders.py) - the
+  full inverse of N is never formed;
 * standard deviations ``sigma0 * sqrt(diag Q)`` (a-posteriori sigma0);
 * free networks (inner constraints): the covariance is S-transformed from the
   temporary minimal datum onto the minimum-trace datum,
@@ -27,7 +31,7 @@ import numpy as np
 
 from . import datum as dm
 from .normal import Factor, Reduced, Structure, seg_sum
-from .problem import PHOTO_UNKNOWNS, Linearised, Problem, State
+from .problem import Linearised, Problem, State
 from ..project import PARAM_NAMES
 from ..result import Result
 
