@@ -2,7 +2,7 @@
 result JSON, so that two versions of the solver can be compared number by number.
 
     .venv/bin/python benchmarks/fingerprint.py write OUT_DIR          # solve and write OUT_DIR/<name>.json
-    .venv/bin/python benchmarks/fingerprint.py compare OLD_DIR NEW_DIR [--rtol 0]
+    .venv/bin/python benchmarks/fingerprint.py compare OLD_DIR NEW_DIR [--rtol 0] [--keys sigma0 cameras]
 
 ``compare`` prints, per project, the largest relative difference of any number
 (0 means bit for bit) and the first differing keys; it exits 1 when a
@@ -105,7 +105,18 @@ def _diff(a, b, path, out):
     return 0.0
 
 
-def compare(old_dir: str, new_dir: str, rtol: float = 0.0) -> int:
+def _select(d: dict, keys) -> dict:
+    """Only the given top-level keys (and, for "cameras", only the parameter values)."""
+    if not keys:
+        return d
+    out = {k: d.get(k) for k in keys}
+    if "cameras" in out and isinstance(out["cameras"], dict):
+        out["cameras"] = {c: {k: v for k, v in cam.items() if k not in ("std", "correlation")}
+                          for c, cam in out["cameras"].items()}
+    return out
+
+
+def compare(old_dir: str, new_dir: str, rtol: float = 0.0, keys=None) -> int:
     status = 0
     for f in sorted(Path(old_dir).glob("*.json")):
         g = Path(new_dir) / f.name
@@ -114,7 +125,7 @@ def compare(old_dir: str, new_dir: str, rtol: float = 0.0) -> int:
             status = 1
             continue
         diffs = []
-        worst = _diff(json.loads(f.read_text()), json.loads(g.read_text()), "", diffs)
+        worst = _diff(_select(json.loads(f.read_text()), keys), _select(json.loads(g.read_text()), keys), "", diffs)
         ok = worst <= rtol
         status |= 0 if ok else 1
         print(f"{f.stem:22s} largest relative difference {worst:.3g}{'' if ok else '  FAIL'}")
@@ -135,11 +146,12 @@ def main(argv=None) -> int:
     c.add_argument("old")
     c.add_argument("new")
     c.add_argument("--rtol", type=float, default=0.0)
+    c.add_argument("--keys", nargs="*", help="compare only these top-level keys (e.g. sigma0 cameras)")
     a = ap.parse_args(argv)
     if a.cmd == "write":
         write(a.out, a.only)
         return 0
-    return compare(a.old, a.new, a.rtol)
+    return compare(a.old, a.new, a.rtol, a.keys)
 
 
 if __name__ == "__main__":
