@@ -15,7 +15,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..estimators.resection import Resection, refine_many, resect
+from ..estimators.resection import refine_many, resect_many
 from .observations import Observations
 from .polish import polish
 from .screening import adaptive_threshold
@@ -41,21 +41,27 @@ BATCH_SHARE = 0.5
 MIN_REFINE = 3
 
 
-def resect_photo(net: Network, obs: Observations, use: np.ndarray, i: int, th_red: np.ndarray,
-                 start=None, rng=0, min_share: float = LAST_MAJORITY) -> tuple[Optional[Resection], np.ndarray, str]:
-    """Resection of photo i from its marks of positioned points:
-    (the Resection or None, the marks used, why it failed)."""
-    sel = obs.on(i, use & net.known[obs.point])
-    if len(sel) < MIN_RESECT:
-        return None, sel, f"sees only {len(sel)} points positioned from other photos ({MIN_RESECT} needed)"
-    th = float(np.median(th_red[sel]))
-    r = resect(net.xyz[obs.point[sel]], obs.d[sel], th=th, start=start, rng=rng, min_points=MIN_RESECT)
-    if not r.ok:
-        return None, sel, r.message
-    if r.inliers.sum() < min_share * len(sel):
-        return None, sel, (f"only {int(r.inliers.sum())} of its {len(sel)} marks of positioned points agree "
-                           f"with any orientation (wrong marks or a wrong camera?)")
-    return r, sel, ""
+def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.ndarray, th_red: np.ndarray,
+                  rng=0, min_share: float = LAST_MAJORITY) -> list:
+    """Resection of the photos from their marks of positioned points, all at
+    once: per photo (the Resection or None, the marks used, why it failed)."""
+    sels = [obs.on(int(i), use & net.known[obs.point]) for i in photos]
+    idx = np.concatenate(sels) if sels else np.zeros(0, int)
+    loc = np.repeat(np.arange(len(sels)), [len(s_) for s_ in sels])
+    th = np.array([float(np.median(th_red[s_])) if len(s_) else np.nan for s_ in sels])
+    res = resect_many(net.xyz[obs.point[idx]], obs.d[idx], loc, th, rng=rng, min_points=MIN_RESECT)
+    out = []
+    for r, sel in zip(res, sels):
+        if len(sel) < MIN_RESECT:
+            out.append((None, sel, f"sees only {len(sel)} points positioned from other photos ({MIN_RESECT} needed)"))
+        elif not r.ok:
+            out.append((None, sel, r.message))
+        elif r.inliers.sum() < min_share * len(sel):
+            out.append((None, sel, f"only {int(r.inliers.sum())} of its {len(sel)} marks of positioned points agree "
+                                   f"with any orientation (wrong marks or a wrong camera?)"))
+        else:
+            out.append((r, sel, ""))
+    return out
 
 
 def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, limit: Optional[int] = None,
@@ -90,8 +96,7 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
             if len(batch) == 0:
                 break
         new = []
-        for i in batch:
-            r, sel, msg = resect_photo(net, obs, use, int(i), th_red, min_share=min_share)
+        for i, (r, sel, msg) in zip(batch, resect_photos(net, obs, use, batch, th_red, min_share=min_share)):
             if r is None:
                 net.fail[int(i)] = (int(cnt[i]), msg)
                 continue

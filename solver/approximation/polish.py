@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..estimators.resection import huber_weights, pose_jacobian
+from ..estimators.resection import huber_weights, pose_jacobian, run_grams
 from ..geometry import rotation
 from .lens import interior_unknowns
 from .observations import Observations
@@ -50,9 +50,7 @@ LAMBDA_MIN = 1e-7
 MIN_DECREASE = 1e-3
 #: relative regularisation of the diagonal (keeps the free-datum system solvable)
 TIKHONOV = 1e-12
-#: the reduced system is solved densely up to this many elements of the photo x point
-#: block matrix and this many photos
-DENSE_MAX_ELEMS = 4_000_000
+#: the reduced system is solved densely (Cholesky) up to this many photos, else as a sparse matrix
 DENSE_MAX_PHOTOS = 400
 
 
@@ -120,29 +118,57 @@ def thin(net: Network, obs: Observations, use: np.ndarray, per_photo: int = POLI
     return keep
 
 
-def block_csr(rows: np.ndarray, cols: np.ndarray, n_rows: int, a: int, b: int):
-    """CSR layout of a sparse matrix of a x b blocks, one block per mark at
-    block row ``rows[k]``, block column ``cols[k]`` (no two marks share a
-    block).  Returns (perm, indices, indptr): the CSR data is
-    ``blocks.reshape(-1)[perm]`` for blocks of shape (n, a, b)."""
-    order = np.lexsort((cols, rows))
-    counts = np.bincount(rows, minlength=n_rows)
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    n = len(rows)
-    rank = np.empty(n, np.int64)
-    rank[order] = np.arange(n) - starts[rows[order]]  # place of each mark within its block row
-    k = counts[rows]  # marks in the block row of each mark
-    base = starts[rows] * a * b  # first entry of the block row
-    ia = np.arange(a)[None, :, None]
-    ib = np.arange(b)[None, None, :]
-    pos = (base[:, None, None] + ia * (k[:, None, None] * b) + rank[:, None, None] * b + ib).ravel()
-    perm = np.empty(n * a * b, np.int64)
-    indices = np.empty(n * a * b, np.int32)
-    perm[pos] = (np.arange(n)[:, None, None] * (a * b) + ia * b + ib).ravel()
-    indices[pos] = np.broadcast_to(cols[:, None, None] * b + ib, (n, a, b)).ravel()
-    row_len = np.repeat(counts * b, a)
-    indptr = np.concatenate([[0], np.cumsum(row_len)]).astype(np.int64)
-    return perm, indices, indptr
+class Grouping:
+    """The marks grouped by an index (photo or point): the stable order that
+    sorts them, the start of each non-empty group in it and its index value."""
+
+    def __init__(self, index: np.ndarray, size: int):
+        self.size = size
+        self.index = np.asarray(index, np.int64)
+        self.order = np.argsort(index, kind="stable")
+        s = index[self.order]
+        self.starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]]) if len(s) else np.zeros(0, np.int64)
+        self.present = s[self.starts]
+        self.bounds = np.r_[self.starts, len(s)]
+        self.sorted = bool(np.all(self.order == np.arange(len(s))))
+
+    def sum(self, values: np.ndarray) -> np.ndarray:
+        """Per group (size, ...): the sum of the marks' values (n, ...), in one
+        bincount over the flattened (group, element) index."""
+        q = int(np.prod(values.shape[1:]))
+        flat = (self.index[:, None] * q + np.arange(q)).ravel()
+        return np.bincount(flat, values.reshape(-1), minlength=self.size * q).reshape((self.size,) + values.shape[1:])
+
+    def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """Per group (size, p, q): ``sum_k A_k^T B_k`` of its marks (run_grams)."""
+        out = np.zeros((self.size, A.shape[2], B.shape[2]))
+        if len(self.order):
+            if not self.sorted:
+                A, B = A[self.order], B[self.order]
+            out[self.present] = run_grams(A, B, self.bounds)
+        return out
+
+
+def point_pairs(ci: np.ndarray, pj: np.ndarray):
+    """Every pair of marks (a, b) of one point with photo ci[a] before ci[b] (a
+    point is marked once per photo): (a, b) grouped by their photo pair, the
+    bounds of each photo pair's run, and its photos (ka, kb)."""
+    order = np.lexsort((ci, pj))  # by point, then photo
+    p = pj[order]
+    starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]]) if len(p) else np.zeros(0, np.int64)
+    count = np.diff(np.r_[starts, len(p)])
+    rank = np.arange(len(p)) - np.repeat(starts, count)
+    partners = np.repeat(count, count) - 1 - rank  # the later marks of the same point
+    first = np.concatenate([[0], np.cumsum(partners)])
+    total = int(first[-1])
+    pa = np.repeat(np.arange(len(p)), partners)
+    pb = pa + 1 + (np.arange(total) - np.repeat(first[:-1], partners))
+    a, b = order[pa], order[pb]
+    key = ci[a].astype(np.int64) * (int(ci.max()) + 1 if len(ci) else 1) + ci[b]
+    o = np.argsort(key, kind="stable")
+    a, b, key = a[o], b[o], key[o]
+    run = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if total else np.zeros(0, np.int64)
+    return a, b, np.r_[run, total], ci[a[run]], ci[b[run]]
 
 
 class ReducedCameraSystem:
@@ -154,6 +180,11 @@ class ReducedCameraSystem:
 
     U (6x6 per photo) and V (3x3 per point) block diagonal, W one 6x3 block
     per mark.  ``ci``, ``pj``: the photo and point (local indices) of each mark.
+    The 6x6 blocks of S are summed from the marks (its diagonal) and from every
+    pair of marks of one point (the blocks off it: one per pair of photos that
+    share points), by one BLAS product per photo and per pair of photos; S is
+    factored densely (Cholesky) for up to DENSE_MAX_PHOTOS photos, else as a
+    sparse matrix.
 
     With interior unknowns (Ji (n, 2, Q), lens.InteriorUnknowns) the reduced
     system gets a border of Q rows and columns (dense: Q is a few per
@@ -161,142 +192,113 @@ class ReducedCameraSystem:
     ``prior_off`` (Q,) from its centre."""
 
     def __init__(self, Jc, Jx, wt, r, ci, pj, mc: int, npt: int, Ji=None, prior_w=None, prior_off=None):
-        import scipy.sparse as sp
-
-        n = len(wt)
+        o = np.argsort(ci, kind="stable")  # the marks by photo: a photo's marks are one slice
+        Jc, Jx, wt, r, ci, pj = Jc[o], Jx[o], wt[o], r[o], ci[o], pj[o]
         self.mc, self.npt, self.pj, self.ci = mc, npt, pj, ci
+        self.by_photo, self.by_point = Grouping(ci, mc), Grouping(pj, npt)
         Wc = Jc * wt[:, None, None]
         Wx = Jx * wt[:, None, None]
-        WcT = Wc.transpose(0, 2, 1)
-        Uk = (WcT @ Jc).reshape(n, 36)
-        iu = np.flatnonzero(np.triu(np.ones((6, 6), bool)).ravel())
-        U0 = np.zeros((mc, 36))
-        for q in iu:
-            U0[:, q] = np.bincount(ci, Uk[:, q], minlength=mc)
-        U0 = U0.reshape(mc, 6, 6)
-        self.U0 = np.triu(U0) + np.swapaxes(np.triu(U0, 1), 1, 2)
-        Vk = (Wx.transpose(0, 2, 1) @ Jx).reshape(n, 9)
-        self.V0 = np.column_stack([np.bincount(pj, Vk[:, q], minlength=npt) for q in range(9)]).reshape(npt, 3, 3)
-        self.Wk = WcT @ Jx  # (n,6,3)
-        gck = (WcT @ r[:, :, None])[:, :, 0]
-        gxk = (Wx.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0]
-        self.gc = np.column_stack([np.bincount(ci, gck[:, q], minlength=mc) for q in range(6)])
-        self.gx = np.column_stack([np.bincount(pj, gxk[:, q], minlength=npt) for q in range(3)])
-        # CSR structures of the (6 mc x 3 npt) photo-point blocks (one 6x3 block per
-        # mark) and of their transpose, shared by W and Y = W V^-1
-        self.perm, self.indices, self.indptr = block_csr(ci, pj, mc, 6, 3)
-        permT, indicesT, indptrT = block_csr(pj, ci, npt, 3, 6)
-        self.Wsp = self.csr(self.Wk)
-        self.WspT = sp.csr_matrix((np.swapaxes(self.Wk, 1, 2).ravel()[permT], indicesT, indptrT),
-                                  shape=(3 * npt, 6 * mc))
+        U0 = self.by_photo.gram(Wc, Jc)
+        self.U0 = 0.5 * (U0 + U0.transpose(0, 2, 1))
+        WxT = Wx.transpose(0, 2, 1)
+        V0 = self.by_point.sum(WxT @ Jx)
+        self.V0 = 0.5 * (V0 + V0.transpose(0, 2, 1))
+        self.Wt = Jx.transpose(0, 2, 1) @ Wc  # (n,3,6): W^T per mark
+        self.gc = self.by_photo.gram(Wc, r[:, :, None])[:, :, 0]
+        self.gx = self.by_point.sum((WxT @ r[:, :, None])[:, :, 0])
+        self.pairs = point_pairs(ci, pj)
         self.dU = np.einsum("nii->ni", self.U0)
         self.dV = np.einsum("nii->ni", self.V0)
-        self.dense = 6 * mc * 3 * npt <= DENSE_MAX_ELEMS and mc <= DENSE_MAX_PHOTOS
+        self.dense = mc <= DENSE_MAX_PHOTOS
         self.Q = 0 if Ji is None else Ji.shape[2]
         if self.Q:
-            Q = self.Q
-            WiT = (Ji * wt[:, None, None]).transpose(0, 2, 1)  # (n,Q,2)
-            Upik = (WcT @ Ji).reshape(n, 6 * Q)
-            self.Upi = np.column_stack([np.bincount(ci, Upik[:, q], minlength=mc)
-                                        for q in range(6 * Q)]).reshape(mc, 6, Q)
-            self.Uii = np.einsum("nqa,nab->qb", WiT, Ji)
-            Wik = (WiT @ Jx).reshape(n, 3 * Q)
-            self.Wi = np.column_stack([np.bincount(pj, Wik[:, q], minlength=npt)
-                                       for q in range(3 * Q)]).reshape(npt, Q, 3)
-            self.gi = np.einsum("nqa,na->q", WiT, r) - prior_w * prior_off
+            Ji = Ji[o]
+            Wi = Ji * wt[:, None, None]  # (n,2,Q)
+            self.Upi = self.by_photo.gram(Wc, Ji)  # (mc,6,Q)
+            self.Uii = np.einsum("naq,nap->qp", Wi, Ji)
+            self.Wi = self.by_point.sum(Wi.transpose(0, 2, 1) @ Jx)  # (npt,Q,3)
+            self.gi = np.einsum("naq,na->q", Wi, r) - prior_w * prior_off
             self.prior_w = prior_w
             self.dUi = np.diag(self.Uii).copy()
 
-    def csr(self, blocks: np.ndarray):
-        """The (6 mc x 3 npt) sparse matrix of per-mark 6x3 blocks."""
-        import scipy.sparse as sp
-
-        return sp.csr_matrix((blocks.ravel()[self.perm], self.indices, self.indptr),
-                             shape=(6 * self.mc, 3 * self.npt))
-
-    def solve(self, lam: float):
-        """The increments (dc (mc, 6), dx (npt, 3), di (Q,)) for the damping lam
-        (Levenberg-Marquardt on the diagonal), or None when the system cannot be solved."""
-        import scipy.sparse as sp
-        import scipy.sparse.linalg as spl
-
-        mc, npt = self.mc, self.npt
-        Vinv, Y, Ysp, Usp, rhs = self._reduce(lam)
-        if self.Q:
-            return self._solve_bordered(lam, Vinv, Y, Ysp, Usp, rhs)
-        try:
-            if self.dense:  # a small network: the reduced system as a dense matrix (BLAS)
-                S = Usp.toarray() - Ysp.toarray() @ self.WspT.toarray()
-                dc = np.linalg.solve(S, rhs).reshape(mc, 6)
-            else:
-                S = Usp - Ysp @ self.WspT  # symmetric: its CSR is the CSC the solver wants
-                S = sp.csc_matrix((S.data, S.indices, S.indptr), shape=S.shape)
-                dc = spl.spsolve(S, rhs).reshape(mc, 6)
-        except Exception:
-            return None
-        if not np.all(np.isfinite(dc)):
-            return None
-        t = self.gx.ravel() - self.Wsp.T @ dc.ravel()
-        dx = (Vinv @ t.reshape(npt, 3, 1))[:, :, 0]
-        return dc, dx, np.zeros(0)
-
-    def _reduce(self, lam: float):
-        """The damped blocks and the poses' part of the reduced system:
-        (V^-1, Y = W V^-1 per mark, Y sparse, U sparse, right-hand side)."""
-        import scipy.sparse as sp
-
+    def _system(self, lam: float):
+        """The reduced (and bordered) system at the damping lam (Levenberg-Marquardt
+        on the diagonal): (S, right-hand side, V^-1)."""
         mc, dU, dV = self.mc, self.dU, self.dV
         U = self.U0 + (lam * dU + TIKHONOV * (dU.max() + 1e-30))[:, :, None] * np.eye(6)
         V = self.V0 + (lam * dV + TIKHONOV * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
         Vinv = np.linalg.inv(V)
-        Y = self.Wk @ Vinv[self.pj]  # (n,6,3)
-        Ysp = self.csr(Y)
-        e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
-        Usp = sp.csr_matrix((U.reshape(-1), ((np.arange(mc)[:, None] * 6 + e6r).ravel(),
-                                              (np.arange(mc)[:, None] * 6 + e6c).ravel())),
-                            shape=(6 * mc, 6 * mc))
-        rhs = self.gc.ravel() - Ysp @ self.gx.ravel()
-        return Vinv, Y, Ysp, Usp, rhs
-
-    def _bordered(self, lam, Vinv, Y, Ysp, Usp, rhs):
-        """The reduced system with the interior border (dense or sparse) and its
-        right-hand side."""
+        Yt = Vinv[self.pj] @ self.Wt  # (n,3,6): (W V^-1)^T per mark
+        diag = U - self.by_photo.gram(Yt, self.Wt)
+        rhs = self.gc - self.by_photo.gram(Yt, self.gx[self.pj][:, :, None])[:, :, 0]
+        a, b, bounds, ka, kb = self.pairs
+        off = -run_grams(Yt[a], self.Wt[b], bounds) if len(a) else np.zeros((0, 6, 6))
+        Q = self.Q
+        if Q:
+            Ui = self.Uii + np.diag(lam * self.dUi + TIKHONOV * (self.dUi.max() + 1e-30) + self.prior_w)
+            # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
+            Spi = self.Upi - self.by_photo.gram(Yt, self.Wi[self.pj].transpose(0, 2, 1))
+            Zi = self.Wi @ Vinv  # (npt, Q, 3)
+            Sii = Ui - np.einsum("jqa,jpa->qp", Zi, self.Wi)
+            rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
+        b_all = np.concatenate([rhs.ravel(), rhs_i]) if Q else rhs.ravel()
+        n6 = 6 * mc
+        if self.dense:
+            S4 = np.zeros((mc, 6, mc, 6))
+            k = np.arange(mc)
+            S4[k, :, k, :] = diag
+            S4[ka, :, kb, :] = off
+            S4[kb, :, ka, :] = off.transpose(0, 2, 1)
+            if not Q:
+                return S4.reshape(n6, n6), b_all, Vinv
+            S = np.empty((n6 + Q, n6 + Q))
+            S[:n6, :n6] = S4.reshape(n6, n6)
+            S[:n6, n6:] = Spi.reshape(n6, Q)
+            S[n6:, :n6] = S[:n6, n6:].T
+            S[n6:, n6:] = Sii
+            return S, b_all, Vinv
         import scipy.sparse as sp
 
-        mc, Q = self.mc, self.Q
-        Wi, pj = self.Wi, self.pj
-        Ui = self.Uii + np.diag(lam * self.dUi + TIKHONOV * (self.dUi.max() + 1e-30) + self.prior_w)
-        # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
-        YW = (Y @ Wi[pj].transpose(0, 2, 1)).reshape(-1, 6 * Q)
-        Spi = self.Upi - np.column_stack([np.bincount(self.ci, YW[:, q], minlength=mc)
-                                          for q in range(6 * Q)]).reshape(mc, 6, Q)
-        Zi = Wi @ Vinv  # (npt, Q, 3)
-        Sii = Ui - np.einsum("jqa,jpa->qp", Zi, Wi)
-        rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
-        Spi = Spi.reshape(6 * mc, Q)
-        b = np.concatenate([rhs, rhs_i])
-        if self.dense:
-            Spp = Usp.toarray() - Ysp.toarray() @ self.WspT.toarray()
-            return np.block([[Spp, Spi], [Spi.T, Sii]]), b
-        Spp = Usp - Ysp @ self.WspT
-        return sp.bmat([[Spp, sp.csr_matrix(Spi)], [sp.csr_matrix(Spi.T), sp.csr_matrix(Sii)]], format="csc"), b
+        e6r, e6c = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)
+        bi = np.concatenate([np.arange(mc), ka, kb])
+        bj = np.concatenate([np.arange(mc), kb, ka])
+        vals = np.concatenate([diag, off, off.transpose(0, 2, 1)]).reshape(-1)
+        Spp = sp.csr_matrix((vals, ((bi[:, None] * 6 + e6r).ravel(), (bj[:, None] * 6 + e6c).ravel())),
+                            shape=(n6, n6))
+        if Q:
+            Spi = Spi.reshape(n6, Q)
+            return sp.bmat([[Spp, sp.csr_matrix(Spi)], [sp.csr_matrix(Spi.T), sp.csr_matrix(Sii)]],
+                           format="csc"), b_all, Vinv
+        return Spp.tocsc(), b_all, Vinv
 
     def _solve_any(self, S, b):
-        import scipy.sparse.linalg as spl
+        """S x = b: Cholesky (LU where it fails) for the dense system, SuperLU for the sparse one."""
+        if not self.dense:
+            import scipy.sparse.linalg as spl
 
-        return np.linalg.solve(S, b) if self.dense else spl.spsolve(S, b)
+            return spl.spsolve(S, b)
+        import scipy.linalg as sl
 
-    def _solve_bordered(self, lam, Vinv, Y, Ysp, Usp, rhs):
-        """solve() with the interior border."""
+        try:
+            return sl.cho_solve(sl.cho_factor(S, check_finite=False), b, check_finite=False)
+        except np.linalg.LinAlgError:
+            return np.linalg.solve(S, b)
+
+    def solve(self, lam: float):
+        """The increments (dc (mc, 6), dx (npt, 3), di (Q,)) for the damping lam
+        (Levenberg-Marquardt on the diagonal), or None when the system cannot be solved."""
         mc, npt = self.mc, self.npt
         try:
-            sol = self._solve_any(*self._bordered(lam, Vinv, Y, Ysp, Usp, rhs))
+            S, b, Vinv = self._system(lam)
+            sol = np.asarray(self._solve_any(S, b))
         except Exception:
             return None
         if not np.all(np.isfinite(sol)):
             return None
         dc, di = sol[:6 * mc].reshape(mc, 6), sol[6 * mc:]
-        t = self.gx - (self.Wsp.T @ dc.ravel()).reshape(npt, 3) - np.einsum("jqa,q->ja", self.Wi, di)
+        t = self.gx - self.by_point.sum((self.Wt @ dc[self.ci][:, :, None])[:, :, 0])
+        if self.Q:
+            t = t - np.einsum("jqa,q->ja", self.Wi, di)
         dx = (Vinv @ t[:, :, None])[:, :, 0]
         return dc, dx, di
 
@@ -305,7 +307,7 @@ class ReducedCameraSystem:
         terms (their cofactors: times the marks' variance, their covariance);
         None when it cannot be solved."""
         try:
-            S, _ = self._bordered(0.0, *self._reduce(0.0))
+            S, _, _ = self._system(0.0)
             E = np.zeros((S.shape[0], self.Q))
             E[-self.Q:] = np.eye(self.Q)
             X = np.asarray(self._solve_any(S, E)).reshape(S.shape[0], self.Q)[-self.Q:]

@@ -398,8 +398,14 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
             rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
             lin.append((rms / front, M, N, B, ev, src))
     lin.sort(key=lambda t: t[0])
+    # the model turned by 180 degrees about its base is the same relative orientation
+    # (the same E, the same residuals): refined once
+    top = []
+    for t in lin[:max_candidates]:
+        if not any(_same_pose(t[1], t[2], t[3], u[1], u[2], u[3], tol=1e-9) for u in top):
+            top.append(t)
     sols = []
-    for _, M, N, B, ev, src in lin[:max_candidates]:
+    for _, M, N, B, ev, src in top:
         if strict:
             M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
             if not ok:
@@ -442,6 +448,11 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
 
 def _same(s1: PairSolution, s2: PairSolution) -> bool:
     """Same relative orientation: same rotation photo 1 -> photo 2 and same base in photo 1."""
-    r1, r2 = s1.N.T @ s1.M, s2.N.T @ s2.M
-    b1, b2 = s1.M.T @ s1.B, s2.M.T @ s2.B
-    return np.linalg.norm(r1 - r2) < 1e-2 and float(b1 @ b2) > 0.9999
+    return _same_pose(s1.M, s1.N, s1.B, s2.M, s2.N, s2.B)
+
+
+def _same_pose(M1, N1, B1, M2, N2, B2, tol: float = 1e-2) -> bool:
+    """Same rotation photo 1 -> photo 2 (to tol) and same base in photo 1."""
+    r1, r2 = N1.T @ M1, N2.T @ M2
+    b1, b2 = M1.T @ B1, M2.T @ B2
+    return np.linalg.norm(r1 - r2) < tol and float(b1 @ b2) > 1 - max(tol ** 2, 1e-12)

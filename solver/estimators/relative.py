@@ -36,6 +36,31 @@ def _sampson_many(E, d1, d2):
     return e / np.maximum(den, 1e-15)
 
 
+def _sampson_jacobian(M, N, B, d1, d2):
+    """Sampson residuals r (n,) of the pair and their derivatives J (n, 5) by
+    the five elements (small rotations of photo 1 about the model Y and Z
+    axes, of photo 2 about all three), in closed form.
+
+    With ``M' = exp([a]) M`` and ``N' = exp([b]) N`` the matrix
+    ``E = M^T [B]x N`` changes by ``-M^T [e_k]x [B]x N`` and ``M^T [B]x [e_k]x N``;
+    the residual ``e / den`` (e = d1^T E d2, den the length of the image
+    gradient of e) then by ``(de - r dden) / den``."""
+    Bx = rotation.skew(B)
+    E = M.T @ Bx @ N
+    ex = rotation.skew(np.eye(3))  # (3, 3, 3): [e_k]x
+    dE = np.concatenate([-(M.T @ ex[1:] @ Bx @ N), M.T @ Bx @ ex @ N])  # (5, 3, 3)
+    g1 = d2 @ E.T  # (n, 3) d e / d x1
+    g2 = d1 @ E  # d e / d x2
+    e = np.einsum("ni,ni->n", g1, d1)
+    den = np.maximum(np.sqrt(g1[:, 0] ** 2 + g1[:, 1] ** 2 + g2[:, 0] ** 2 + g2[:, 1] ** 2), 1e-15)
+    r = e / den
+    G1 = np.einsum("nj,kij->kni", d2, dE)  # (5, n, 3)
+    G2 = np.einsum("ni,kij->knj", d1, dE)
+    de = np.einsum("kni,ni->kn", G1, d1)
+    dden = (g1[:, 0] * G1[..., 0] + g1[:, 1] * G1[..., 1] + g2[:, 0] * G2[..., 0] + g2[:, 1] * G2[..., 1]) / den
+    return r, ((de - r * dden) / den).T
+
+
 def _apply(M, N, x):
     return rotation.exp_so3(np.array([0.0, x[0], x[1]])) @ M, rotation.exp_so3(x[2:5]) @ N
 
@@ -49,18 +74,13 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
     d1 = np.asarray(d1, float)
     d2 = np.asarray(d2, float)
     B = np.asarray(B, float)
-    h = 1e-7
     for it in range(iterations):
-        # the residuals and, by forward differences, their derivatives: six pairs at once
-        Es = np.array([_essential(M, N, B)] + [_essential(*_apply(M, N, e), B) for e in h * np.eye(5)])
-        rs = _sampson_many(Es, d1, d2)
-        r = rs[0]
+        r, J = _sampson_jacobian(M, N, B, d1, d2)
         a = np.abs(r)
         scale = max(1.4826 * float(np.median(a)), 1e-12)
         k = min(max(1.5 * scale, 1e-9), th)
         w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
         w[a > 3 * max(th, 3 * scale)] = 0.0
-        J = (rs[1:] - r).T / h
         Jw = J * w[:, None]
         A = Jw.T @ J
         g = Jw.T @ r

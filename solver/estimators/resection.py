@@ -25,6 +25,16 @@ from ..geometry import rotation
 #: Huber's k is the threshold divided by this; beyond CUT_THRESHOLDS thresholds a mark gets no weight
 HUBER_PER_THRESHOLD = 3.0
 CUT_THRESHOLDS = 3
+#: minimal sets (of three points) drawn per photo
+SAMPLES = 40
+#: the hypotheses of a photo are scored on at most this many of its marks (a random choice)
+SCORE_POINTS = 128
+#: the best hypotheses are refined on at most this many marks of the photo (a random choice)
+REFINE_POINTS = 200
+#: runs of at least this many marks get their normal matrix by one BLAS product (run_grams)
+BLAS_RUN = 8
+#: hypotheses x scoring points evaluated at once (bounds the memory)
+SCORE_CHUNK = 400_000
 
 
 @dataclass
@@ -178,7 +188,7 @@ def refine(R, X0, X, d, *, th: float, iterations: int = 10):
     return R, X0, r, wt
 
 
-def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 40, start=None,
+def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = SAMPLES, start=None,
            min_points: int = 4) -> Resection:
     """Robust space resection of one photo.
 
@@ -186,53 +196,193 @@ def resect(X: np.ndarray, d: np.ndarray, *, th: float, rng=0, samples: int = 40,
     reduced image vectors, th: the inlier threshold (reduced units).
     start: optional (R, X0) tried besides the minimal-set solutions."""
     X = np.asarray(X, float)
+    return resect_many(X, d, np.zeros(len(X), int), np.array([th], float), rng=rng, samples=samples,
+                       min_points=min_points, starts=None if start is None else [start])[0]
+
+
+def sample_triples(n: np.ndarray, samples: int, g: np.random.Generator) -> np.ndarray:
+    """For each of m sets of n[i] >= 3 elements, ``samples`` triples of distinct
+    indices (m, samples, 3), uniform (the second and third draws skip the
+    indices drawn before them)."""
+    n = np.asarray(n, np.int64)[:, None]
+    u = g.random((len(n), samples, 3))
+    i0 = (u[..., 0] * n).astype(np.int64)
+    i1 = (u[..., 1] * (n - 1)).astype(np.int64)
+    i1 += i1 >= i0
+    lo, hi = np.minimum(i0, i1), np.maximum(i0, i1)
+    i2 = (u[..., 2] * (n - 2)).astype(np.int64)
+    i2 += i2 >= lo
+    i2 += i2 >= hi
+    return np.stack([i0, i1, i2], -1)
+
+
+def _msac_scores(Rs, X0s, hyp_photo, Xp, dp, valid, th):
+    """MSAC score of every hypothesis (Rs, X0s) of photo hyp_photo on that photo's
+    scoring points Xp, dp (m, K, 3), valid (m, K): the sum of min(residual, th)^2,
+    a point behind the photo counting as th.  Chunked to bound the memory."""
+    H = len(Rs)
+    K = Xp.shape[1]
+    score = np.empty(H)
+    t = np.einsum("kij,kj->ki", Rs, X0s)
+    step = max(1, SCORE_CHUNK // max(K, 1))
+    cols = [np.ascontiguousarray(a) for a in (Xp[..., 0], Xp[..., 1], Xp[..., 2], dp[..., 0], dp[..., 1])]
+    for a in range(0, H, step):
+        sl = slice(a, min(H, a + step))
+        ph = hyp_photo[sl]
+        x, y, z, dx, dy = (c[ph] for c in cols)
+        R = Rs[sl, :, :, None]
+        T = t[sl, :, None]
+        w = R[:, 2, 0] * x + R[:, 2, 1] * y + R[:, 2, 2] * z - T[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iw = 1.0 / w
+            ex = dx + (R[:, 0, 0] * x + R[:, 0, 1] * y + R[:, 0, 2] * z - T[:, 0]) * iw
+            ey = dy + (R[:, 1, 0] * x + R[:, 1, 1] * y + R[:, 1, 2] * z - T[:, 1]) * iw
+            e2 = ex * ex + ey * ey
+        t2 = th[ph][:, None] ** 2
+        e2 = np.where((w < 0) & (e2 < t2) & valid[ph], e2, t2)
+        score[sl] = np.sum(e2, 1) - t2[:, 0] * np.sum(~valid[ph], 1)
+    return score
+
+
+def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray, *, rng=0,
+                samples: int = SAMPLES, min_points: int = 4, starts=None) -> list:
+    """Robust space resection of m photos at once: the marks k of photo[k]
+    (0 .. m-1) with known object points X (n,3) and reduced image vectors d
+    (n,3); th (m,) the inlier threshold of each photo (reduced units);
+    starts: optional list of m (R, X0) or None, tried besides the minimal sets.
+    Returns a Resection per photo (module docstring: minimal sets of three by
+    Grunert's solution, all of all photos solved at once, scored on up to
+    SCORE_POINTS marks of the photo (MSAC), the best one or two refined by
+    robust Gauss-Newton, all photos at once)."""
+    X = np.asarray(X, float)
     d = np.asarray(d, float)
-    n = len(X)
-    if n < min_points:
-        return Resection(np.eye(3), np.zeros(3), np.zeros(n, bool), np.nan, False,
-                         f"only {n} marks of points with known coordinates ({min_points} needed)")
-    g = np.random.default_rng(rng)
-    # minimal sets: spread samples (one from each third of the image by angle)
-    S = samples
-    idx = np.stack([g.choice(n, 3, replace=False) for _ in range(S)]) if n > 3 else np.arange(3)[None]
-    Rs, X0s, _ = p3p_grunert(X[idx], d[idx])
-    cands_R = list(Rs)
-    cands_X0 = list(X0s)
-    if start is not None:
-        cands_R.append(np.asarray(start[0], float))
-        cands_X0.append(np.asarray(start[1], float))
-    if not cands_R:
-        return Resection(np.eye(3), np.zeros(3), np.zeros(n, bool), np.nan, False,
-                         "no closed-form solution (degenerate point set)")
-    Rs = np.array(cands_R)
-    X0s = np.array(cands_X0)
-    # score all hypotheses on all points at once
-    # p = R X - R X0 for every hypothesis (one matrix product)
-    p = (X @ Rs.reshape(-1, 3).T).reshape(n, len(Rs), 3) - np.einsum("kij,kj->ki", Rs, X0s)[None]
-    w = p[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ex = d[:, None, 0] + p[..., 0] / w
-        ey = d[:, None, 1] + p[..., 1] / w
-        rn = np.sqrt(ex * ex + ey * ey).T  # (hypotheses, points)
-    rn = np.where((w.T < 0) & np.isfinite(rn), rn, np.inf)
-    score = np.sum(np.minimum(rn, th) ** 2, 1)  # MSAC
-    order = np.argsort(score)
-    best = None
-    # the second-best hypothesis is refined too only when it is not the same as the best
-    tops = [order[0]] + [k for k in order[1:3] if np.linalg.norm(Rs[k] - Rs[order[0]]) > 1e-2]
-    for k in tops[:2]:
-        R, X0, r, wt = refine(Rs[k], X0s[k], X, d, th=th)
-        rn_k = np.linalg.norm(r, axis=1)
-        inl = (wt > 0) & (rn_k < th)
-        cost = np.sum(np.minimum(rn_k, th) ** 2)
-        if best is None or cost < best[0]:
-            best = (cost, R, X0, inl, rn_k)
-    cost, R, X0, inl, rn = best
-    ninl = int(inl.sum())
-    rms = float(np.sqrt(np.mean(rn[inl] ** 2))) if ninl else np.nan
-    ok = ninl >= max(min_points, int(0.5 * n))
-    msg = "" if ok else f"only {ninl} of {n} marks agree with any orientation"
-    return Resection(R, X0, inl, rms, ok, msg)
+    photo = np.asarray(photo, np.int64)
+    th = np.asarray(th, float)
+    m = len(th)
+    out: list = [None] * m
+    order = np.argsort(photo, kind="stable")
+    bounds = np.searchsorted(photo[order], np.arange(m + 1))
+    count = np.diff(bounds)
+    for i in np.flatnonzero(count < min_points):
+        out[i] = Resection(np.eye(3), np.zeros(3), np.zeros(count[i], bool), np.nan, False,
+                           f"only {count[i]} marks of points with known coordinates ({min_points} needed)")
+    act = np.flatnonzero(count >= max(min_points, 3))
+    if len(act):
+        g = np.random.default_rng(rng)
+        nact = count[act]
+        loc = sample_triples(nact, samples, g)
+        loc[nact == 3] = np.arange(3)  # three points: the one triple
+        idx = order[bounds[act][:, None, None] + loc].reshape(-1, 3)
+        Rs, X0s, s_idx = p3p_grunert(X[idx], d[idx])
+        hyp = s_idx // samples  # index into act
+        if starts is not None:
+            extra = [(k, s_) for k, s_ in enumerate(starts[i] for i in act) if s_ is not None]
+            if extra:
+                Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
+                X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
+                hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
+        # scoring points of each photo: all of them, or SCORE_POINTS at random
+        K = int(min(nact.max(), SCORE_POINTS))
+        pick = np.arange(K)[None, :] + np.zeros((len(act), 1), np.int64)
+        many = np.flatnonzero(nact > K)
+        if len(many):
+            pick[many] = np.argsort(g.random((len(many), int(nact.max()))) + (np.arange(int(nact.max()))[None, :] >=
+                                    nact[many][:, None]), axis=1)[:, :K]
+        valid = pick < nact[:, None]
+        gi = order[np.minimum(bounds[act][:, None] + pick, len(order) - 1)] if len(order) else pick
+        score = _msac_scores(Rs, X0s, hyp, X[gi], d[gi], valid, th[act])
+        # per photo the best hypothesis, and the next of the two after it that is not the same
+        o = np.lexsort((score, hyp))
+        hs = hyp[o]
+        first = np.searchsorted(hs, np.arange(len(act)))
+        last = np.searchsorted(hs, np.arange(len(act)), side="right")
+        has = last > first
+        best = np.full(len(act), -1)
+        best[has] = o[first[has]]
+        second = np.full(len(act), -1)
+        for off in (1, 2):
+            nxt = first + off
+            c_ = has & (second < 0) & (nxt < last)
+            k2 = o[np.minimum(nxt, len(o) - 1)]
+            differs = np.linalg.norm((Rs[k2] - Rs[np.maximum(best, 0)]).reshape(-1, 9), axis=1) > 1e-2
+            second[c_ & differs] = k2[c_ & differs]
+        sel = np.concatenate([order[bounds[a_]:bounds[a_ + 1]] for a_ in act])
+        local = np.repeat(np.arange(len(act)), nact)
+        # the refinement works on up to REFINE_POINTS marks of each photo (a random choice)
+        rank = np.empty(len(sel), np.int64)
+        first_m = np.repeat(np.r_[0, np.cumsum(nact)[:-1]], nact)
+        o2 = np.lexsort((g.random(len(sel)), local))
+        rank[o2] = np.arange(len(sel)) - first_m
+        sub = rank < REFINE_POINTS
+        costs, poses = [], []
+        for cand in (best, second):
+            ok_ = cand >= 0
+            if not ok_.any():
+                continue
+            on = ok_[local] & sub
+            k_ = np.flatnonzero(ok_)
+            Rf = np.full((len(act), 3, 3), np.nan)
+            X0f = np.full((len(act), 3), np.nan)
+            Rf[k_], X0f[k_], _ = refine_many(Rs[cand[k_]], X0s[cand[k_]], np.searchsorted(k_, local[on]),
+                                             X[sel[on]], d[sel[on]], th[act[k_]])
+            # judged on all marks of the photo
+            p = np.einsum("nij,nj->ni", Rf[local], X[sel] - X0f[local])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = d[sel, :2] + p[:, :2] / p[:, 2:3]
+                rn = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2)
+            rn = np.where(p[:, 2] < 0, rn, np.inf)
+            rn[~np.isfinite(rn)] = np.inf
+            costs.append(np.where(ok_, np.bincount(local, np.minimum(rn, th[act][local]) ** 2,
+                                                   minlength=len(act)), np.inf))
+            poses.append((Rf, X0f, rn))
+        if costs:
+            pick = np.argmin(np.array(costs), axis=0)
+        for k, i in enumerate(act):
+            n_i = int(count[i])
+            if not costs or not np.isfinite(costs[pick[k]][k]):
+                out[i] = Resection(np.eye(3), np.zeros(3), np.zeros(n_i, bool), np.nan, False,
+                                   "no closed-form solution (degenerate point set)")
+                continue
+            Rf, X0f, rn_all = poses[pick[k]]
+            rn = rn_all[local == k]  # the photo's marks in their given order
+            wt = huber_weights(rn, th[i])
+            inl = (wt > 0) & (rn < th[i])
+            ninl = int(inl.sum())
+            rms = float(np.sqrt(np.mean(rn[inl] ** 2))) if ninl else np.nan
+            ok = ninl >= max(min_points, int(0.5 * n_i))
+            msg = "" if ok else f"only {ninl} of {n_i} marks agree with any orientation"
+            out[i] = Resection(Rf[k], X0f[k], inl, rms, ok, msg)
+    return out
+
+
+def run_grams(A: np.ndarray, B: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """For consecutive runs of marks (run r: marks bounds[r] to bounds[r+1]) the
+    sums ``sum_k A_k^T B_k`` of A (n, a, p) and B (n, a, q): (runs, p, q).  The
+    normal matrices of many photos (or photo pairs) at once: one BLAS product
+    per run of BLAS_RUN marks or more, the short runs by per-mark products
+    summed in one bincount."""
+    n, a_ = A.shape[:2]
+    p, q = A.shape[2], B.shape[2]
+    bounds = np.asarray(bounds)
+    runs = len(bounds) - 1
+    out = np.empty((runs, p, q))
+    length = np.diff(bounds)
+    long_ = np.flatnonzero(length >= BLAS_RUN)
+    if len(long_):
+        A2 = np.ascontiguousarray(A).reshape(n * a_, p)
+        B2 = np.ascontiguousarray(B).reshape(n * a_, q)
+        b = bounds * a_
+        for r in long_:
+            out[r] = A2[b[r]:b[r + 1]].T @ B2[b[r]:b[r + 1]]
+    if len(long_) < runs:
+        short = np.flatnonzero(length < BLAS_RUN)
+        run_of = np.repeat(np.arange(runs), length)
+        marks = np.flatnonzero(length[run_of] < BLAS_RUN)
+        prod = (np.swapaxes(A[marks], 1, 2) @ B[marks]).reshape(len(marks), p * q)
+        flat = (run_of[marks][:, None] * (p * q) + np.arange(p * q)).ravel()
+        sums = np.bincount(flat, prod.ravel(), minlength=runs * p * q).reshape(runs, p, q)
+        out[short] = sums[short]
+    return out
 
 
 def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
@@ -244,50 +394,41 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
     X0 = np.array(X0, float)
     m = len(R)
     th = np.asarray(th, float)
-    live = np.ones(m, bool)
-    iu, ju = np.triu_indices(6)
     photo = np.asarray(photo)
-    sorted_ = bool(np.all(photo[1:] >= photo[:-1]))
+    order = np.argsort(photo, kind="stable")  # a photo's marks are one run
+    ph_all, X_all, d_all = photo[order], X[order], d[order]
+    live = np.ones(m, bool)
     for it in range(iterations):
         if not live.any():
             break
-        sel = np.flatnonzero(live[photo])
-        ph = photo[sel]
+        sel = np.flatnonzero(live[ph_all])
+        ph = ph_all[sel]
         Rm = R[ph]
-        p = np.einsum("nij,nj->ni", Rm, X[sel] - X0[ph])
+        p = np.einsum("nij,nj->ni", Rm, X_all[sel] - X0[ph])
         w = p[:, 2]
         w = np.where(np.abs(w) < 1e-12, -1e-12, w)
-        r = d[sel, :2] + p[:, :2] / w[:, None]
+        r = d_all[sel, :2] + p[:, :2] / w[:, None]
         rn = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2)
         wt = huber_weights(rn, th[ph])
         wt[w >= 0] = 0.0
-        enough = np.bincount(ph, wt, minlength=m) >= 3
-        live &= enough
+        live &= np.bincount(ph, wt, minlength=m) >= 3
         J = pose_jacobian(p, w, Rm[:, 0], Rm[:, 1], Rm[:, 2])
         Jw = J * wt[:, None, None]
-        Nk = Jw[:, 0, iu] * J[:, 0, ju] + Jw[:, 1, iu] * J[:, 1, ju]  # (n, 21)
-        gk = Jw[:, 0] * r[:, 0:1] + Jw[:, 1] * r[:, 1:2]  # (n, 6)
-        if sorted_:  # sums per photo over runs of marks (one call)
-            starts = np.flatnonzero(np.r_[True, ph[1:] != ph[:-1]])
-            sums = np.add.reduceat(np.concatenate([Nk, gk], 1), starts, axis=0)
-            Nt = np.zeros((m, 21))
-            g = np.zeros((m, 6))
-            Nt[ph[starts]], g[ph[starts]] = sums[:, :21], sums[:, 21:]
-        else:
-            Nt = np.column_stack([np.bincount(ph, Nk[:, q], minlength=m) for q in range(21)])
-            g = np.column_stack([np.bincount(ph, gk[:, q], minlength=m) for q in range(6)])
+        starts = np.flatnonzero(np.r_[True, ph[1:] != ph[:-1]])
+        bounds = np.r_[starts, len(ph)]
         Nm = np.zeros((m, 6, 6))
-        Nm[:, iu, ju] = Nt
-        Nm[:, ju, iu] = Nt
+        g = np.zeros((m, 6))
+        Nm[ph[starts]] = run_grams(Jw, J, bounds)
+        g[ph[starts]] = run_grams(Jw, r[:, :, None], bounds)[:, :, 0]
         act = np.flatnonzero(live)
         A = Nm[act] + (1e-12 * np.trace(Nm[act], axis1=1, axis2=2))[:, None, None] * np.eye(6)
         dx = np.zeros((m, 6))
         try:
             dx[act] = np.linalg.solve(A, g[act][:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
-            for a_ in act:
+            for k, a_ in enumerate(act):
                 try:
-                    dx[a_] = np.linalg.solve(A[list(act).index(a_)], g[a_])
+                    dx[a_] = np.linalg.solve(A[k], g[a_])
                 except np.linalg.LinAlgError:
                     live[a_] = False
             act = np.flatnonzero(live)

@@ -32,30 +32,68 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
     point: (k,) point index of each ray; centre (k,3); u (k,3) unit directions.
     Returns (xyz (n_points,3), n_rays (n_points,), angle (n_points,) radians),
     nan where a point has fewer than two rays or the rays are parallel."""
+    point = np.asarray(point)
     w = np.ones(len(point)) if weights is None else np.asarray(weights, float)
     # A = sum w (I - u u^T) = (sum w) I - sum w u u^T (symmetric: six sums), b = sum w (C - u (u.C))
-    wsum = np.bincount(point, w, minlength=n_points)
-    n = np.bincount(point, w > 0, minlength=n_points)
-    A = np.zeros((n_points, 3, 3))
-    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
-        v = -np.bincount(point, w * u[:, i] * u[:, j], minlength=n_points)
-        A[:, i, j] = v
-        A[:, j, i] = v
-    for i in range(3):
-        A[:, i, i] += wsum
-    uc = np.sum(u * centre, axis=1) * w
-    b = np.column_stack([np.bincount(point, w * centre[:, i] - uc * u[:, i], minlength=n_points)
-                         for i in range(3)])
+    wu = u * w[:, None]
+    uc = np.sum(u * centre, axis=1)
+    terms = np.column_stack([w, w > 0, wu[:, 0] * u[:, 0], wu[:, 1] * u[:, 1], wu[:, 2] * u[:, 2],
+                             wu[:, 0] * u[:, 1], wu[:, 0] * u[:, 2], wu[:, 1] * u[:, 2],
+                             w[:, None] * centre - wu * uc[:, None]])
+    sums = _sum_by_point(point, terms, n_points)
+    wsum, n = sums[:, 0], np.rint(sums[:, 1]).astype(np.int64)
     xyz = np.full((n_points, 3), np.nan)
     angle = np.zeros(n_points)
     ok = n >= 2
     if ok.any():
-        ev = np.linalg.eigvalsh(A[ok])
-        lmin = ev[:, 0] / np.maximum(wsum[ok], 1e-300)
+        s_ = sums[ok]
+        ws = s_[:, 0]
+        a00, a11, a22 = ws - s_[:, 2], ws - s_[:, 3], ws - s_[:, 4]
+        a01, a02, a12 = -s_[:, 5], -s_[:, 6], -s_[:, 7]
+        lmin = smallest_eigenvalue(a00, a11, a22, a01, a02, a12) / np.maximum(ws, 1e-300)
         angle[ok] = np.arccos(np.clip(1 - 2 * lmin, -1, 1))
-        good = ok.copy()
-        good[ok] = lmin > 1e-10
+        good = lmin > 1e-10
         if good.any():
-            xyz[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
+            xyz[np.flatnonzero(ok)[good]] = solve_symmetric(a00[good], a11[good], a22[good], a01[good], a02[good],
+                                                            a12[good], s_[good, 8:11])
     return xyz, n, angle
 
+
+def _sum_by_point(point: np.ndarray, values: np.ndarray, n_points: int) -> np.ndarray:
+    """Per point (n_points, q): the sums of the rays' values (k, q), in one
+    bincount over the flattened (point, column) index."""
+    q = values.shape[1]
+    flat = (np.asarray(point, np.int64)[:, None] * q + np.arange(q)).ravel()
+    return np.bincount(flat, values.ravel(), minlength=n_points * q).reshape(n_points, q)
+
+
+def smallest_eigenvalue(a00, a11, a22, a01, a02, a12) -> np.ndarray:
+    """The smallest eigenvalue of symmetric 3 x 3 matrices given by their six
+    elements (arrays), in closed form (the trigonometric solution of the
+    characteristic cubic; Smith 1961)."""
+    q = (a00 + a11 + a22) / 3
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2 * p1) / 6)
+    ps = np.where(p > 0, p, 1.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02))
+    r = np.clip(det / (2 * ps ** 3), -1.0, 1.0)
+    phi = np.arccos(r) / 3
+    return np.where(p > 0, q + 2 * p * np.cos(phi + 2 * np.pi / 3), q)
+
+
+def solve_symmetric(a00, a11, a22, a01, a02, a12, b: np.ndarray) -> np.ndarray:
+    """Solutions x (k, 3) of symmetric 3 x 3 systems A x = b (b (k, 3)) by the
+    adjugate (the cofactors), row by row."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.column_stack([c00 * b[:, 0] + c01 * b[:, 1] + c02 * b[:, 2],
+                             c01 * b[:, 0] + c11 * b[:, 1] + c12 * b[:, 2],
+                             c02 * b[:, 0] + c12 * b[:, 1] + c22 * b[:, 2]]) / det[:, None]
+    return x

@@ -10,6 +10,8 @@ singular in its reported angles.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -69,22 +71,50 @@ def angles(R: np.ndarray) -> dict:
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrices of vectors v (..., 3)."""
     v = np.asarray(v, float)
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1] = -v[..., 2]
+    K[..., 0, 2] = v[..., 1]
+    K[..., 1, 0] = v[..., 2]
+    K[..., 1, 2] = -v[..., 0]
+    K[..., 2, 0] = -v[..., 1]
+    K[..., 2, 1] = v[..., 0]
+    return K
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrices exp([w]x) for rotation vectors w (..., 3)."""
+    """Rodrigues: rotation matrices exp([w]x) for rotation vectors w (..., 3):
+    ``I + a [w]x + b [w]x^2`` with ``a = sin t / t``, ``b = (1 - cos t) / t^2``,
+    ``t = |w|``, and ``[w]x^2 = w w^T - t^2 I``."""
     w = np.asarray(w, float)
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = skew(w)
-    small = th < 1e-12
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5, (1 - np.cos(ths)) / ths ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
+    if w.shape == (3,):  # one rotation: in scalars (a numpy call costs more than the arithmetic)
+        x, y, z = float(w[0]), float(w[1]), float(w[2])
+        t2 = x * x + y * y + z * z
+        if t2 < 1e-24:
+            a, b = 1.0, 0.5
+        else:
+            t = math.sqrt(t2)
+            a, b = math.sin(t) / t, (1 - math.cos(t)) / t2
+        return np.array([[1 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+                         [b * x * y + a * z, 1 - b * (x * x + z * z), b * y * z - a * x],
+                         [b * x * z - a * y, b * y * z + a * x, 1 - b * (x * x + y * y)]])
+    x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    t2 = x * x + y * y + z * z
+    small = t2 < 1e-24
+    t = np.sqrt(np.where(small, 1.0, t2))
+    a = np.where(small, 1.0, np.sin(t) / t)
+    b = np.where(small, 0.5, (1 - np.cos(t)) / np.where(small, 1.0, t2))
+    R = np.empty(w.shape[:-1] + (3, 3))
+    bx, by, bz = b * x, b * y, b * z
+    R[..., 0, 0] = 1 - (by * y + bz * z)
+    R[..., 1, 1] = 1 - (bx * x + bz * z)
+    R[..., 2, 2] = 1 - (bx * x + by * y)
+    R[..., 0, 1] = bx * y - a * z
+    R[..., 1, 0] = bx * y + a * z
+    R[..., 0, 2] = bx * z + a * y
+    R[..., 2, 0] = bx * z - a * y
+    R[..., 1, 2] = by * z - a * x
+    R[..., 2, 1] = by * z + a * x
+    return R
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
