@@ -39,6 +39,9 @@ RETRY_MORE = 3
 BATCH_SHARE = 0.5
 #: the least marks of positioned points that keep a photo's pose in refine_poses
 MIN_REFINE = 3
+#: refine_poses determines a photo's pose from at most this many of its marks (a random choice)
+REFINE_POINTS = 300
+REFINE_SEED = 11
 
 
 def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.ndarray, th_red: np.ndarray,
@@ -110,7 +113,9 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
             pts = np.unique(obs.point[use & np.isin(obs.photo, new)])
             triangulate(net, obs, use, th_red, points=pts)
             n_or = int(net.oriented.sum())
-            if with_polish and n_or >= MIN_POLISH_PHOTOS and n_or >= POLISH_GROWTH * net.polished:
+            # (not when the batch oriented the last photos: the caller's polish follows at once)
+            if with_polish and n_or >= MIN_POLISH_PHOTOS and n_or >= POLISH_GROWTH * net.polished \
+                    and not net.oriented.all():
                 polish(net, obs, use, th_red, iterations=2)
                 net.polished = n_or
                 th_red = adaptive_threshold(net, obs, use, th_max)
@@ -128,9 +133,16 @@ def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.nd
     cnt = np.bincount(obs.photo[usable], minlength=m)
     photos = np.flatnonzero(net.oriented & (cnt >= MIN_REFINE))
     if len(photos):
-        idx = np.concatenate([obs.on(i, usable) for i in photos])
-        th = np.array([float(np.median(th_red[obs.on(i, usable)])) for i in photos])
-        loc = np.searchsorted(photos, obs.photo[idx])
+        sels = [obs.on(i, usable) for i in photos]
+        th = np.array([float(np.median(th_red[s_])) for s_ in sels])
+        idx = np.concatenate(sels)
+        loc = np.repeat(np.arange(len(photos)), [len(s_) for s_ in sels])
+        # up to REFINE_POINTS marks of each photo (a repeatable random choice) determine its pose
+        rank = np.empty(len(idx), np.int64)
+        o = np.lexsort((np.random.default_rng(REFINE_SEED).random(len(idx)), loc))
+        rank[o] = np.arange(len(idx)) - np.searchsorted(loc, loc[o])
+        sub = rank < REFINE_POINTS
+        idx, loc = idx[sub], loc[sub]
         R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, net.xyz[obs.point[idx]], obs.d[idx], th,
                                 iterations=iterations)
         ok = (np.bincount(loc, wt > 0, minlength=len(photos)) >= MIN_REFINE) & np.all(np.isfinite(R), (1, 2)) \

@@ -130,6 +130,8 @@ class Observations:
         order = np.argsort(ph, kind="stable")
         bounds = np.searchsorted(ph[order], np.arange(P.n_photos + 1))
         self._of_photo = [order[bounds[i]:bounds[i + 1]] for i in range(P.n_photos)]
+        #: all marks grouped by point (stably: by mark within a point)
+        self.point_order = np.argsort(np.where(self.valid, self.point, -1), kind="stable")
         self.set_params(params)
 
     def on(self, i: int, mask: np.ndarray | None = None) -> np.ndarray:
@@ -137,17 +139,26 @@ class Observations:
         idx = self._of_photo[i]
         return idx if mask is None else idx[mask[idx]]
 
-    def set_params(self, params: np.ndarray) -> None:
-        """Reduced image vectors through the camera parameters (ncam, 10)."""
+    def set_params(self, params: np.ndarray, only: np.ndarray | None = None) -> None:
+        """Reduced image vectors through the camera parameters (ncam, 10), of all
+        marks or (``only``, mark indices) of some of them: the polish, trying
+        new interior values on its thinned marks, updates those alone and all
+        marks once it is done."""
         self.params = np.array(params, float)
         n = len(self.photo)
-        self.d = np.full((n, 3), np.nan)
-        self.ideal = np.full((n, 2), np.nan)
-        self.xb = np.full((n, 2), np.nan)
-        self.px_to_red = np.zeros(n)
+        if only is None:
+            self.d = np.full((n, 3), np.nan)
+            self.ideal = np.full((n, 2), np.nan)
+            self.xb = np.full((n, 2), np.nan)
+            self.px_to_red = np.zeros(n)
+            sub = self.valid
+        else:
+            sub = np.zeros(n, bool)
+            sub[only] = True
+            sub &= self.valid
         for k, cam in enumerate(self.P.cameras):
-            sel = self.valid & (self.cam == k)
-            if not sel.any():
+            sel = np.flatnonzero(sub & (self.cam == k))
+            if not len(sel):
                 continue
             p = self.params[k]
             mm = cm.pixel_to_image(self.xy[sel], cam)
@@ -156,6 +167,9 @@ class Observations:
             self.ideal[sel] = ideal
             self.d[sel] = reduced_vectors(ideal, p[0])
             self.px_to_red[sel] = cam.pixel_mm / p[0]
+        if only is not None:
+            self.floor_red[sub] = self.floor_px[sub] * self.px_to_red[sub]
+            return
         # the least threshold (reduced units): larger where the distortion is still unknown
         unknown = np.array([("k1" in c.estimate) and not np.any(self.params[k, 3:6])
                             for k, c in enumerate(self.P.cameras)], bool)

@@ -171,6 +171,19 @@ def point_pairs(ci: np.ndarray, pj: np.ndarray):
     return a, b, np.r_[run, total], ci[a[run]], ci[b[run]]
 
 
+class Layout:
+    """What a reduced camera system of marks at photos ci and points pj (local
+    indices) needs of their arrangement alone (it is the same for every
+    iteration of one polish): the marks ordered by photo, their groupings by
+    photo and point, and the pairs of marks of one point (point_pairs)."""
+
+    def __init__(self, ci: np.ndarray, pj: np.ndarray, mc: int, npt: int):
+        self.order = np.argsort(ci, kind="stable")  # the marks by photo: a photo's marks are one slice
+        self.ci, self.pj = ci[self.order], pj[self.order]
+        self.by_photo, self.by_point = Grouping(self.ci, mc), Grouping(self.pj, npt)
+        self.pairs = point_pairs(self.ci, self.pj)
+
+
 class ReducedCameraSystem:
     """The normal equations ``(J^T W J) delta = J^T W r`` of per-mark photo
     Jacobians Jc (n, 2, 6) and point Jacobians Jx (n, 2, 3), Huber weights wt
@@ -191,35 +204,45 @@ class ReducedCameraSystem:
     camera), and a prior of weight ``prior_w`` (Q,) at the offsets
     ``prior_off`` (Q,) from its centre."""
 
-    def __init__(self, Jc, Jx, wt, r, ci, pj, mc: int, npt: int, Ji=None, prior_w=None, prior_off=None):
-        o = np.argsort(ci, kind="stable")  # the marks by photo: a photo's marks are one slice
-        Jc, Jx, wt, r, ci, pj = Jc[o], Jx[o], wt[o], r[o], ci[o], pj[o]
-        self.mc, self.npt, self.pj, self.ci = mc, npt, pj, ci
-        self.by_photo, self.by_point = Grouping(ci, mc), Grouping(pj, npt)
+    def __init__(self, Jc, Jx, wt, r, ci, pj, mc: int, npt: int, Ji=None, prior_w=None, prior_off=None,
+                 layout: "Layout | None" = None):
+        lay = layout if layout is not None else Layout(ci, pj, mc, npt)
+        o = lay.order
+        Jc, Jx, wt, r = Jc[o], Jx[o], wt[o], r[o]
+        self.mc, self.npt, self.pj, self.ci = mc, npt, lay.pj, lay.ci
+        self.by_photo, self.by_point, self.pairs = lay.by_photo, lay.by_point, lay.pairs
         Wc = Jc * wt[:, None, None]
         Wx = Jx * wt[:, None, None]
-        U0 = self.by_photo.gram(Wc, Jc)
+        self.Q = Q = 0 if Ji is None else Ji.shape[2]
+        if Q:
+            Ji = Ji[o]
+        # per photo, one product: [U | U_pi | g_c] = Wc^T [Jc | Ji | r]
+        G = self.by_photo.gram(Wc, np.concatenate([Jc] + ([Ji] if Q else []) + [r[:, :, None]], axis=2))
+        U0 = G[:, :, :6]
         self.U0 = 0.5 * (U0 + U0.transpose(0, 2, 1))
-        WxT = Wx.transpose(0, 2, 1)
-        V0 = self.by_point.sum(WxT @ Jx)
+        self.gc = G[:, :, -1]
+        # per point, one sum: [V | g_x | W_i^T] = Wx^T [Jx | r | Ji]
+        P_ = self.by_point.sum(Wx.transpose(0, 2, 1) @ np.concatenate([Jx, r[:, :, None]] + ([Ji] if Q else []),
+                                                                      axis=2))
+        V0 = P_[:, :, :3]
         self.V0 = 0.5 * (V0 + V0.transpose(0, 2, 1))
+        self.gx = P_[:, :, 3]
         self.Wt = Jx.transpose(0, 2, 1) @ Wc  # (n,3,6): W^T per mark
-        self.gc = self.by_photo.gram(Wc, r[:, :, None])[:, :, 0]
-        self.gx = self.by_point.sum((WxT @ r[:, :, None])[:, :, 0])
-        self.pairs = point_pairs(ci, pj)
         self.dU = np.einsum("nii->ni", self.U0)
         self.dV = np.einsum("nii->ni", self.V0)
         self.dense = mc <= DENSE_MAX_PHOTOS
-        self.Q = 0 if Ji is None else Ji.shape[2]
-        if self.Q:
-            Ji = Ji[o]
+        if Q:
             Wi = Ji * wt[:, None, None]  # (n,2,Q)
-            self.Upi = self.by_photo.gram(Wc, Ji)  # (mc,6,Q)
+            self.Upi = G[:, :, 6:6 + Q]  # (mc,6,Q)
             self.Uii = np.einsum("naq,nap->qp", Wi, Ji)
-            self.Wi = self.by_point.sum(Wi.transpose(0, 2, 1) @ Jx)  # (npt,Q,3)
+            self.Wi = P_[:, :, 4:].transpose(0, 2, 1)  # (npt,Q,3)
             self.gi = np.einsum("naq,na->q", Wi, r) - prior_w * prior_off
             self.prior_w = prior_w
             self.dUi = np.diag(self.Uii).copy()
+            # per mark [Wi_j^T] beside W^T, for the reduced system's border
+            self.WtB = np.concatenate([self.Wt, self.Wi[self.pj].transpose(0, 2, 1)], axis=2)
+        else:
+            self.WtB = self.Wt
 
     def _system(self, lam: float):
         """The reduced (and bordered) system at the damping lam (Levenberg-Marquardt
@@ -229,15 +252,17 @@ class ReducedCameraSystem:
         V = self.V0 + (lam * dV + TIKHONOV * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
         Vinv = np.linalg.inv(V)
         Yt = Vinv[self.pj] @ self.Wt  # (n,3,6): (W V^-1)^T per mark
-        diag = U - self.by_photo.gram(Yt, self.Wt)
-        rhs = self.gc - self.by_photo.gram(Yt, self.gx[self.pj][:, :, None])[:, :, 0]
+        # per photo, one product: Y [W^T | Wi^T | g_x]
+        G = self.by_photo.gram(Yt, np.concatenate([self.WtB, self.gx[self.pj][:, :, None]], axis=2))
+        diag = U - G[:, :, :6]
+        rhs = self.gc - G[:, :, -1]
         a, b, bounds, ka, kb = self.pairs
         off = -run_grams(Yt[a], self.Wt[b], bounds) if len(a) else np.zeros((0, 6, 6))
         Q = self.Q
         if Q:
             Ui = self.Uii + np.diag(lam * self.dUi + TIKHONOV * (self.dUi.max() + 1e-30) + self.prior_w)
             # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
-            Spi = self.Upi - self.by_photo.gram(Yt, self.Wi[self.pj].transpose(0, 2, 1))
+            Spi = self.Upi - G[:, :, 6:6 + Q]
             Zi = self.Wi @ Vinv  # (npt, Q, 3)
             Sii = Ui - np.einsum("jqa,jpa->qp", Zi, self.Wi)
             rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
@@ -338,35 +363,39 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
         judge = (int(net.oriented.sum()), tuple(zip(interior.cam.tolist(), interior.param.tolist())))
         if net.interior_judged is not None and net.interior_judged[0] == judge:
             interior, judge = interior.subset(net.interior_judged[1]), None
+    # the marks, photos and points of the polish (the same in every iteration: a mark that loses
+    # its weight stays, with weight 0), and the layout of their reduced system
+    live = np.flatnonzero(net.live(obs, use))
+    ci = np.searchsorted(cams, obs.photo[live])
+    pts, pj = np.unique(obs.point[live], return_inverse=True)
+    layout = Layout(ci, pj, len(cams), len(pts))
+    params_in = obs.params
     for it in range(iterations):
         cost0, lin = robust_cost(net, obs, use, th_red)
-        live, ph, pt, R, p, w, r, wt = lin
-        sel = wt > 0
-        live, ph, pt, R, p, w, r, wt = live[sel], ph[sel], pt[sel], R[sel], p[sel], w[sel], r[sel], wt[sel]
-        if len(live) < MIN_MARKS:
-            return
+        _, ph, pt, R, p, w, r, wt = lin
+        if np.count_nonzero(wt) < MIN_MARKS:
+            break
         # r = d - proj, proj = -(p0, p1)/w: d proj/d(omega, X0) is the pose Jacobian of (p0, p1)/w
         # with the sign turned, d proj/d X = -d proj/d X0
         Jc = pose_jacobian(p, w, R[:, 0], R[:, 1], R[:, 2])
         Jx = -Jc[:, :, 3:]
-        ci = np.searchsorted(cams, ph)
-        pts, pj = np.unique(pt, return_inverse=True)
         system = None
         while interior is not None:
+            on = wt > 0
             sd_marks = robust_sd(r, wt)
             prior_w, off = (sd_marks / interior.sigma) ** 2, interior.offsets(obs.params)
             system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts),
-                                         interior.jacobian(obs, live), prior_w, off)
+                                         interior.jacobian(obs, live), prior_w, off, layout=layout)
             if judge is None:
                 break
             # the terms the network's geometry determines, judged once for a set of oriented photos
-            keep = interior.determined(system.interior_cofactors(), stated_sd(obs, live))
+            keep = interior.determined(system.interior_cofactors(), stated_sd(obs, live[on]))
             net.interior_judged = (judge, keep)
             judge = None
             if not keep.all():
                 interior = interior.subset(keep)
         if interior is None:
-            system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts))
+            system = ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, len(cams), len(pts), layout=layout)
         else:
             cost0 += float(np.sum(prior_w * off ** 2))
         saved = (net.R.copy(), net.X0.copy(), net.xyz.copy())
@@ -381,7 +410,7 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
                 net.X0[cams] = saved[1][cams] + dc[:, 3:]
                 net.xyz[pts] = saved[2][pts] + dx
                 if interior is not None:
-                    obs.set_params(interior.apply(params0, di))
+                    obs.set_params(interior.apply(params0, di), only=live)
                 cost1, _ = robust_cost(net, obs, use, th_red)
                 if interior is not None:
                     cost1 += float(np.sum(prior_w * (off + di) ** 2))
@@ -391,11 +420,13 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
                     break
             net.R, net.X0, net.xyz = (a_.copy() for a_ in saved)
             if interior is not None:
-                obs.set_params(params0)
+                obs.set_params(params0, only=live)
             lam *= LAMBDA_UP
         net.lam = lam
         if not accepted or cost1 > (1 - MIN_DECREASE) * cost0:
             break
+    if not np.array_equal(obs.params, params_in):  # all marks through the new interior
+        obs.set_params(obs.params)
     if thinned:  # the points left out follow the polished photos
         rest = np.flatnonzero(net.known & ~np.isin(np.arange(obs.P.n_points), np.unique(obs.point[use])))
         if len(rest):

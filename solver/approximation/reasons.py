@@ -112,12 +112,12 @@ def finish(res: Result, net: Network, obs: Observations, use: np.ndarray, screen
     used = use & net.oriented[obs.photo] & net.known[obs.point]
     res.used_marks = used
     resid = np.full((len(obs.photo), 2), np.nan)
-    for k, cam in enumerate(P.cameras):
+    for k, cam in enumerate(P.cameras):  # all marks of a camera at once
         sel = np.flatnonzero(used & (obs.cam == k))
-        for i in np.unique(obs.photo[sel]):
-            s_i = sel[obs.photo[sel] == i]
-            px = cm.project_to_pixel(cam, net.R[i], net.X0[i], net.xyz[obs.point[s_i]], res.camera_params[k])
-            resid[s_i] = obs.xy[s_i] - px
+        if len(sel):
+            ph = obs.photo[sel]
+            px = cm.project_to_pixel(cam, net.R[ph], net.X0[ph], net.xyz[obs.point[sel]], res.camera_params[k])
+            resid[sel] = obs.xy[sel] - px
     res.residuals_px = resid
     rr = resid[used]
     res.rms_px = float(np.sqrt(np.mean(rr ** 2))) if len(rr) else float("nan")

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..geometry.intersection import intersect, rays
 from .observations import Observations
-from .state import MIN_ANGLE_DEG, Network, residuals
+from .state import MIN_ANGLE_DEG, Network
 
 #: passes of dropping the worst ray of each point
 PASSES = 3
@@ -30,23 +30,27 @@ def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
         want = np.zeros(n_points, bool)
         want[points] = True
         sel &= want[obs.point]
-    idx = np.flatnonzero(sel)
+    idx = obs.point_order[sel[obs.point_order]]  # grouped by point
     if len(idx) == 0:
         return
-    idx = idx[np.argsort(obs.point[idx], kind="stable")]  # grouped by point
-    u = rays(net.R[obs.photo[idx]], obs.d[idx])
+    Rk = net.R[obs.photo[idx]]
     C = net.X0[obs.photo[idx]]
+    dk = obs.d[idx]
+    thk = th_red[idx]
+    u = rays(Rk, dk)
     pt = obs.point[idx]
     starts = np.flatnonzero(np.r_[True, pt[1:] != pt[:-1]])
     w = np.ones(len(idx))
     xyz, nr, ang = intersect(pt, C, u, n_points, weights=w)
-    redo = np.ones(len(idx), bool)  # rays of the points to check in this pass
+    sub = slice(None)  # the rays of the points to check in this pass: all in the first
     for it in range(passes):
-        sub = np.flatnonzero(redo)
-        r, front = residuals(obs, net.R, net.X0, xyz, idx[sub])
+        # residuals (reduced units) as state.residuals computes them
+        p = np.einsum("nij,nj->ni", Rk[sub], xyz[pt[sub]] - C[sub])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = dk[sub, :2] + p[:, :2] / p[:, 2:3]
+            es = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2) / thk[sub]
+        es[~(p[:, 2] < 0) | ~np.isfinite(es)] = np.inf
         e = np.full(len(idx), -1.0)
-        es = np.linalg.norm(r, axis=1) / th_red[idx[sub]]
-        es[~front | ~np.isfinite(es)] = np.inf
         e[sub] = es
         e[w == 0] = -1
         worst = np.maximum.reduceat(e, starts)
@@ -57,9 +61,8 @@ def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
         w[drop] = 0.0
         hit = np.zeros(n_points, bool)
         hit[pt[drop]] = True
-        redo = hit[pt]
-        ridx = np.flatnonzero(redo)
-        x2, n2, a2 = intersect(pt[ridx], C[ridx], u[ridx], n_points, weights=w[ridx])
+        sub = np.flatnonzero(hit[pt])
+        x2, n2, a2 = intersect(pt[sub], C[sub], u[sub], n_points, weights=w[sub])
         hp = np.flatnonzero(hit)
         xyz[hp], nr[hp], ang[hp] = x2[hp], n2[hp], a2[hp]
     ok = (nr >= 2) & np.all(np.isfinite(xyz), 1) & (ang >= np.radians(MIN_ANGLE_DEG))

@@ -29,9 +29,9 @@ def _essential(M, N, B):
 
 def _sampson_many(E, d1, d2):
     """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3)."""
-    g1 = np.einsum("nj,kij->kni", d2, E)  # d/d(x1)
-    g2 = np.einsum("ni,kij->knj", d1, E)  # d/d(x2)
-    e = np.einsum("kni,ni->kn", g1, d1)
+    g1 = d2 @ E.transpose(0, 2, 1)  # d/d(x1)
+    g2 = d1 @ E  # d/d(x2)
+    e = np.sum(g1 * d1, 2)
     den = np.sqrt(g1[..., 0] ** 2 + g1[..., 1] ** 2 + g2[..., 0] ** 2 + g2[..., 1] ** 2)
     return e / np.maximum(den, 1e-15)
 
@@ -51,12 +51,12 @@ def _sampson_jacobian(M, N, B, d1, d2):
     dE = np.concatenate([-(M.T @ ex[1:] @ Bx @ N), M.T @ Bx @ ex @ N])  # (5, 3, 3)
     g1 = d2 @ E.T  # (n, 3) d e / d x1
     g2 = d1 @ E  # d e / d x2
-    e = np.einsum("ni,ni->n", g1, d1)
+    e = np.sum(g1 * d1, 1)
     den = np.maximum(np.sqrt(g1[:, 0] ** 2 + g1[:, 1] ** 2 + g2[:, 0] ** 2 + g2[:, 1] ** 2), 1e-15)
     r = e / den
-    G1 = np.einsum("nj,kij->kni", d2, dE)  # (5, n, 3)
-    G2 = np.einsum("ni,kij->knj", d1, dE)
-    de = np.einsum("kni,ni->kn", G1, d1)
+    G1 = d2 @ dE.transpose(0, 2, 1)  # (5, n, 3)
+    G2 = d1 @ dE
+    de = np.sum(G1 * d1, 2)
     dden = (g1[:, 0] * G1[..., 0] + g1[:, 1] * G1[..., 1] + g2[:, 0] * G2[..., 0] + g2[:, 1] * G2[..., 1]) / den
     return r, ((de - r * dden) / den).T
 

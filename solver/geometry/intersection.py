@@ -37,10 +37,9 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
     # A = sum w (I - u u^T) = (sum w) I - sum w u u^T (symmetric: six sums), b = sum w (C - u (u.C))
     wu = u * w[:, None]
     uc = np.sum(u * centre, axis=1)
-    terms = np.column_stack([w, w > 0, wu[:, 0] * u[:, 0], wu[:, 1] * u[:, 1], wu[:, 2] * u[:, 2],
-                             wu[:, 0] * u[:, 1], wu[:, 0] * u[:, 2], wu[:, 1] * u[:, 2],
-                             w[:, None] * centre - wu * uc[:, None]])
-    sums = _sum_by_point(point, terms, n_points)
+    terms = (w, w > 0, wu[:, 0] * u[:, 0], wu[:, 1] * u[:, 1], wu[:, 2] * u[:, 2], wu[:, 0] * u[:, 1],
+             wu[:, 0] * u[:, 2], wu[:, 1] * u[:, 2], *(w * centre[:, i] - wu[:, i] * uc for i in range(3)))
+    sums = np.column_stack([np.bincount(point, t, minlength=n_points) for t in terms])
     wsum, n = sums[:, 0], np.rint(sums[:, 1]).astype(np.int64)
     xyz = np.full((n_points, 3), np.nan)
     angle = np.zeros(n_points)
@@ -57,14 +56,6 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
             xyz[np.flatnonzero(ok)[good]] = solve_symmetric(a00[good], a11[good], a22[good], a01[good], a02[good],
                                                             a12[good], s_[good, 8:11])
     return xyz, n, angle
-
-
-def _sum_by_point(point: np.ndarray, values: np.ndarray, n_points: int) -> np.ndarray:
-    """Per point (n_points, q): the sums of the rays' values (k, q), in one
-    bincount over the flattened (point, column) index."""
-    q = values.shape[1]
-    flat = (np.asarray(point, np.int64)[:, None] * q + np.arange(q)).ravel()
-    return np.bincount(flat, values.ravel(), minlength=n_points * q).reshape(n_points, q)
 
 
 def smallest_eigenvalue(a00, a11, a22, a01, a02, a12) -> np.ndarray:
