@@ -361,8 +361,13 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
     judge = None  # the key of the judgement of the interior terms still to be made
     if interior is not None:
         judge = (int(net.oriented.sum()), tuple(zip(interior.cam.tolist(), interior.param.tolist())))
-        if net.interior_judged is not None and net.interior_judged[0] == judge:
-            interior, judge = interior.subset(net.interior_judged[1]), None
+        if net.interior_judged is not None:
+            (n_before, terms_before), keep = net.interior_judged
+            # the same network, or one grown from a network that determined every term (more
+            # photos determine the terms at least as well): the judgement holds
+            if (n_before, terms_before) == judge or (terms_before == judge[1] and keep.all()
+                                                     and judge[0] >= n_before):
+                interior, judge = interior.subset(keep), None
     # the marks, photos and points of the polish (the same in every iteration: a mark that loses
     # its weight stays, with weight 0), and the layout of their reduced system
     live = np.flatnonzero(net.live(obs, use))

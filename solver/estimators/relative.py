@@ -20,6 +20,10 @@ import numpy as np
 from ..geometry import rotation
 
 
+#: the iteration stops when no element changes by more than this (rad)
+STEP_TOL = 1e-9
+
+
 def _essential(M, N, B):
     """The matrix E of ``d1^T E d2`` (as in coplanarity.sampson_residuals)."""
     b = B
@@ -99,6 +103,6 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
                 break
             dx = dx / 2
         M, N = M1, N1
-        if np.max(np.abs(dx)) < 1e-10:
+        if np.max(np.abs(dx)) < STEP_TOL:
             break
     return rotation.orthonormalise(M), rotation.orthonormalise(N), B, True

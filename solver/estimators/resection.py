@@ -29,8 +29,14 @@ CUT_THRESHOLDS = 3
 SAMPLES = 40
 #: the hypotheses of a photo are scored on at most this many of its marks (a random choice)
 SCORE_POINTS = 128
-#: the best hypotheses are refined on at most this many marks of the photo (a random choice)
+#: preemptive scoring: every hypothesis on this many of the scoring marks first, then the
+#: PREEMPT_KEEP best of each photo on all of them
+PREEMPT_POINTS = 24
+PREEMPT_KEEP = 8
+#: the best hypotheses are refined on at most this many marks of the photo (a random choice),
+#: until a step turns the photo by less than REFINE_TOL (rad): the growth polishes after it
 REFINE_POINTS = 200
+REFINE_TOL = 1e-8
 #: runs of at least this many marks get their normal matrix by one BLAS product (run_grams)
 BLAS_RUN = 8
 #: hypotheses x scoring points evaluated at once (bounds the memory)
@@ -281,16 +287,23 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
                 Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
                 X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
                 hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
-        # scoring points of each photo: all of them, or SCORE_POINTS at random
+        # scoring points of each photo, in a random order: all of them, or SCORE_POINTS
         K = int(min(nact.max(), SCORE_POINTS))
-        pick = np.arange(K)[None, :] + np.zeros((len(act), 1), np.int64)
-        many = np.flatnonzero(nact > K)
-        if len(many):
-            pick[many] = np.argsort(g.random((len(many), int(nact.max()))) + (np.arange(int(nact.max()))[None, :] >=
-                                    nact[many][:, None]), axis=1)[:, :K]
+        nmax = int(nact.max())
+        pick = np.argsort(g.random((len(act), nmax)) + (np.arange(nmax)[None, :] >= nact[:, None]), axis=1)[:, :K]
         valid = pick < nact[:, None]
         gi = order[np.minimum(bounds[act][:, None] + pick, len(order) - 1)] if len(order) else pick
-        score = _msac_scores(Rs, X0s, hyp, X[gi], d[gi], valid, th[act])
+        Xg, dg = X[gi], d[gi]
+        # preemptive MSAC: every hypothesis on the first PREEMPT_POINTS scoring points, the best
+        # PREEMPT_KEEP of each photo on all of them
+        score = _msac_scores(Rs, X0s, hyp, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS],
+                             valid[:, :PREEMPT_POINTS], th[act])
+        if K > PREEMPT_POINTS:
+            o = np.lexsort((score, hyp))
+            rank = np.arange(len(o)) - np.searchsorted(hyp[o], hyp[o])
+            top = o[rank < PREEMPT_KEEP]
+            score[:] = np.inf
+            score[top] = _msac_scores(Rs[top], X0s[top], hyp[top], Xg, dg, valid, th[act])
         # per photo the best hypothesis, and the next of the two after it that is not the same
         o = np.lexsort((score, hyp))
         hs = hyp[o]
@@ -324,7 +337,7 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
             Rf = np.full((len(act), 3, 3), np.nan)
             X0f = np.full((len(act), 3), np.nan)
             Rf[k_], X0f[k_], _ = refine_many(Rs[cand[k_]], X0s[cand[k_]], np.searchsorted(k_, local[on]),
-                                             X[sel[on]], d[sel[on]], th[act[k_]])
+                                             X[sel[on]], d[sel[on]], th[act[k_]], tol=REFINE_TOL)
             # judged on all marks of the photo
             p = np.einsum("nij,nj->ni", Rf[local], X[sel] - X0f[local])
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -385,11 +398,12 @@ def run_grams(A: np.ndarray, B: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     return out
 
 
-def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
+def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e-10):
     """``refine`` for many photos at once: R (m,3,3), X0 (m,3) start poses,
     marks of photo[k] with object points X (n,3), image vectors d (n,3) and
     thresholds th (m,) per photo.  Each photo iterates, and stops, as it would
-    alone.  Returns (R, X0, wt (n,))."""
+    alone: when its step turns it by less than tol (rad) and moves it by less
+    than tol times its distance from the origin.  Returns (R, X0, wt (n,))."""
     R = np.array(R, float)
     X0 = np.array(X0, float)
     m = len(R)
@@ -434,8 +448,8 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10):
             act = np.flatnonzero(live)
         R[act] = rotation.exp_so3(dx[act, :3]) @ R[act]
         X0[act] = X0[act] + dx[act, 3:]
-        conv = (np.linalg.norm(dx[:, :3], axis=1) < 1e-10) & \
-            (np.linalg.norm(dx[:, 3:], axis=1) < 1e-10 * (1 + np.linalg.norm(X0, axis=1)))
+        conv = (np.linalg.norm(dx[:, :3], axis=1) < tol) & \
+            (np.linalg.norm(dx[:, 3:], axis=1) < tol * (1 + np.linalg.norm(X0, axis=1)))
         live &= ~conv
     R = rotation.orthonormalise(R)
     p = np.einsum("nij,nj->ni", R[photo], X - X0[photo])
