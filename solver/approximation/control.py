@@ -118,7 +118,8 @@ def orient_from_control(X: np.ndarray, obs: Observations, sel: np.ndarray, th: f
         rr, front = reprojection(Rd, X0d, X, obs.d[sel])
         en = np.linalg.norm(rr, axis=1)
         ok = front & (en < th)
-        if ok.sum() >= max(MIN_CONTROL_MARKS, 0.5 * len(sel)):
+        # a DLT fits a mirror image too (an improper "rotation"): such control is no start
+        if ok.sum() >= max(MIN_CONTROL_MARKS, 0.5 * len(sel)) and np.linalg.det(Rd) > 0:
             cand.append((float(np.sqrt(np.mean(en[ok] ** 2))) * 0.999, how, Rd, X0d, ok))
     except (dlt.DLTError, ValueError, np.linalg.LinAlgError, KeyError):
         pass

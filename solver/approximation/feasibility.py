@@ -39,8 +39,23 @@ from .growth import MIN_RESECT
 from .models import MIN_PAIR
 from .observations import Observations
 
-#: the smallest image (px, each way) that can be a photo
+#: the smallest and the largest image (px, each way) that can be a photo
 MIN_IMAGE_PX = 16
+MAX_IMAGE_PX = 1_000_000
+#: the pixel size (mm) a camera may have: from a tenth of the smallest sensor pixels to a
+#: metre (1 = the trick of working in pixels: pixel_mm 1 and c in pixels)
+MIN_PIXEL_MM, MAX_PIXEL_MM = 1e-5, 1e3
+#: the principal distance as a multiple of the image diagonal: from a fish-eye (0.05, an
+#: angle of view of 170 deg) to a telescope (1000, 0.06 deg)
+MIN_C_PER_DIAGONAL, MAX_C_PER_DIAGONAL = 0.05, 1000.0
+#: the a-priori standard deviation of a mark (px): above a ten-thousandth of a pixel (a
+#: smaller one overflows the weights), at most the image's larger side
+MIN_SIGMA_PX = 1e-4
+#: coordinates and lengths (object units) at most this large in magnitude (ECEF metres are
+#: 6.4e6, in mm 6.4e9), and standard deviations of control and scale bars, when not 0
+#: (fixed), from MIN_SIGMA to MAX_COORDINATE
+MAX_COORDINATE = 1e10
+MIN_SIGMA = 1e-9
 #: controlled coordinates a block's positioned points need for the control to fix its frame
 MIN_CONTROL_COORDINATES = 7
 #: blocks looked for at most (the rest of the photos are reported as not joined to any)
@@ -52,7 +67,7 @@ MAX_SCREENED_SHARE = 0.5
 NAMED = 6
 
 
-def _names(ids, limit: int = NAMED) -> str:
+def names(ids, limit: int = NAMED) -> str:
     ids = list(ids)
     return ", ".join(ids[:limit]) + (f" and {len(ids) - limit} more" if len(ids) > limit else "")
 
@@ -76,29 +91,137 @@ class Feasibility:
     warnings: list = field(default_factory=list)
 
 
+def camera_problem(width_px, height_px, pixel_mm, c_mm, params=None) -> str:
+    """What makes these values impossible for a camera, in words ("" when nothing
+    does): the image size, the pixel size, the principal distance against the
+    image diagonal, and the other parameters finite."""
+    w, h, pix, c = float(width_px), float(height_px), float(pixel_mm), float(c_mm)
+    if not (np.isfinite(w) and np.isfinite(h)) or min(w, h) < MIN_IMAGE_PX:
+        return f"the image is {w:g} x {h:g} px; a photo needs at least {MIN_IMAGE_PX} px each way (is the size in pixels?)"
+    if max(w, h) > MAX_IMAGE_PX:
+        return f"the image is {w:g} x {h:g} px; at most {MAX_IMAGE_PX} px each way (is the size in pixels?)"
+    if not (np.isfinite(pix) and pix > 0):
+        return f"the pixel size must be a positive number of mm, not {pix:g}"
+    if not MIN_PIXEL_MM <= pix <= MAX_PIXEL_MM:
+        return (f"a pixel of {pix:g} mm is not a camera's (between {MIN_PIXEL_MM:g} and {MAX_PIXEL_MM:g} mm; "
+                "is it in mm?)")
+    if not (np.isfinite(c) and c > 0):
+        return f"the principal distance c must be a positive number of mm, not {c:g}"
+    diag = float(np.hypot(w, h)) * pix
+    if not MIN_C_PER_DIAGONAL * diag <= c <= MAX_C_PER_DIAGONAL * diag:
+        fov = float(np.degrees(2 * np.arctan2(diag / 2, c)))
+        return (f"the principal distance c = {c:g} mm is {c / diag:.3g} times the image diagonal ({diag:.4g} mm): "
+                f"an angle of view of {fov:.3g} deg; a lens has between {MIN_C_PER_DIAGONAL:g} and "
+                f"{MAX_C_PER_DIAGONAL:g} times (are c and the pixel size both in mm?)")
+    if params is not None:
+        from ..project import PARAM_NAMES
+        bad = [nm for nm, v in zip(PARAM_NAMES, np.asarray(params, float)) if not np.isfinite(v)]
+        if bad:
+            return f"the parameter(s) {' '.join(bad)} are not finite numbers"
+    return ""
+
+
 def check_cameras(project: Project) -> None:
-    """Raise ProjectError for a camera that cannot be a camera."""
+    """Raise ProjectError for a camera that cannot be a camera (camera_problem)."""
     if not project.cameras:
         raise ProjectError("the project has no camera")
     for cam in project.cameras:
-        w, h, pix, c = float(cam.width_px), float(cam.height_px), float(cam.pixel_mm), float(cam.params[0])
-        if not (np.isfinite(w) and np.isfinite(h)) or min(w, h) < MIN_IMAGE_PX:
-            raise ProjectError(f"camera {cam.id}: the image is {w:g} x {h:g} px; a photo needs at least "
-                               f"{MIN_IMAGE_PX} px each way (is the size in pixels?)")
-        if not (np.isfinite(pix) and pix > 0):
-            raise ProjectError(f"camera {cam.id}: the pixel size must be a positive number of mm, not {pix:g}")
-        if not (np.isfinite(c) and c > 0):
-            raise ProjectError(f"camera {cam.id}: the principal distance c must be a positive number of mm, "
-                               f"not {c:g}")
+        why = camera_problem(cam.width_px, cam.height_px, cam.pixel_mm, cam.params[0], cam.params)
+        if why:
+            raise ProjectError(f"camera {cam.id}: {why}")
+
+
+def value_problem(value, *, sigma: bool = False, sigma_px: bool = False, image_px: float = np.inf,
+                  length: bool = False) -> str:
+    """What is wrong with a number of the project ("" when nothing): a
+    coordinate (default), a length (positive), a standard deviation of control
+    or a scale bar (0 = fixed, else MIN_SIGMA .. MAX_COORDINATE) or of a mark
+    (sigma_px: MIN_SIGMA_PX .. the image's larger side ``image_px``)."""
+    v = float(value)
+    if not np.isfinite(v):
+        return f"{v!r} is not a finite number"
+    if sigma_px:
+        if not v > 0:
+            return f"a mark's standard deviation must be positive, not {v:g} px"
+        if v < MIN_SIGMA_PX:
+            return (f"a mark's standard deviation of {v:g} px is below {MIN_SIGMA_PX:g} px (no measurement is that "
+                    "precise; its weight would overflow)")
+        if v > image_px:
+            return f"a mark's standard deviation of {v:g} px is larger than the image ({image_px:g} px)"
+        return ""
+    if sigma:
+        if v < 0:
+            return f"a standard deviation must not be negative ({v:g})"
+        if v != 0 and not MIN_SIGMA <= v <= MAX_COORDINATE:
+            return (f"a standard deviation of {v:g} is outside {MIN_SIGMA:g} .. {MAX_COORDINATE:g} object units "
+                    "(0 holds the value fixed)")
+        return ""
+    if length and not v > 0:
+        return f"a length must be positive, not {v:g}"
+    if length and v < MIN_SIGMA:
+        return f"a length of {v:g} is below {MIN_SIGMA:g} object units"
+    if abs(v) > MAX_COORDINATE:
+        return f"{v:g} is larger than any coordinate ({MAX_COORDINATE:g} object units at most)"
+    return ""
+
+
+def check_values(project: Project) -> None:
+    """Raise ProjectError, naming the photo and point, for a number of the project
+    out of range (value_problem): marks' standard deviations, control
+    coordinates and standard deviations, scale bars, check points.  The
+    readers check the same with the file and line; this is for projects built
+    by other means (the add-on, a script)."""
+    P = project
+    ids = P.point_ids
+    mk = P.marks
+    if len(mk):
+        size = np.array([max(c.width_px, c.height_px) for c in P.cameras], float)
+        lim = size[np.array([ph.camera for ph in P.photos], int)][mk.photo] if P.photos else np.zeros(0)
+        s = mk.sigma_px
+        bad = ~(np.isfinite(s) & (s >= MIN_SIGMA_PX) & (s <= lim))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ProjectError(f"photo {P.photos[mk.photo[k]].id}, point {ids[mk.point[k]]}: "
+                               + value_problem(s[k], sigma_px=True, image_px=float(lim[k]))
+                               + (f" ({int(bad.sum())} marks like it)" if bad.sum() > 1 else ""))
+    ct = P.control
+    for i in range(len(ct)):
+        for k, ax in enumerate("XYZ"):
+            x, sg = ct.xyz[i, k], ct.sigma[i, k]
+            why = (value_problem(x) if np.isfinite(x) else "") or \
+                (value_problem(sg, sigma=True) if np.isfinite(x) else "")
+            if why:
+                raise ProjectError(f"control point {ids[ct.point[i]]}, {ax}: {why}")
+    sb = P.scalebars
+    for i in range(len(sb)):
+        why = value_problem(sb.distance[i], length=True) or value_problem(sb.sigma[i], sigma=True)
+        if sb.a[i] == sb.b[i]:
+            why = "a scale bar needs two different points"
+        if why:
+            raise ProjectError(f"scale bar {ids[sb.a[i]]}-{ids[sb.b[i]]}: {why}")
+    ck = P.checkpoints
+    for i in range(len(ck)):
+        for k, ax in enumerate("XYZ"):
+            why = value_problem(ck.xyz[i, k])
+            if why:
+                raise ProjectError(f"check point {ids[ck.point[i]]}, {ax}: {why}")
+
+
+def count_reasons(reasons, cut=(",", " (")) -> str:
+    """Reasons counted, the most frequent first: 'outside the image: 12; ...' (each
+    sentence up to the first of ``cut``)."""
+    counts: dict = {}
+    for why in reasons:
+        key = why
+        for c in cut:
+            key = key.split(c)[0]
+        counts[key] = counts.get(key, 0) + 1
+    return "; ".join(f"{k}: {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def _mark_summary(obs: Observations) -> str:
-    """Why the marks are unusable, counted: 'outside the image 12, ...'."""
-    counts: dict = {}
-    for why in obs.reason.values():
-        key = why.split(",")[0].split(" (")[0]
-        counts[key] = counts.get(key, 0) + 1
-    return "; ".join(f"{k}: {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+    """Why the marks are unusable, counted: 'outside the image: 12; ...'."""
+    return count_reasons(obs.reason.values())
 
 
 def grow_block(A: sp.csr_matrix, C: sp.csr_matrix, joined: np.ndarray, known: np.ndarray,
@@ -244,12 +367,12 @@ def _blocks_sentence(blocks, chosen: Block, with_marks, ids, any_control: bool) 
         parts[0] += f", and {loose} photo(s) join no block"
     what = ("with the control" if chosen.control_coordinates >= MIN_CONTROL_COORDINATES
             else ("without enough control to fix its frame" if any_control else "the largest"))
-    parts.append(f"solved: block 1, {int(chosen.photos.sum())} photos ({_names(np.array(ids)[chosen.photos])}) "
+    parts.append(f"solved: block 1, {int(chosen.photos.sum())} photos ({names(np.array(ids)[chosen.photos])}) "
                  f"started from {chosen.start}, {what}")
     for b, blk in enumerate(blocks[1:], 2):
         ctl = (f"it holds {blk.control_coordinates} controlled coordinates, unused"
                if blk.control_coordinates else "no control")
-        parts.append(f"not solved: block {b}, {int(blk.photos.sum())} photos ({_names(np.array(ids)[blk.photos])}), "
+        parts.append(f"not solved: block {b}, {int(blk.photos.sum())} photos ({names(np.array(ids)[blk.photos])}), "
                      f"{ctl}")
     if any_control and chosen.control_coordinates < MIN_CONTROL_COORDINATES:
         parts.append("no block holds enough control to fix its frame")
@@ -269,7 +392,7 @@ def check_agreement(obs: Observations, oriented: np.ndarray, use_before: np.ndar
         ids = [ph.id for ph in obs.P.photos]
         raise ProjectError(f"the marks do not fit one geometry: {len(scr)} of the {total} marks on the "
                            f"{int(oriented.sum())} photos that could be oriented "
-                           f"({_names(np.array(ids)[oriented])}) disagree with every orientation "
+                           f"({names(np.array(ids)[oriented])}) disagree with every orientation "
                            f"({100 * len(scr) / total:.0f} %, at most {100 * MAX_SCREENED_SHARE:.0f} % can be "
                            f"screened as wrong marks): are the point ids, the photos and the camera's image size "
                            f"right?")

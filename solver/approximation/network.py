@@ -55,7 +55,7 @@ from .lens import fit_radial
 from .models import common_counts, connect_by_models, covisibility
 from .observations import Observations
 from .polish import polish
-from .feasibility import check_cameras
+from .feasibility import check_cameras, check_values
 from .reasons import finish
 from .screening import adaptive_threshold, disagreeing_pairs, far_marks, final_threshold, inliers
 from .seed import datum_model
@@ -83,6 +83,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     if progress:
         progress("approximation", 0.0)
     check_cameras(P)
+    check_values(P)
     params = np.array([c.params for c in P.cameras], float).reshape(-1, 10)
     obs = Observations(P, params)
     screened = {k: why for k, why in obs.reason.items()}
@@ -159,6 +160,12 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
 
     # -- frame, leftovers, result ---------------------------------------------------------------
     res.datum = frame.place(P, net, in_object_frame, offset, datum, warnings)
+    if in_object_frame and frame.fits_badly(P, net.xyz, net.known):
+        # a start from control that fits badly may have bent the network to wrong control (a mirrored
+        # frame, wrong points): judge the control against the photos' own geometry, which raises
+        # ProjectError when it cannot be this project's control
+        free = approximate(P.without_control())
+        frame.from_control(P, free.xyz, free.point_ok, [])
     if len(P.control) and not net.oriented.all():
         orient_leftovers(net, obs, use, th_fin)
     finish(res, net, obs, use, screened, C, warnings, t_start, feas.reasons)

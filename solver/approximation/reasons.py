@@ -14,8 +14,10 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from ..project import ProjectError
 from ..result import Result
 from ..sensor import camera as cm
+from .feasibility import NAMED, count_reasons, names
 from .growth import MIN_RESECT
 from .models import MIN_PAIR
 from .observations import Observations
@@ -123,10 +125,73 @@ def finish(res: Result, net: Network, obs: Observations, use: np.ndarray, screen
     res.rms_px = float(np.sqrt(np.mean(rr ** 2))) if len(rr) else float("nan")
     res.screened = screened_list(obs, screened)
     explain(res, net, obs, use, screened, C, "", out_of_reach)
-    res.warnings = warnings
     n_ok = int(net.oriented.sum())
+    if n_ok and not used.any():
+        posed = names([P.photos[i].id for i in np.flatnonzero(net.oriented)])
+        why = count_reasons(res.unpositioned.values(), (" (", ":"))
+        raise ProjectError(f"{n_ok} photo(s) ({posed}) could be given a pose, but none of the {n} points could be "
+                           f"positioned from them ({why}): the marks do not fit the camera (its principal distance, "
+                           "pixel size, image size?)")
+    on_a_line(P, net, used)
+    warnings = warnings + unused_control_and_checks(P, res.unpositioned) + thin_self_calibration(P, net)
+    res.warnings = warnings
     res.converged = n_ok >= 2 or (n_ok >= 1 and len(P.control) > 0)
     res.message = (f"approximation: {n_ok} of {m} photos oriented, {int(net.known.sum())} of {n} points "
                    f"positioned, {len(res.screened)} marks screened out")
     res.timing = {"approximation": time.perf_counter() - t_start}
     return res
+
+
+#: points whose spread across their line is below this share of their length lie on a line
+LINE_SHARE = 1e-3
+
+
+def on_a_line(P, net: Network, used: np.ndarray) -> None:
+    """Refuse a network whose positioned points lie on one straight line
+    (ProjectError): photos turn freely about it, no adjustment can converge."""
+    X = net.xyz[net.known]
+    if len(X) < 3:
+        return
+    sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+    if sv[0] > 0 and sv[1] < LINE_SHARE * sv[0]:
+        raise ProjectError(f"the {len(X)} points positioned lie on one straight line (their spread across it is "
+                           f"{sv[1] / sv[0]:.2g} of their length): the photos cannot be oriented about a line (the "
+                           "rotation about it is free); mark points off the line")
+
+
+#: photos a camera that estimates its interior needs (from different directions, some rolled)
+MIN_SELF_CALIBRATION_PHOTOS = 3
+
+
+def thin_self_calibration(P, net: Network) -> list:
+    """Warnings for cameras that estimate interior terms from fewer than
+    MIN_SELF_CALIBRATION_PHOTOS oriented photos (a pair does not separate c and
+    the principal point from the poses): the adjustment may not converge."""
+    out = []
+    cams = np.array([ph.camera for ph in P.photos], int)
+    for k, cam in enumerate(P.cameras):
+        n_or = int(np.sum(net.oriented & (cams == k)))
+        if cam.estimate and 0 < n_or < MIN_SELF_CALIBRATION_PHOTOS:
+            out.append(f"camera {cam.id} estimates {' '.join(cam.estimate)} from {n_or} photo(s): a "
+                       f"self-calibration needs {MIN_SELF_CALIBRATION_PHOTOS} or more photos from different "
+                       "directions (some rolled by 90 deg); hold these parameters fixed (the camera's estimate) "
+                       "or add photos")
+    return out
+
+
+def unused_control_and_checks(P, unpositioned: dict) -> list:
+    """Warnings for the control points and check points that the solution cannot
+    use (not marked, on one photo only, ...): their coordinates would otherwise be
+    dropped without a word (a control point whose id differs from its marks' by a
+    letter, a check point of another project)."""
+    out = []
+    for what, table, effect in (("control point", P.control, "its coordinates are not used"),
+                                ("check point", P.checkpoints, "no difference is computed for it")):
+        if not len(table):
+            continue
+        ids = [P.point_ids[j] for j in table.point if P.point_ids[j] in unpositioned]
+        if ids:
+            whys = "; ".join(f"{pid}: {unpositioned[pid]}" for pid in ids[:NAMED])
+            more = f"; and {len(ids) - NAMED} more" if len(ids) > NAMED else ""
+            out.append(f"{len(ids)} {what}(s) of {len(table)} cannot be positioned, {effect} ({whys}{more})")
+    return out

@@ -428,6 +428,7 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
         if s.front > 0.9 and s.rms < 2.0 * best.rms + 1e-9 and not any(_same(s, k) for k in kept):
             kept.append(s)
     pts = model_points(best.M, best.N, best.B, d1[best.inliers], d2[best.inliers])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]  # identical rays (a photo listed twice) meet nowhere
     if len(pts) >= 4:
         sv = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
         near_planar = bool(sv[2] < 0.05 * sv[0])

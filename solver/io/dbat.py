@@ -221,6 +221,7 @@ class _List:
         if not os.path.isfile(path):
             raise ProjectError(f"{file_node.where()}: {file_node.value()} not found (looked for {path})")
         self.t = t = TextFile(path)
+        t.end_check("DBAT's lists")
         self.rows = []
         for no, line in t.data_lines():
             f = t.split(no, line)

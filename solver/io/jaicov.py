@@ -54,6 +54,7 @@ ESTIMATE = ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2")
 
 
 def _file(t: TextFile, min_fields: int):
+    t.end_check("JAICOV's and AICON's files")
     for no, line in t.data_lines():
         f = t.split(no, line)
         if len(f) < min_fields:
@@ -107,6 +108,7 @@ def camera_from_jaicov(c, x0, y0, A, r0, B, C, sensor_mm, size_px, id: str = "1"
 def read_ior(path) -> dict:
     """The camera of a ``.ior`` file: id, c, x0, y0, A (3,), r0, B (2,), C (2,), sensor_mm, size_px."""
     t = TextFile(path, sep=None)
+    t.end_check("JAICOV's and AICON's files")
     rows = list(t.data_lines())
     need = (8, 1, 2, 2, 4)
     if len(rows) < len(need):
@@ -214,6 +216,7 @@ def read_jaicov(path, *, sigma_mm: float | None = None) -> Project:
     bars = []
     if os.path.isfile(files["scale"]):
         t = TextFile(files["scale"], sep=None)
+        t.end_check("JAICOV's and AICON's files")
         for no, line in t.data_lines():
             rest = line[line.rfind('"') + 1:] if '"' in line else line.split(None, 1)[-1]
             f = rest.split()

@@ -12,9 +12,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..approximation.feasibility import MIN_SIGMA_PX, camera_problem, value_problem
 from ..project import PARAM_INDEX, PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, make_project
 from .outputs import Staging
-from .text import Table
+from .text import Table, file_kind
 
 REQUIRED = {
     "cameras.csv": ("camera", "width_px", "height_px", "pixel_mm", "focal_mm"),
@@ -28,10 +29,13 @@ REQUIRED = {
 
 def _read(folder: str, name: str, required: bool):
     path = os.path.join(folder, name)
-    if not os.path.exists(path):
+    kind = file_kind(path)
+    if kind == "missing":
         if required:
             raise ProjectError(f"{name}: not found in {folder}")
         return None
+    if kind != "file":  # never taken for a missing optional table: the control would be dropped unseen
+        raise ProjectError(f"{name}: is {kind}")
     t = Table(path, REQUIRED[name])
     if required and not t.rows:
         raise ProjectError(f"{name}: the table has a header (line {t.header_line}) but no rows")
@@ -47,7 +51,15 @@ def _unique(t: Table, line: int, key, seen: dict, what: str) -> None:
 
 
 def _id(t: Table, line: int, r: list, column: str) -> str:
-    return t.text(line, r, column, required=True)
+    return t.identifier(line, r, column)
+
+
+def _checked(t: Table, line: int, column: str, v: float, **kind) -> float:
+    """The value, or a ProjectError at its cell when it is out of range (feasibility.value_problem)."""
+    why = value_problem(v, **kind)
+    if why:
+        raise ProjectError(f"{t.where_column(line, column)}: {why}")
+    return v
 
 
 def _param_column(name: str, prefix: str = "") -> str:
@@ -83,6 +95,12 @@ def read_project(folder: str) -> Project:
         if bad:
             raise ProjectError(f"{t.where_column(line, 'estimate')}: unknown parameter(s) {' '.join(bad)}"
                                f" (known: {' '.join(PARAM_NAMES)})")
+        twice = sorted({e for e in est if est.count(e) > 1})
+        if twice:
+            raise ProjectError(f"{t.where_column(line, 'estimate')}: {' '.join(twice)} listed twice")
+        why = camera_problem(w, h, pix, f, params)
+        if why:
+            raise ProjectError(f"cameras.csv, line {line}: camera {cid!r}: {why}")
         prior = np.full(len(PARAM_NAMES), np.nan)
         for k, name in enumerate(PARAM_NAMES):
             prior[k] = t.number(line, r, _param_column(name, "s"), nonnegative=True)
@@ -103,7 +121,25 @@ def read_project(folder: str) -> Project:
     t = _read(folder, "marks.csv", True)
     photo_of = {p.id: p for p in photos}
     marks, seen = [], {}
+    jp, jq, jx, jy, js = (t.col.get(c) for c in ("photo", "point", "x_px", "y_px", "sigma_px"))
+    size = {pid: (cameras[p.camera].width_px, cameras[p.camera].height_px,
+                  max(cameras[p.camera].width_px, cameras[p.camera].height_px)) for pid, p in photo_of.items()}
+    printable = set()
     for line, r in t.rows:
+        try:  # the fast path of a good row (10^6 rows in seconds); any doubt takes the checked path below
+            ph, pt = r[jp], r[jq]
+            x, y = float(r[jx]), float(r[jy])
+            s = float(r[js]) if js is not None and r[js] != "" else 1.0
+            W, H, WH = size[ph]
+            good = (0.0 <= x <= W and 0.0 <= y <= H and MIN_SIGMA_PX <= s <= WH and pt != ""
+                    and (ph, pt) not in seen and (pt in printable or pt.isprintable()))
+        except (ValueError, IndexError, KeyError):
+            good = False
+        if good:
+            seen[ph, pt] = line
+            printable.add(pt)
+            marks.append((ph, pt, x, y, s))
+            continue
         ph, pt = _id(t, line, r, "photo"), _id(t, line, r, "point")
         if ph not in photo_of:
             raise ProjectError(f"{t.where_column(line, 'photo')}: {ph!r} is not in photos.csv"
@@ -113,6 +149,7 @@ def read_project(folder: str) -> Project:
         x = t.number(line, r, "x_px", required=True)
         y = t.number(line, r, "y_px", required=True)
         cam = cameras[photo_of[ph].camera]
+        _checked(t, line, "sigma_px", s, sigma_px=True, image_px=max(cam.width_px, cam.height_px))
         for col, v, size in (("x_px", x, cam.width_px), ("y_px", y, cam.height_px)):
             if not 0.0 <= v <= size:
                 raise ProjectError(f"{t.where_column(line, col)}: point {pt!r} on photo {ph!r} at {v:g} px is"
@@ -127,8 +164,9 @@ def read_project(folder: str) -> Project:
         for line, r in t.rows:
             pt = _id(t, line, r, "point")
             _unique(t, line, pt, ctrl_line, f"control point {pt!r}")
-            xyz = [t.number(line, r, c) for c in "XYZ"]
-            sig = [t.number(line, r, "s" + c, default=0.0, nonnegative=True) for c in "XYZ"]
+            xyz = [_checked(t, line, c, t.number(line, r, c)) if t.text(line, r, c) else math.nan for c in "XYZ"]
+            sig = [_checked(t, line, "s" + c, t.number(line, r, "s" + c, default=0.0, nonnegative=True), sigma=True)
+                   for c in "XYZ"]
             if all(math.isnan(v) for v in xyz):
                 raise ProjectError(f"control.csv, line {line}: point {pt!r} has no coordinate (X, Y and Z are"
                                    " blank or missing)")
@@ -148,8 +186,9 @@ def read_project(folder: str) -> Project:
                 if q not in marked:
                     raise ProjectError(f"scalebars.csv, line {line}: point {q!r} of the scale bar {a}-{b} is not"
                                        " marked on any photo")
-            d = t.number(line, r, "distance", required=True, positive=True)
-            scalebars.append((a, b, d, t.number(line, r, "sigma", default=0.0, nonnegative=True)))
+            d = _checked(t, line, "distance", t.number(line, r, "distance", required=True, positive=True), length=True)
+            sd = _checked(t, line, "sigma", t.number(line, r, "sigma", default=0.0, nonnegative=True), sigma=True)
+            scalebars.append((a, b, d, sd))
 
     checks = []
     t = _read(folder, "checkpoints.csv", False)
@@ -162,7 +201,7 @@ def read_project(folder: str) -> Project:
                 raise ProjectError(f"checkpoints.csv, line {line}: point {pt!r} is also a control point"
                                    f" (control.csv, line {ctrl_line[pt]}); a check point must not take part in"
                                    " the solution")
-            checks.append((pt, *[t.number(line, r, c, required=True) for c in "XYZ"]))
+            checks.append((pt, *[_checked(t, line, c, t.number(line, r, c, required=True)) for c in "XYZ"]))
 
     return make_project(cameras, photos, marks, control, scalebars, checks, root=os.path.abspath(folder))
 

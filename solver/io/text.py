@@ -16,8 +16,12 @@
 from __future__ import annotations
 
 import csv
+import errno
 import math
 import os
+import re
+import stat
+import unicodedata
 
 from ..project import ProjectError
 
@@ -32,18 +36,45 @@ OTHER_SEPARATORS = {";": "semicolons", "\t": "tabs", "|": "vertical bars"}
 
 
 # -- the text of a file -------------------------------------------------------------------------
-def read_bytes(path) -> bytes:
-    """The bytes of a file, or a ProjectError that names it."""
+def file_kind(path) -> str:
+    """What is at ``path``: "file" (a regular file, or a link to one), "missing"
+    (nothing, not even a link), or the reason it cannot be read as a file ("a
+    folder", "a link to nothing", "a link that points back to itself", "a
+    device or pipe"): a table that is not a regular file must be refused, never
+    taken for a missing optional table or read forever."""
     path = os.fspath(path)
-    if not os.path.exists(path):
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        if not os.path.lexists(path):
+            return "missing"
+        if e.errno == errno.ELOOP:
+            return "a link that points back to itself (a loop of symbolic links)"
+        if os.path.islink(path):
+            return f"a link to nothing ({os.readlink(path)} does not exist)"
+        return f"not accessible ({e.strerror})"
+    if stat.S_ISDIR(st.st_mode):
+        return "a folder, not a file"
+    if not stat.S_ISREG(st.st_mode):
+        return "a device or a pipe, not a file"
+    return "file"
+
+
+def read_bytes(path) -> bytes:
+    """The bytes of a regular file, or a ProjectError that names it."""
+    path = os.fspath(path)
+    kind = file_kind(path)
+    if kind == "missing":
         raise ProjectError(f"{path}: file not found")
-    if os.path.isdir(path):
-        raise ProjectError(f"{path}: is a folder, not a file")
+    if kind != "file":
+        raise ProjectError(f"{path}: is {kind}")
     try:
         with open(path, "rb") as f:
             return f.read()
     except OSError as e:
         raise ProjectError(f"{os.path.basename(path)}: cannot be read ({e.strerror})") from None
+    except MemoryError:
+        raise ProjectError(f"{os.path.basename(path)}: too large to be read into memory") from None
 
 
 def _position(raw: bytes, offset: int) -> tuple:
@@ -85,14 +116,20 @@ def read_text(path, encodings=UTF8) -> str:
     return "\n".join(split_lines(decode(read_bytes(path), os.path.basename(path), encodings)))
 
 
+#: a line break: ``\\n``, ``\\r\\n``, PhotoModeler's ``\\r\\r\\n``, or a lone ``\\r``
+_LINE_BREAK = re.compile(r"\r*\n|\r")
+#: white space (what str.strip removes)
+_SPACE = re.compile(r"\s")
+
+
 def split_lines(text: str) -> list:
     """Lines as an editor counts them: ``\\n``, ``\\r\\n`` and PhotoModeler's
     ``\\r\\r\\n`` end one line each (``str.splitlines`` would count the last as
-    two), a lone ``\\r`` (old Mac files) ends a line too."""
-    if "\n" in text:
-        lines = text.split("\n")
-        return [ln.rstrip("\r") for ln in lines] if "\r" in text else lines
-    return text.split("\r")
+    two), a lone ``\\r`` (old Mac files) ends a line too, also in a file whose
+    other lines end otherwise (a table pasted together from two sources)."""
+    if "\r" not in text:
+        return text.split("\n")
+    return _LINE_BREAK.split(text)
 
 
 # -- delimited lines --------------------------------------------------------------------------------
@@ -173,7 +210,7 @@ class TextFile:
         if sep is None:
             return line.split()
         if '"' not in line:
-            return [f.strip() for f in line.split(sep)]
+            return line.split(sep) if _SPACE.search(line) is None else [f.strip() for f in line.split(sep)]
         try:
             fields = next(csv.reader([line], delimiter=sep, skipinitialspace=True, strict=True))
         except csv.Error as e:
@@ -201,7 +238,8 @@ class TextFile:
         if not self.complete:
             no = self.lines[-1][0]
             raise ProjectError(f"{self.name}, line {no}: the file ends in the middle of this line (no line break"
-                               f" after it); {what} always end their lines, so the file looks truncated")
+                               f" after it); {what} always end their lines, so the file looks truncated (if it"
+                               " is complete, end its last line)")
 
     # -- typed cells ---------------------------------------------------------
     def where(self, no: int, column) -> str:
@@ -244,6 +282,20 @@ class TextFile:
         return int(v)
 
 
+#: Unicode categories that cannot be seen in an id: control and format characters
+#: (a zero-width space, a byte-order mark, a direction mark), private use, unassigned
+_INVISIBLE = ("Cc", "Cf", "Co", "Cs", "Cn")
+
+
+def invisible_character(s: str) -> tuple:
+    """(column from 1, "U+200B ZERO WIDTH SPACE") of the first character of ``s``
+    that cannot be seen (two ids that look the same would differ), or (0, "")."""
+    for k, ch in enumerate(s):
+        if unicodedata.category(ch) in _INVISIBLE:
+            return k + 1, f"U+{ord(ch):04X} {unicodedata.name(ch, 'unnamed character')}"
+    return 0, ""
+
+
 def _is_float(s: str) -> bool:
     try:
         float(s)
@@ -279,6 +331,8 @@ class Table(TextFile):
             raise ProjectError(f"{self.name}: no header row found" if find_header is None else
                                f"{self.name}: no header row starting with {required[0]!r} found; is this the"
                                f" {self.what}?")
+        while len(header) > 1 and header[-1] == "":  # a trailing separator after the last column name
+            header = header[:-1]
         self.header = header
         self.col = {}
         for j, h in enumerate(header):
@@ -310,6 +364,18 @@ class Table(TextFile):
                 raise ProjectError(f"{self.name}, line {no}, column {j + 1} ({header[j] or j + 1}): the line ends"
                                    f" after {j} values, but the header (line {self.header_line}) has {n} columns")
             self.rows.append((no, fields))
+
+    def identifier(self, no: int, fields: list, column: str) -> str:
+        """A required id: not empty, and without characters that cannot be seen
+        (an id with a zero-width space would silently be another point)."""
+        s = self.text(no, fields, column, required=True)
+        if s.isprintable():
+            return s
+        k, what = invisible_character(s)
+        if k:
+            raise ProjectError(f"{self.where_column(no, column)}: the id {s!r} holds an invisible character"
+                               f" ({what}, character {k} of the id); type the id again")
+        return s
 
     def has(self, column: str) -> bool:
         return column in self.col
