@@ -33,6 +33,7 @@ try:  # inside the installed extension (the solver is the add-on's sibling packa
     from ..solver.geometry import fitting  # modelling: planes, cylinders, rectangles
     from ..solver.sensor import camera as sensor_camera  # modelling: projection onto the undistorted photos
     from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from ..solver.approximation.feasibility import camera_problem, value_problem  # the solver's ranges
 except ImportError:  # a source checkout, with the repository root on sys.path
     from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
@@ -42,6 +43,7 @@ except ImportError:  # a source checkout, with the repository root on sys.path
     from solver.geometry import fitting  # modelling: planes, cylinders, rectangles
     from solver.sensor import camera as sensor_camera  # modelling: projection onto the undistorted photos
     from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from solver.approximation.feasibility import camera_problem, value_problem  # the solver's ranges
 
 from .precision import double, doubles, set_double, set_doubles
 
@@ -102,6 +104,9 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
         names.add(c.name)
         if double(c, "c") <= 0:
             raise ProjectError(f"camera {c.name!r}: the principal distance c must be positive (type a first value)")
+        why = camera_problem(c.width_px, c.height_px, double(c, "pixel_mm"), double(c, "c"))
+        if why:
+            raise ProjectError(f"camera {c.name!r}: {why}")
     photos, mark_rows = [], []
     used_cams = []
     for i, ph in enumerate(crp.photos):
@@ -134,7 +139,11 @@ def project_from_scene(crp, *, no_control=None) -> tuple:
             if not (0 <= x <= w and 0 <= y <= h):
                 raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r} at ({x:.1f}, "
                                    f"{y:.1f}) px is outside the {w} x {h} px image")
-            mark_rows.append((ph.name, m.point, x, y, double(m, "sigma_px")))
+            s = double(m, "sigma_px")
+            why = value_problem(s, sigma_px=True, image_px=max(w, h))
+            if why:
+                raise ProjectError(f"photo {ph.name!r}: the mark of point {m.point!r}: {why}")
+            mark_rows.append((ph.name, m.point, x, y, s))
             idx.marks.append((i, j))
         photos.append(Photo(ph.name, cam_of[ph.camera], _abspath(ph.filepath)))
         idx.photos.append(i)

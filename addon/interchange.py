@@ -18,6 +18,7 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatPrope
 from bpy.types import Operator, OperatorFileListElement
 
 from . import bridge
+from .operators import user_message
 
 try:
     from .preferences import prefs
@@ -158,8 +159,8 @@ class CRP_OT_import_photomodeler(Operator):
             project = pm.read_photomodeler(tables, p3 or None, ctrl or None, rep or None, self._camera(context, pm),
                                            sigma_px=self.sigma_px or None,
                                            images_dir=bpy.path.abspath(self.images_dir) if self.images_dir else None)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         _replace_project(self, context, project, os.path.basename(path))
         return {'FINISHED'}
@@ -177,8 +178,8 @@ class _ImportFile:
         path = bpy.path.abspath(self.filepath)
         try:
             project = self.read(path)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         _replace_project(self, context, project, os.path.basename(path))
         return {'FINISHED'}
@@ -242,8 +243,8 @@ class CRP_OT_import_calibration(Operator):
         path = bpy.path.abspath(self.filepath)
         try:
             data = calib.read_calibration(path)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         cam = calib.camera_from_calibration(data)
         name = data["camera"].get("name") or os.path.splitext(os.path.basename(path))[0]

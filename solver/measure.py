@@ -344,8 +344,8 @@ def from_json(data: dict, read_project: Callable[[str], Project], where: str = "
     """The Measurer of a result JSON written by ``python -m solver solve``;
     ``read_project(folder)``: the tables reader (solver.io.tables.read_project,
     a layer above this module)."""
-    rec = data.get(RECORD_KEY)
-    if data.get("stage") != "adjustment" or not rec:
+    rec = data.get(RECORD_KEY) if isinstance(data, dict) else None
+    if not isinstance(rec, dict) or data.get("stage") != "adjustment":
         raise ProjectError(f"{where}: not the result of a bundle adjustment written by `python -m solver solve` "
                            f"(no {RECORD_KEY!r} record): solve again with this version")
     folder = rec.get("project_dir", "")

@@ -40,6 +40,17 @@ def add_export_options(s) -> None:
 
 def run_import(args) -> int:
     check_outputs(args, (("output", "-o", True),))
+    if args.sigma_px is not None:
+        from ..approximation.feasibility import value_problem
+        why = value_problem(args.sigma_px, sigma_px=True)
+        if why:
+            raise ProjectError(f"--sigma-px: {why}")
+    if args.dbat_dir and not os.path.isdir(args.dbat_dir):
+        raise ProjectError(f"--dbat-dir {args.dbat_dir}: " + ("not a folder" if os.path.exists(args.dbat_dir)
+                                                               else "folder not found"))
+    if args.images and not os.path.isdir(args.images):
+        raise ProjectError(f"--images {args.images}: " + ("not a folder" if os.path.exists(args.images)
+                                                          else "folder not found"))
     if args.kind == "photomodeler":
         from .photomodeler import read_photomodeler, read_pm_export_camera
         cam = None
@@ -67,8 +78,13 @@ def run_import(args) -> int:
         if bad:
             raise ProjectError(f"--estimate: unknown parameter(s) {' '.join(bad)}")
         P = replace(P, cameras=[replace(c, estimate=est) for c in P.cameras])
+    from ..approximation.feasibility import check_cameras, check_values
+    check_cameras(P)  # what the solver would refuse is refused now, before a folder of tables is written
+    check_values(P)
+    from .outputs import written
     from .tables import write_project
-    write_project(P, args.output)
+    with written(args.output):
+        write_project(P, args.output)
     for note in P.notes:
         print(f"note: {note}", file=sys.stderr)
     print(f"wrote {args.output}: {len(P.cameras)} camera(s), {P.n_photos} photos, {P.n_points} points,"
@@ -90,7 +106,7 @@ def check_outputs(args, outputs=SOLVE_OUTPUTS, inputs=()) -> None:
     protected = {os.path.realpath(p): p for p in inputs}
     for attr, label, folder in outputs:
         path = getattr(args, attr, None)
-        if not path or path == "-":
+        if path is None or path == "-":
             continue
         full = os.path.realpath(check_output_path(path, folder=folder, what=label))
         if full in seen:
@@ -110,34 +126,37 @@ def project_inputs(folder) -> list:
 def write_solve_outputs(result, text: str, args) -> None:
     """Write the result JSON ``text`` (-o), and the report, points, calibration and
     COLMAP model the options ask for, all staged and renamed into place together
-    once every one is written: a failure leaves every existing file as it was."""
+    once every one is written: a failure (a full disk: the error names the output
+    being written) leaves every existing file as it was."""
+    from .outputs import written
     messages = []
     text = text if text.endswith("\n") else text + "\n"
-    try:
-        with Staging() as st:
-            if args.output and args.output != "-":
+    with written("the outputs"), Staging() as st:
+        if args.output and args.output != "-":
+            with written(f"-o {args.output}"):
                 st.write_text(args.output, text)
-            if getattr(args, "report", None):
-                from .report import write_report
+        if getattr(args, "report", None):
+            from .report import write_report
+            with written(f"--report {args.report}"):
                 write_report(result, args.report, staging=st)
-            if getattr(args, "points", None):
-                from .points_csv import write_points_csv
+        if getattr(args, "points", None):
+            from .points_csv import write_points_csv
+            with written(f"--points {args.points}"):
                 n = write_points_csv(result, args.points, staging=st)
-                messages.append(f"wrote {n} points to {args.points}")
-            if getattr(args, "calibration", None):
-                from .calibration import calibration_from_result, write_calibration
+            messages.append(f"wrote {n} points to {args.points}")
+        if getattr(args, "calibration", None):
+            from .calibration import calibration_from_result, write_calibration
+            with written(f"--calibration {args.calibration}"):
                 write_calibration(args.calibration, calibration_from_result(result, 0), staging=st)
-                messages.append(f"wrote the calibration of camera {result.project.cameras[0].id} to"
-                                f" {args.calibration}")
-            if getattr(args, "colmap", None):
-                from .colmap import write_colmap
+            messages.append(f"wrote the calibration of camera {result.project.cameras[0].id} to"
+                            f" {args.calibration}")
+        if getattr(args, "colmap", None):
+            from .colmap import write_colmap
+            with written(f"--colmap {args.colmap}"):
                 info = write_colmap(result, args.colmap, images=not args.no_images, staging=st)
-                messages.append(f"wrote the COLMAP model to {args.colmap}: {info['points']} points,"
-                                f" {info['images']} undistorted photos")
-                messages += [f"photo {pid} not written: {why}" for pid, why in info["skipped"].items()]
-    except OSError as e:
-        raise ProjectError(f"{e.filename or 'output'}: cannot be written ({e.strerror}); no output was changed")\
-            from None
+            messages.append(f"wrote the COLMAP model to {args.colmap}: {info['points']} points,"
+                            f" {info['images']} undistorted photos")
+            messages += [f"photo {pid} not written: {why}" for pid, why in info["skipped"].items()]
     if args.output == "-":
         sys.stdout.write(text)
     for msg in messages:

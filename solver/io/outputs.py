@@ -14,7 +14,10 @@ temporary files are removed and the old files are left as they were.
 from __future__ import annotations
 
 import os
+import signal
+import stat
 import tempfile
+import threading
 from contextlib import contextmanager
 
 from ..project import ProjectError
@@ -25,7 +28,15 @@ PART = ".part"
 
 def _probe(folder: str, what: str) -> None:
     """Create and remove a file in ``folder``: the only test of 'can I write
-    here' that also holds for read-only file systems and for root."""
+    here' that also holds for read-only file systems and for root.  A folder
+    whose permissions let nobody write (``r-x``) is refused too: root could
+    write into it, but its owner marked it read-only (shared reference data)."""
+    try:
+        if not os.stat(folder).st_mode & 0o222:
+            raise ProjectError(f"{what}: cannot write into {folder} (the folder is read-only: its permissions let "
+                               "nobody write)")
+    except OSError:
+        pass
     try:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".crp-probe-", suffix=PART)
     except OSError as e:
@@ -41,7 +52,11 @@ def check_output_path(path, *, folder: bool = False, what: str = "") -> str:
     Nothing is created."""
     if path is None or os.fspath(path) == "":
         raise ProjectError(f"{what or 'output'}: no path given")
-    path = os.path.abspath(os.fspath(path))
+    given = os.fspath(path)
+    label = f"{what} {given}" if what else given
+    if not folder and given.endswith((os.sep, "/")):
+        raise ProjectError(f"{label}: ends with a separator (a folder), but a file is wanted here (give a file name)")
+    path = os.path.realpath(given)  # through symbolic links: the file they point to is written
     label = f"{what} {path}" if what else path
     parent = os.path.dirname(path)
     if folder:
@@ -63,6 +78,37 @@ def check_output_path(path, *, folder: bool = False, what: str = "") -> str:
     if os.path.exists(path) and not os.access(path, os.W_OK):
         raise ProjectError(f"{label}: the file is read-only")
     return path
+
+
+@contextmanager
+def _uninterrupted():
+    """Hold Ctrl+C (SIGINT) and SIGTERM back while the block runs, then deliver
+    them: the renames of a commit happen all or none (main thread only; elsewhere
+    signals do not arrive)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = []
+    sigs = [s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None)) if s is not None]
+    old = {s: signal.signal(s, lambda num, frame: held.append(num)) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for num in held[:1]:
+            signal.raise_signal(num)
+
+
+def _mode_of(target: str) -> int:
+    """The permission bits for a new version of ``target``: those of the file it
+    replaces, else ``0o666`` less the process's umask."""
+    try:
+        return stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
 
 
 class Staging:
@@ -106,13 +152,19 @@ class Staging:
             self._created.append(d)
 
     def path(self, target) -> str:
-        """A new temporary file beside ``target``; renamed over it at commit."""
-        target = os.path.abspath(os.fspath(target))
+        """A new temporary file beside ``target`` (the file a symbolic link points
+        to: the link stays); renamed over it at commit."""
+        target = os.path.realpath(os.fspath(target))
         self.makedirs(os.path.dirname(target))
         fd, tmp = tempfile.mkstemp(dir=os.path.dirname(target), prefix="." + os.path.basename(target) + ".",
                                    suffix=PART)
-        os.close(fd)
         self._pending.append((tmp, target))
+        try:  # the permissions a plain open() would give (mkstemp's are 0600): the old file's, else the umask's
+            os.fchmod(fd, _mode_of(target))
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
         return tmp
 
     def open(self, target, mode: str = "w", **kw):
@@ -133,13 +185,15 @@ class Staging:
         self._remove.append(os.path.abspath(os.fspath(target)))
 
     def commit(self) -> None:
-        for tmp, target in self._pending:
-            os.replace(tmp, target)
-        self._pending = []
-        for target in self._remove:
-            if os.path.isfile(target):
-                os.remove(target)
-        self._remove = []
+        """Rename every file into place (an interruption waits until all are)."""
+        with _uninterrupted():
+            for tmp, target in self._pending:
+                os.replace(tmp, target)
+            self._pending = []
+            for target in self._remove:
+                if os.path.isfile(target):
+                    os.remove(target)
+            self._remove = []
 
     def discard(self) -> None:
         for tmp, _ in self._pending:
@@ -158,12 +212,26 @@ class Staging:
 
 
 def atomic_write(path, data, *, newline: str | None = None) -> None:
-    """Write text or bytes to ``path`` through a temporary file and a rename."""
-    with Staging() as st:
-        if isinstance(data, (bytes, bytearray, memoryview)):
-            st.write_bytes(path, bytes(data))
-        else:
-            st.write_text(path, data, newline=newline)
+    """Write text or bytes to ``path`` through a temporary file and a rename
+    (a ProjectError naming the file when it cannot be written: nothing changed)."""
+    with written(path):
+        with Staging() as st:
+            if isinstance(data, (bytes, bytearray, memoryview)):
+                st.write_bytes(path, bytes(data))
+            else:
+                st.write_text(path, data, newline=newline)
+
+
+@contextmanager
+def written(what):
+    """Turn an OSError of writing (a full disk, a file system gone read-only)
+    into a ProjectError that names the file and says that nothing was changed
+    (the Staging inside has removed its temporary files by then)."""
+    try:
+        yield
+    except OSError as e:
+        where = what if e.filename is None or os.path.basename(e.filename).endswith(PART) else e.filename
+        raise ProjectError(f"{where}: cannot be written ({e.strerror}); no output was changed") from None
 
 
 @contextmanager

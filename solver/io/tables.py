@@ -12,7 +12,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..approximation.feasibility import MIN_SIGMA_PX, camera_problem, value_problem
 from ..project import PARAM_INDEX, PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, make_project
 from .outputs import Staging
 from .text import Table, file_kind
@@ -56,6 +55,7 @@ def _id(t: Table, line: int, r: list, column: str) -> str:
 
 def _checked(t: Table, line: int, column: str, v: float, **kind) -> float:
     """The value, or a ProjectError at its cell when it is out of range (feasibility.value_problem)."""
+    from ..approximation.feasibility import value_problem
     why = value_problem(v, **kind)
     if why:
         raise ProjectError(f"{t.where_column(line, column)}: {why}")
@@ -71,6 +71,8 @@ def _param_column(name: str, prefix: str = "") -> str:
 
 def read_project(folder: str) -> Project:
     """Read a project-tables folder into a Project (validated: see the module)."""
+    # the ranges of the values are the solver's (imported here: `import solver` stays light)
+    from ..approximation.feasibility import MIN_SIGMA_PX, camera_problem
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
         raise ProjectError(f"{folder}: not a folder" if os.path.exists(folder) else f"{folder}: folder not found")
