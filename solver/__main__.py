@@ -24,4 +24,5 @@ def run() -> int:
         return SIGNAL_EXIT + int(signal.SIGINT)
 
 
-sys.exit(run())
+if __name__ == "__main__":
+    sys.exit(run())

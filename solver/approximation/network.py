@@ -159,13 +159,21 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         progress("approximation", 0.9)
 
     # -- frame, leftovers, result ---------------------------------------------------------------
-    res.datum = frame.place(P, net, in_object_frame, offset, datum, warnings)
-    if in_object_frame and frame.fits_badly(P, net.xyz, net.known):
+    refused = None
+    try:
+        res.datum = frame.place(P, net, in_object_frame, offset, datum, warnings)
+    except ProjectError as e:
+        if not in_object_frame:
+            raise
+        refused = e
+    if in_object_frame and (refused is not None or frame.fits_badly(P, net.xyz, net.known)):
         # a start from control that fits badly may have bent the network to wrong control (a mirrored
         # frame, wrong points): judge the control against the photos' own geometry, which raises
-        # ProjectError when it cannot be this project's control
+        # ProjectError, saying what is wrong, when it cannot be this project's control
         free = approximate(P.without_control())
         frame.from_control(P, free.xyz, free.point_ok, [])
+        if refused is not None:
+            raise refused
     if len(P.control) and not net.oriented.all():
         orient_leftovers(net, obs, use, th_fin)
     finish(res, net, obs, use, screened, C, warnings, t_start, feas.reasons)

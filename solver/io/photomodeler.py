@@ -261,6 +261,7 @@ def read_control_file(path, notes: list | None = None) -> list:
     number of values, the same on every line); a missing or negative precision
     means held fixed (PhotoModeler's rule), written as 0."""
     t = TextFile(path, encodings=UTF8_OR_ANSI)
+    t.end_check("control files")
     out, seen, layout = [], {}, None
     for no, line in t.data_lines():
         f = t.split(no, line)
@@ -357,6 +358,11 @@ def read_photomodeler(points2d, points3d=None, control=None, report=None, camera
     pts = read_points_table(points3d) if points3d is not None else None
     checks = []
     if pts is not None:
+        absent = sorted({m[3] for m in marks} - set(pts), key=lambda v: (len(v), v))
+        if absent:  # PhotoModeler's 3D table lists every point: a table cut at a line end lists fewer
+            notes.append(f"{len(absent)} point(s) marked in the 2D table(s) are not in {os.path.basename(points3d)}"
+                         f" (e.g. {', '.join(absent[:6])}): is the 3D table complete, of this project? Their"
+                         " marks are kept as tie points")
         unused = {pid for pid, d in pts.items() if not d["used"]}
         as_check = sorted(pid for pid in unused if pts[pid]["type"].lower() == "control")
         unused -= set(as_check)

@@ -89,7 +89,7 @@ def decode(raw: bytes, name: str, encodings=UTF8) -> str:
     """Text from bytes: the first encoding that decodes the whole file.  A file
     that decodes with none is reported at the first offending byte (of the
     first encoding), with its line and column; NUL bytes mean binary data."""
-    if raw.startswith(b"\xef\xbb\xbf"):
+    while raw.startswith(b"\xef\xbb\xbf"):  # a byte-order mark (twice from a tool that added another)
         raw = raw[3:]
     first = None
     for enc in encodings:
