@@ -593,6 +593,79 @@ class CRP_MarkTool(WorkSpaceTool):
             layout.prop(ms, "refine_radius", text="Radius")
 
 
+# -- the tool after a file load, an undo, a workspace switch ------------------------------------------
+# Blender keeps the active tool's name in the workspace but not its key map
+# (run-time data): after opening a .blend the toolbar shows Mark Points as
+# active while its clicks do nothing until the tool is picked again.  So the
+# tool is picked again, the way the toolbar does it, wherever it is active:
+# after a file load, an undo or redo, and when a window switches workspace.
+TOOL_ID = "crp.mark_tool"
+_REFRESH_DELAY_S = 0.05
+
+
+def _tool_is_ours(workspace) -> bool:
+    tools = getattr(workspace, "tools", None)
+    tool = tools.from_space_image_mode('VIEW', create=False) if tools is not None else None
+    return tool is not None and tool.idname == TOOL_ID
+
+
+def reactivate_tool() -> int:
+    """Pick the Mark Points tool again in every window whose workspace has it
+    active and shows an Image Editor in View mode; returns how many windows."""
+    wm = bpy.context.window_manager
+    n = 0
+    for win in (wm.windows if wm is not None else ()):
+        if not _tool_is_ours(win.workspace):
+            continue
+        area = next((a for a in win.screen.areas if a.type == 'IMAGE_EDITOR'
+                     and a.spaces.active.mode == 'VIEW'), None)
+        if area is None:
+            continue
+        region = next((r for r in area.regions if r.type == 'WINDOW'), None)
+        try:
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                bpy.ops.wm.tool_set_by_id(name=TOOL_ID, space_type='IMAGE_EDITOR')
+            n += 1
+        except (RuntimeError, TypeError):  # no such tool (unregistered meanwhile)
+            pass
+    return n
+
+
+def _refresh_later(*_args):
+    if not bpy.app.background and not bpy.app.timers.is_registered(_refresh_now):
+        bpy.app.timers.register(_refresh_now, first_interval=_REFRESH_DELAY_S)
+
+
+def _refresh_now():
+    reactivate_tool()
+    return None
+
+
+_MSGBUS_OWNER = object()
+
+
+def _subscribe_workspace(*_args):
+    """Re-pick the tool when a window switches workspace (subscriptions end with each file load)."""
+    bpy.msgbus.clear_by_owner(_MSGBUS_OWNER)
+    bpy.msgbus.subscribe_rna(key=(bpy.types.Window, "workspace"), owner=_MSGBUS_OWNER, args=(),
+                             notify=_refresh_later, options={'PERSISTENT'})
+
+
+@bpy.app.handlers.persistent
+def _after_load(*_args):
+    _subscribe_workspace()
+    _refresh_later()
+
+
+@bpy.app.handlers.persistent
+def _after_undo(*_args):
+    _refresh_later()
+
+
+_HANDLERS = (("load_post", _clear_grey_cache), ("load_post", _after_load), ("undo_post", _after_undo),
+             ("redo_post", _after_undo))
+
+
 classes = (CRP_MarkingSettings, CRP_OT_mark_add, CRP_OT_mark_delete, CRP_OT_mark_rename, CRP_OT_mark_refine,
            CRP_OT_show_mark, CRP_OT_mark_click)
 
@@ -604,7 +677,9 @@ def register():
     for c in classes:
         bpy.utils.register_class(c)
     bpy.types.Scene.crp_marking = PointerProperty(type=CRP_MarkingSettings)
-    bpy.app.handlers.load_post.append(_clear_grey_cache)
+    for name, fn in _HANDLERS:
+        getattr(bpy.app.handlers, name).append(fn)
+    _subscribe_workspace()
     try:
         bpy.utils.register_tool(CRP_MarkTool, separator=True)
         _tool_registered = True
@@ -617,8 +692,13 @@ def unregister():
     if _tool_registered:
         bpy.utils.unregister_tool(CRP_MarkTool)
         _tool_registered = False
-    if _clear_grey_cache in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.remove(_clear_grey_cache)
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn in handlers:
+            handlers.remove(fn)
+    bpy.msgbus.clear_by_owner(_MSGBUS_OWNER)
+    if bpy.app.timers.is_registered(_refresh_now):
+        bpy.app.timers.unregister(_refresh_now)
     del bpy.types.Scene.crp_marking
     for c in reversed(classes):
         bpy.utils.unregister_class(c)
