@@ -19,6 +19,7 @@ LAYERS = {
     "approximation": 5,
     "adjustment": 5,
     "pipeline": 6,
+    "live": 7,  # above the pipeline it composes (solver/live.py: warm re-solves for the GUI)
     "io": 6,
     "cli": 7,
     "__main__": 8,

@@ -1,0 +1,239 @@
+"""Solving while the user marks: a quick re-solve from the last solution, and
+the full solve that leaves the flagged marks out.
+
+Two entry points, both at the pipeline's layer (they compose
+:func:`solver.pipeline.solve`, :func:`solver.adjustment.bundle.adjust` and
+the intersection of rays):
+
+* :func:`resolve` -- after one change of the marks (a new, moved or deleted
+  mark), the solution again, fast: a *warm start* from the previous Result
+  (photos, points and camera parameters matched by their ids; a point that
+  has just got its second ray on oriented photos is intersected from its
+  rays), then at most :data:`LIVE_ITERATIONS` Levenberg-Marquardt iterations
+  with the precision and the blunder detection *deferred* to the full solve
+  (the structure of the problem is the previous one plus the new mark, so
+  one or two iterations converge).  A photo that has just got enough marks
+  to be oriented, or no usable previous solution, makes it a *cold* solve
+  (the whole approximation), reported as such in ``Result.live``.
+* :func:`solve` -- the full solve (approximation, adjustment, precision,
+  blunders) whose returned solution EXCLUDES the marks it flags, unless the
+  user has put them back (``protect``): each flag says whether it was
+  excluded, why (its normalised residual w against the critical value), and
+  its residual against the clean solution.
+
+``Result.live`` (a dict) says how a result was made: ``start`` ("warm" or
+"cold"), ``why`` (for a cold start), ``new_points`` (intersected),
+``seconds``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from . import pipeline
+from .adjustment.bundle import adjust
+from .approximation.growth import MIN_RESECT
+from .approximation.models import MIN_PAIR
+from .geometry.intersection import intersect, rays
+from .project import Project
+from .result import Result
+from .sensor import camera as cm
+
+#: Levenberg-Marquardt iterations of a live re-solve (a warm start converges in one or two)
+LIVE_ITERATIONS = 5
+#: common points the first pair of photos needs (the relative orientation), as the approximation asks
+MIN_PAIR_POINTS = MIN_PAIR
+#: marks of already positioned points a further photo needs to be oriented (resection)
+MIN_PHOTO_MARKS = MIN_RESECT
+#: normalised residual above which the adjustment flags a mark (its default critical value)
+CRITICAL_W = 4.0
+#: rounds of "exclude the flagged marks, adjust again" in the full solve
+EXCLUDE_ROUNDS = 2
+
+
+# -- the full solve, flagged marks excluded --------------------------------------------------------
+def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bool = True, progress=None,
+          should_stop=None, **options) -> Result:
+    """The full solve of ``project`` (marks outside ``mark_mask`` left out), whose
+    solution leaves out the marks the blunder detection flags, except those in
+    ``protect`` (bool per mark: the user vouches for them).  Every flag gets
+    ``excluded`` (bool) and ``reason`` (text with its w).  ``options`` go to
+    :func:`solver.pipeline.solve` (no_control, approx_only, ...)."""
+    t0 = time.perf_counter()
+    n = len(project.marks)
+    keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
+    protect = np.zeros(n, bool) if protect is None else np.asarray(protect, bool)
+    options = {k: v for k, v in options.items() if k != "drop_flagged"}
+    adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}
+    work = project.without_control() if options.get("no_control") else project
+    result = _cold(project, keep, progress=progress, should_stop=should_stop, **options)
+    excluded = []
+    for _ in range(EXCLUDE_ROUNDS if exclude_flagged else 0):
+        if result.stage != "adjustment" or not result.flagged or (should_stop and should_stop()):
+            break
+        out = [fl for fl in result.flagged if not protect[fl["mark"]]]
+        if not out:
+            break
+        for fl in out:
+            keep[fl["mark"]] = False
+        again = adjust(work, result, progress=progress, should_stop=should_stop, mark_mask=keep, **adjust_opts)
+        if not again.converged and result.converged:
+            for fl in out:  # leaving them out broke the solve: keep them in, flagged
+                keep[fl["mark"]] = True
+            break
+        excluded += out
+        again.warnings = [w for w in result.warnings if "flagged as blunders" not in w] + [
+            w for w in again.warnings if w not in result.warnings]
+        result = replace(again, screened=result.screened, timing=result.timing)
+    flags = [_flag(fl, True) for fl in excluded] + [_flag(fl, False) for fl in result.flagged]
+    flags.sort(key=lambda f: -f["w"])
+    result.flagged = flags
+    if excluded:
+        result.warnings.append(f"{len(excluded)} flagged marks left out of the solution (normalised residual "
+                               f"above {CRITICAL_W:g}); put one back to use it again")
+    result.timing = {**result.timing, "total": time.perf_counter() - t0}
+    result.live = {"start": "cold", "why": "full solve", "new_points": 0, "seconds": result.timing["total"]}
+    return result
+
+
+def _flag(fl: dict, excluded: bool) -> dict:
+    w = float(fl.get("w", np.nan))
+    what = "left out of the solution" if excluded else "kept in the solution (put back by the user)"
+    reason = (f"normalised residual w = {w:.1f}: its residual is {w:.1f} times its standard deviation "
+              f"(above {CRITICAL_W:g} flags a blunder); {what}")
+    return {**fl, "excluded": bool(excluded), "reason": reason}
+
+
+def _cold(project, keep, *, progress=None, should_stop=None, **options) -> Result:
+    """pipeline.solve on the marks in ``keep``, returned as a Result of the whole project."""
+    options = {k: v for k, v in options.items() if k != "drop_flagged"}
+    if keep.all():
+        return pipeline.solve(project, progress=progress, should_stop=should_stop, **options)
+    sub = project.with_marks(project.marks.subset(keep))
+    r = pipeline.solve(sub, progress=progress, should_stop=should_stop, **options)
+    if r.stage != "adjustment" or not r.photo_ok.any():
+        return _remap_marks(r, project, keep)
+    adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}
+    work = project.without_control() if options.get("no_control") else project
+    again = adjust(work, r, should_stop=should_stop, mark_mask=keep, **adjust_opts)
+    again.timing = {**r.timing, "total": r.timing.get("total", 0.0) + again.timing.get("adjustment", 0.0)}
+    again.screened = r.screened
+    return again
+
+
+def _remap_marks(r: Result, project: Project, keep) -> Result:
+    """A Result of a project restricted to the marks in ``keep``, for the whole project."""
+    idx = np.flatnonzero(keep)
+    n = len(project.marks)
+    res = None
+    if r.residuals_px is not None:
+        res = np.full((n, 2), np.nan)
+        res[idx] = r.residuals_px
+    used = None
+    if r.used_marks is not None:
+        used = np.zeros(n, bool)
+        used[idx] = r.used_marks
+    flagged = [{**fl, "mark": int(idx[fl["mark"]])} for fl in r.flagged]
+    return replace(r, project=project, residuals_px=res, used_marks=used, flagged=flagged)
+
+
+# -- the live re-solve -----------------------------------------------------------------------------
+def warm_start(project: Project, previous: Result, mark_mask=None):
+    """Start values for ``project`` from ``previous`` (matched by photo, point and
+    camera ids).  Returns ``(start, why)``: ``start`` a Result (stage
+    "approximation") or None when a cold start is needed, ``why`` saying why,
+    ``new_points`` how many points were intersected for it."""
+    if previous is None:
+        return None, "no previous solution", 0
+    if not previous.photo_ok.any():
+        return None, "no photo was oriented before", 0
+    P, Q = project, previous.project
+    n = len(P.marks)
+    keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool)
+    start = Result(project=P, camera_params=np.array([c.params for c in P.cameras], float).reshape(-1, 10),
+                   R=np.full((P.n_photos, 3, 3), np.nan), X0=np.full((P.n_photos, 3), np.nan),
+                   xyz=np.full((P.n_points, 3), np.nan), photo_ok=np.zeros(P.n_photos, bool),
+                   point_ok=np.zeros(P.n_points, bool), method=[""] * P.n_photos)
+    cam_of = {c.id: k for k, c in enumerate(Q.cameras)}
+    for k, cam in enumerate(P.cameras):
+        q = cam_of.get(cam.id)
+        if q is not None:  # estimated parameters from the last solution, fixed ones as given now
+            est = cam.estimated_mask()
+            start.camera_params[k, est] = previous.camera_params[q, est]
+    ph_of = {p.id: i for i, p in enumerate(Q.photos)}
+    for i, ph in enumerate(P.photos):
+        q = ph_of.get(ph.id)
+        if q is not None and previous.photo_ok[q]:
+            start.R[i], start.X0[i] = previous.R[q], previous.X0[q]
+            start.photo_ok[i] = True
+            start.method[i] = previous.method[q] if q < len(previous.method) else ""
+    pt_of = {pid: j for j, pid in enumerate(Q.point_ids)}
+    for j, pid in enumerate(P.point_ids):
+        q = pt_of.get(pid)
+        if q is not None and previous.point_ok[q]:
+            start.xyz[j] = previous.xyz[q]
+            start.point_ok[j] = True
+    m = P.marks
+    on_oriented = keep & start.photo_ok[m.photo]
+    # a photo that is not oriented but now could be: the approximation orients it (cold)
+    known_rays = np.bincount(m.photo[keep & start.point_ok[m.point]], minlength=P.n_photos)
+    can = ~start.photo_ok & (known_rays >= MIN_PHOTO_MARKS)
+    if can.any():
+        names = ", ".join(P.photos[i].id for i in np.flatnonzero(can)[:5])
+        return None, f"photo(s) {names} can be oriented now", 0
+    # points with two rays or more on oriented photos and no position yet: intersect them
+    rays_n = np.bincount(m.point[on_oriented], minlength=P.n_points)
+    new = ~start.point_ok & (rays_n >= 2)
+    n_new = 0
+    if new.any():
+        sel = np.flatnonzero(on_oriented & new[m.point])
+        xyz, nr, _angle = intersect(m.point[sel], start.X0[m.photo[sel]], mark_rays(P, start, sel), P.n_points)
+        ok = new & (nr >= 2) & np.all(np.isfinite(xyz), axis=1)
+        start.xyz[ok] = xyz[ok]
+        start.point_ok |= ok
+        n_new = int(ok.sum())
+    return start, "", n_new
+
+
+def mark_rays(project: Project, start: Result, sel: np.ndarray) -> np.ndarray:
+    """Unit ray directions (object frame) of the marks ``sel`` on oriented photos of ``start``."""
+    m = project.marks
+    d = np.empty((len(sel), 3))
+    cam_of_mark = project.photo_camera()[m.photo[sel]]
+    for k in np.unique(cam_of_mark):
+        cam = project.cameras[k]
+        p = start.camera_params[k]
+        s = cam_of_mark == k
+        ideal = cm.undistort(cm.pixel_to_image(m.xy_px[sel[s]], cam), p)
+        d[s, :2] = ideal
+        d[s, 2] = -p[0]
+    return rays(start.R[m.photo[sel]], d)
+
+
+def resolve(project: Project, previous: Result | None, *, mark_mask=None, should_stop=None,
+            max_iterations: int = LIVE_ITERATIONS, cold_options=None, **options) -> Result:
+    """The solution of ``project`` after a small change, from ``previous``: a warm
+    start and a few iterations without precision and blunder detection, or a
+    cold (full) solve when the warm start cannot be made (see the module
+    docstring).  ``options`` go to the adjustment (datum, ...);
+    ``cold_options`` to pipeline.solve when it is a cold start."""
+    t0 = time.perf_counter()
+    n = len(project.marks)
+    keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool)
+    start, why, n_new = warm_start(project, previous, keep)
+    if start is None:
+        r = _cold(project, keep, should_stop=should_stop, **(cold_options or {}))
+        r.live = {"start": "cold", "why": why, "new_points": 0, "seconds": time.perf_counter() - t0}
+        return r
+    r = adjust(project, start, should_stop=should_stop, mark_mask=keep, max_iterations=max_iterations,
+               precision=False, blunders=False, **options)
+    if r.message.startswith("diverged") or not r.photo_ok.any():
+        why = f"the warm start did not hold ({r.message})"
+        r = _cold(project, keep, should_stop=should_stop, **(cold_options or {}))
+        r.live = {"start": "cold", "why": why, "new_points": 0, "seconds": time.perf_counter() - t0}
+        return r
+    r.live = {"start": "warm", "why": "", "new_points": n_new, "seconds": time.perf_counter() - t0}
+    r.timing = {**r.timing, "total": r.live["seconds"]}
+    return r
