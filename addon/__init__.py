@@ -9,9 +9,12 @@ import importlib
 _MODULES = (
     "properties",   # PropertyGroups saved in the .blend (scene.crp)
     "preferences",  # add-on preferences (camera library)
+    "jobs",         # background work with progress and Esc
+    "live",         # live solving after every mark
     "operators",    # import, solve, scene building
     "interchange",  # import/export menus for other programs' files
     "marking",      # the marking tool in the Image Editor
+    "workflow",     # the guided flow's buttons (open marking, pick a sensor, flagged marks)
     "drawing",      # overlays: marks, predictions, epipolar lines, residuals
     "panels",       # the UI
 )

@@ -26,6 +26,7 @@ import numpy as np
 # The add-on's one door into the solver: every solver module it uses is imported here.
 try:  # inside the installed extension (the solver is the add-on's sibling package)
     from .. import solver
+    from ..solver import live  # GUI: warm re-solves and the full solve without flagged marks
     from ..solver.sensor import camera as _cm, targets, undistort as _undist
     from ..solver.geometry import epipolar, rotation as _rot
     from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
@@ -33,6 +34,7 @@ try:  # inside the installed extension (the solver is the add-on's sibling packa
     from ..solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 except ImportError:  # a source checkout, with the repository root on sys.path
     import solver
+    from solver import live  # GUI: warm re-solves and the full solve without flagged marks
     from solver.sensor import camera as _cm, targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
     from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
@@ -558,3 +560,18 @@ def result_from_scene(crp):
     r.screened, r.warnings = list(data.get("screened", [])), list(data.get("warnings", []))
     r.timing = {k: val(v) for k, v in data.get("timing_s", {}).items()}
     return r
+
+
+# -- the GUI's solves and background work (issue 14) ------------------------------------------------------
+def solve_full(project: Project, **options):
+    """The GUI's full solve: :func:`solve` (its first pass), then the flagged marks left
+    out of the solution unless protected (solver.live.solve; options: mark_mask, protect,
+    exclude_flagged, progress, should_stop, no_control, approx_only)."""
+    return live.solve(project, first=lambda p, **kw: solve(p, None, **kw), **options)
+
+
+# -- the GUI's background work (addon/jobs.py, issue 14) ------------------------------------------------
+def undistort_with(pixels: np.ndarray, camera: Camera) -> np.ndarray:
+    """:func:`undistort_image` with a solver Camera made beforehand (``camera_model``, on the
+    main thread): safe to run in a worker thread, which must not read Blender data."""
+    return _undist.undistort_image(pixels, camera)

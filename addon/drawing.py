@@ -104,9 +104,15 @@ def overlay_geometry(crp, photo, want_epipolar=True):
     model, R, X0 = ori
     marked = {m.point for m in photo.marks}
     names = [p.name for p in crp.points if p.solved and p.name not in marked]
+    out["hidden"] = []
     if names:
         xyz = np.array([tuple(crp.points[n].xyz) for n in names], float)
         xy, vis = epi.predict_px(model, R, X0, xyz)
+        if crp.settings.hide_occluded and vis.any():
+            hid = np.zeros(len(names), bool)
+            hid[vis] = occluded(crp, photo, model, X0, xy[vis], xyz[vis], [n for n, v in zip(names, vis) if v])
+            out["hidden"] = [n for n, h in zip(names, hid) if h]
+            vis &= ~hid
         out["pred_names"] = [n for n, v in zip(names, vis) if v]
         out["pred_xy"] = xy[vis]
     if not want_epipolar:
@@ -131,6 +137,82 @@ def overlay_geometry(crp, photo, want_epipolar=True):
             out["epipolar"][name] = curves
         if len(out["epipolar"]) >= 200:  # enough to guide; keep the redraw fast
             break
+    return out
+
+
+# -- occluded predictions -----------------------------------------------------------------------------
+_occ_cache = {}
+
+
+def _seen_from(crp, point):
+    """Centres of the oriented photos that marked ``point`` (used marks)."""
+    return np.array([tuple(ph.center) for ph in crp.photos if ph.oriented and ph.find_mark(point) >= 0
+                     and ph.marks[ph.find_mark(point)].use], float).reshape(-1, 3)
+
+
+def occluded(crp, photo, model, X0, pred_xy, pred_xyz, pred_names=()):
+    """Which predictions are behind a surface: the user's visible meshes (ray cast), or
+    the solved points marked on this photo nearer to the camera around them
+    (viewmath.occluded_by_marked).  Cached until the photo, the points or the meshes change."""
+    pairs = [(m, crp.points.get(m.point)) for m in photo.marks if m.use and not m.excluded]
+    pairs = [(m, p) for m, p in pairs if p is not None and p.solved]
+    seen_xy = np.array([(m.x_px, m.y_px) for m, _p in pairs], float).reshape(-1, 2)
+    seen_xyz = np.array([tuple(p.xyz) for _m, p in pairs], float).reshape(-1, 3)
+    meshes = _user_meshes()
+    key = (photo.name, tuple(np.round(X0, 9)), np.asarray(pred_xyz).tobytes(), seen_xy.tobytes(),
+           tuple((o.name, tuple(map(tuple, o.matrix_world))) for o in meshes))
+    hit = _occ_cache.get(photo.name)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    d_pred = np.linalg.norm(np.asarray(pred_xyz) - X0, axis=1)
+    d_seen = np.linalg.norm(seen_xyz - X0, axis=1)
+    hidden = viewmath.occluded_by_marked(pred_xy, d_pred, seen_xy, d_seen,
+                                         float(np.hypot(model.width_px, model.height_px)))
+    hidden |= viewmath.facing_away(X0, pred_xyz, [_seen_from(crp, n) for n in pred_names])
+    if meshes:
+        hidden |= _behind_meshes(meshes, X0, np.asarray(pred_xyz))
+    if len(_occ_cache) > 64:
+        _occ_cache.clear()
+    _occ_cache[photo.name] = (key, hidden)
+    return hidden
+
+
+def _user_meshes():
+    """Visible mesh objects that are not the add-on's (the user's model of the scene)."""
+    ctx = bpy.context
+    vl = getattr(ctx, "view_layer", None)
+    if vl is None:
+        return []
+    out = []
+    for o in vl.objects:
+        if o is not None and o.type == 'MESH' and not any(k in o for k in ("crp_photo", "crp_point", "crp_ellipsoid", "crp_role")) \
+                and o.visible_get() and not any(c.get("crp_role") for c in o.users_collection):
+            out.append(o)
+    return out
+
+
+def _behind_meshes(meshes, X0, xyz, tolerance=0.02):
+    """(n,) bool: a mesh is hit on the way from the camera centre to the point (before the
+    last ``tolerance`` of the distance, so a point on the surface is not hidden by it)."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    out = np.zeros(len(xyz), bool)
+    for o in meshes:
+        try:
+            bvh = BVHTree.FromObject(o, depsgraph)
+        except (ValueError, RuntimeError):
+            continue
+        inv = o.matrix_world.inverted()
+        a = inv @ Vector(tuple(X0))
+        for j, X in enumerate(xyz):
+            if out[j]:
+                continue
+            b = inv @ Vector(tuple(X))
+            d = b - a
+            dist = d.length
+            if dist > 0 and bvh.ray_cast(a, d.normalized(), dist * (1.0 - tolerance))[0] is not None:
+                out[j] = True
     return out
 
 
@@ -212,6 +294,7 @@ def draw_photo_overlay(context):
 
     geo = overlay_geometry(crp, photo, want_epipolar=st.show_epipolar) \
         if (st.show_predictions or st.show_epipolar) else None
+    info = {}
 
     # epipolar lines first (under everything)
     if geo and st.show_epipolar and geo["epipolar"]:
@@ -238,7 +321,12 @@ def draw_photo_overlay(context):
         if idx:
             v = np.array([tuple(marks[k].residual) for k in idx], float)
             sig = np.array([marks[k].sigma_px for k in idx], float)
-            a, b = viewmath.residual_segments(xy[idx], v, st.residual_scale)
+            used = np.array([marks[k].use and not marks[k].excluded for k in idx], bool)
+            scale = viewmath.auto_residual_scale(v[used] if used.any() else v, vm.px_per_region_px()) \
+                if st.residual_auto else st.residual_scale
+            info["residual_scale"] = scale
+            info["residual_max"] = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if len(v) else 0.0
+            a, b = viewmath.residual_segments(xy[idx], v, scale)
             ra, rb = vm.px_to_region(a), vm.px_to_region(b)
             coords = np.stack([ra, rb], axis=1).reshape(-1, 2)
             cls = viewmath.residual_class(v, sig)
@@ -266,7 +354,7 @@ def draw_photo_overlay(context):
         for k, m in enumerate(marks):
             if m.point == active and active:
                 key = "active"
-            elif not m.use:
+            elif not m.use or m.excluded:
                 key = "unused"
             else:
                 key = "mark"
@@ -280,10 +368,16 @@ def draw_photo_overlay(context):
             c = reg[ks]
             coords = np.concatenate([_circle_segments(c, r), _cross_segments(c, 1.6 * r, 0.35 * r)])
             _lines(coords, _rep(col, len(coords)), w * ui, viewport)
-        flagged = [k for k, m in enumerate(marks) if m.flagged]
+        flagged = [k for k, m in enumerate(marks) if m.flagged or m.excluded]
         if flagged:
             coords = _circle_segments(reg[flagged], 1.5 * r)
             _lines(coords, _rep(COL_FLAG, len(coords)), 2.0 * ui, viewport)
+        out = [k for k, m in enumerate(marks) if m.excluded or not m.use]
+        if out:  # left out of the solution: struck through
+            c = reg[out]
+            d = np.array([1.1 * r, 1.1 * r])
+            coords = np.stack([c - d, c + d], axis=1).reshape(-1, 2)
+            _lines(coords, _rep(COL_FLAG, len(coords)), 1.5 * ui, viewport)
         if 0 <= act_mark < len(marks):
             coords = _circle_segments(reg[[act_mark]], 1.25 * r)
             _lines(coords, _rep(COL_SELECTED, len(coords)), 1.5 * ui, viewport)
@@ -292,20 +386,91 @@ def draw_photo_overlay(context):
                 x, y = reg[k]
                 if -50 <= x <= region.width + 50 and -50 <= y <= region.height + 50:
                     col = COL_ACTIVE if (m.point == active and active) else (
-                        COL_UNUSED if not m.use else COL_MARK)
-                    _text(x + r + 3, y + r + 1, m.point or "?", col, font_size)
+                        COL_UNUSED if not m.use or m.excluded else COL_MARK)
+                    label = (m.point or "?") + (" (left out)" if m.excluded else " (off)" if not m.use else "")
+                    _text(x + r + 3, y + r + 1, label, col, font_size)
 
-    # a status line: which photo, what the tool does
+    # the magnifier under the cursor
+    if st.show_magnifier and HOVER.get("area") == context.area.as_pointer():
+        draw_magnifier(context, crp, photo, space.image, vm, HOVER["xy"], st, ui)
+
+    # status lines: which photo, what the next click does, the live solve
+    for k, (line, col) in enumerate(status_lines(context, crp, photo, geo, info)):
+        _text(12 * ui, region.height - (24 + 18 * k) * ui, line, col, int(13 * ui))
+    gpu.state.blend_set('NONE')
+
+
+def status_lines(context, crp, photo, geo, info):
+    """The lines at the top of the Image Editor: [(text, colour)]."""
+    from . import marking
+    marks = photo.marks
     n_pred = len(geo["pred_names"]) if geo else 0
+    n_hid = len(geo.get("hidden", ())) if geo else 0
     state = "oriented" if photo.oriented else "not oriented"
     rms = f", RMS {photo.rms_px:.2f} px" if photo.oriented and photo.rms_px > 0 else ""
     line = f"Photo {photo.name}: {len(marks)} marks, {state}{rms}"
     if n_pred:
-        line += f", {n_pred} predicted"
-    if active:
-        line += f"  |  active point {active}"
-    _text(12 * ui, region.height - 24 * ui, line, (1, 1, 1, 0.95), int(13 * ui))
-    gpu.state.blend_set('NONE')
+        line += f", {n_pred} predicted" + (f" ({n_hid} hidden behind surfaces)" if n_hid else "")
+    if "residual_scale" in info:
+        line += f", residuals x {info['residual_scale']:.0f} (largest {info['residual_max']:.2f} px)"
+    out = [(line, (1, 1, 1, 0.95))]
+    ms = getattr(context.scene, "crp_marking", None)
+    try:
+        name, why = marking.suggest_name(crp, photo, ms=ms)
+        out.append((f"Next click: point {name} ({why}); F2 renames, Ctrl+click a new point", COL_PRED))
+    except (AttributeError, ValueError, RuntimeError):
+        pass
+    if crp.live.enabled and crp.live.state:
+        out.append((f"Live: {crp.live.state}", (0.8, 0.8, 0.8, 0.9)))
+    return out
+
+
+# -- the magnifier -----------------------------------------------------------------------------------------
+#: the area and region position of the cursor (set by crp.mark_hover and the mark drag)
+HOVER = {}
+MAGNIFIER_PX = 200.0
+MAGNIFIER_OFFSET = 40.0
+
+
+def draw_magnifier(context, crp, photo, image, vm, cursor, st, ui):
+    """A square beside the cursor showing the photo around it at ``st.magnifier_zoom``
+    screen pixels per photo pixel, with a cross-hair and the marks in it."""
+    region = context.region
+    if image is None or not (0 <= cursor[0] <= region.width and 0 <= cursor[1] <= region.height):
+        return
+    try:
+        tex = gpu.texture.from_image(image)
+    except (ValueError, RuntimeError, AttributeError):
+        return
+    box = MAGNIFIER_PX * ui
+    zoom = st.magnifier_zoom * ui
+    x0, y0 = viewmath.magnifier_box(cursor, (region.width, region.height), box, MAGNIFIER_OFFSET * ui)
+    size = vm.size
+    centre_px = vm.region_to_px(np.array(cursor, float))
+    u0, v0, u1, v1 = viewmath.magnifier_uv(viewmath.px_to_uv(centre_px, size), box, zoom, size)
+    shader = gpu.shader.from_builtin('IMAGE')
+    quad = ((x0, y0), (x0 + box, y0), (x0 + box, y0 + box), (x0, y0 + box))
+    uvs = ((u0, v0), (u1, v0), (u1, v1), (u0, v1))
+    batch = batch_for_shader(shader, 'TRI_FAN', {"pos": quad, "texCoord": uvs})
+    shader.bind()
+    shader.uniform_sampler("image", tex)
+    batch.draw(shader)
+    viewport = (region.width, region.height)
+    # frame and cross-hair
+    c = (x0 + box / 2, y0 + box / 2)
+    frame = np.array([quad[0], quad[1], quad[1], quad[2], quad[2], quad[3], quad[3], quad[0]], float)
+    _lines(frame, _rep((1, 1, 1, 0.9), len(frame)), 1.5 * ui, viewport)
+    _lines(_cross_segments(np.array([c]), 14 * ui, 4 * ui), _rep((0.3, 1.0, 0.3, 0.9), 8), 1.0 * ui, viewport)
+    # the marks inside, at the magnifier's scale
+    if len(photo.marks):
+        xy = np.array([(m.x_px, m.y_px) for m in photo.marks], float)
+        inner = np.column_stack([c[0] + (xy[:, 0] - centre_px[0]) * zoom, c[1] - (xy[:, 1] - centre_px[1]) * zoom])
+        inside = (np.abs(inner[:, 0] - c[0]) < box / 2) & (np.abs(inner[:, 1] - c[1]) < box / 2)
+        if inside.any():
+            coords = _circle_segments(inner[inside], 0.8 * st.point_size * ui)
+            _lines(coords, _rep(COL_MARK, len(coords)), 1.5 * ui, viewport)
+    _text(x0 + 6 * ui, y0 + 6 * ui, f"x {st.magnifier_zoom:g}  ({centre_px[0]:.1f}, {centre_px[1]:.1f}) px",
+          (1, 1, 1, 0.95), int(11 * ui))
 
 
 _reported = set()

@@ -4,13 +4,15 @@ took a photo and its focal length.  Reads JPEG (APP1 "Exif") and TIFF files;
 anything else, or a damaged file, gives an empty dict.
 
 :func:`first_camera` turns the tags into a first interior orientation:
-pixel pitch from FocalPlaneXResolution (or from the 35 mm equivalent focal
-length), c from FocalLength.
+pixel pitch from the body's sensor (addon/sensors.py), FocalPlaneXResolution
+or the 35 mm equivalent focal length, c from FocalLength.
 """
 from __future__ import annotations
 
 import math
 import struct
+
+from . import sensors
 
 TAGS = {
     0x010F: "Make", 0x0110: "Model", 0x0112: "Orientation", 0x8769: "ExifIFD",
@@ -20,6 +22,12 @@ TAGS = {
 }
 _SIZES = {1: 1, 2: 1, 3: 2, 4: 4, 5: 8, 7: 1, 9: 4, 10: 8}
 _UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
+#: the diagonal of a 36 x 24 mm frame: what the 35 mm equivalent focal length refers to
+FULL_FRAME_DIAGONAL_MM = 43.2666
+#: a "normal" lens: focal length = the frame's diagonal (c = this x diagonal)
+NORMAL_LENS_FOV_FACTOR = 50.0 / FULL_FRAME_DIAGONAL_MM
+#: longer sensor sides (mm) believed from FocalPlaneXResolution
+PLAUSIBLE_SENSOR_MM = (1.0, 80.0)
 
 
 def _tiff(buf: bytes) -> dict:
@@ -99,26 +107,32 @@ def camera_key(tags: dict, width_px: int, height_px: int) -> tuple:
 
 
 def first_camera(tags: dict, width_px: int, height_px: int) -> dict:
-    """A first guess of pixel pitch (mm) and principal distance c (mm) from EXIF:
-    {pixel_mm, c, source}.  Without usable tags: a 36 mm wide sensor and c = 50 mm
-    (a normal lens), marked as a guess."""
+    """A first interior orientation from EXIF: {pixel_mm, c, source, sensor}.
+
+    The pixel pitch comes, in this order, from the sensor of the body EXIF
+    names (addon/sensors.py), from FocalPlaneXResolution when it gives a
+    plausible sensor, from the 35 mm equivalent focal length; c from
+    FocalLength.  Without any of these: a full-frame width and c = 50 mm
+    (a normal lens), with ``source`` "guess" so the panel asks for the sensor."""
     w, h = int(width_px), int(height_px)
     f = tags.get("FocalLength")
     f = f if isinstance(f, float) and math.isfinite(f) and f > 0 else None
-    pixel = None
-    source = "guess"
+    pixel, source, sensor = None, "guess", ""
+    body = sensors.match_body(tags.get("Make", ""), tags.get("Model", ""))
+    if body is not None:
+        sensor, pixel, source = body[0], sensors.pixel_mm(body[1], body[2], w, h), "camera table"
     res, unit = tags.get("FocalPlaneXResolution"), tags.get("FocalPlaneResolutionUnit", 2)
-    if isinstance(res, float) and math.isfinite(res) and res > 0 and unit in _UNIT_MM:
+    if pixel is None and isinstance(res, float) and math.isfinite(res) and res > 0 and unit in _UNIT_MM:
         pixel = _UNIT_MM[unit] / res
         source = "FocalPlaneXResolution"
-        if pixel * max(w, h) > 80 or pixel * max(w, h) < 1:  # not a plausible sensor
+        if not PLAUSIBLE_SENSOR_MM[0] <= pixel * max(w, h) <= PLAUSIBLE_SENSOR_MM[1]:
             pixel, source = None, "guess"
     f35 = tags.get("FocalLengthIn35mmFilm")
     if pixel is None and f and isinstance(f35, int) and f35 > 0:
-        diag_mm = 43.2666 * f / f35
-        pixel = diag_mm / math.hypot(w, h)
+        pixel = FULL_FRAME_DIAGONAL_MM * f / f35 / math.hypot(w, h)
         source = "FocalLengthIn35mmFilm"
     if pixel is None:
         # no sensor size: a full-frame width and a normal lens, consistent with each other
-        return {"pixel_mm": 36.0 / max(w, h, 1), "c": 50.0, "source": "guess"}
-    return {"pixel_mm": pixel, "c": f if f else 50.0 * pixel * math.hypot(w, h) / 43.2666, "source": source}
+        return {"pixel_mm": 36.0 / max(w, h, 1), "c": 50.0, "source": "guess", "sensor": "", "focal_mm": f or 0.0}
+    c = f if f else NORMAL_LENS_FOV_FACTOR * pixel * math.hypot(w, h)
+    return {"pixel_mm": pixel, "c": c, "source": source, "sensor": sensor, "focal_mm": f or 0.0}

@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 from bpy.types import Operator, PropertyGroup, WorkSpaceTool
 
-from . import bridge, drawing, viewmath
+from . import bridge, drawing, guide, live, viewmath
+
+TOOL_ID = "crp.mark_tool"
 
 REFINE_ITEMS = (
     ('NONE', "None", "Keep the mark where it was clicked"),
@@ -45,19 +47,29 @@ REFINE_ITEMS = (
 class CRP_MarkingSettings(PropertyGroup):
     """Settings of the marking tool (``scene.crp_marking``)."""
     naming: EnumProperty(name="Name", description="Which point a new mark measures", items=(
+        ('FOLLOW', "Follow", "A point you picked in the list; else the point whose epipolar line passes under the"
+         " click; else the next point of the previous photo not yet marked here (mark in the same order); else"
+         " the next free name"),
         ('AUTO', "Active, else next", "The active point when it is not yet marked on this photo, else the next"
          " free name"),
         ('NEXT', "Next free", "Always a new point with the next free name"),
         ('ACTIVE', "Active point", "Always the active point (moves its mark when it is already on this photo)"),
-    ), default='AUTO')
+    ), default='FOLLOW')
     refine: EnumProperty(name="Refine", description="Sub-pixel refinement of each new mark",
                          items=REFINE_ITEMS, default='NONE')
     refine_radius: FloatProperty(name="Search radius (px)", default=12.0, min=3.0, soft_max=100.0,
                                  description="Image pixels around the click searched by the refinement")
-    pick_radius: FloatProperty(name="Pick radius", default=10.0, min=2.0, soft_max=40.0,
+    pick_radius: FloatProperty(name="Pick radius (screen px)", default=10.0, min=2.0, soft_max=40.0,
                                description="Screen pixels within which a click picks a mark or a prediction")
-    accept_predictions: BoolProperty(name="Accept predictions", default=True,
-                                     description="A click on a predicted point marks that point")
+    accept_predictions: BoolProperty(name="Name after predictions", default=True,
+                                     description="A click next to a predicted point (within the pick radius)"
+                                     " marks that point, where you clicked (refined if asked)")
+    snap_to_prediction: BoolProperty(name="Snap to the prediction", default=False,
+                                     description="Place a mark named after a prediction exactly at the"
+                                     " prediction, not where you clicked")
+    epipolar_radius: FloatProperty(name="Epipolar radius (screen px)", default=25.0, min=2.0, soft_max=100.0,
+                                   description="A click this close to a point's epipolar line takes that"
+                                   " point's name (Follow)")
 
 
 # -- helpers -------------------------------------------------------------------------------------
@@ -140,11 +152,78 @@ def add_mark(crp, photo, point, x, y, sigma=None):
         k = len(photo.marks) - 1
     m = photo.marks[k]
     m.x_px, m.y_px = x, y
-    m.has_residual = False
-    m.flagged = False
+    reset_solved(m)
     photo.active_mark_index = k
     set_active_point(crp, point)
+    remember_photo(crp, photo)
+    crp.live.auto_point = point
     return k
+
+
+def reset_solved(m):
+    """A mark that moved (or was renamed): what the last solve said of it no longer holds."""
+    m.has_residual = m.flagged = m.excluded = m.keep = False
+    m.w = 0.0
+
+
+def remember_photo(crp, photo):
+    """The photo marked last, and the one before it (the "previous photo" of Follow naming)."""
+    live = crp.live
+    if live.last_photo != photo.name:
+        if live.last_photo and crp.photos.get(live.last_photo) is not None:
+            live.previous_photo = live.last_photo
+        live.last_photo = photo.name
+
+
+def _picked_point(crp) -> str:
+    """The active point when the user picked it (in a list) rather than the tool."""
+    act = crp.active_point
+    return act.name if act is not None and act.name != crp.live.auto_point else ""
+
+
+def suggest_name(crp, photo, xy_px=None, vm=None, ms=None):
+    """(name, why) a new mark on ``photo`` gets by the tool's naming rule; with a click
+    position (and the editor's ViewMap) Follow looks for an epipolar line under it."""
+    mode = ms.naming if ms is not None else 'FOLLOW'
+    marked = [m.point for m in photo.marks]
+    if mode != 'FOLLOW':
+        name = viewmath.choose_point_name(mode, drawing.active_point_name(crp), marked, crp.next_point_name())
+        return name, {"NEXT": "the next free name", "ACTIVE": "the active point"}.get(mode, "the active point"
+                                                                                    " or the next free name")
+    here = set(marked)
+    picked = _picked_point(crp)
+    if picked and picked not in here:
+        return picked, "the point picked in the list"
+    if xy_px is not None and vm is not None and photo.oriented:
+        geo = drawing.overlay_geometry(crp, photo, want_epipolar=True)
+        radius = (ms.epipolar_radius if ms is not None else 25.0) * vm.px_per_region_px()
+        best, best_d = "", radius
+        for name, curves in geo["epipolar"].items():
+            d = bridge.epipolar.line_distance_px(curves, np.asarray(xy_px, float))
+            if d < best_d:
+                best, best_d = name, d
+        if best:
+            return best, f"its epipolar line passes {best_d:.0f} px from the click"
+    prev = _previous_photo(crp, photo)
+    if prev is not None:
+        last = photo.marks[photo.active_mark_index].point if 0 <= photo.active_mark_index < len(photo.marks) \
+            else ""
+        name = guide.follow_name([m.point for m in prev.marks], here, last)
+        if name:
+            return name, f"the next point of photo {prev.name} not yet marked here"
+    return crp.next_point_name(), "a new point (the next free name)"
+
+
+def _previous_photo(crp, photo):
+    """The photo marked before this one (else the one with the most marks)."""
+    live = crp.live
+    for name in (live.last_photo, live.previous_photo):
+        if name and name != photo.name:
+            ph = crp.photos.get(name)
+            if ph is not None and len(ph.marks):
+                return ph
+    others = [ph for ph in crp.photos if ph != photo and len(ph.marks)]
+    return max(others, key=lambda ph: len(ph.marks)) if others else None
 
 
 def _editor_state(context):
@@ -173,6 +252,12 @@ def _ui_scale(context):
 
 def _redraw(context):
     drawing.tag_redraw_image_editors(context)
+
+
+def _changed(context):
+    """The marks changed: redraw, and solve again in the background (addon/live.py)."""
+    _redraw(context)
+    live.notify(context)
 
 
 # -- operators that run anywhere (also headless) ---------------------------------------------------
@@ -206,9 +291,7 @@ class CRP_OT_mark_add(Operator):
             return {'CANCELLED'}
         point = self.point.strip()
         if not point:
-            ms = _settings(context)
-            point = viewmath.choose_point_name(ms.naming if ms else 'AUTO', drawing.active_point_name(crp),
-                                               [m.point for m in photo.marks], crp.next_point_name())
+            point, _why = suggest_name(crp, photo, ms=_settings(context))
         x, y = self.x_px, self.y_px
         if self.refine != 'NONE':
             try:
@@ -217,7 +300,7 @@ class CRP_OT_mark_add(Operator):
                 self.report({'WARNING'}, f"{e}; kept the clicked position")
         add_mark(crp, photo, point, x, y)
         _set_active_photo(crp, photo)
-        _redraw(context)
+        _changed(context)
         return {'FINISHED'}
 
 
@@ -260,7 +343,7 @@ class CRP_OT_mark_delete(Operator):
         photo.marks.remove(k)
         photo.active_mark_index = min(k, len(photo.marks) - 1)
         self.report({'INFO'}, f"deleted the mark of point {name} on photo {photo.name}")
-        _redraw(context)
+        _changed(context)
         return {'FINISHED'}
 
 
@@ -291,8 +374,13 @@ class CRP_OT_mark_rename(Operator):
             if 0 <= k < len(photo.marks):
                 self.point = photo.marks[k].point
         if not self.new_name:
-            self.new_name = drawing.active_point_name(context.scene.crp) or self.point
-        return context.window_manager.invoke_props_dialog(self)
+            self.new_name = self.point or drawing.active_point_name(context.scene.crp)
+        return context.window_manager.invoke_props_dialog(self, title=f"Rename the mark of {self.point}")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.activate_init = True  # the name field is in edit mode at once: type the new name, Enter
+        layout.prop(self, "new_name", text="Point")
 
     def execute(self, context):
         crp = context.scene.crp
@@ -310,10 +398,11 @@ class CRP_OT_mark_rename(Operator):
             self.report({'ERROR'}, f"point {new} is already marked on photo {photo.name}: delete that mark first")
             return {'CANCELLED'}
         photo.marks[k].point = new
-        photo.marks[k].has_residual = photo.marks[k].flagged = False
+        reset_solved(photo.marks[k])
         photo.active_mark_index = k
         set_active_point(crp, new)
-        _redraw(context)
+        crp.live.auto_point = new
+        _changed(context)
         return {'FINISHED'}
 
 
@@ -373,12 +462,13 @@ class CRP_OT_mark_refine(Operator):
                 continue
             shift.append(np.hypot(x - m.x_px, y - m.y_px))
             m.x_px, m.y_px = x, y
-            m.has_residual = m.flagged = False
+            reset_solved(m)
             moved += 1
         if failed:
             self.report({'WARNING'}, f"not refined: {'; '.join(failed[:5])}" + (" ..." if len(failed) > 5 else ""))
         if moved:
             self.report({'INFO'}, f"refined {moved} mark(s) on photo {photo.name}, moved up to {max(shift):.2f} px")
+            _changed(context)
         _redraw(context)
         return {'FINISHED'} if moved else {'CANCELLED'}
 
@@ -409,7 +499,7 @@ class CRP_OT_show_mark(Operator):
             photo.active_mark_index = k
         if self.point:
             set_active_point(crp, self.point)
-        area = find_image_editor(context)
+        area = find_image_editor(context, create=context.window is not None)
         if area is None:
             self.report({'WARNING'}, "no Image Editor open to show the photo in")
             return {'FINISHED'}
@@ -422,8 +512,10 @@ class CRP_OT_show_mark(Operator):
         return {'FINISHED'}
 
 
-def find_image_editor(context):
-    """The Image Editor area in the context, else the largest one in the window."""
+def find_image_editor(context, *, create=False):
+    """The Image Editor area in the context, else the largest one in the window; with
+    ``create``, when there is none, the largest area is split and its right half made
+    an Image Editor with the Mark Points tool and the sidebar open."""
     if context.area is not None and context.area.type == 'IMAGE_EDITOR':
         return context.area
     best = None
@@ -431,7 +523,64 @@ def find_image_editor(context):
     for area in (screen.areas if screen else ()):
         if area.type == 'IMAGE_EDITOR' and (best is None or area.width * area.height > best.width * best.height):
             best = area
+    if best is None and create and screen is not None:
+        best = open_image_editor(context)
     return best
+
+
+def open_image_editor(context, area=None, factor=0.5):
+    """Split ``area`` (default: the largest of the window) side by side and make the new right
+    half an Image Editor, ready for marking (tool, sidebar); returns it (None if it cannot)."""
+    win = context.window
+    screen = win.screen if win else None
+    if screen is None:
+        return None
+    area = area or max(screen.areas, key=lambda a: a.width * a.height)
+    before = set(a.as_pointer() for a in screen.areas)
+    region = next((r for r in area.regions if r.type == 'WINDOW'), None)
+    try:
+        with context.temp_override(window=win, area=area, region=region):
+            bpy.ops.screen.area_split(direction='VERTICAL', factor=factor)
+    except RuntimeError:
+        return None
+    new = [a for a in screen.areas if a.as_pointer() not in before]
+    if not new:
+        return None
+    ie = max(new + [area], key=lambda a: a.x)  # the right half
+    ie.type = 'IMAGE_EDITOR'
+    prepare_image_editor(context, ie)
+    return ie
+
+
+def prepare_image_editor(context, area, sidebar=True):
+    """An Image Editor ready for marking: View mode, the Mark Points tool, the sidebar."""
+    space = area.spaces.active
+    space.mode = 'VIEW'
+    space.show_region_ui = sidebar
+    region = next((r for r in area.regions if r.type == 'WINDOW'), None)
+    try:
+        with context.temp_override(window=context.window, area=area, region=region):
+            bpy.ops.wm.tool_set_by_id(name=TOOL_ID, space_type='IMAGE_EDITOR')
+    except RuntimeError:
+        pass
+    if sidebar:
+        ui = next((r for r in area.regions if r.type == 'UI'), None)
+        try:  # writable from Blender 4.4 (our tab is first in the Image Editor anyway: panels.py)
+            ui.active_panel_category = "Photogrammetry"
+        except (AttributeError, TypeError):
+            pass
+
+
+def show_photo(context, area, crp, photo, fit=True):
+    """Show ``photo`` in an Image Editor area (fitted to the view)."""
+    space = area.spaces.active
+    if photo.image is not None:
+        space.image = photo.image
+    if fit:
+        region = next((r for r in area.regions if r.type == 'WINDOW'), None)
+        with context.temp_override(window=context.window, area=area, region=region):
+            bpy.ops.image.view_all(fit_view=True)
+    area.tag_redraw()
 
 
 def centre_view_on(context, area, crp, photo, xy_px, zoom):
@@ -497,14 +646,16 @@ class CRP_OT_mark_click(Operator):
                 context.window_manager.modal_handler_add(self)
                 context.workspace.status_text_set(
                     f"Moving the mark of {m.point}: Shift = fine, right-click / Esc = cancel")
+                follow_in_other_editors(context, crp, m.point)
                 _redraw(context)
                 return {'RUNNING_MODAL'}
             if ms is None or ms.accept_predictions:
                 geo = drawing.overlay_geometry(crp, photo, want_epipolar=False)
                 if len(geo["pred_names"]):
                     j = viewmath.nearest(vm.px_to_region(geo["pred_xy"]), cursor, radius)
-                    if j >= 0:
-                        x, y = geo["pred_xy"][j]
+                    if j >= 0:  # named after the prediction, placed where the user clicked
+                        x, y = geo["pred_xy"][j] if ms is not None and ms.snap_to_prediction else \
+                            vm.region_to_px(cursor)
                         return self._place(context, crp, photo, geo["pred_names"][j], x, y, ms)
         x, y = vm.region_to_px(cursor)
         w, h = vm.size
@@ -513,8 +664,7 @@ class CRP_OT_mark_click(Operator):
         if self.new_point:
             name = crp.next_point_name()
         else:
-            name = viewmath.choose_point_name(ms.naming if ms else 'AUTO', drawing.active_point_name(crp),
-                                              [m.point for m in photo.marks], crp.next_point_name())
+            name, _why = suggest_name(crp, photo, (x, y), vm, ms)
         return self._place(context, crp, photo, name, x, y, ms)
 
     def _place(self, context, crp, photo, name, x, y, ms):
@@ -524,7 +674,8 @@ class CRP_OT_mark_click(Operator):
             except ValueError as e:
                 self.report({'WARNING'}, f"{e}; kept the clicked position")
         add_mark(crp, photo, name, float(x), float(y))
-        _redraw(context)
+        _changed(context)
+        follow_in_other_editors(context, crp, name)
         return {'FINISHED'}
 
     def modal(self, context, event):
@@ -540,6 +691,7 @@ class CRP_OT_mark_click(Operator):
                 return {'RUNNING_MODAL'}
             vm = st[2]
             now = (float(event.mouse_region_x), float(event.mouse_region_y))
+            drawing.HOVER.update(area=context.area.as_pointer(), xy=now)  # the magnifier follows the drag
             d = vm.region_to_px(now) - vm.region_to_px(self._last)
             f = 0.1 if event.shift else 1.0
             m.x_px += f * d[0]
@@ -551,7 +703,8 @@ class CRP_OT_mark_click(Operator):
         if event.type == 'LEFTMOUSE' and event.value == 'RELEASE':
             context.workspace.status_text_set(None)
             if self._moved:
-                m.has_residual = m.flagged = False
+                reset_solved(m)
+                _changed(context)
             return {'FINISHED'}
         if event.type in {'RIGHTMOUSE', 'ESC'}:
             m.x_px, m.y_px = self._orig
@@ -563,14 +716,211 @@ class CRP_OT_mark_click(Operator):
         return {'RUNNING_MODAL'}
 
 
+class CRP_OT_mark_hover(Operator):
+    """Follow the cursor for the magnifier (passes every event on)"""
+    bl_idname = "crp.mark_hover"
+    bl_label = "Magnifier"
+    bl_options = {'INTERNAL'}
+
+    @classmethod
+    def poll(cls, context):
+        return context.space_data is not None and context.space_data.type == 'IMAGE_EDITOR'
+
+    def invoke(self, context, event):
+        crp = getattr(context.scene, "crp", None)
+        if crp is not None and crp.settings.show_magnifier and context.area is not None:
+            drawing.HOVER.update(area=context.area.as_pointer(), xy=(event.mouse_region_x, event.mouse_region_y))
+            context.area.tag_redraw()
+        return {'PASS_THROUGH'}
+
+
+class CRP_OT_mark_use(Operator):
+    """Leave a mark out of the solve or use it again; put back a mark the solve left out (flagged)"""
+    bl_idname = "crp.mark_use"
+    bl_label = "Use Mark"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    photo: StringProperty(name="Photo", description="Photo name (empty: the active photo)")
+    point: StringProperty(name="Point", description="Point of the mark (empty: under the cursor, else the active"
+                          " mark)")
+    action: EnumProperty(name="Action", items=(
+        ('TOGGLE', "Toggle", "Leave the mark out of the solve, or use it again"),
+        ('DISABLE', "Leave Out", "Leave the mark out of the solve (by hand)"),
+        ('ENABLE', "Use", "Use the mark in the solve again"),
+        ('PUT_BACK', "Use Again", "Put back a mark the solve left out as a blunder: it is used and kept, even"
+         " if it is flagged again"),
+    ), default='TOGGLE')
+
+    @classmethod
+    def poll(cls, context):
+        return getattr(context.scene, "crp", None) is not None
+
+    @classmethod
+    def description(cls, context, props):
+        return {"TOGGLE": "Leave the mark out of the solve, or use it again (D in the Mark Points tool)",
+                "DISABLE": "Leave this mark out of the solve (by hand)",
+                "ENABLE": "Use this mark in the solve again",
+                "PUT_BACK": "Put this flagged mark back into the solution: it is used and kept even if it is"
+                " flagged again"}[props.action]
+
+    def invoke(self, context, event):
+        st = _editor_state(context)
+        if st is not None and not self.point:
+            crp, photo, vm = st
+            ms = _settings(context)
+            k = _mark_under_cursor(photo, vm, (event.mouse_region_x, event.mouse_region_y),
+                                   (ms.pick_radius if ms else 10) * _ui_scale(context))
+            self.photo = photo.name
+            if k >= 0:
+                self.point = photo.marks[k].point
+        return self.execute(context)
+
+    def execute(self, context):
+        crp = context.scene.crp
+        photo = _photo(crp, self.photo)
+        k = -1 if photo is None else (photo.find_mark(self.point) if self.point else photo.active_mark_index)
+        if photo is None or not 0 <= k < len(photo.marks):
+            self.report({'WARNING'}, f"no mark of point {self.point!r} on photo {self.photo!r}")
+            return {'CANCELLED'}
+        m = photo.marks[k]
+        if self.action == 'PUT_BACK':
+            m.use, m.keep, m.excluded = True, True, False
+            what = "put back: it is used and kept even if it is flagged again"
+        else:
+            m.use = {'TOGGLE': not m.use, 'DISABLE': False, 'ENABLE': True}[self.action]
+            if m.use:
+                m.excluded = False
+            what = "used in the solve" if m.use else "left out of the solve"
+        for fl in crp.result.flagged:
+            if fl.photo == photo.name and fl.point == m.point:
+                fl.excluded = m.excluded or not m.use
+        self.report({'INFO'}, f"mark of point {m.point} on photo {photo.name}: {what}")
+        _changed(context)
+        return {'FINISHED'}
+
+
+class CRP_OT_photo_step(Operator):
+    """Show the next (or previous) photo in this Image Editor (Page Down / Page Up)"""
+    bl_idname = "crp.photo_step"
+    bl_label = "Next Photo"
+    bl_options = {'REGISTER'}
+
+    step: IntProperty(name="Step", default=1, description="+1 the next photo, -1 the previous one")
+
+    @classmethod
+    def poll(cls, context):
+        crp = getattr(context.scene, "crp", None)
+        return crp is not None and len(crp.photos) > 0
+
+    def execute(self, context):
+        crp = context.scene.crp
+        area = find_image_editor(context, create=context.window is not None)
+        shown = drawing.photo_for_image(crp, area.spaces.active.image) if area is not None else crp.active_photo
+        i = list(crp.photos).index(shown) if shown is not None else -1
+        ph = crp.photos[(i + self.step) % len(crp.photos)]
+        _set_active_photo(crp, ph)
+        if area is not None:
+            show_photo(context, area, crp, ph)
+        return {'FINISHED'}
+
+
+class CRP_OT_side_by_side(Operator):
+    """Two photos side by side for referencing: the photo shown and the one it shares most points with (or the
+    previous one); the active point is highlighted on both"""
+    bl_idname = "crp.side_by_side"
+    bl_label = "Side by Side"
+    bl_options = {'REGISTER'}
+
+    left: StringProperty(name="Left photo", description="Empty: the photo sharing the most points with the right")
+    right: StringProperty(name="Right photo", description="Empty: the active photo")
+
+    @classmethod
+    def poll(cls, context):
+        crp = getattr(context.scene, "crp", None)
+        return crp is not None and len(crp.photos) >= 2 and context.window is not None
+
+    def execute(self, context):
+        crp = context.scene.crp
+        right = crp.photos.get(self.right) if self.right else crp.active_photo
+        right = right or crp.photos[0]
+        left = crp.photos.get(self.left) if self.left else reference_photo(crp, right)
+        screen = context.window.screen
+        editors = sorted((a for a in screen.areas if a.type == 'IMAGE_EDITOR'), key=lambda a: a.x)
+        if len(editors) < 2:
+            base = editors[0] if editors else find_image_editor(context, create=True)
+            if base is None:
+                self.report({'ERROR'}, "no room for an Image Editor in this window")
+                return {'CANCELLED'}
+            before = set(a.as_pointer() for a in screen.areas)
+            with context.temp_override(window=context.window, area=base,
+                                       region=next(r for r in base.regions if r.type == 'WINDOW')):
+                bpy.ops.screen.area_split(direction='VERTICAL', factor=0.5)
+            new = [a for a in screen.areas if a.as_pointer() not in before]
+            editors = sorted([base] + new, key=lambda a: a.x)
+            for a in editors:
+                a.type = 'IMAGE_EDITOR'
+                prepare_image_editor(context, a, sidebar=False)
+            editors[-1].spaces.active.show_region_ui = True
+        show_photo(context, editors[0], crp, left)
+        show_photo(context, editors[-1], crp, right)
+        _set_active_photo(crp, right)
+        self.report({'INFO'}, f"photo {left.name} beside photo {right.name} "
+                    f"({common_points(left, right)} points in common)")
+        return {'FINISHED'}
+
+
+def common_points(a, b) -> int:
+    return len({m.point for m in a.marks} & {m.point for m in b.marks})
+
+
+def reference_photo(crp, photo):
+    """The photo to mark ``photo`` beside: the one sharing the most points, else the previous one."""
+    others = [ph for ph in crp.photos if ph != photo]
+    best = max(others, key=lambda ph: (common_points(ph, photo), len(ph.marks)))
+    return best
+
+
+def follow_in_other_editors(context, crp, point):
+    """Other Image Editors showing a photo where ``point`` is marked or predicted: pan to it
+    when it is outside their view (referencing side by side)."""
+    win = context.window
+    if win is None or not point:
+        return
+    for area in win.screen.areas:
+        if area.type != 'IMAGE_EDITOR' or area == context.area:
+            continue
+        photo = drawing.photo_for_image(crp, area.spaces.active.image)
+        if photo is None:
+            continue
+        k = photo.find_mark(point)
+        if k >= 0:
+            xy = (photo.marks[k].x_px, photo.marks[k].y_px)
+        else:
+            geo = drawing.overlay_geometry(crp, photo, want_epipolar=False)
+            if point not in geo["pred_names"]:
+                continue
+            xy = tuple(geo["pred_xy"][geo["pred_names"].index(point)])
+        region = next((r for r in area.regions if r.type == 'WINDOW'), None)
+        vm = drawing.view_map(region, drawing.photo_size(crp, photo, area.spaces.active.image))
+        rx, ry = vm.px_to_region(np.array(xy, float))
+        if not (0.1 * region.width <= rx <= 0.9 * region.width and 0.1 * region.height <= ry <= 0.9 * region.height):
+            image = area.spaces.active.image
+            iw, ih = image.size
+            size = drawing.photo_size(crp, photo, image)
+            zoom = max(1.0 / vm.px_per_region_px(), 1e-3) * iw / size[0]
+            centre_view_on(context, area, crp, photo, xy, zoom)
+        area.tag_redraw()
+
+
 # -- the tool ----------------------------------------------------------------------------------------
 class CRP_MarkTool(WorkSpaceTool):
     bl_space_type = 'IMAGE_EDITOR'
     bl_context_mode = 'VIEW'
     bl_idname = "crp.mark_tool"
     bl_label = "Mark Points"
-    bl_description = ("Photogrammetry: click to mark a point, click a mark to drag it, click a prediction to"
-                      " accept it; Ctrl+click a new point; X delete, F2 rename, R refine")
+    bl_description = ("Photogrammetry: click to mark a point (named after the prediction, the epipolar line or the"
+                      " previous photo), click a mark to drag it; Ctrl+click a new point; X delete, F2 rename,"
+                      " R refine, D leave out / use, Page Up/Down the previous/next photo")
     bl_icon = "ops.generic.cursor"
     bl_widget = None
     bl_keymap = (
@@ -581,6 +931,10 @@ class CRP_MarkTool(WorkSpaceTool):
         ("crp.mark_delete", {"type": 'DEL', "value": 'PRESS'}, None),
         ("crp.mark_rename", {"type": 'F2', "value": 'PRESS'}, None),
         ("crp.mark_refine", {"type": 'R', "value": 'PRESS'}, None),
+        ("crp.mark_use", {"type": 'D', "value": 'PRESS'}, {"properties": [("action", 'TOGGLE')]}),
+        ("crp.photo_step", {"type": 'PAGE_DOWN', "value": 'PRESS'}, {"properties": [("step", 1)]}),
+        ("crp.photo_step", {"type": 'PAGE_UP', "value": 'PRESS'}, {"properties": [("step", -1)]}),
+        ("crp.mark_hover", {"type": 'MOUSEMOVE', "value": 'ANY'}, None),
     )
 
     def draw_settings(context, layout, tool):
@@ -599,7 +953,6 @@ class CRP_MarkTool(WorkSpaceTool):
 # active while its clicks do nothing until the tool is picked again.  So the
 # tool is picked again, the way the toolbar does it, wherever it is active:
 # after a file load, an undo or redo, and when a window switches workspace.
-TOOL_ID = "crp.mark_tool"
 _REFRESH_DELAY_S = 0.05
 
 
@@ -667,7 +1020,8 @@ _HANDLERS = (("load_post", _clear_grey_cache), ("load_post", _after_load), ("und
 
 
 classes = (CRP_MarkingSettings, CRP_OT_mark_add, CRP_OT_mark_delete, CRP_OT_mark_rename, CRP_OT_mark_refine,
-           CRP_OT_show_mark, CRP_OT_mark_click)
+           CRP_OT_show_mark, CRP_OT_mark_click, CRP_OT_mark_hover, CRP_OT_mark_use, CRP_OT_photo_step,
+           CRP_OT_side_by_side)
 
 _tool_registered = False
 

@@ -12,7 +12,7 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from . import bridge, exif
+from . import bridge, exif, framing, live
 from . import scene as crp_scene
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
@@ -62,7 +62,8 @@ def add_photos(crp, paths, *, sigma_px=None):
             cam.name = name
             cam.width_px, cam.height_px = w, h
             cam.pixel_mm, cam.c = guess["pixel_mm"], guess["c"]
-            cam.est_c = True
+            cam.sensor, cam.exif_focal_mm = guess.get("sensor", ""), guess.get("focal_mm", 0.0)
+            cam.auto_estimate = True  # c x0 y0 k1 k2 once the network carries them (addon/live.py)
             cam.make, cam.model, cam.lens = tags.get("Make", ""), tags.get("Model", ""), tags.get("LensModel", "")
             f35 = tags.get("FocalLengthIn35mmFilm")
             cam.focal_35mm = float(f35) if isinstance(f35, int) else 0.0
@@ -293,13 +294,41 @@ def solve_scene(scene, *, backgrounds=True, cache=None, **options):
 
 def _report_result(op, crp, built=None):
     r = crp.result
-    op.report({'INFO'}, bridge.result_summary(crp))
+    op.report({'INFO'}, bridge.result_summary(crp) + f"; you waited {r.wait_s:.1f} s")
     for w in list(r.warnings)[:5] + list((built or {}).get("warnings", []))[:5]:
         op.report({'WARNING'}, w if isinstance(w, str) else w.name)
 
 
+def solve_running() -> bool:
+    return _running["op"] is not None
+
+
+def _solve_options(crp) -> dict:
+    st = crp.settings
+    return dict(no_control=bool(st.no_control), approx_only=bool(st.approx_only),
+                exclude_flagged=bool(st.exclude_flagged))
+
+
+def _finish_solve(context, result, index, *, backgrounds_job=True) -> dict:
+    """After a successful full solve: the result and the scene (apply_and_build), what the
+    GUI adds (flags left out, hint), the view framed and hidden occluders the first time,
+    the undistorted backgrounds queued in the background.  Returns the build's counts."""
+    scene = context.scene
+    crp = scene.crp
+    t = time.perf_counter()
+    built = apply_and_build(scene, result, index, backgrounds=not backgrounds_job)
+    live.apply_gui(crp, result, index, live=False)
+    live.remember(scene, result)
+    crp.result.build_s = time.perf_counter() - t
+    framing.after_solve(context)
+    if backgrounds_job:
+        framing.queue_backgrounds(context)
+    return built
+
+
 class CRP_OT_solve(Operator):
-    """Orient the photos and position the points: approximation, then the bundle adjustment (Esc cancels)"""
+    """Orient the photos and position the points: approximation, bundle adjustment, precision and blunder check;
+    flagged marks are left out of the solution (Esc cancels, Blender stays usable)"""
     bl_idname = "crp.solve"
     bl_label = "Solve"
     bl_options = {'REGISTER', 'UNDO'}
@@ -315,45 +344,58 @@ class CRP_OT_solve(Operator):
         return True
 
     def execute(self, context):  # synchronous (scripts, redo)
+        crp = _crp(context)
+        t0 = time.perf_counter()
         try:
-            result = solve_scene(context.scene)
+            project, index, mask, protect = live.prepare(crp, full=True)
+            result = bridge.solve_full(project, mark_mask=mask, protect=protect, **_solve_options(crp))
+            bridge.check_result(result)
+            built = _finish_solve(context, result, index, backgrounds_job=False)
         except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
             self.report({'ERROR'}, f"Solve failed: {e}")
             return {'CANCELLED'}
-        _report_result(self, _crp(context), result.scene_counts)
+        crp.result.wait_s = time.perf_counter() - t0
+        _report_result(self, crp, built)
         return {'FINISHED'}
 
     def invoke(self, context, event):
+        self._t0 = time.perf_counter()
+        if not self._start(context):
+            return {'CANCELLED'}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, 100)
+        _running["op"] = self
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _start(self, context) -> bool:
+        """Read the project (main thread) and start the solve in a worker thread."""
         crp = _crp(context)
         try:
-            project, self._index = bridge.project_from_scene(crp)
+            project, self._index, mask, protect = live.prepare(crp, full=True)
         except bridge.ProjectError as e:
             self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+            return False
+        self._marks = _marks_key(project)
         self._stop = False
         self._stage, self._fraction = "starting", 0.0
         self._result = self._error = None
-        settings = {k: getattr(crp.settings, k) for k in ("no_control", "drop_flagged", "approx_only")}
+        options = _solve_options(crp)
 
         def progress(stage, fraction):
             self._stage, self._fraction = str(stage), float(fraction)
 
         def work():
             try:
-                self._result = bridge.solve(project, None, progress=progress, should_stop=lambda: self._stop,
-                                            **settings)
+                self._result = bridge.solve_full(project, mark_mask=mask, protect=protect, progress=progress,
+                                                should_stop=lambda: self._stop, **options)
             except Exception as e:  # noqa: BLE001 - reported to the user on the main thread
                 self._error = e
 
         self._thread = threading.Thread(target=work, name="crp-solve", daemon=True)
-        self._t0 = time.perf_counter()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.progress_begin(0, 100)
-        _running["op"] = self
         self._thread.start()
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
+        return True
 
     def _finish(self, context):
         wm = context.window_manager
@@ -366,18 +408,33 @@ class CRP_OT_solve(Operator):
     def modal(self, context, event):
         if event.type == 'ESC' and event.value == 'PRESS':
             self._stop = True
+            return {'RUNNING_MODAL'}
         if event.type != 'TIMER':
-            return {'RUNNING_MODAL'} if self._thread.is_alive() else self._done(context)
+            return {'PASS_THROUGH'}  # Blender stays usable while it solves
         if self._thread.is_alive():
             context.window_manager.progress_update(int(100 * min(max(self._fraction, 0.0), 1.0)))
             if context.workspace is not None:
                 msg = "cancelling..." if self._stop else f"{self._stage} {100 * self._fraction:.0f} %"
-                context.workspace.status_text_set(f"Photogrammetry: {msg} ({time.perf_counter() - self._t0:.0f} s)"
-                                                  "  Esc: cancel")
-            return {'RUNNING_MODAL'}
+                context.workspace.status_text_set(f"Photogrammetry: solving, {msg} "
+                                                  f"({time.perf_counter() - self._t0:.1f} s)  Esc: cancel")
+            for area in context.screen.areas if context.screen else ():
+                if area.type in ('VIEW_3D', 'IMAGE_EDITOR'):
+                    area.tag_redraw()
+            return {'PASS_THROUGH'}
         return self._done(context)
 
     def _done(self, context):
+        crp = _crp(context)
+        if not self._stop and self._error is None:
+            try:
+                project, _index = bridge.project_from_scene(crp)
+            except bridge.ProjectError:
+                project = None
+            if project is None or _marks_key(project) != self._marks:
+                # the user marked meanwhile: solve the new marks (the time waited goes on)
+                self.report({'INFO'}, "The marks changed while solving: solving again")
+                if self._start(context):
+                    return {'RUNNING_MODAL'}
         self._finish(context)
         if self._stop:
             self.report({'WARNING'}, "Solve cancelled: nothing was changed")
@@ -387,16 +444,24 @@ class CRP_OT_solve(Operator):
             return {'CANCELLED'}
         try:
             bridge.check_result(self._result)
-            built = apply_and_build(context.scene, self._result, self._index)
+            built = _finish_solve(context, self._result, self._index)
         except (ValueError, RuntimeError, OSError) as e:
             self.report({'ERROR'}, f"Solve failed: {e}")
             return {'CANCELLED'}
-        _report_result(self, _crp(context), built)
+        crp.result.wait_s = time.perf_counter() - self._t0
+        _report_result(self, crp, built)
         return {'FINISHED'}
 
     def cancel(self, context):
         self._stop = True
         self._finish(context)
+
+
+def _marks_key(project) -> tuple:
+    """What the marks of a project are, to tell whether they changed."""
+    m = project.marks
+    return (tuple(p.id for p in project.photos), tuple(project.point_ids), m.photo.tobytes(), m.point.tobytes(),
+            m.xy_px.tobytes())
 
 
 class CRP_OT_build_scene(Operator):
@@ -438,7 +503,8 @@ class CRP_OT_camera_add(Operator):
         cam.name = name
         cam.c = 50.0
         cam.pixel_mm = 36.0 / cam.width_px
-        cam.est_c = True
+        cam.auto_estimate = True
+        cam["crp_first_guess"] = "guess"  # the guide asks for the sensor
         crp.active_camera_index = len(crp.cameras) - 1
         return {'FINISHED'}
 

@@ -296,3 +296,88 @@ def unregister():
     del bpy.types.Scene.crp
     for c in reversed(classes):
         bpy.utils.unregister_class(c)
+
+
+# -- the guided, live GUI (issue 14): its own block, added to the classes above --------------------
+# Kept apart so that merges with the blocks above stay easy: new properties are
+# added to the existing PropertyGroups' annotations before they are registered.
+class CRP_Live(PropertyGroup):
+    """Live solving and what the GUI remembers between redraws (``scene.crp.live``)."""
+    enabled: BoolProperty(name="Live solve", default=True,
+                          description="Solve again in the background after every mark, move or delete, from the"
+                          " last solution (fast: no precision and no blunder check until you press Solve)")
+    state: StringProperty(name="Live state", description="What the live solve did last")
+    last_ms: FloatProperty(name="Last live solve (ms)", precision=1,
+                           description="How long the last live re-solve took, in milliseconds")
+    start: StringProperty(name="Start", description="warm (from the last solution) or cold (from nothing)")
+    framed: BoolProperty(name="Framed", default=False,
+                         description="The 3D View has been framed on a result once (it is not framed again)")
+    hidden_objects: CollectionProperty(type=CRP_Text, name="Hidden objects",
+                                       description="Objects the add-on hid because they hid the points or"
+                                       " the cameras (shown again by Show Hidden Objects)")
+    last_photo: StringProperty(name="Last photo", description="The photo marked last")
+    previous_photo: StringProperty(name="Previous photo", description="The photo marked before the last one"
+                                   " (Follow naming takes its next point)")
+    auto_point: StringProperty(name="Tool's point", description="The active point as the tool set it (a"
+                               " different active point was picked by the user)")
+
+
+CRP_Mark.__annotations__.update({
+    "excluded": BoolProperty(name="Left out", default=False,
+                             description="The last solve flagged this mark as a blunder and left it out of the"
+                             " solution (put it back with Use Again)"),
+    "keep": BoolProperty(name="Put back", default=False,
+                         description="You put this mark back: the solve keeps it even when it is flagged"),
+    "w": FloatProperty(name="w", precision=1, default=0.0,
+                       description="Normalised residual of the last solve: the residual divided by its standard"
+                       " deviation (above 4 flags a blunder)"),
+})
+
+CRP_Flag.__annotations__.update({
+    "excluded": BoolProperty(name="Left out", default=True,
+                             description="Left out of the solution (a click on Use Again puts it back)"),
+    "reason": StringProperty(name="Why", description="Why the mark was flagged, with its normalised residual w"),
+})
+
+CRP_Camera.__annotations__.update({
+    "sensor": StringProperty(name="Sensor", description="The camera body or sensor size the pixel size comes"
+                             " from (pick one from the list)"),
+    "auto_estimate": BoolProperty(name="Automatic", default=False,
+                                  description="Let the add-on choose what to estimate from the network: c x0 y0"
+                                  " k1 k2 once three photos of this camera have 5 marks or more of points seen"
+                                  " on three photos, nothing before (new cameras from photos start so)"),
+    "exif_focal_mm": FloatProperty(name="EXIF focal length (mm)", default=0.0, precision=2,
+                                   description="The focal length the photos' EXIF gives (0 = none)"),
+})
+
+CRP_Result.__annotations__.update({
+    "wait_s": FloatProperty(name="You waited (s)", precision=2,
+                            description="Seconds from pressing Solve until the result was on the screen"),
+    "build_s": FloatProperty(name="Scene (s)", precision=2, description="Seconds to build the scene"),
+    "backgrounds_s": FloatProperty(name="Backgrounds (s)", precision=2,
+                                   description="Seconds spent undistorting the camera backgrounds, in the"
+                                   " background (you could work meanwhile)"),
+    "live": BoolProperty(name="Live", default=False,
+                         description="The result comes from a live re-solve (no precision, no blunder check)"),
+    "hint": StringProperty(name="Hint", description="A hint from the residuals (e.g. uncorrected distortion)"),
+})
+
+CRP_Settings.__annotations__.update({
+    "exclude_flagged": BoolProperty(name="Leave flagged marks out", default=True,
+                                    description="The solution leaves out the marks the blunder detection flags"
+                                    " (each can be put back); off: keep them in, only flagged"),
+    "residual_auto": BoolProperty(name="Automatic exaggeration", default=True,
+                                  description="Draw the residual vectors so that the largest is about 60 screen"
+                                  " pixels long, whatever their size and the zoom (sub-0.1 px residuals show)"),
+    "hide_occluded": BoolProperty(name="Hide occluded predictions", default=True,
+                                  description="Do not predict points hidden behind a surface: your meshes, or"
+                                  " the solved points nearer to the camera around them"),
+    "show_magnifier": BoolProperty(name="Magnifier", default=True,
+                                   description="A zoomed view of the photo under the cursor while marking"),
+    "magnifier_zoom": FloatProperty(name="Magnifier zoom", default=6.0, min=2.0, soft_max=20.0,
+                                    description="Screen pixels per photo pixel in the magnifier"),
+})
+
+CRP_Scene.__annotations__["live"] = PointerProperty(type=CRP_Live)
+
+classes = classes[:-1] + (CRP_Live,) + classes[-1:]

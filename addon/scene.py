@@ -177,48 +177,70 @@ def _source_key(img) -> str:
     return hashlib.sha1(buf.tobytes()).hexdigest()
 
 
-def undistorted_image(photo, cam_props, directory=None):
-    """The photo undistorted by its camera's solved distortion, as a Blender image;
-    made once per (photo, camera parameters) and cached on disk.  Without
-    distortion, the photo itself."""
+def undistorted_path(photo, cam_props, directory=None):
+    """(the photo's image, the file its undistorted copy is cached in) -- the path is
+    None without distortion (the photo itself is the background) or without an image."""
     img = photo_image(photo)
-    if img is None:
-        return None
-    if not bridge.has_distortion(cam_props):
-        return img
+    if img is None or not bridge.has_distortion(cam_props):
+        return img, None
     w, h = cam_props.width_px, cam_props.height_px
     params = ",".join(f"{v:.9g}" for v in cam_props.best_params())
     key = hashlib.sha1(f"{_source_key(img)}|{w}x{h}@{cam_props.pixel_mm:.9g}|{params}".encode()).hexdigest()[:16]
     ext = ".jpg" if img.file_format == 'JPEG' else ".png"
     safe = re.sub(r"[^A-Za-z0-9._-]+", "_", photo.name)
-    path = os.path.join(directory or cache_dir(), f"{safe}_{key}{ext}")
-    if not os.path.exists(path):
-        if tuple(img.size) != (w, h):
-            raise ValueError(f"photo {photo.name!r} is {img.size[0]} x {img.size[1]} px, its camera "
-                             f"{cam_props.name!r} {w} x {h} px")
-        ch = img.channels
-        buf = np.empty(w * h * ch, np.float32)
-        img.pixels.foreach_get(buf)
-        top_down = buf.reshape(h, w, ch)[::-1, :, :min(ch, 3)]  # colour only: the copy is opaque
-        und = bridge.undistort_image(top_down, cam_props)
-        out = np.ones((h, w, 4), np.float32)
-        out[..., :3] = und[..., :1] if und.shape[2] == 1 else und[..., :3]
-        tmp = bpy.data.images.new("crp-undistort-tmp", w, h, alpha=True)
-        try:
-            tmp.colorspace_settings.name = img.colorspace_settings.name
-        except TypeError:
-            pass
-        tmp.pixels.foreach_set(np.ascontiguousarray(out[::-1]).ravel())
-        tmp.filepath_raw = path
-        tmp.file_format = 'JPEG' if ext == ".jpg" else 'PNG'
-        tmp.save()
-        bpy.data.images.remove(tmp)
+    return img, os.path.join(directory or cache_dir(), f"{safe}_{key}{ext}")
+
+
+def photo_pixels(photo, img, cam_props) -> np.ndarray:
+    """The photo's colour pixels, rows top-down (h, w, <= 3 channels), float32."""
+    w, h = cam_props.width_px, cam_props.height_px
+    if tuple(img.size) != (w, h):
+        raise ValueError(f"photo {photo.name!r} is {img.size[0]} x {img.size[1]} px, its camera "
+                         f"{cam_props.name!r} {w} x {h} px")
+    ch = img.channels
+    buf = np.empty(w * h * ch, np.float32)
+    img.pixels.foreach_get(buf)
+    return buf.reshape(h, w, ch)[::-1, :, :min(ch, 3)]  # colour only: the copy is opaque
+
+
+def write_undistorted(photo, img, path, und):
+    """Save undistorted pixels (rows top-down) as the cached copy at ``path``; returns it loaded."""
+    h, w = und.shape[:2]
+    out = np.ones((h, w, 4), np.float32)
+    out[..., :3] = und[..., :1] if und.shape[2] == 1 else und[..., :3]
+    tmp = bpy.data.images.new("crp-undistort-tmp", w, h, alpha=True)
+    try:
+        tmp.colorspace_settings.name = img.colorspace_settings.name
+    except TypeError:
+        pass
+    tmp.pixels.foreach_set(np.ascontiguousarray(out[::-1]).ravel())
+    tmp.filepath_raw = path
+    tmp.file_format = 'JPEG' if path.endswith(".jpg") else 'PNG'
+    tmp.save()
+    bpy.data.images.remove(tmp)
+    return load_undistorted(photo, path)
+
+
+def load_undistorted(photo, path):
     und = bpy.data.images.load(path, check_existing=True)
     und["crp_undistorted_of"] = photo.name
     return und
 
 
-def _set_background(cam_data, image):
+def undistorted_image(photo, cam_props, directory=None):
+    """The photo undistorted by its camera's solved distortion, as a Blender image;
+    made once per (photo, camera parameters) and cached on disk.  Without
+    distortion, the photo itself."""
+    img, path = undistorted_path(photo, cam_props, directory)
+    if path is None:
+        return img
+    if os.path.exists(path):
+        return load_undistorted(photo, path)
+    return write_undistorted(photo, img, path, bridge.undistort_image(photo_pixels(photo, img, cam_props),
+                                                                      cam_props))
+
+
+def set_background(cam_data, image):
     cam_data.show_background_images = image is not None
     bgs = cam_data.background_images
     while len(bgs) > 1:
@@ -318,7 +340,7 @@ def build_scene(scene, *, backgrounds=None, cache=None) -> dict:
             except (ValueError, RuntimeError, OSError) as e:  # a background never stops the scene
                 counts["warnings"].append(f"photo {ph.name}: no undistorted background ({e})")
                 img = photo_image(ph) if not isinstance(e, ValueError) else None
-            _set_background(obj.data, img)
+            set_background(obj.data, img)
         ph.object = obj
         counts["cameras"] += 1
     for name, obj in have.items():

@@ -55,12 +55,13 @@ EXCLUDE_ROUNDS = 2
 
 # -- the full solve, flagged marks excluded --------------------------------------------------------
 def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bool = True, progress=None,
-          should_stop=None, **options) -> Result:
+          should_stop=None, first=None, **options) -> Result:
     """The full solve of ``project`` (marks outside ``mark_mask`` left out), whose
     solution leaves out the marks the blunder detection flags, except those in
     ``protect`` (bool per mark: the user vouches for them).  Every flag gets
     ``excluded`` (bool) and ``reason`` (text with its w).  ``options`` go to
-    :func:`solver.pipeline.solve` (no_control, approx_only, ...)."""
+    :func:`solver.pipeline.solve` (no_control, approx_only, ...), or to ``first``
+    when given (a function like it that makes the first pass)."""
     t0 = time.perf_counter()
     n = len(project.marks)
     keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
@@ -68,7 +69,7 @@ def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bo
     options = {k: v for k, v in options.items() if k != "drop_flagged"}
     adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}
     work = project.without_control() if options.get("no_control") else project
-    result = _cold(project, keep, progress=progress, should_stop=should_stop, **options)
+    result = _cold(project, keep, progress=progress, should_stop=should_stop, first=first, **options)
     excluded = []
     for _ in range(EXCLUDE_ROUNDS if exclude_flagged else 0):
         if result.stage != "adjustment" or not result.flagged or (should_stop and should_stop()):
@@ -106,13 +107,14 @@ def _flag(fl: dict, excluded: bool) -> dict:
     return {**fl, "excluded": bool(excluded), "reason": reason}
 
 
-def _cold(project, keep, *, progress=None, should_stop=None, **options) -> Result:
-    """pipeline.solve on the marks in ``keep``, returned as a Result of the whole project."""
+def _cold(project, keep, *, progress=None, should_stop=None, first=None, **options) -> Result:
+    """pipeline.solve (or ``first``) on the marks in ``keep``, returned as a Result of the whole project."""
     options = {k: v for k, v in options.items() if k != "drop_flagged"}
+    first = first or pipeline.solve
     if keep.all():
-        return pipeline.solve(project, progress=progress, should_stop=should_stop, **options)
+        return first(project, progress=progress, should_stop=should_stop, **options)
     sub = project.with_marks(project.marks.subset(keep))
-    r = pipeline.solve(sub, progress=progress, should_stop=should_stop, **options)
+    r = first(sub, progress=progress, should_stop=should_stop, **options)
     if r.stage != "adjustment" or not r.photo_ok.any():
         return _remap_marks(r, project, keep)
     adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}

@@ -100,7 +100,8 @@ def test_photos_are_grouped_into_cameras_by_exif(tmp_path):
         assert crp.photos["IMG_3"].camera not in (crp.photos["IMG_0"].camera, crp.photos["IMG_2"].camera)
         cam = crp.cameras[crp.photos["IMG_2"].camera]
         assert (cam.width_px, cam.height_px) == (64, 48) and cam.c == pytest.approx(35.0)
-        assert cam.pixel_mm == pytest.approx(10.0 / 100.0) and cam.model == "Body B" and cam.est_c
+        assert cam.pixel_mm == pytest.approx(10.0 / 100.0) and cam.model == "Body B"
+        assert cam.auto_estimate and not cam.est_c  # nothing estimated before three photos carry it
         # importing the same files again adds nothing
         added, cams, skipped = operators.add_photos(crp, paths[:1])
         assert not added and len(skipped) == 1 and len(crp.photos) == 4

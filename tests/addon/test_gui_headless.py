@@ -66,6 +66,7 @@ def test_register_twice_and_everything_is_there():
 # -- marking operators ------------------------------------------------------------------------------
 def test_naming_rules_next_active_and_refusals(crp):
     ph = one_photo(crp)
+    bpy.context.scene.crp_marking.naming = 'AUTO'
     assert bpy.ops.crp.mark_add(x_px=10.25, y_px=20.75) == {'FINISHED'}
     assert bpy.ops.crp.mark_add(x_px=30.0, y_px=40.0) == {'FINISHED'}
     assert [(m.point, m.x_px, m.y_px) for m in ph.marks] == [("1", 10.25, 20.75), ("2", 30.0, 40.0)]
@@ -227,7 +228,7 @@ class CheckingLayout:
     def __getattr__(self, name):
         if name in ("row", "column", "box", "split", "grid_flow", "column_flow"):
             return lambda *a, **k: CheckingLayout(self.log)
-        if name in ("label", "separator", "separator_spacer"):
+        if name in ("label", "separator", "separator_spacer", "progress"):
             return lambda *a, **k: self.log.append((name, k.get("text", "")))
         raise AttributeError(name)
 
