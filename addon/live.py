@@ -289,9 +289,9 @@ def _collect(scene):
 
 def run_sync(scene) -> None:
     """Run a pending live solve to its end (scripts and tests, which have no event loop)."""
-    while bpy.app.timers.is_registered(_tick) or busy():
-        if bpy.app.timers.is_registered(_tick):
-            bpy.app.timers.unregister(_tick)
+    if bpy.app.timers.is_registered(_tick):
+        bpy.app.timers.unregister(_tick)
+    for _ in range(1000):
         nxt = _tick()
         t = _state["thread"]
         if t is not None:

@@ -102,8 +102,9 @@ def network(context) -> guide.Network:
             net.reasons[ph.name] = ph.reason
     net.solved = {p.name for p in crp.points if p.solved}
     for cam in crp.cameras:
+        guess_px = 36.0 / max(cam.width_px, cam.height_px, 1)  # exif.first_camera's guess: 36 mm wide
         guessed = cam.get("crp_first_guess") == "guess" and not cam.sensor and abs(
-            cam.pixel_mm - 36.0 / max(cam.width_px, cam.height_px, 1)) < 1e-12
+            cam.pixel_mm - guess_px) < 1e-6 * guess_px
         if guessed and any(ph.camera == cam.name for ph in crp.photos):
             exif = " ".join(v for v in (cam.make, cam.model) if v)
             if cam.exif_focal_mm > 0:
