@@ -570,6 +570,28 @@ def solve_full(project: Project, **options):
     return live.solve(project, first=lambda p, **kw: solve(p, None, **kw), **options)
 
 
+_warm = {"thread": None}
+
+
+def warm_up() -> None:
+    """Import the solver's heavy parts (scipy) in a worker thread, once, so that the first
+    solve does not wait for them (called when photos or marks arrive)."""
+    import importlib
+    import threading
+    if _warm["thread"] is not None:
+        return
+    base = live.__name__.rsplit(".", 1)[0]
+
+    def run():
+        for mod in ("approximation.network", "adjustment.bundle", "adjustment.blunders", "adjustment.precision"):
+            try:
+                importlib.import_module(f"{base}.{mod}")
+            except ImportError:  # reported by the solve itself
+                return
+    _warm["thread"] = threading.Thread(target=run, name="crp-warm-up", daemon=True)
+    _warm["thread"].start()
+
+
 # -- the GUI's background work (addon/jobs.py, issue 14) ------------------------------------------------
 def undistort_with(pixels: np.ndarray, camera: Camera) -> np.ndarray:
     """:func:`undistort_image` with a solver Camera made beforehand (``camera_model``, on the

@@ -19,7 +19,6 @@ made in the background.
 """
 from __future__ import annotations
 
-import math
 import os
 import time
 
@@ -37,8 +36,6 @@ OCCLUSION_SAMPLES = 400
 #: an object is in the way when it hides at least this many of the sampled rays (and 2 %)
 MIN_HIDDEN = 3
 MIN_HIDDEN_FRACTION = 0.02
-#: the framed result fills this fraction of the view
-FRAME_FILL = 0.8
 OBJECT_TYPES = {'MESH', 'CURVE', 'SURFACE', 'META', 'FONT', 'CURVES', 'POINTCLOUD', 'VOLUME'}
 
 
@@ -157,33 +154,40 @@ def show_hidden(context, crp) -> int:
 
 
 def frame_views(context, crp) -> int:
-    """Turn every 3D View (not in camera view) to hold the result; returns how many."""
-    pts, cams = result_points(crp)
-    allp = np.concatenate([pts, cams]) if len(pts) or len(cams) else np.zeros((0, 3))
-    if not len(allp):
+    """Turn every 3D View (not in camera view) to hold the result, as View Selected does on
+    the add-on's cameras and points (the selection is put back); returns how many."""
+    objs = [ph.object for ph in crp.photos if ph.oriented and ph.object is not None]
+    objs += [p.object for p in crp.points if p.solved and p.object is not None]
+    vl = context.view_layer
+    objs = [o for o in objs if o.name in vl.objects and o.visible_get()]
+    if not objs or context.window_manager is None:
         return 0
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    centre = (lo + hi) / 2.0
-    radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-3)
+    selected = [o for o in vl.objects if o.select_get()]
+    active = vl.objects.active
     n = 0
-    for win in context.window_manager.windows:
-        for area in win.screen.areas:
-            if area.type != 'VIEW_3D':
-                continue
-            space = area.spaces.active
-            r3d = space.region_3d
-            if r3d.view_perspective == 'CAMERA':
-                continue
-            fov = 2.0 * math.atan(36.0 / (2.0 * max(space.lens, 1.0)))
-            r3d.view_location = Vector(tuple(centre))
-            r3d.view_distance = radius / (FRAME_FILL * math.sin(fov / 2.0))
-            clip = r3d.view_distance + 2 * radius
-            if space.clip_end < clip:
-                space.clip_end = clip * 2.0
-            if space.clip_start > radius * 1e-3:
-                space.clip_start = radius * 1e-3
-            area.tag_redraw()
-            n += 1
+    try:
+        for o in selected:
+            o.select_set(False)
+        for o in objs:
+            o.select_set(True)
+        for win in context.window_manager.windows:
+            for area in win.screen.areas:
+                if area.type != 'VIEW_3D' or area.spaces.active.region_3d.view_perspective == 'CAMERA':
+                    continue
+                region = next((r for r in area.regions if r.type == 'WINDOW'), None)
+                with context.temp_override(window=win, area=area, region=region):
+                    bpy.ops.view3d.view_selected(use_all_regions=False)
+                space = area.spaces.active
+                ext = crp_scene.scene_extent(crp)
+                space.clip_start = min(space.clip_start, 1e-3 * ext)
+                space.clip_end = max(space.clip_end, 100.0 * ext)
+                n += 1
+    finally:
+        for o in objs:
+            o.select_set(False)
+        for o in selected:
+            o.select_set(True)
+        vl.objects.active = active
     return n
 
 

@@ -176,12 +176,25 @@ def _safely(job, fn):
         _current["error"] = None
 
 
-def _redraw(context):
-    wm = context.window_manager
-    for win in wm.windows:
+#: seconds between two redraws of the progress bars
+REDRAW_S = 0.5
+_last_redraw = {"t": 0.0}
+
+
+def redraw_panels(context, force=False):
+    """Redraw the sidebars (their progress bars), at most every REDRAW_S: never the 3D
+    Views or the photos, whose redraws (software OpenGL on some machines) would take
+    the CPU the work needs."""
+    now = time.perf_counter()
+    if not force and now - _last_redraw["t"] < REDRAW_S:
+        return
+    _last_redraw["t"] = now
+    for win in context.window_manager.windows:
         for area in win.screen.areas:
-            if area.type in ('VIEW_3D', 'IMAGE_EDITOR', 'STATUSBAR'):
-                area.tag_redraw()
+            if area.type in ('VIEW_3D', 'IMAGE_EDITOR'):
+                for region in area.regions:
+                    if region.type == 'UI':
+                        region.tag_redraw()
 
 
 class CRP_OT_jobs(Operator):
@@ -209,7 +222,7 @@ class CRP_OT_jobs(Operator):
         job = state()
         if context.workspace is not None:
             context.workspace.status_text_set(f"Photogrammetry {job.status()}   Esc: cancel" if job else None)
-        _redraw(context)
+        redraw_panels(context, force=job is None)
         if more or job is not None:
             return {'PASS_THROUGH'}
         self._end(context)

@@ -171,6 +171,11 @@ def forget(scene=None) -> None:
     _state.update(previous=None, scene=None)
 
 
+def remembered(scene):
+    """The last solution of ``scene`` kept in memory (None after a file load or another scene)."""
+    return _state["previous"] if scene is not None and _state["scene"] == scene.as_pointer() else None
+
+
 def remember(scene, result) -> None:
     """The solution the next live solve starts from."""
     _state.update(previous=result, scene=scene.as_pointer() if scene is not None else None)
@@ -184,6 +189,7 @@ def notify(context=None) -> None:
     crp = getattr(scene, "crp", None)
     if crp is None or not crp.live.enabled:
         return
+    bridge.warm_up()
     if not bpy.app.timers.is_registered(_tick):
         bpy.app.timers.register(_tick, first_interval=DEBOUNCE_S)
 
@@ -242,7 +248,7 @@ def _launch(scene):
         _state["solving_gen"] = gen
         _redraw()
         return None
-    previous = _state["previous"] if _state["scene"] == scene.as_pointer() else None
+    previous = remembered(scene)
     opts = {"no_control": bool(crp.settings.no_control)}
     _state.update(solving_gen=gen, snapshot=(project, index, mask), out=None, error=None, t0=time.perf_counter())
 

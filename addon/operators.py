@@ -12,7 +12,7 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from . import bridge, exif, framing, live
+from . import bridge, exif, framing, jobs, live
 from . import scene as crp_scene
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
@@ -115,6 +115,7 @@ class CRP_OT_import_photos(Operator):
             self.report({'ERROR'}, "No image files selected")
             return {'CANCELLED'}
         added, cams, skipped = add_photos(_crp(context), paths)
+        bridge.warm_up()
         for s in skipped:
             self.report({'WARNING'}, s)
         if not added:
@@ -303,10 +304,13 @@ def solve_running() -> bool:
     return _running["op"] is not None
 
 
-def _solve_options(crp) -> dict:
+def _solve_options(crp, scene=None, from_scratch=False) -> dict:
     st = crp.settings
-    return dict(no_control=bool(st.no_control), approx_only=bool(st.approx_only),
+    opts = dict(no_control=bool(st.no_control), approx_only=bool(st.approx_only),
                 exclude_flagged=bool(st.exclude_flagged))
+    if scene is not None and not from_scratch:
+        opts["previous"] = live.remembered(scene)  # warm from the live solution (None: from nothing)
+    return opts
 
 
 def _finish_solve(context, result, index, *, backgrounds_job=True) -> dict:
@@ -333,6 +337,10 @@ class CRP_OT_solve(Operator):
     bl_label = "Solve"
     bl_options = {'REGISTER', 'UNDO'}
 
+    from_scratch: BoolProperty(name="From scratch", default=False,
+                               description="Approximate every photo and point anew instead of starting from the"
+                               " live solution")
+
     @classmethod
     def poll(cls, context):
         crp = getattr(context.scene, "crp", None)
@@ -348,7 +356,8 @@ class CRP_OT_solve(Operator):
         t0 = time.perf_counter()
         try:
             project, index, mask, protect = live.prepare(crp, full=True)
-            result = bridge.solve_full(project, mark_mask=mask, protect=protect, **_solve_options(crp))
+            result = bridge.solve_full(project, mark_mask=mask, protect=protect,
+                                       **_solve_options(crp, context.scene, self.from_scratch))
             bridge.check_result(result)
             built = _finish_solve(context, result, index, backgrounds_job=False)
         except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
@@ -381,7 +390,7 @@ class CRP_OT_solve(Operator):
         self._stop = False
         self._stage, self._fraction = "starting", 0.0
         self._result = self._error = None
-        options = _solve_options(crp)
+        options = _solve_options(crp, context.scene, self.from_scratch)
 
         def progress(stage, fraction):
             self._stage, self._fraction = str(stage), float(fraction)
@@ -417,9 +426,7 @@ class CRP_OT_solve(Operator):
                 msg = "cancelling..." if self._stop else f"{self._stage} {100 * self._fraction:.0f} %"
                 context.workspace.status_text_set(f"Photogrammetry: solving, {msg} "
                                                   f"({time.perf_counter() - self._t0:.1f} s)  Esc: cancel")
-            for area in context.screen.areas if context.screen else ():
-                if area.type in ('VIEW_3D', 'IMAGE_EDITOR'):
-                    area.tag_redraw()
+            jobs.redraw_panels(context)  # the sidebars' progress bar (never the viewports: the solve needs the CPU)
             return {'PASS_THROUGH'}
         return self._done(context)
 

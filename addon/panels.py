@@ -386,7 +386,9 @@ class CRP_PT_solve(_Base):
         col.prop(st, "no_control")
         col.prop(st, "approx_only")
         col.prop(st, "default_sigma_px")
-        layout.operator("crp.build_scene", icon='FILE_REFRESH')
+        row = layout.row(align=True)
+        row.operator("crp.solve", text="Solve from Scratch", icon='LOOP_BACK').from_scratch = True
+        row.operator("crp.build_scene", icon='FILE_REFRESH')
         r = crp.result
         if not r.valid:
             layout.label(text="No solution yet")

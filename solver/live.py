@@ -33,9 +33,6 @@ from dataclasses import replace
 import numpy as np
 
 from . import pipeline
-from .adjustment.bundle import adjust
-from .approximation.growth import MIN_RESECT
-from .approximation.models import MIN_PAIR
 from .geometry.intersection import intersect, rays
 from .project import Project
 from .result import Result
@@ -43,10 +40,11 @@ from .sensor import camera as cm
 
 #: Levenberg-Marquardt iterations of a live re-solve (a warm start converges in one or two)
 LIVE_ITERATIONS = 5
-#: common points the first pair of photos needs (the relative orientation), as the approximation asks
-MIN_PAIR_POINTS = MIN_PAIR
-#: marks of already positioned points a further photo needs to be oriented (resection)
-MIN_PHOTO_MARKS = MIN_RESECT
+#: common points the first pair of photos needs (the relative orientation): approximation.models.MIN_PAIR
+#: (not imported, to keep scipy out of the add-on's start; tests/solver/test_live.py checks they agree)
+MIN_PAIR_POINTS = 8
+#: marks of positioned points a further photo needs to be oriented: approximation.growth.MIN_RESECT
+MIN_PHOTO_MARKS = 5
 #: normalised residual above which the adjustment flags a mark (its default critical value)
 CRITICAL_W = 4.0
 #: rounds of "exclude the flagged marks, adjust again" in the full solve
@@ -55,13 +53,16 @@ EXCLUDE_ROUNDS = 2
 
 # -- the full solve, flagged marks excluded --------------------------------------------------------
 def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bool = True, progress=None,
-          should_stop=None, first=None, **options) -> Result:
+          should_stop=None, first=None, previous: Result | None = None, **options) -> Result:
     """The full solve of ``project`` (marks outside ``mark_mask`` left out), whose
     solution leaves out the marks the blunder detection flags, except those in
     ``protect`` (bool per mark: the user vouches for them).  Every flag gets
     ``excluded`` (bool) and ``reason`` (text with its w).  ``options`` go to
     :func:`solver.pipeline.solve` (no_control, approx_only, ...), or to ``first``
-    when given (a function like it that makes the first pass)."""
+    when given (a function like it that makes the first pass).  With ``previous`` (the
+    last live solution) the adjustment starts from it when every photo it can orient
+    is oriented there (no approximation from nothing); else, or when that does not
+    converge, from the approximation."""
     t0 = time.perf_counter()
     n = len(project.marks)
     keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
@@ -69,7 +70,14 @@ def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bo
     options = {k: v for k, v in options.items() if k != "drop_flagged"}
     adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}
     work = project.without_control() if options.get("no_control") else project
-    result = _cold(project, keep, progress=progress, should_stop=should_stop, first=first, **options)
+    start, why, _n = warm_start(work, previous, keep) if previous is not None and not options.get(
+        "approx_only") else (None, "", 0)
+    if start is not None:  # from the live solution: no approximation from nothing
+        result = adjust(work, start, progress=progress, should_stop=should_stop, mark_mask=keep, **adjust_opts)
+        if not result.converged:
+            start = None
+    if start is None:
+        result = _cold(project, keep, progress=progress, should_stop=should_stop, first=first, **options)
     excluded = []
     for _ in range(EXCLUDE_ROUNDS if exclude_flagged else 0):
         if result.stage != "adjustment" or not result.flagged or (should_stop and should_stop()):
@@ -95,8 +103,15 @@ def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bo
         result.warnings.append(f"{len(excluded)} flagged marks left out of the solution (normalised residual "
                                f"above {CRITICAL_W:g}); put one back to use it again")
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
-    result.live = {"start": "cold", "why": "full solve", "new_points": 0, "seconds": result.timing["total"]}
+    result.live = {"start": "warm" if start is not None else "cold", "why": "full solve", "new_points": 0,
+                   "seconds": result.timing["total"]}
     return result
+
+
+def adjust(*args, **kwargs):
+    """solver.adjustment.bundle.adjust, imported when first used (scipy is slow to import)."""
+    from .adjustment.bundle import adjust as _adjust
+    return _adjust(*args, **kwargs)
 
 
 def _flag(fl: dict, excluded: bool) -> dict:

@@ -29,7 +29,8 @@ for p in (REPO, os.path.join(REPO, "tests"), os.path.join(REPO, "tests", "gui"))
     if p not in sys.path:
         sys.path.insert(0, p)
 try:
-    import numpy  # noqa: F401  (official Blender builds bundle numpy)
+    import numpy  # noqa: F401  (official Blender builds bundle numpy; the extension bundles scipy)
+    import scipy  # noqa: F401
 except ImportError:  # Debian's Blender in blender-matrix: borrow the bpy venv's packages (same Python)
     sys.path += glob.glob("/opt/bpy/lib/python3*/site-packages")
 os.makedirs(OUT, exist_ok=True)
@@ -190,3 +191,23 @@ def run(steps, name, min_checks=1, first=10.0):
         return None
 
     bpy.app.timers.register(tick, first_interval=first, persistent=True)
+
+
+def open_tab(area, tab="Photogrammetry", step=18):
+    """In a steps() generator: ``ok = yield from open_tab(area)``.  Clicks the sidebar's
+    tab as a user does (Blender 4.3 cannot set it from Python): down the tab strip at
+    the sidebar's right edge until ``tab`` is the active one.  Counted as one action."""
+    ui = region_of(area, 'UI')
+    if ui.active_panel_category == tab:
+        return True
+    x = ui.x + ui.width - 9
+    top = ui.y + ui.height
+    for dy in range(20, min(ui.height, 900), step):
+        xdo("mousemove", int(x), int(window().height - (top - dy)))
+        xdo("click", 1)
+        yield 0.25
+        ui = region_of(area, 'UI')
+        if ui.active_panel_category == tab:
+            REPORT["actions"].append(("click", f"sidebar tab {tab}"))
+            return True
+    return False
