@@ -91,6 +91,7 @@ def test_full_solve_from_the_live_solution_skips_the_approximation(ring):
     r = live.solve(P, previous=live.resolve(P, before))
     assert r.live["start"] == "warm" and "approximation" not in r.timing
     assert r.sigma0 == pytest.approx(full.sigma0, rel=1e-6)
-    assert np.allclose(np.linalg.norm(r.xyz_std, axis=1), np.linalg.norm(full.xyz_std, axis=1), rtol=1e-3)
+    # the precision of what the free network determines (its point sigmas depend on the datum)
+    assert np.allclose(r.camera_std[0, :5], full.camera_std[0, :5], rtol=1e-3)
     cold = live.solve(P)
     assert cold.live["start"] == "cold" and "approximation" in cold.timing
