@@ -327,6 +327,7 @@ def draw_photo_overlay(context):
             info["residual_scale"] = scale
             info["residual_max"] = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if len(v) else 0.0
             a, b = viewmath.residual_segments(xy[idx], v, scale)
+            b = viewmath.clip_segments(a, b, viewmath.MAX_RESIDUAL_SCREEN_PX * vm.px_per_region_px())
             ra, rb = vm.px_to_region(a), vm.px_to_region(b)
             coords = np.stack([ra, rb], axis=1).reshape(-1, 2)
             cls = viewmath.residual_class(v, sig)
@@ -408,16 +409,17 @@ def status_lines(context, crp, photo, geo, info):
     n_hid = len(geo.get("hidden", ())) if geo else 0
     state = "oriented" if photo.oriented else "not oriented"
     rms = f", RMS {photo.rms_px:.2f} px" if photo.oriented and photo.rms_px > 0 else ""
-    line = f"Photo {photo.name}: {len(marks)} marks, {state}{rms}"
+    line = f"{photo.name}: {len(marks)} marks, {state}{rms}"
     if n_pred:
-        line += f", {n_pred} predicted" + (f" ({n_hid} hidden behind surfaces)" if n_hid else "")
-    if "residual_scale" in info:
-        line += f", residuals x {info['residual_scale']:.0f} (largest {info['residual_max']:.2f} px)"
+        line += f", {n_pred} predicted" + (f" ({n_hid} hidden)" if n_hid else "")
     out = [(line, (1, 1, 1, 0.95))]
+    if "residual_scale" in info:
+        out.append((f"Residuals x {info['residual_scale']:.3g} (largest {info['residual_max']:.3g} px)",
+                    (0.8, 0.8, 0.8, 0.9)))
     ms = getattr(context.scene, "crp_marking", None)
     try:
         name, why = marking.suggest_name(crp, photo, ms=ms)
-        out.append((f"Next click: point {name} ({why}); F2 renames, Ctrl+click a new point", COL_PRED))
+        out.append((f"Next click: {name} ({why})", COL_PRED))
     except (AttributeError, ValueError, RuntimeError):
         pass
     if crp.live.enabled and crp.live.state:

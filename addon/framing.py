@@ -164,6 +164,9 @@ def frame_views(context, crp) -> int:
         return 0
     selected = [o for o in vl.objects if o.select_get()]
     active = vl.objects.active
+    prefs = context.preferences.view
+    smooth = prefs.smooth_view
+    prefs.smooth_view = 0  # at once: an animated view change can be cut short by the undo step that follows
     n = 0
     try:
         for o in selected:
@@ -183,6 +186,7 @@ def frame_views(context, crp) -> int:
                 space.clip_end = max(space.clip_end, 100.0 * ext)
                 n += 1
     finally:
+        prefs.smooth_view = smooth
         for o in objs:
             o.select_set(False)
         for o in selected:

@@ -203,13 +203,21 @@ def ready(crp) -> str:
     """"" when a live solve can run, else why not (in words, with the numbers)."""
     marks = {ph.name: [m.point for m in ph.marks if m.use] for ph in crp.photos if ph.use}
     net = guide.Network(photos=list(marks), marks=marks)
+    marked = [p for p, ms in marks.items() if ms]
+    if len(marked) < 2:
+        return (f"only photo {marked[0]} has marks: mark the same points on a second photo" if marked
+                else "there are no marks: mark points on two photos")
     a, b, k = guide.best_pair(net)
     need = bridge.live.MIN_PAIR_POINTS
-    if not any(ph.oriented for ph in crp.photos) and k < need:
-        if a is None:
-            return "mark points on two photos"
-        return f"photos {a} and {b} share {k} points; the first pair needs {need}"
+    if not any(ph.oriented for ph in crp.photos) and k < need and not _has_control(crp):
+        return (f"photos {a} and {b} share {k} points; the first pair needs {need} "
+                f"(mark {need - k} more of them on both)")
     return ""
+
+
+def _has_control(crp) -> bool:
+    """Control points marked on photos can orient photos by themselves (resection, DLT)."""
+    return (not crp.settings.no_control) and sum(1 for p in crp.points if p.kind == 'CONTROL') >= 4
 
 
 def _tick():
@@ -332,9 +340,20 @@ def _after_undo(*_args):
 _HANDLERS = (("load_post", _after_load), ("undo_post", _after_undo), ("redo_post", _after_undo))
 
 
+#: seconds after the add-on starts before the solver's heavy imports are warmed up in a thread
+WARM_UP_AFTER_S = 1.0
+
+
+def _warm_up():
+    bridge.warm_up()
+    return None
+
+
 def register():
     for name, fn in _HANDLERS:
         getattr(bpy.app.handlers, name).append(fn)
+    if not bpy.app.background:  # the first Solve then does not wait for scipy's import
+        bpy.app.timers.register(_warm_up, first_interval=WARM_UP_AFTER_S)
 
 
 def unregister():
@@ -342,6 +361,7 @@ def unregister():
         h = getattr(bpy.app.handlers, name)
         if fn in h:
             h.remove(fn)
-    if bpy.app.timers.is_registered(_tick):
-        bpy.app.timers.unregister(_tick)
+    for fn in (_tick, _warm_up):
+        if bpy.app.timers.is_registered(fn):
+            bpy.app.timers.unregister(fn)
     forget()

@@ -354,6 +354,10 @@ class CRP_OT_solve(Operator):
     def execute(self, context):  # synchronous (scripts, redo)
         crp = _crp(context)
         t0 = time.perf_counter()
+        why = live.ready(crp)
+        if why:
+            self.report({'ERROR'}, f"Cannot solve yet: {why}")
+            return {'CANCELLED'}
         try:
             project, index, mask, protect = live.prepare(crp, full=True)
             result = bridge.solve_full(project, mark_mask=mask, protect=protect,
@@ -381,6 +385,10 @@ class CRP_OT_solve(Operator):
     def _start(self, context) -> bool:
         """Read the project (main thread) and start the solve in a worker thread."""
         crp = _crp(context)
+        why = live.ready(crp)
+        if why:
+            self.report({'ERROR'}, f"Cannot solve yet: {why}")
+            return False
         try:
             project, self._index, mask, protect = live.prepare(crp, full=True)
         except bridge.ProjectError as e:

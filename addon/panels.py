@@ -72,17 +72,18 @@ def _wrap(layout, context, text, icon='NONE'):
     """Labels of ``text`` wrapped to the region's width (the sidebar is narrow)."""
     region = getattr(context, "region", None)
     ui = (context.preferences.system.ui_scale if context.preferences else 1.0) or 1.0
-    width = max(20, int((region.width if region is not None and region.width > 1 else 300) / (6.5 * ui)) - 4)
+    width = max(16, int((region.width if region is not None and region.width > 1 else 300) / (7.2 * ui)) - 7)
     words, line, first = text.split(), "", True
     col = layout.column(align=True)
+    rest = 'BLANK1' if icon != 'NONE' else 'NONE'
     for w in words:
         if line and len(line) + 1 + len(w) > width:
-            col.label(text=line, icon=icon if first else 'BLANK1')
+            col.label(text=line, icon=icon if first else rest)
             line, first = w, False
         else:
             line = f"{line} {w}" if line else w
     if line or first:
-        col.label(text=line, icon=icon if first else ('BLANK1' if icon != 'NONE' else 'NONE'))
+        col.label(text=line, icon=icon if first else rest)
 
 
 # -- the guide -------------------------------------------------------------------------------------
@@ -165,7 +166,7 @@ class CRP_UL_photos(UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
         row.prop(item, "use", text="")
-        split = row.split(factor=0.62, align=True)
+        split = row.split(factor=0.5, align=True)
         split.label(text=item.name, icon='IMAGE_DATA')
         sub = split.row(align=True)
         sub.alignment = 'RIGHT'
@@ -249,14 +250,14 @@ class CRP_UL_flags(UIList):
     """Flagged marks: a click shows that photo centred on that mark"""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
-        split = layout.split(factor=0.55, align=True)
+        split = layout.split(factor=0.58, align=True)
         op = split.operator("crp.show_mark", text=f"{item.photo} : {item.point}",
                             icon='HIDE_ON' if item.excluded else 'VIEWZOOM', emboss=False)
         op.photo, op.point, op.zoom = item.photo, item.point, 4.0
         sub = split.row(align=True)
         sub.alignment = 'RIGHT'
-        sub.label(text=f"{item.size:.2f} px")
-        sub.label(text=f"w {item.w:.1f}" if item.w else "")
+        sub.label(text=f"{item.size:.3g} px")
+        sub.label(text=f"{item.w:.3g}" if item.w else "")
 
 
 # -- panels (made for both editors) ---------------------------------------------------------------------
@@ -310,17 +311,18 @@ class CRP_PT_project(_Base):
                       f"{len(r.flagged)} flagged")
             if not r.live and r.wait_s > 0:
                 row = col.row()
-                row.operator("crp.explain", text=f"Solve {r.time_s:.2f} s, scene {r.build_s:.2f} s: you waited "
-                             f"{r.wait_s:.2f} s", emboss=False, icon='TIME').topic = "wait"
+                row.operator("crp.explain", text=f"You waited {r.wait_s:.2f} s", emboss=False,
+                             icon='TIME').topic = "wait"
+                col.label(text=f"(solve {r.time_s:.2f} s, scene {r.build_s:.2f} s)")
                 if r.backgrounds_s > 0:
                     col.label(text=f"Backgrounds {r.backgrounds_s:.1f} s (in the background)")
             if r.hint:
                 _wrap(layout.box(), context, r.hint, icon='ERROR')
         row = layout.row(align=True)
-        row.operator("crp.import_photos", text="Add Photos", icon='FILE_IMAGE')
+        row.operator("crp.import_photos", text="Add", icon='FILE_IMAGE')
         row.operator("crp.open_marking", text="Mark", icon='RESTRICT_SELECT_OFF')
         if len(crp.photos) >= 2 and context.window is not None:
-            row.operator("crp.side_by_side", text="Side by Side", icon='SPLIT_HORIZONTAL')
+            row.operator("crp.side_by_side", text="2 Photos", icon='SPLIT_HORIZONTAL')
 
 
 class CRP_PT_flagged(_Base):
@@ -343,7 +345,7 @@ class CRP_PT_flagged(_Base):
         if not len(r.flagged):
             layout.label(text="No mark flagged", icon='CHECKMARK')
             return
-        heads = layout.split(factor=0.55, align=True)
+        heads = layout.split(factor=0.58, align=True)
         head(heads, "Photo : Point", "flag_photo")
         right = heads.row(align=True)
         right.alignment = 'RIGHT'
@@ -355,8 +357,8 @@ class CRP_PT_flagged(_Base):
             return
         fl = r.flagged[i]
         box = layout.box()
-        box.label(text=f"Photo {fl.photo}, point {fl.point}: " + ("left out" if fl.excluded else "kept in"),
-                  icon='HIDE_ON' if fl.excluded else 'HIDE_OFF')
+        _wrap(box, context, f"Photo {fl.photo}, point {fl.point}: " + ("left out" if fl.excluded else "kept in"),
+              icon='HIDE_ON' if fl.excluded else 'HIDE_OFF')
         _wrap(box, context, (fl.reason or f"normalised residual w = {fl.w:.1f}") +
               f". Its residual is {fl.size:.2f} px (|v|, against the solution without it).")
         row = box.row(align=True)
@@ -499,7 +501,7 @@ class CRP_PT_photos(_Base):
     def draw(self, context):
         crp = _crp(context)
         layout = self.layout
-        heads = layout.split(factor=0.62, align=True)
+        heads = layout.split(factor=0.5, align=True)
         head(heads, "Photo", "photo_state")
         right = heads.row(align=True)
         right.alignment = 'RIGHT'

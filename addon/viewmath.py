@@ -125,6 +125,18 @@ def polyline_segments(polylines):
 # -- residual vectors that show whatever their size ---------------------------------------------------
 #: the longest residual vector drawn with the automatic exaggeration, in screen pixels
 AUTO_RESIDUAL_SCREEN_PX = 60.0
+#: no residual vector is drawn longer than this (screen pixels): a blunder's stays on the screen
+MAX_RESIDUAL_SCREEN_PX = 150.0
+
+
+def clip_segments(a, b, max_len):
+    """End points ``b`` moved toward ``a`` so that no segment is longer than ``max_len``."""
+    a = np.asarray(a, float).reshape(-1, 2)
+    b = np.asarray(b, float).reshape(-1, 2)
+    d = b - a
+    L = np.hypot(d[:, 0], d[:, 1])
+    f = np.where(L > max_len, max_len / np.maximum(L, 1e-300), 1.0)
+    return a + d * f[:, None]
 
 
 def auto_residual_scale(v_px, px_per_screen_px: float, target_screen_px: float = AUTO_RESIDUAL_SCREEN_PX,

@@ -211,3 +211,53 @@ def open_tab(area, tab="Photogrammetry", step=18):
             REPORT["actions"].append(("click", f"sidebar tab {tab}"))
             return True
     return False
+
+
+# -- the add-on's scenes -------------------------------------------------------------------------------
+def load_sample(area=None):
+    """Load the bundled sample (an operator, as its button does)."""
+    with override(area or area_of('VIEW_3D') or main_area()):
+        bpy.ops.crp.load_sample('INVOKE_DEFAULT')
+
+
+def solve(area=None, timeout=120.0):
+    """In a steps() generator: ``yield from solve()``: the modal Solve, waited for."""
+    from addon import operators
+    with override(area or area_of('VIEW_3D') or main_area()):
+        bpy.ops.crp.solve('INVOKE_DEFAULT')
+    yield from wait_for(lambda: not operators.solve_running(), timeout)
+
+
+def photo_to_screen(area, photo, xy_px):
+    """X screen coordinates of a photo pixel position in an Image Editor area."""
+    from addon import drawing
+    crp = bpy.context.scene.crp
+    reg = region_of(area)
+    vm = drawing.view_map(reg, drawing.photo_size(crp, photo, area.spaces.active.image))
+    rx, ry = vm.px_to_region(xy_px)
+    return screen_xy(reg, rx, ry)
+
+
+def click_photo(area, photo, xy_px, what="mark", modifiers=()):
+    """A real click on a photo pixel position in an Image Editor."""
+    click(*photo_to_screen(area, photo, xy_px), what=what, modifiers=modifiers)
+
+
+def show(area, photo_name, fit=True):
+    """Show a photo in an Image Editor area (as the photo list's button does)."""
+    from addon import marking
+    crp = bpy.context.scene.crp
+    with override(area):
+        marking.show_photo(bpy.context, area, crp, crp.photos[photo_name], fit=fit)
+
+
+def image_editor(create=True):
+    """The Image Editor (the main area turned into one when there is none), ready for marking."""
+    from addon import marking
+    a = area_of('IMAGE_EDITOR')
+    if a is None and create:
+        a = main_area()
+        a.type = 'IMAGE_EDITOR'
+    with override(a):
+        marking.prepare_image_editor(bpy.context, a)
+    return a
