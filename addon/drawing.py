@@ -158,7 +158,7 @@ def occluded(crp, photo, model, X0, pred_xy, pred_xyz, pred_names=()):
     pairs = [(m, p) for m, p in pairs if p is not None and p.solved]
     seen_xy = np.array([(m.x_px, m.y_px) for m, _p in pairs], float).reshape(-1, 2)
     seen_xyz = np.array([tuple(p.xyz) for _m, p in pairs], float).reshape(-1, 3)
-    meshes = _user_meshes()
+    meshes = [o for o in _user_meshes() if _can_hide(o, X0, pred_xyz, seen_xyz)]
     key = (photo.name, tuple(np.round(X0, 9)), np.asarray(pred_xyz).tobytes(), seen_xy.tobytes(),
            tuple((o.name, tuple(map(tuple, o.matrix_world))) for o in meshes))
     hit = _occ_cache.get(photo.name)
@@ -189,6 +189,22 @@ def _user_meshes():
                 and o.visible_get() and not any(c.get("crp_role") for c in o.users_collection):
             out.append(o)
     return out
+
+
+def _can_hide(obj, X0, pred_xyz, seen_xyz) -> bool:
+    """A mesh hides points as a surface in front of them: not when the camera is inside its
+    bounding box, nor when it holds most of the points inside it (the default cube round a
+    small object is not a model of it)."""
+    inv = np.array(obj.matrix_world.inverted())
+    box = np.array([tuple(v) for v in obj.bound_box], float)
+    lo, hi = box.min(axis=0), box.max(axis=0)
+
+    def inside(P):
+        P = np.asarray(P, float).reshape(-1, 3)
+        L = P @ inv[:3, :3].T + inv[:3, 3]
+        return np.all((L >= lo) & (L <= hi), axis=1)
+    pts = np.concatenate([np.asarray(pred_xyz, float).reshape(-1, 3), np.asarray(seen_xyz, float).reshape(-1, 3)])
+    return not inside(X0)[0] and not (len(pts) and inside(pts).mean() > 0.5)
 
 
 def _behind_meshes(meshes, X0, xyz, tolerance=0.02):
@@ -296,20 +312,28 @@ def draw_photo_overlay(context):
         if (st.show_predictions or st.show_epipolar) else None
     info = {}
 
-    # epipolar lines first (under everything)
+    # epipolar lines first (under everything): the active point's and the next click's, or all
     if geo and st.show_epipolar and geo["epipolar"]:
+        from . import marking
+        try:
+            upcoming = marking.suggest_name(crp, photo, ms=getattr(scene, "crp_marking", None))[0]
+        except (AttributeError, ValueError, RuntimeError):
+            upcoming = ""
+        lit = {active, upcoming}
         for bright in (False, True):
             segs = [viewmath.polyline_segments([vm.px_to_region(pl) for pl in curves])
-                    for name, curves in geo["epipolar"].items() if (name == active) == bright]
+                    for name, curves in geo["epipolar"].items() if (name in lit) == bright
+                    and (bright or st.epipolar_all)]
             segs = [s for s in segs if len(s)]
             if segs:
                 coords = np.concatenate(segs)
                 _lines(coords, _rep(COL_EPI_ACTIVE if bright else COL_EPI, len(coords)),
                        2.0 * ui if bright else 1.0 * ui, viewport)
-        if active in geo["epipolar"]:
-            pl = vm.px_to_region(geo["epipolar"][active][0])
-            mid = pl[len(pl) // 2]
-            _text(mid[0] + 6, mid[1] + 6, f"{active} (epipolar)", COL_EPI_ACTIVE, font_size)
+        for name in lit:
+            if name in geo["epipolar"]:
+                pl = vm.px_to_region(geo["epipolar"][name][0])
+                mid = pl[len(pl) // 2]
+                _text(mid[0] + 6, mid[1] + 6, f"{name} (epipolar)", COL_EPI_ACTIVE, font_size)
 
     marks = list(photo.marks)
     xy = np.array([(m.x_px, m.y_px) for m in marks], float).reshape(-1, 2)

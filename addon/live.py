@@ -298,6 +298,13 @@ def _collect(scene):
     crp.live.state = (f"{crp.live.start} solve in {crp.live.last_ms:.0f} ms: {n_or}/{len(crp.photos)} photos, "
                       f"RMS {crp.result.rms_px:.2f} px" + (f" ({info.get('why')})" if info.get("why") else ""))
     remember(scene, out)
+    if not crp.live.framed and n_or >= 2:  # the first solution: objects hiding it out of the way
+        from . import framing
+        try:
+            for msg in framing.hide_occluders(bpy.context, crp):
+                crp.live.state += "; " + msg
+        except (AttributeError, RuntimeError, ValueError):
+            pass
     _redraw()
 
 

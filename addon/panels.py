@@ -702,6 +702,8 @@ class CRP_PT_display(_Base):
         col.prop(st, "show_predictions")
         col.prop(st, "hide_occluded")
         col.prop(st, "show_epipolar")
+        if st.show_epipolar:
+            col.prop(st, "epipolar_all")
         col.prop(st, "show_residuals")
         col.prop(st, "residual_auto")
         if not st.residual_auto:

@@ -372,6 +372,9 @@ CRP_Settings.__annotations__.update({
     "hide_occluded": BoolProperty(name="Hide occluded predictions", default=True,
                                   description="Do not predict points hidden behind a surface: your meshes, or"
                                   " the solved points nearer to the camera around them"),
+    "epipolar_all": BoolProperty(name="All epipolar lines", default=False,
+                                 description="Draw the epipolar line of every point marked on one other photo;"
+                                 " off: only of the active point and of the point the next click takes"),
     "show_magnifier": BoolProperty(name="Magnifier", default=True,
                                    description="A zoomed view of the photo under the cursor while marking"),
     "magnifier_zoom": FloatProperty(name="Magnifier zoom", default=6.0, min=2.0, soft_max=20.0,
