@@ -261,3 +261,14 @@ def image_editor(create=True):
     with override(a):
         marking.prepare_image_editor(bpy.context, a)
     return a
+
+
+def reports():
+    """The messages the operators reported (the Info log), as text."""
+    try:
+        with override(area_of('VIEW_3D') or main_area()):
+            bpy.ops.ui.reports_to_textblock()
+    except RuntimeError as e:
+        return f"(no reports: {e})"
+    txt = next((t for t in bpy.data.texts if t.name.startswith("Recent Reports")), None)
+    return txt.as_string() if txt is not None else ""
