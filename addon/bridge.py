@@ -570,6 +570,11 @@ def solve_full(project: Project, **options):
     return live.solve(project, first=lambda p, **kw: solve(p, None, **kw), **options)
 
 
+def solver_package() -> str:
+    """The name the solver package was imported by (``solver`` or the extension's)."""
+    return live.__name__.rsplit(".", 1)[0]
+
+
 _warm = {"thread": None}
 
 

@@ -26,7 +26,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from . import bridge, jobs
+from . import blas, bridge, jobs
 from . import scene as crp_scene
 
 #: a point counts as hidden when a surface is hit before it by more than this fraction of its distance
@@ -262,7 +262,8 @@ def _background_task(scene, name, cache):
             return None
         pixels, camera = data
         progress("", 0.1)
-        return bridge.undistort_with(pixels, camera)
+        with blas.single_threaded():
+            return bridge.undistort_with(pixels, camera)
 
     def finish(und):
         if und is None:

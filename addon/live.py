@@ -28,7 +28,7 @@ import time
 import bpy
 import numpy as np
 
-from . import bridge, guide
+from . import blas, bridge, guide
 
 #: seconds after the last change before a live solve starts
 DEBOUNCE_S = 0.05
@@ -262,7 +262,8 @@ def _launch(scene):
 
     def work():
         try:
-            _state["out"] = bridge.live.resolve(project, previous, mark_mask=mask, cold_options=opts)
+            with blas.single_threaded():
+                _state["out"] = bridge.live.resolve(project, previous, mark_mask=mask, cold_options=opts)
         except Exception as e:  # noqa: BLE001 - shown in the panel
             _state["error"] = e
 
@@ -352,7 +353,16 @@ WARM_UP_AFTER_S = 1.0
 
 
 def _warm_up():
+    """The solver's imports, and its process for the full solves, made ready in the background."""
+    from . import worker
     bridge.warm_up()
+
+    def start():
+        try:
+            worker.start(bridge.solver_package())
+        except worker.WorkerUnavailable:
+            pass  # the full solve runs in a thread then
+    threading.Thread(target=start, name="crp-worker-start", daemon=True).start()
     return None
 
 
@@ -371,4 +381,6 @@ def unregister():
     for fn in (_tick, _warm_up):
         if bpy.app.timers.is_registered(fn):
             bpy.app.timers.unregister(fn)
+    from . import worker
+    worker.stop()
     forget()

@@ -12,7 +12,7 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from . import bridge, exif, framing, jobs, live
+from . import blas, bridge, exif, framing, jobs, live, worker
 from . import scene as crp_scene
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
@@ -300,6 +300,10 @@ def _report_result(op, crp, built=None):
         op.report({'WARNING'}, w if isinstance(w, str) else w.name)
 
 
+#: seconds between two looks at the solve's worker
+POLL_S = 0.2
+
+
 def solve_running() -> bool:
     return _running["op"] is not None
 
@@ -323,11 +327,21 @@ def _finish_solve(context, result, index, *, backgrounds_job=True) -> dict:
     built = apply_and_build(scene, result, index, backgrounds=not backgrounds_job)
     live.apply_gui(crp, result, index, live=False)
     live.remember(scene, result)
-    crp.result.build_s = time.perf_counter() - t
     framing.after_solve(context)
+    t3 = time.perf_counter()
+    crp.result.build_s = t3 - t
     if backgrounds_job:
         framing.queue_backgrounds(context)
     return built
+
+
+class SolveWork:
+    """The state a solve's worker thread shares with the operator (plain Python)."""
+
+    def __init__(self):
+        self.stop = False
+        self.stage, self.fraction = "starting", 0.0
+        self.result = self.error = None
 
 
 class CRP_OT_solve(Operator):
@@ -360,8 +374,9 @@ class CRP_OT_solve(Operator):
             return {'CANCELLED'}
         try:
             project, index, mask, protect = live.prepare(crp, full=True)
-            result = bridge.solve_full(project, mark_mask=mask, protect=protect,
-                                       **_solve_options(crp, context.scene, self.from_scratch))
+            with blas.single_threaded():
+                result = bridge.solve_full(project, mark_mask=mask, protect=protect,
+                                           **_solve_options(crp, context.scene, self.from_scratch))
             bridge.check_result(result)
             built = _finish_solve(context, result, index, backgrounds_job=False)
         except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
@@ -376,7 +391,8 @@ class CRP_OT_solve(Operator):
         if not self._start(context):
             return {'CANCELLED'}
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
+        self._timer = wm.event_timer_add(POLL_S, window=context.window)
+        self._shown = None
         wm.progress_begin(0, 100)
         _running["op"] = self
         wm.modal_handler_add(self)
@@ -395,20 +411,26 @@ class CRP_OT_solve(Operator):
             self.report({'ERROR'}, str(e))
             return False
         self._marks = _marks_key(project)
-        self._stop = False
-        self._stage, self._fraction = "starting", 0.0
-        self._result = self._error = None
+        # what the worker shares with this operator: a plain object, never the operator itself (a Blender
+        # struct: touching it from another thread stalls Blender's own thread for seconds)
+        w = self._work = SolveWork()
         options = _solve_options(crp, context.scene, self.from_scratch)
 
         def progress(stage, fraction):
-            self._stage, self._fraction = str(stage), float(fraction)
+            w.stage, w.fraction = str(stage), float(fraction)
 
         def work():
             try:
-                self._result = bridge.solve_full(project, mark_mask=mask, protect=protect, progress=progress,
-                                                should_stop=lambda: self._stop, **options)
+                try:  # in the solver's own process: a solve in this one would stall Blender's thread
+                    w.result = worker.call(bridge.solver_package(), "solve", progress=progress,
+                                           should_stop=lambda: w.stop, project=project, mark_mask=mask,
+                                           protect=protect, **options)
+                except worker.WorkerUnavailable:
+                    with blas.single_threaded():  # BLAS threads would take the CPU from Blender's thread
+                        w.result = bridge.solve_full(project, mark_mask=mask, protect=protect, progress=progress,
+                                                     should_stop=lambda: w.stop, **options)
             except Exception as e:  # noqa: BLE001 - reported to the user on the main thread
-                self._error = e
+                w.error = e
 
         self._thread = threading.Thread(target=work, name="crp-solve", daemon=True)
         self._thread.start()
@@ -424,23 +446,28 @@ class CRP_OT_solve(Operator):
 
     def modal(self, context, event):
         if event.type == 'ESC' and event.value == 'PRESS':
-            self._stop = True
+            self._work.stop = True
             return {'RUNNING_MODAL'}
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}  # Blender stays usable while it solves
         if self._thread.is_alive():
-            context.window_manager.progress_update(int(100 * min(max(self._fraction, 0.0), 1.0)))
-            if context.workspace is not None:
-                msg = "cancelling..." if self._stop else f"{self._stage} {100 * self._fraction:.0f} %"
-                context.workspace.status_text_set(f"Photogrammetry: solving, {msg} "
-                                                  f"({time.perf_counter() - self._t0:.1f} s)  Esc: cancel")
-            jobs.redraw_panels(context)  # the sidebars' progress bar (never the viewports: the solve needs the CPU)
+            w = self._work
+            pct = int(100 * min(max(w.fraction, 0.0), 1.0))
+            shown = (w.stop, w.stage, pct, int(time.perf_counter() - self._t0))
+            if shown != self._shown:  # only what changed is redrawn: the solve needs the CPU
+                self._shown = shown
+                context.window_manager.progress_update(pct)
+                if context.workspace is not None:
+                    msg = "cancelling..." if w.stop else f"{w.stage} {pct} %"
+                    context.workspace.status_text_set(f"Photogrammetry: solving, {msg} "
+                                                      f"({shown[3]} s)  Esc: cancel")
+                jobs.redraw_panels(context)  # the sidebars' progress bars, never the viewports
             return {'PASS_THROUGH'}
         return self._done(context)
 
     def _done(self, context):
         crp = _crp(context)
-        if not self._stop and self._error is None:
+        if not self._work.stop and self._work.error is None:
             try:
                 project, _index = bridge.project_from_scene(crp)
             except bridge.ProjectError:
@@ -451,15 +478,15 @@ class CRP_OT_solve(Operator):
                 if self._start(context):
                     return {'RUNNING_MODAL'}
         self._finish(context)
-        if self._stop:
+        if self._work.stop:
             self.report({'WARNING'}, "Solve cancelled: nothing was changed")
             return {'CANCELLED'}
-        if self._error is not None:
-            self.report({'ERROR'}, f"Solve failed: {self._error}")
+        if self._work.error is not None:
+            self.report({'ERROR'}, f"Solve failed: {self._work.error}")
             return {'CANCELLED'}
         try:
-            bridge.check_result(self._result)
-            built = _finish_solve(context, self._result, self._index)
+            bridge.check_result(self._work.result)
+            built = _finish_solve(context, self._work.result, self._index)
         except (ValueError, RuntimeError, OSError) as e:
             self.report({'ERROR'}, f"Solve failed: {e}")
             return {'CANCELLED'}
@@ -468,7 +495,7 @@ class CRP_OT_solve(Operator):
         return {'FINISHED'}
 
     def cancel(self, context):
-        self._stop = True
+        self._work.stop = True
         self._finish(context)
 
 

@@ -122,8 +122,8 @@ def network(context) -> guide.Network:
         net.hint = r.hint
     job = jobs.state()
     if operators.solve_running():
-        op = operators._running["op"]
-        net.busy = f"Solving: {getattr(op, '_stage', '')} {100 * getattr(op, '_fraction', 0.0):.0f} %"
+        w = getattr(operators._running["op"], "_work", None)
+        net.busy = f"Solving: {w.stage} {100 * w.fraction:.0f} %" if w is not None else "Solving"
     elif job is not None and job.name != "Undistorting backgrounds":
         net.busy = job.status()
     return net
@@ -135,7 +135,7 @@ def next_step(context) -> guide.Step:
 
 def draw_step(layout, context, step: guide.Step):
     box = layout.box()
-    box.label(text=step.title, icon=KIND_ICON.get(step.kind, 'INFO'))
+    _wrap(box, context, step.title, icon=KIND_ICON.get(step.kind, 'INFO'))
     _wrap(box, context, step.why)
     if step.operator and step.kind != "wait":
         op_mod, op_name = step.operator.split(".")
@@ -148,11 +148,11 @@ def draw_step(layout, context, step: guide.Step):
 def draw_progress(layout, context):
     """The work in progress: a bar, what it is doing, Esc."""
     from . import operators
-    op = operators._running["op"]
-    if op is not None:
+    w = getattr(operators._running["op"], "_work", None)
+    if w is not None:
         row = layout.row()
-        row.progress(factor=min(max(op._fraction, 0.0), 1.0), type='BAR',
-                     text=f"Solving: {op._stage} {100 * op._fraction:.0f} %  (Esc cancels)")
+        row.progress(factor=min(max(w.fraction, 0.0), 1.0), type='BAR',
+                     text=f"Solving: {w.stage} {100 * w.fraction:.0f} %  (Esc cancels)")
     job = jobs.state()
     if job is not None:
         row = layout.row()
@@ -559,16 +559,17 @@ class CRP_PT_cameras(_Base):
             _wrap(layout, context, "EXIF: " + " ".join(v for v in (cam.make, cam.model, cam.lens) if v) +
                   (f", {cam.exif_focal_mm:g} mm" if cam.exif_focal_mm > 0 else "") +
                   (f" (35 mm equivalent {cam.focal_35mm:g} mm)" if cam.focal_35mm > 0 else ""), icon='INFO')
+        guessed = cam.get("crp_first_guess") == "guess" and not cam.sensor
         row = layout.row(align=True)
-        row.label(text=cam.sensor or "Sensor: not known (pixel size guessed)",
-                  icon='CHECKMARK' if cam.sensor else 'ERROR')
+        row.label(text=cam.sensor or ("Sensor not known: pixel size guessed" if guessed else
+                                      f"Sensor {cam.width_px * cam.pixel_mm:.2f} x {cam.height_px * cam.pixel_mm:.2f}"
+                                      " mm"), icon='ERROR' if guessed else 'CHECKMARK')
         row.operator("crp.camera_set_sensor", text="Pick", icon='VIEWZOOM').camera = cam.name
         col = layout.column(align=True)
         row = col.row(align=True)
-        row.prop(cam, "width_px", text="Width (px)")
-        row.prop(cam, "height_px", text="Height (px)")
-        col.prop(cam, "pixel_mm", text="Pixel size (mm)")
-        col.label(text=f"Sensor {cam.width_px * cam.pixel_mm:.2f} x {cam.height_px * cam.pixel_mm:.2f} mm")
+        row.prop(cam, "width_px", text="W (px)")
+        row.prop(cam, "height_px", text="H (px)")
+        col.prop(cam, "pixel_mm", text="Pixel (mm)")
         if cam.solved:
             box = layout.box()
             box.label(text="Solved calibration (± std)", icon='CHECKMARK')

@@ -437,3 +437,19 @@ def test_solve_reports_the_time_waited(crp):
     assert bpy.ops.crp.solve() == {'FINISHED'}
     r = crp.result
     assert 0 < r.time_s <= r.wait_s and r.build_s >= 0 and not r.live
+
+
+def test_the_solver_process_gives_the_same_result_and_stops(tmp_path):
+    """addon/worker.py: solver.live.solve in its own process returns the in-process
+    result (the same sigma0 and points, pickled in double precision), reports
+    progress, and a stop request ends it with a cancelled solve."""
+    from addon import worker
+    P, _truth = simulate.ring_network(10, 30, sigma_px=0.3, rng=2, estimate=("c", "x0", "y0", "k1"))
+    here = bridge.live.solve(P)
+    stages = []
+    there = worker.call(bridge.solver_package(), "solve", progress=lambda s, f: stages.append(s), project=P)
+    assert type(there).__name__ == "Result" and there.sigma0 == pytest.approx(here.sigma0, rel=1e-9)
+    assert np.array_equal(there.xyz, here.xyz) and "adjustment" in stages
+    stopped = worker.call(bridge.solver_package(), "solve", should_stop=lambda: True, project=P)
+    assert "cancelled" in stopped.message or not stopped.converged
+    worker.stop()
