@@ -856,11 +856,12 @@ class CRP_OT_side_by_side(Operator):
                                        region=next(r for r in base.regions if r.type == 'WINDOW')):
                 bpy.ops.screen.area_split(direction='VERTICAL', factor=0.5)
             new = [a for a in screen.areas if a.as_pointer() not in before]
-            editors = sorted([base] + new, key=lambda a: a.x)
-            for a in editors:
-                a.type = 'IMAGE_EDITOR'
-                prepare_image_editor(context, a, sidebar=False)
-            editors[-1].spaces.active.show_region_ui = True
+            if not new:
+                self.report({'ERROR'}, "the Image Editor is too small to split")
+                return {'CANCELLED'}
+            new[0].type = 'IMAGE_EDITOR'
+            prepare_image_editor(context, new[0], sidebar=False)
+            editors = [new[0], base]  # the reference in the new half, the photo where it was
         show_photo(context, editors[0], crp, left)
         show_photo(context, editors[-1], crp, right)
         _set_active_photo(crp, right)
