@@ -176,9 +176,14 @@ def remembered(scene):
     return _state["previous"] if scene is not None and _state["scene"] == scene.as_pointer() else None
 
 
-def remember(scene, result) -> None:
-    """The solution the next live solve starts from."""
+def remember(scene, result, *, current=False) -> None:
+    """The solution the next live solve starts from; ``current``: it is the solution of the
+    marks as they are (a full solve), so no live solve is due."""
     _state.update(previous=result, scene=scene.as_pointer() if scene is not None else None)
+    if current:
+        _state["solving_gen"] = _state["gen"]
+        if bpy.app.timers.is_registered(_tick):
+            bpy.app.timers.unregister(_tick)
 
 
 # -- the live loop -------------------------------------------------------------------------------------

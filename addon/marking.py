@@ -799,6 +799,71 @@ class CRP_OT_mark_use(Operator):
         return {'FINISHED'}
 
 
+#: a prediction from a young network (lens not calibrated yet) can be tens of pixels off: its target
+#: is searched this many times the tool's refine radius around it (well inside a target grid's spacing)
+PREDICTION_SEARCH_FACTOR = 2.5
+
+
+class CRP_OT_accept_predictions(Operator):
+    """Mark every predicted point of a photo where the solution predicts it, refined on the target under it (the
+    tool's Refine); a prediction where no target is found is left alone"""
+    bl_idname = "crp.accept_predictions"
+    bl_label = "Mark the Predicted Points"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    photo: StringProperty(name="Photo", description="Empty: the photo in the Image Editor, else the active photo")
+    all_photos: BoolProperty(name="All photos", default=False, description="Every oriented photo")
+    kind: EnumProperty(name="Refine", items=REFINE_ITEMS, default='BLOB')
+    radius: FloatProperty(name="Search radius (px)", default=12.0, min=3.0)
+
+    @classmethod
+    def poll(cls, context):
+        crp = getattr(context.scene, "crp", None)
+        return crp is not None and any(ph.oriented for ph in crp.photos)
+
+    def invoke(self, context, event):
+        ms = _settings(context)
+        if ms is not None:
+            self.kind, self.radius = ms.refine, PREDICTION_SEARCH_FACTOR * ms.refine_radius
+        st = _editor_state(context)
+        if st is not None and not self.photo:
+            self.photo = st[1].name
+        return self.execute(context)
+
+    def execute(self, context):
+        crp = context.scene.crp
+        photos = [ph for ph in crp.photos if ph.oriented] if self.all_photos else [_photo(crp, self.photo)]
+        added, missed = 0, 0
+        for photo in photos:
+            if photo is None or not photo.oriented:
+                continue
+            geo = drawing.overlay_geometry(crp, photo, want_epipolar=False)
+            w, h = drawing.photo_size(crp, photo)
+            for name, (x, y) in zip(geo["pred_names"], geo["pred_xy"]):
+                if not (self.radius <= x <= w - self.radius and self.radius <= y <= h - self.radius):
+                    continue
+                if self.kind != 'NONE':
+                    try:
+                        x, y = refine_position(crp, photo, (x, y), self.kind, self.radius)
+                    except ValueError:
+                        missed += 1
+                        continue
+                k = photo.find_mark(name)
+                if k < 0:
+                    m = photo.marks.add()
+                    m.point, m.sigma_px = name, crp.settings.default_sigma_px
+                    k = len(photo.marks) - 1
+                m = photo.marks[k]
+                m.x_px, m.y_px = float(x), float(y)
+                reset_solved(m)
+                added += 1
+        self.report({'INFO'}, f"marked {added} predicted point(s)" + (f"; no target found at {missed}" if missed
+                                                                         else ""))
+        if added:
+            _changed(context)
+        return {'FINISHED'} if added else {'CANCELLED'}
+
+
 class CRP_OT_photo_step(Operator):
     """Show the next (or previous) photo in this Image Editor (Page Down / Page Up)"""
     bl_idname = "crp.photo_step"
@@ -921,7 +986,8 @@ class CRP_MarkTool(WorkSpaceTool):
     bl_label = "Mark Points"
     bl_description = ("Photogrammetry: click to mark a point (named after the prediction, the epipolar line or the"
                       " previous photo), click a mark to drag it; Ctrl+click a new point; X delete, F2 rename,"
-                      " R refine, D leave out / use, Page Up/Down the previous/next photo")
+                      " R refine, D leave out / use, Shift+A mark all predicted points, Page Up/Down the"
+                      " previous/next photo")
     bl_icon = "ops.generic.cursor"
     bl_widget = None
     bl_keymap = (
@@ -933,6 +999,7 @@ class CRP_MarkTool(WorkSpaceTool):
         ("crp.mark_rename", {"type": 'F2', "value": 'PRESS'}, None),
         ("crp.mark_refine", {"type": 'R', "value": 'PRESS'}, None),
         ("crp.mark_use", {"type": 'D', "value": 'PRESS'}, {"properties": [("action", 'TOGGLE')]}),
+        ("crp.accept_predictions", {"type": 'A', "value": 'PRESS', "shift": True}, None),
         ("crp.photo_step", {"type": 'PAGE_DOWN', "value": 'PRESS'}, {"properties": [("step", 1)]}),
         ("crp.photo_step", {"type": 'PAGE_UP', "value": 'PRESS'}, {"properties": [("step", -1)]}),
         ("crp.mark_hover", {"type": 'MOUSEMOVE', "value": 'ANY'}, None),
@@ -1021,8 +1088,8 @@ _HANDLERS = (("load_post", _clear_grey_cache), ("load_post", _after_load), ("und
 
 
 classes = (CRP_MarkingSettings, CRP_OT_mark_add, CRP_OT_mark_delete, CRP_OT_mark_rename, CRP_OT_mark_refine,
-           CRP_OT_show_mark, CRP_OT_mark_click, CRP_OT_mark_hover, CRP_OT_mark_use, CRP_OT_photo_step,
-           CRP_OT_side_by_side)
+           CRP_OT_show_mark, CRP_OT_mark_click, CRP_OT_mark_hover, CRP_OT_mark_use, CRP_OT_accept_predictions,
+           CRP_OT_photo_step, CRP_OT_side_by_side)
 
 _tool_registered = False
 

@@ -326,7 +326,7 @@ def _finish_solve(context, result, index, *, backgrounds_job=True) -> dict:
     t = time.perf_counter()
     built = apply_and_build(scene, result, index, backgrounds=not backgrounds_job)
     live.apply_gui(crp, result, index, live=False)
-    live.remember(scene, result)
+    live.remember(scene, result, current=True)
     framing.after_solve(context)
     t3 = time.perf_counter()
     crp.result.build_s = t3 - t

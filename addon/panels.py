@@ -172,7 +172,7 @@ class CRP_UL_photos(UIList):
         sub.alignment = 'RIGHT'
         sub.label(text=f"{len(item.marks)}")
         if item.oriented:
-            sub.label(text=f"{item.rms_px:.2f} px", icon='CHECKMARK')
+            sub.label(text=f"{item.rms_px:.2f}", icon='CHECKMARK')
         else:
             sub.label(text="", icon='ERROR' if item.reason else 'BLANK1')
 
@@ -458,6 +458,18 @@ class CRP_PT_marking(_Base):
         if photo is None:
             layout.label(text="Show a photo of the project here", icon='INFO')
             return
+        from . import marking
+        if photo.oriented:
+            row = layout.row(align=True)
+            factor = marking.PREDICTION_SEARCH_FACTOR
+            op = row.operator("crp.accept_predictions", text="Mark Predicted (Shift A)", icon='PIVOT_BOUNDBOX')
+            op.photo = photo.name
+            if ms is not None:
+                op.kind, op.radius = ms.refine, factor * ms.refine_radius
+            op = row.operator("crp.accept_predictions", text="All Photos")
+            op.all_photos = True
+            if ms is not None:
+                op.kind, op.radius = ms.refine, factor * ms.refine_radius
         from . import marking
         name, why = marking.suggest_name(crp, photo, ms=ms)
         _wrap(layout, context, f"Next click: point {name} ({why})", icon='FORWARD')

@@ -453,3 +453,23 @@ def test_the_solver_process_gives_the_same_result_and_stops(tmp_path):
     stopped = worker.call(bridge.solver_package(), "solve", should_stop=lambda: True, project=P)
     assert "cancelled" in stopped.message or not stopped.converged
     worker.stop()
+
+
+def test_mark_the_predicted_points_refined_on_the_targets(crp):
+    """The sample solved, IMG_05's marks of six points removed: Mark the Predicted Points
+    puts them back, refined on the photo's targets, within 0.3 px of the measured marks."""
+    sample(crp)
+    crp.live.enabled = False
+    assert bpy.ops.crp.solve() == {'FINISHED'}
+    ph = crp.photos["IMG_05"]
+    ph.image = bpy.data.images.load(os.path.join(SAMPLE, "photos", "IMG_05.jpg"), check_existing=True)
+    gone = {}
+    for k in (0, 2, 4, 6, 8, 10):
+        m = ph.marks[k]
+        gone[m.point] = (m.x_px, m.y_px)
+    for name in gone:
+        ph.marks.remove(ph.find_mark(name))
+    assert bpy.ops.crp.accept_predictions(photo="IMG_05", kind='BRIGHT', radius=10.0) == {'FINISHED'}
+    back = {m.point: (m.x_px, m.y_px) for m in ph.marks if m.point in gone}
+    assert set(back) == set(gone)
+    assert max(np.hypot(back[n][0] - gone[n][0], back[n][1] - gone[n][1]) for n in gone) < 0.3

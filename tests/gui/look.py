@@ -20,6 +20,7 @@ OUT = os.environ.get("CRP_SCREENS", os.path.join(REPO, "out", "screens"))
 sys.path.insert(0, REPO)
 try:
     import numpy  # noqa: F401  (official Blender builds bundle numpy)
+    import scipy  # noqa: F401  (the extension bundles it; Debian's Blender has none)
 except ImportError:
     # Debian's Blender in blender-matrix has no numpy: borrow the bpy venv's (same Python 3.13)
     import glob

@@ -22,6 +22,7 @@ sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.join(REPO, "tests"))
 try:
     import numpy  # noqa: F401
+    import scipy  # noqa: F401  (the extension bundles it; Debian's Blender has none)
 except ImportError:  # Debian's Blender in blender-matrix: borrow the bpy venv's packages (same Python)
     import glob
     sys.path += glob.glob("/opt/bpy/lib/python3*/site-packages")
@@ -93,19 +94,20 @@ def steps():
     check("import", len(crp.photos) == 8 and len(STATE["marks"]) == len(P.marks), f"{len(STATE['marks'])} marks")
     yield 0.5
 
-    # 1. Esc cancels a (slow) solve and changes nothing
-    real_solve = bridge.solve
+    # 1. Esc cancels a (slow) solve and changes nothing (the solve runs in the solver's process: addon/worker.py)
+    from addon import worker
+    real_call = worker.call
 
-    def slow(project, settings=None, *, progress=None, should_stop=None, **kw):
+    def slow(package, name, *, progress=None, should_stop=None, **kw):
         for k in range(400):
             if should_stop and should_stop():
                 return None
             if progress:
                 progress("adjustment", k / 400)
             time.sleep(0.05)
-        return real_solve(project, settings, progress=progress, should_stop=should_stop, **kw)
+        return real_call(package, name, progress=progress, should_stop=should_stop, **kw)
 
-    bridge.solve = slow
+    worker.call = slow
     with override():
         r = bpy.ops.crp.solve('INVOKE_DEFAULT')
     log("invoke", r)
@@ -118,7 +120,7 @@ def steps():
     t0 = time.time()
     while operators._running["op"] is not None and time.time() - t0 < 10:
         yield 0.2
-    bridge.solve = real_solve
+    worker.call = real_call
     crp = bpy.context.scene.crp
     check("esc_cancels", running and operators._running["op"] is None and not crp.result.valid
           and not our_objects() and marks_of(crp) == STATE["marks"], f"was running: {running} {status}")
