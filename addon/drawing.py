@@ -1,21 +1,32 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Overlays in the Image Editor (gpu + blf): marks, predictions, epipolar lines, residuals.
+"""Overlays in the Image Editor (gpu + blf): marks, predictions, epipolar lines, residuals,
+the magnifier and the status lines.
 
 Drawn in region pixels ('POST_PIXEL') over every Image Editor showing a photo
 of ``scene.crp``:
 
 * marks: a cross in a circle with the point's name; the active point is
   highlighted (on every photo), the photo's active mark is drawn thicker,
-  flagged marks get a red ring, unused marks are grey;
+  flagged marks get a red ring, marks left out of the solution (by the solve
+  or by hand) are grey and struck through;
 * predictions (once the photo is oriented): every solved point not yet marked
   on this photo, where the solution says it is (a small diamond with its name
-  in blue; one click with the marking tool accepts it);
+  in blue), except those hidden behind a surface (:func:`occluded`: the
+  user's meshes, the marked points nearer to the camera around them, or a
+  surface facing away);
 * epipolar lines: for a point marked on exactly one other oriented photo and
   not here, the image of that mark's ray, through the distortion of the
-  solved camera (the active point's line bright, others faint);
+  solved camera: the active point's and the next click's (all of them with
+  Display > All epipolar lines);
 * residual vectors after a solve, from the mark toward the adjusted position,
-  exaggerated by ``settings.residual_scale`` and coloured by size relative to
-  the mark's sigma (green < 2, yellow < 4, red above).
+  coloured by size relative to the mark's sigma (green < 2, yellow < 4, red
+  above), exaggerated so that the largest is about 60 screen pixels long at
+  any zoom (or by ``settings.residual_scale``);
+* the magnifier: the photo around the cursor at ``magnifier_zoom`` screen
+  pixels per photo pixel, beside the cursor (``HOVER`` is set by the tool's
+  mouse-move key and while dragging a mark);
+* status lines: the photo, the residual scale, the name the next click takes
+  and why, the live solve.
 
 The geometry (which points to predict, the epipolar curves) lives in
 :func:`overlay_geometry` so the marking tool hits the same targets it sees.

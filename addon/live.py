@@ -266,9 +266,14 @@ def _launch(scene):
     _state.update(solving_gen=gen, snapshot=(project, index, mask), out=None, error=None, t0=time.perf_counter())
 
     def work():
+        from . import worker
         try:
-            with blas.single_threaded():
-                _state["out"] = bridge.live.resolve(project, previous, mark_mask=mask, cold_options=opts)
+            try:  # in the solver's process (a cold start is seconds of Python: here it would stall Blender)
+                _state["out"] = worker.call(bridge.solver_package(), "resolve", project=project, previous=previous,
+                                            mark_mask=mask, cold_options=opts)
+            except worker.WorkerUnavailable:
+                with blas.single_threaded():
+                    _state["out"] = bridge.live.resolve(project, previous, mark_mask=mask, cold_options=opts)
         except Exception as e:  # noqa: BLE001 - shown in the panel
             _state["error"] = e
 

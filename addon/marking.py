@@ -5,23 +5,33 @@ The tool ("Mark Points", in the Image Editor's toolbar in View mode) binds
 only what it needs; everything else (wheel and Ctrl+MMB zoom, MMB pan,
 numpad zoom, Home) passes through to the editor as usual.
 
-* click: on a mark: select it (its point becomes the active point) and drag
-  it (Shift while dragging: ten times finer); on a predicted point: accept
-  it (a mark of that point where it was predicted, refined if asked);
-  elsewhere: a new mark, named by the tool's naming rule (the active point
-  when it is not yet marked on this photo, else the next free name; or
-  always the next free name; or always the active point);
+* click: on a mark: select it (its point becomes the active point; other
+  Image Editors pan to the same point) and drag it (Shift while dragging: ten
+  times finer); next to a predicted point: a mark of that point where the
+  click is (refined if asked; Snap to the prediction puts it on the
+  prediction); elsewhere: a new mark named by the tool's rule, by default
+  Follow (:func:`suggest_name`): a point picked in the list, else the point
+  whose epipolar line passes under the click, else the next point of the
+  previous photo not yet marked here, else the next free name;
 * Ctrl+click: a new mark with the next free name, whatever is under the cursor;
 * X / Delete: delete the mark under the cursor (or the active mark);
-* F2: rename the mark under the cursor (or the active mark);
-* R: refine the mark under the cursor (or the active mark) on a circular
-  target or a corner (solver.sensor.targets).
+* F2: rename the mark under the cursor (the name field opens in edit mode);
+* R: refine the mark under the cursor on a circular target or a corner
+  (solver.sensor.targets);
+* D: leave the mark out of the solve, or use it again;
+* Shift+A: mark every predicted point of the photo, refined on its target;
+* Page Down / Page Up: the next / previous photo in this editor;
+* mouse move: the magnifier follows the cursor.
 
-Clicks are converted from region to pixel coordinates in floating point
-(addon/viewmath.py), so at high zoom a mark is placed to a fraction of a pixel.
-Operators that change marks take the photo and point by name and also run
-from scripts and headless (``crp.mark_add``, ``crp.mark_delete``,
-``crp.mark_rename``, ``crp.mark_refine``, ``crp.show_mark``).
+Every change of the marks starts a live solve (addon/live.py).  Clicks are
+converted from region to pixel coordinates in floating point
+(addon/viewmath.py), so at high zoom a mark is placed to a fraction of a
+pixel.  Operators that change marks take the photo and point by name and also
+run from scripts and headless (``crp.mark_add``, ``crp.mark_delete``,
+``crp.mark_rename``, ``crp.mark_refine``, ``crp.mark_use``,
+``crp.accept_predictions``, ``crp.show_mark``).  Blender keeps the active
+tool's name in a workspace but not its key map: the tool is picked again
+after a file load, an undo and a workspace switch (:func:`reactivate_tool`).
 """
 from __future__ import annotations
 
@@ -250,6 +260,22 @@ def _ui_scale(context):
     return context.preferences.system.ui_scale
 
 
+def aim_at_cursor(op, context, event) -> int:
+    """An operator with ``photo`` and ``point`` aimed at the mark under the cursor in the
+    Image Editor (``point`` left as it is when there is none); returns the mark's index or -1."""
+    st = _editor_state(context)
+    if st is None:
+        return -1
+    _crp_, photo, vm = st
+    ms = _settings(context)
+    k = _mark_under_cursor(photo, vm, (event.mouse_region_x, event.mouse_region_y),
+                           (ms.pick_radius if ms else 10) * _ui_scale(context))
+    op.photo = photo.name
+    if k >= 0:
+        op.point = photo.marks[k].point
+    return k
+
+
 def _redraw(context):
     drawing.tag_redraw_image_editors(context)
 
@@ -318,15 +344,7 @@ class CRP_OT_mark_delete(Operator):
         return getattr(context.scene, "crp", None) is not None
 
     def invoke(self, context, event):
-        st = _editor_state(context)
-        if st is not None:
-            crp, photo, vm = st
-            ms = _settings(context)
-            k = _mark_under_cursor(photo, vm, (event.mouse_region_x, event.mouse_region_y),
-                                   (ms.pick_radius if ms else 10) * _ui_scale(context))
-            self.photo = photo.name
-            if k >= 0:
-                self.point = photo.marks[k].point
+        aim_at_cursor(self, context, event)
         return self.execute(context)
 
     def execute(self, context):
@@ -764,15 +782,8 @@ class CRP_OT_mark_use(Operator):
                 " flagged again"}[props.action]
 
     def invoke(self, context, event):
-        st = _editor_state(context)
-        if st is not None and not self.point:
-            crp, photo, vm = st
-            ms = _settings(context)
-            k = _mark_under_cursor(photo, vm, (event.mouse_region_x, event.mouse_region_y),
-                                   (ms.pick_radius if ms else 10) * _ui_scale(context))
-            self.photo = photo.name
-            if k >= 0:
-                self.point = photo.marks[k].point
+        if not self.point:
+            aim_at_cursor(self, context, event)
         return self.execute(context)
 
     def execute(self, context):

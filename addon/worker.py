@@ -17,13 +17,13 @@ raises :class:`WorkerUnavailable` and the caller solves in its thread.
 from __future__ import annotations
 
 import os
-import pickle
-import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+
+from .worker_child import read_frame, write_frame
 
 CHILD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "worker_child.py")
 #: seconds between two looks at should_stop() while the child works
@@ -60,25 +60,11 @@ def _start(package: str):
                              stderr=subprocess.DEVNULL, env=env, creationflags=flags)
     except OSError as e:
         raise WorkerUnavailable(f"cannot start {exe}: {e}") from e
-    ready = _read(p.stdout)
+    ready = read_frame(p.stdout)
     if not ready or ready[0] != "ready":
         p.kill()
         raise WorkerUnavailable("the solver process did not start (numpy or scipy missing for this Python?)")
     return p
-
-
-def _read(stream):
-    head = stream.read(4)
-    if len(head) < 4:
-        return None
-    (n,) = struct.unpack(">I", head)
-    return pickle.loads(stream.read(n))
-
-
-def _write(stream, obj):
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(struct.pack(">I", len(data)) + data)
-    stream.flush()
 
 
 def start(package: str) -> None:
@@ -109,9 +95,9 @@ def call(package: str, name: str, *, progress=None, should_stop=None, **kwargs):
         watcher = threading.Thread(target=watch, name="crp-stop-watch", daemon=True)
         watcher.start()
         try:
-            _write(p.stdin, (name, kwargs, stop_file))
+            write_frame(p.stdin, (name, kwargs, stop_file))
             while True:
-                msg = _read(p.stdout)
+                msg = read_frame(p.stdout)
                 if msg is None:
                     _proc["p"] = None
                     raise RuntimeError("the solver process ended unexpectedly")

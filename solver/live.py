@@ -229,7 +229,7 @@ def mark_rays(project: Project, start: Result, sel: np.ndarray) -> np.ndarray:
     return rays(start.R[m.photo[sel]], d)
 
 
-def resolve(project: Project, previous: Result | None, *, mark_mask=None, should_stop=None,
+def resolve(project: Project, previous: Result | None, *, mark_mask=None, progress=None, should_stop=None,
             max_iterations: int = LIVE_ITERATIONS, cold_options=None, **options) -> Result:
     """The solution of ``project`` after a small change, from ``previous``: a warm
     start and a few iterations without precision and blunder detection, or a
@@ -241,11 +241,11 @@ def resolve(project: Project, previous: Result | None, *, mark_mask=None, should
     keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool)
     start, why, n_new = warm_start(project, previous, keep)
     if start is None:
-        r = _cold(project, keep, should_stop=should_stop, **(cold_options or {}))
+        r = _cold(project, keep, progress=progress, should_stop=should_stop, **(cold_options or {}))
         r.live = {"start": "cold", "why": why, "new_points": 0, "seconds": time.perf_counter() - t0}
         return r
-    r = adjust(project, start, should_stop=should_stop, mark_mask=keep, max_iterations=max_iterations,
-               precision=False, blunders=False, **options)
+    r = adjust(project, start, progress=progress, should_stop=should_stop, mark_mask=keep,
+               max_iterations=max_iterations, precision=False, blunders=False, **options)
     if r.message.startswith("diverged") or not r.photo_ok.any():
         why = f"the warm start did not hold ({r.message})"
         r = _cold(project, keep, should_stop=should_stop, **(cold_options or {}))

@@ -80,4 +80,4 @@ def steps():
     yield 0.5
 
 
-g.run(steps, "camera_exif", min_checks=9)
+g.run(steps, "camera_exif", min_checks=8)

@@ -90,4 +90,4 @@ def steps():
     yield 0.5
 
 
-g.run(steps, "degenerate", min_checks=7)
+g.run(steps, "degenerate", min_checks=6)

@@ -78,8 +78,9 @@ def override(area=None, region=None):
 
 
 def screen_xy(region, rx, ry):
-    """Region coordinates (origin bottom-left, y up) -> X screen coordinates (y down)."""
-    return int(round(region.x + rx)), int(round(window().height - (region.y + ry)))
+    """Region coordinates (origin bottom-left, y up) -> X screen coordinates (y down): the
+    pixel row r from the bottom is row height - 1 - r from the top."""
+    return int(round(region.x + rx)), int(round(window().height - 1 - (region.y + ry)))
 
 
 def region_centre(region):
@@ -261,14 +262,3 @@ def image_editor(create=True):
     with override(a):
         marking.prepare_image_editor(bpy.context, a)
     return a
-
-
-def reports():
-    """The messages the operators reported (the Info log), as text."""
-    try:
-        with override(area_of('VIEW_3D') or main_area()):
-            bpy.ops.ui.reports_to_textblock()
-    except RuntimeError as e:
-        return f"(no reports: {e})"
-    txt = next((t for t in bpy.data.texts if t.name.startswith("Recent Reports")), None)
-    return txt.as_string() if txt is not None else ""

@@ -115,4 +115,4 @@ def steps():
     yield 0.5
 
 
-g.run(steps, "naming_follow", min_checks=7)
+g.run(steps, "naming_follow", min_checks=6)

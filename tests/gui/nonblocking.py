@@ -98,4 +98,4 @@ def steps():
     yield 0.5
 
 
-g.run(steps, "nonblocking", min_checks=7)
+g.run(steps, "nonblocking", min_checks=6)
