@@ -26,7 +26,7 @@ import numpy as np
 # The add-on's one door into the solver: every solver module it uses is imported here.
 try:  # inside the installed extension (the solver is the add-on's sibling package)
     from .. import solver
-    from ..solver import live  # GUI: warm re-solves and the full solve without flagged marks
+    from ..solver import live, worker as solver_worker  # GUI: live re-solves, the solver's process
     from ..solver.sensor import camera as _cm, targets, undistort as _undist
     from ..solver.geometry import epipolar, rotation as _rot
     from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
@@ -34,7 +34,7 @@ try:  # inside the installed extension (the solver is the add-on's sibling packa
     from ..solver.project import PARAM_KEYS, PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
 except ImportError:  # a source checkout, with the repository root on sys.path
     import solver
-    from solver import live  # GUI: warm re-solves and the full solve without flagged marks
+    from solver import live, worker as solver_worker  # GUI: live re-solves, the solver's process
     from solver.sensor import camera as _cm, targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
     from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables

@@ -173,6 +173,7 @@ def frame_views(context, crp) -> int:
             o.select_set(False)
         for o in objs:
             o.select_set(True)
+        vl.update()  # objects made by this solve: View Selected reads their evaluated positions
         for win in context.window_manager.windows:
             for area in win.screen.areas:
                 if area.type != 'VIEW_3D' or area.spaces.active.region_3d.view_perspective == 'CAMERA':

@@ -172,9 +172,11 @@ def next_step(net: Network) -> Step:
                     f" {net.rms_px:.2f} px). The live solve has no standard deviations and no blunder check:"
                     " Solve gives both and builds the scene.", "crp.solve", "Solve", "todo")
     if net.excluded:
-        return Step(f"Review the {net.excluded} flagged marks",
-                    f"They were left out of the solution: each residual is more than 4 times its standard"
-                    f" deviation. Show each one: move it onto its target, or Use Again if it is right.",
+        one = net.excluded == 1
+        return Step(f"Review the {net.excluded} flagged mark{'' if one else 's'}",
+                    f"{'It was' if one else 'They were'} left out of the solution: "
+                    f"{'its' if one else 'each'} residual is more than 4 times its standard deviation. Show"
+                    f" {'it' if one else 'each one'}: move it onto its target, or Use Again if it is right.",
                     "", "", "review")
     return Step("Solved", f"All {len(net.photos)} photos oriented, {len(net.solved)} points; σ0 {net.sigma0:.2f},"
                 f" RMS {net.rms_px:.2f} px" + (f", {net.flagged_kept} flagged marks kept in" if net.flagged_kept

@@ -3,7 +3,7 @@
 
 Blender runs Python add-ons' threads under one interpreter lock: a solve of
 seconds in a thread stalled Blender's own thread for seconds at a time.  So
-the add-on keeps one helper process (addon/worker_child.py, started with
+the add-on keeps one helper process (solver/worker.py, started with
 Blender's Python the first time it is needed and kept for the next solves: no
 import cost after the first) and sends it the project; the result comes back
 by pickle, arrays in double precision.  The call blocks the calling thread
@@ -23,9 +23,9 @@ import tempfile
 import threading
 import time
 
-from .worker_child import read_frame, write_frame
+from .bridge import solver_worker
 
-CHILD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "worker_child.py")
+read_frame, write_frame = solver_worker.read_frame, solver_worker.write_frame
 #: seconds between two looks at should_stop() while the child works
 STOP_POLL_S = 0.1
 
@@ -49,14 +49,15 @@ def _start(package: str):
     exe = python_executable()
     if not exe or not os.path.exists(exe):
         raise WorkerUnavailable("no Python executable to run the solver in")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(solver_worker.__file__)))
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in sys.path if p])
     for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[k] = "1"  # small dense systems: more BLAS threads only spin
     flags = getattr(subprocess, "CREATE_NO_WINDOW", 0)
     try:
-        p = subprocess.Popen([exe, "-u", CHILD, root, package], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        p = subprocess.Popen([exe, "-u", "-m", "solver.worker", root, package], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE,
                              stderr=subprocess.DEVNULL, env=env, creationflags=flags)
     except OSError as e:
         raise WorkerUnavailable(f"cannot start {exe}: {e}") from e

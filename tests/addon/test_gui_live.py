@@ -268,7 +268,7 @@ def test_guide_steps_in_order():
     n.result, n.sigma0, n.rms_px = "live", 1.1, 0.3
     assert "Solve" in guide.next_step(n).title
     n.result, n.excluded = "full", 2
-    assert guide.next_step(n).title == "Review the 2 flagged marks"
+    assert guide.next_step(n).title == "Review the 2 flagged marks"  # plural; one: "mark"
     n.excluded = 0
     assert guide.next_step(n).kind == "done"
 

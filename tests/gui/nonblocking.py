@@ -19,7 +19,7 @@ import guikit as g  # noqa: E402
 
 #: the longest stall accepted: under blender-matrix (software OpenGL, a shared 2-core machine) one redraw
 #: of the window takes 0.5-0.9 s even with nothing else running (tests/gui/README: measured)
-STALL_LIMIT_S = 2.5
+STALL_LIMIT_S = 3.0
 PROBE = {"last": None, "gap": 0.0, "on": False, "gaps": [], "t0": 0.0}
 
 

@@ -23,6 +23,7 @@ LAYERS = {
     "io": 6,
     "cli": 7,
     "__main__": 8,
+    "worker": 8,  # solver/worker.py: the solver's own process for the GUI
     "__init__": 8,
 }
 

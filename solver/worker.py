@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The solver's own process (started by addon/worker.py; no bpy here).
+"""The solver in a process of its own, for the GUI (started by addon/worker.py).
 
-    python worker_child.py EXTENSION_ROOT SOLVER_PACKAGE
+    python -m solver.worker EXTENSION_ROOT SOLVER_PACKAGE
 
 A Python thread inside Blender shares Blender's interpreter lock: a solve of a
 few seconds in one froze Blender's own thread for seconds at a time (measured on
@@ -58,15 +58,13 @@ def alias(package):
 
 def main():
     root, package = sys.argv[1], sys.argv[2]
-    sys.path.insert(0, root)
-    import solver.live  # noqa: F401
-    import solver.pipeline  # noqa: F401
-    import solver.adjustment.bundle  # noqa: F401
-    import solver.adjustment.blunders  # noqa: F401
-    import solver.adjustment.precision  # noqa: F401
-    import solver.approximation.network  # noqa: F401
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    # everything a solve uses, imported now (the first solve does not wait for it)
+    from . import live, pipeline  # noqa: F401
+    from .adjustment import blunders, bundle, precision  # noqa: F401
+    from .approximation import network  # noqa: F401
     alias(package)
-    live = sys.modules["solver.live"]
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     write_frame(stdout, ("ready", os.getpid()))
     while True:
