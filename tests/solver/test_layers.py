@@ -20,6 +20,7 @@ LAYERS = {
     "adjustment": 5,
     "pipeline": 6,
     "io": 6,
+    "referencing": 6.5,  # detected targets to named marks: calls the pipeline, used by the command line
     "cli": 7,
     "__main__": 8,
     "__init__": 8,
