@@ -14,6 +14,7 @@ _MODULES = (
     "marking",      # the marking tool in the Image Editor
     "drawing",      # overlays: marks, predictions, epipolar lines, residuals
     "panels",       # the UI
+    "targets",      # Detect Targets: automatic marks of circular and coded targets (after panels: a sub-panel)
 )
 
 _loaded = []

@@ -30,12 +30,14 @@ try:  # inside the installed extension (the solver is the add-on's sibling packa
     from ..solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
     from ..solver import pipeline, result as _result
     from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from ..solver.referencing import commands as target_commands, loop as referencing  # addon/targets.py
 except ImportError:  # a source checkout, with the repository root on sys.path
     from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
     from solver.io import calibration, colmap, dbat, photomodeler, points_csv, report, tables as _tables
     from solver import pipeline, result as _result
     from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
+    from solver.referencing import commands as target_commands, loop as referencing  # addon/targets.py
 
 __all__ = ["ProjectError", "Index", "project_from_scene", "scene_from_project", "apply_result",
            "solve", "read_tables", "write_tables", "write_report", "camera_model", "undistort_marks_px"]

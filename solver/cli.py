@@ -6,6 +6,7 @@ import json
 import sys
 
 from .project import ProjectError
+from .referencing import commands as referencing_commands
 
 
 def _solve(args) -> int:
@@ -99,6 +100,7 @@ def main(argv=None) -> int:
     c.add_argument("--photo", required=True, help="the photo's id (photos.csv)")
     c.add_argument("-o", "--output", default="-", help="JSON file (default: standard output)")
     c.set_defaults(func=_calibrate_photo)
+    referencing_commands.add_parsers(sub)  # detect, targets-sheet
     args = ap.parse_args(argv)
     try:
         return args.func(args)

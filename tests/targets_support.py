@@ -33,41 +33,47 @@ def render(camera: Camera, R, X0, targets, *, ss=4, blur_px=0.0, noise=0.0, rng=
            origin=(0.0, 0.0, 0.0), axes=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), params=None):
     """A grey photo (h, w) float of ``targets``: rows (x, y, radius, code_id) in
     plane units (code_id 0: a plain dot); the plane through ``origin`` spanned
-    by ``axes`` (orthonormal; the plane's x and y as printed)."""
+    by ``axes`` (orthonormal; the plane's x and y as printed).  Pixels near a
+    target are supersampled ``ss`` x ``ss`` (the grey value is the area covered)."""
+    from scipy.spatial import cKDTree
     p = camera.params if params is None else params
     h, w = camera.height_px, camera.width_px
-    t = (np.arange(ss) + 0.5) / ss
-    out = np.empty((h, w))
     T = np.asarray(targets, float).reshape(-1, 4)
     ex, ey = (np.asarray(a, float) for a in axes)
     nrm = np.cross(ex, ey)
     o = np.asarray(origin, float)
-    from scipy.spatial import cKDTree
     tree = cKDTree(T[:, :2])
     words = np.array([codes.codeword(int(c)) if c > 0 else 0 for c in T[:, 3]], np.int64)
-    step = 64  # rows at a time
-    for r0 in range(0, h, step):
-        r1 = min(h, r0 + step)
-        ys = (np.arange(r0, r1)[:, None] + t[None, :]).ravel()
-        xs = (np.arange(w)[:, None] + t[None, :]).ravel()
-        X, Y = np.meshgrid(xs, ys)
-        ideal = cm.undistort(cm.pixel_to_image(np.stack([X, Y], -1), camera), p)
-        d_cam = np.concatenate([ideal, np.full(ideal.shape[:-1] + (1,), -p[0])], -1)
-        d = d_cam @ np.asarray(R)  # R^T d_cam, row vectors
+
+    def shade(xy):  # (k, 2) pixel-frame positions -> dark (k,) bool, rho of the nearest target
+        ideal = cm.undistort(cm.pixel_to_image(xy, camera), p)
+        d = np.column_stack([ideal, np.full(len(ideal), -p[0])]) @ np.asarray(R)  # R^T d_cam
         s = ((o - X0) @ nrm) / (d @ nrm)
-        P = X0 + s[..., None] * d - o
+        P = X0 + s[:, None] * d - o
         u, v = P @ ex, P @ ey
-        _, k = tree.query(np.stack([u.ravel(), v.ravel()], -1))
-        k = k.reshape(u.shape)
+        _, k = tree.query(np.column_stack([u, v]))
         du, dv = u - T[k, 0], v - T[k, 1]
         rho = np.hypot(du, dv) / T[k, 2]
-        sector = (np.floor(np.mod(np.arctan2(dv, du), 2 * np.pi) / (2 * np.pi / codes.BITS))).astype(int)
-        sector = np.clip(sector, 0, codes.BITS - 1)
+        sector = np.clip((np.mod(np.arctan2(dv, du), 2 * np.pi) / (2 * np.pi / codes.BITS)).astype(int), 0,
+                         codes.BITS - 1)
         bit = (words[k] >> sector) & 1
         inside = (rho <= 1.0) | ((rho >= codes.RING_INNER) & (rho <= codes.RING_OUTER) & (bit == 1))
-        inside &= s > 0
-        val = np.where(inside, dark, light).reshape(r1 - r0, ss, w, ss).mean(axis=(1, 3))
-        out[r0:r1] = val
+        return inside & (s > 0), np.where(s > 0, rho, np.inf)
+
+    yy, xx = np.mgrid[0:h, 0:w]
+    centres = np.column_stack([xx.ravel() + 0.5, yy.ravel() + 0.5])
+    ink, rho = shade(centres)
+    out = np.where(ink, dark, light)
+    # a pixel is at most ~1 px from its centre: supersample where an edge may pass
+    near = np.flatnonzero(rho <= codes.RING_OUTER + 0.6)
+    t = (np.arange(ss) + 0.5) / ss - 0.5
+    offs = np.stack(np.meshgrid(t, t), -1).reshape(-1, 2)
+    for k0 in range(0, len(near), 65536):
+        idx = near[k0:k0 + 65536]
+        sub = (centres[idx][:, None, :] + offs[None]).reshape(-1, 2)
+        cover = shade(sub)[0].reshape(len(idx), -1).mean(axis=1)
+        out[idx] = light + (dark - light) * cover
+    out = out.reshape(h, w)
     if blur_px > 0:
         out = ndimage.gaussian_filter(out, blur_px, mode="nearest")
     if noise > 0:

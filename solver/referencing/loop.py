@@ -9,7 +9,10 @@ project whose marks name their points.
    when a seed sits on that code on some photo.  A code read twice on one
    photo is not used there.
 2. *Solve* (``solver.pipeline.solve``: the automatic approximation and the
-   bundle adjustment, with the project's control and cameras).
+   bundle adjustment, with the project's control and cameras).  A photo
+   whose automatic marks are fewer than ``MIN_MARKS`` or lie near one line
+   stays out of the solve (it would be oriented wrongly) and is reported in
+   ``left_out``.
 3. *Blunders.*  Flagged marks whose residual exceeds ``BLUNDER_MIN_PX`` (and
    ``BLUNDER_RMS`` times the RMS) are dropped, and their target is never
    given to that point again.  Seed and hand marks are never dropped (the
@@ -25,7 +28,8 @@ project whose marks name their points.
    gate is doubled, up to ``MAX_RELAX`` times, never beyond a target's radius.
 6. *New points* from free targets that agree along epipolar lines on at
    least three photos (matching.epipolar_points), named ``new_prefix`` + a
-   number.
+   number; a target of a point marked on one photo only (a seed, say) takes
+   part, and the new point through it is that point.
 7. Repeat from 2 until a round changes nothing (no mark added or dropped, no
    centre moved by more than ``MOVE_TOL_PX``), at most ``MAX_ROUNDS`` times.
 
@@ -49,6 +53,9 @@ SOURCES = ("hand", "seed", "coded", "predicted", "epipolar")
 HAND, SEED, CODED, PREDICTED, EPIPOLAR = range(len(SOURCES))
 
 SNAP_PX = 3.0
+#: a photo enters the solve with at least MIN_MARKS automatic marks not all on one line (the smaller
+#: spread of their image positions at least MIN_SPREAD times the larger)
+MIN_MARKS, MIN_SPREAD = 6, 0.08
 GATE_MIN_PX, GATE_RMS, MAX_RELAX = 2.0, 8.0, 3
 EPIPOLAR_TOL_MIN_PX, EPIPOLAR_TOL_RMS = 1.5, 5.0
 BLUNDER_MIN_PX, BLUNDER_RMS = 1.0, 4.0
@@ -67,6 +74,7 @@ class Referencing:
     quality: np.ndarray  # (n_marks,) the target's quality (nan for hand marks)
     rounds: list = field(default_factory=list)  # per round: counts of what it did
     dropped: list = field(default_factory=list)  # dicts: photo, point, residual_px, reason
+    left_out: dict = field(default_factory=dict)  # photo id -> why its targets could not orient it
     cancelled: bool = False
 
     def source_names(self) -> list:
@@ -84,9 +92,11 @@ class _State:
         self.assign = [np.full(len(t), -1) for t in targets]
         self.src = [np.full(len(t), -1) for t in targets]
         self.xy = [t.xy_px.copy() for t in targets]
-        self.rejected = set()  # (photo, target, point)
+        self.rejected = set()  # (photo, target, point): never again
+        self.no_new = set()  # (photo, target) once dropped: not for new points (no ghost after ghost)
         self.hand = project.marks.subset(np.zeros(len(project.marks), bool))
         self.dropped = []
+        self.left_out = {}  # photo id -> why it is not in the solve
 
     def point(self, name: str) -> int:
         j = self.point_of.get(name)
@@ -99,15 +109,40 @@ class _State:
         """Point indices marked on photo i."""
         return np.concatenate([self.assign[i][self.assign[i] >= 0], self.hand.point[self.hand.photo == i]])
 
+    def signature(self) -> int:
+        """A hash of who is who (not of the positions)."""
+        return hash(tuple(a.tobytes() for a in self.assign))
+
+    def weak(self, i: int) -> str:
+        """Why photo i cannot be oriented from its automatic marks ('' when it can):
+        too few, or all near one line (a line of points leaves the photo free to turn about it)."""
+        k = np.flatnonzero(self.assign[i] >= 0)
+        if np.any(self.hand.photo == i) or np.any(self.src[i][k] == SEED):
+            return ""  # the user's marks: their choice
+        if len(k) < MIN_MARKS:
+            return f"only {len(k)} targets are known on it (coded or referenced); {MIN_MARKS} are needed"
+        xy = self.xy[i][k]
+        sv = np.linalg.svd(xy - xy.mean(0), compute_uv=False)
+        if sv[1] < MIN_SPREAD * sv[0]:
+            return (f"its {len(k)} known targets lie on a line, which leaves the photo free to turn about it;"
+                    " mark a few points off that line or add coded targets there")
+        return ""
+
     def project(self):
-        """The project of the current marks, and per mark (photo, target, source)."""
+        """The project of the current marks (photos too weak to be oriented left
+        out, see :meth:`weak`), and per mark (target, source)."""
         ph = [self.hand.photo]
         pt = [self.hand.point]
         xy = [self.hand.xy_px]
         sg = [self.hand.sigma_px]
         tg = [np.full(len(self.hand), -1)]
         sc = [np.full(len(self.hand), HAND)]
+        self.left_out = {}
         for i, t in enumerate(self.targets):
+            why = self.weak(i)
+            if why:
+                self.left_out[self.base.photos[i].id] = why
+                continue
             k = np.flatnonzero(self.assign[i] >= 0)
             ph.append(np.full(len(k), i))
             pt.append(self.assign[i][k])
@@ -148,6 +183,7 @@ def reference(project: Project, targets: list, *, code_prefix: str = "", new_pre
     rounds, relax = [], 1.0
     next_new = _first_free_number(st.point_ids, new_prefix)
     result, cancelled, changed = None, False, True
+    seen = {st.signature()}
     for rnd in range(MAX_ROUNDS):
         if should_stop is not None and should_stop():
             cancelled = True
@@ -157,10 +193,10 @@ def reference(project: Project, targets: list, *, code_prefix: str = "", new_pre
         P, tg, sc = st.project()
         result = solve(P, **solve_options)
         if not np.any(result.photo_ok):
-            why = "; ".join(f"{k}: {v}" for k, v in list(result.unoriented.items())[:3])
+            why = "; ".join(f"{k}: {v}" for k, v in list({**st.left_out, **result.unoriented}.items())[:3])
             raise ProjectError("the coded targets and seed marks orient no photo" + (f" ({why})" if why else ""))
         log = {"round": rnd + 1, "marks": len(P.marks), "photos_oriented": int(np.sum(result.photo_ok)),
-               "rms_px": float(result.rms_px), "sigma0": float(result.sigma0)}
+               "photos_left_out": len(st.left_out), "rms_px": float(result.rms_px), "sigma0": float(result.sigma0)}
         log["dropped"] = _drop_blunders(st, P, result, tg, sc)
         log["moved"] = _correct_centres(st, P, result) if eccentricity else 0
         while True:
@@ -171,9 +207,12 @@ def reference(project: Project, targets: list, *, code_prefix: str = "", new_pre
             relax *= 2.0  # nothing found: look a little further
         log["gate_relax"] = relax
         rounds.append(log)
-        changed = bool(log["dropped"] or log["moved"] or log["predicted"] or log["new_points"])
-        if not changed:
+        who = bool(log["dropped"] or log["predicted"] or log["new_points"])
+        changed = who or bool(log["moved"])
+        state = st.signature()
+        if not changed or (who and state in seen):  # nothing new, or back to marks solved before
             break
+        seen.add(state)
     if result is None:  # cancelled before the first solve
         from ..result import empty_result
         P, tg, sc = st.project()
@@ -187,7 +226,7 @@ def reference(project: Project, targets: list, *, code_prefix: str = "", new_pre
         quality[sel] = t.quality[tg[sel]]
     if progress is not None:
         progress("referencing", 1.0)
-    return Referencing(P, result, sc, tg, quality, rounds, st.dropped, cancelled)
+    return Referencing(P, result, sc, tg, quality, rounds, st.dropped, dict(st.left_out), cancelled)
 
 
 def _first_free_number(names, prefix: str) -> int:
@@ -243,13 +282,14 @@ def _drop_blunders(st: _State, P: Project, result: Result, tg, sc) -> int:
         if t is None or sc[t] in (HAND, SEED):  # the user's marks: flagged in the result, never dropped
             continue
         size = float(np.hypot(*np.asarray(fl.get("residual_px", (0.0, 0.0)), float)))
-        if size <= limit:
+        if not size > limit:  # small, or unknown (its point is not determined without the flagged marks)
             continue
         i, k = int(P.marks.photo[t]), int(tg[t])
         j = int(P.marks.point[t])
         st.assign[i][k] = -1
         st.src[i][k] = -1
         st.rejected.add((i, k, j))
+        st.no_new.add((i, k))
         st.dropped.append({"photo": P.photos[i].id, "point": P.point_ids[j], "residual_px": round(size, 3),
                            "reason": f"flagged as a blunder ({size:.2f} px)"})
         n += 1
@@ -320,28 +360,47 @@ def _match_known(st: _State, P: Project, result: Result, relax: float) -> int:
 
 
 def _new_points(st: _State, P: Project, result: Result, prefix: str, next_new: int):
+    """New points from free targets agreeing on three or more photos.  A target
+    already given to a point that is not solved (marked on one photo only, e.g.
+    a seed) takes part too: a new point through it is that point."""
     rms = result.photo_rms_px()
-    views, which, free = [], [], []
+    unsolved = np.ones(len(st.point_ids), bool)
+    unsolved[:len(result.point_ok)] = ~np.asarray(result.point_ok, bool)
+    views, which, cand = [], [], []
     for i, t in enumerate(st.targets):
         if not result.photo_ok[i]:
             continue
-        f = _free(st, i)
+        a = st.assign[i]
+        f = np.flatnonzero((a < 0) | ((a >= 0) & unsolved[np.maximum(a, 0)]))
+        f = f[[(i, k) not in st.no_new for k in f]] if st.no_new else f
         cam_i = P.photos[i].camera
         tol = max(EPIPOLAR_TOL_MIN_PX, EPIPOLAR_TOL_RMS * float(np.nan_to_num(rms[i], nan=1.0)))
         views.append(matching.View(P.cameras[cam_i], result.camera_params[cam_i], result.R[i], result.X0[i],
                                    st.xy[i][f], tol))
         which.append(i)
-        free.append(f)
+        cand.append(f)
     xyz, members = matching.epipolar_points(views)
+    made = 0
     for row in members:
-        name = f"{prefix}{next_new}"
-        while name in st.point_of:
-            next_new += 1
+        vs = np.flatnonzero(row >= 0)
+        ik = [(which[v], cand[v][row[v]]) for v in vs]
+        named = {int(st.assign[i][k]) for i, k in ik if st.assign[i][k] >= 0}
+        if len(named) > 1:
+            continue  # it would join two points: leave it
+        if named:
+            j = named.pop()
+            if any(j in st.marked_on(i) and st.assign[i][k] != j for i, k in ik):
+                continue  # that point is marked elsewhere on one of these photos
+        else:
             name = f"{prefix}{next_new}"
-        j = st.point(name)
-        next_new += 1
-        for v in np.flatnonzero(row >= 0):
-            i, k = which[v], free[v][row[v]]
-            st.assign[i][k] = j
-            st.src[i][k] = EPIPOLAR
-    return len(members), next_new
+            while name in st.point_of:
+                next_new += 1
+                name = f"{prefix}{next_new}"
+            j = st.point(name)
+            next_new += 1
+        for i, k in ik:
+            if st.assign[i][k] < 0:
+                st.assign[i][k] = j
+                st.src[i][k] = EPIPOLAR
+        made += 1
+    return made, next_new

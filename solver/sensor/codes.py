@@ -100,15 +100,19 @@ def rotations(word: int) -> list:
 def family(bits: int = BITS, min_distance: int = MIN_DISTANCE, weights=(MIN_WEIGHT, MAX_WEIGHT)) -> list:
     """The code family by the rule of the module docstring (for ``bits`` sectors)."""
     mask = (1 << bits) - 1
-    taken, out = [], []
-    for w in range(1 << bits):
-        if not weights[0] <= bin(w).count("1") <= weights[1]:
+    w = np.arange(1 << bits, dtype=np.int64)
+    popcount = np.zeros(1 << bits, np.int64)
+    for k in range(bits):
+        popcount += (w >> k) & 1
+    rot = np.stack([((w >> k) | (w << (bits - k))) & mask for k in range(bits)], 1)
+    classes = np.flatnonzero((rot.min(1) == w) & (popcount >= weights[0]) & (popcount <= weights[1]))
+    taken = np.zeros(0, np.int64)
+    out = []
+    for c in classes:  # in increasing order
+        if len(taken) and popcount[taken ^ c].min() < min_distance:
             continue
-        rot = [((w >> k) | (w << (bits - k))) & mask for k in range(bits)]
-        if min(rot) != w or any(bin(w ^ t).count("1") < min_distance for t in taken):
-            continue
-        out.append(w)
-        taken.extend(rot)
+        out.append(int(c))
+        taken = np.concatenate([taken, rot[c]])
     return out
 
 

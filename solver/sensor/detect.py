@@ -48,6 +48,7 @@ averaged) indexed ``[row, column]``.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -342,6 +343,13 @@ def conic_distance(conic: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 
 # -- edges along rays --------------------------------------------------------------------------------
+def _nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
+    """Median ignoring nan; nan (quietly) where a row has no number."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(a, axis=axis)
+
+
 def _ray_dirs(rays: int) -> np.ndarray:
     t = 2 * np.pi * np.arange(rays) / rays
     return np.stack([np.cos(t), np.sin(t)], -1)
@@ -380,7 +388,7 @@ def _levels(grey, centre, affine):
     p_in, _ = _profiles(grey, centre, affine, rho_in, RAYS_FIRST)
     p_out, _ = _profiles(grey, centre, affine, rho_out, RAYS_FIRST)
     n = len(centre)
-    return np.nanmedian(p_in.reshape(n, -1), axis=1), np.nanmedian(p_out.reshape(n, -1), axis=1)
+    return _nanmedian(p_in.reshape(n, -1), 1), _nanmedian(p_out.reshape(n, -1), 1)
 
 
 def _ground_per_ray(grey, centre, affine, level_out):
@@ -388,8 +396,7 @@ def _ground_per_ray(grey, centre, affine, level_out):
     averaged over GROUND_RAYS neighbouring rays): a shading across the target
     moves its half-level contour evenly instead of toward the dark side."""
     p, _ = _profiles(grey, centre, affine, np.linspace(*OUTSIDE_RHO, 4), RAYS)
-    with np.errstate(all="ignore"):
-        g = np.nanmedian(p, axis=2)
+    g = _nanmedian(p, 2)
     g = np.where(np.isfinite(g), g, level_out[:, None])
     h = GROUND_RAYS // 2
     return sum(np.roll(g, k, axis=1) for k in range(-h, h + 1)) / (2 * h + 1)
@@ -403,7 +410,7 @@ def _edges(grey, centre, affine, level_in, level_out, rho_range, steps, rays):
     prof[:, :, 1:-1] = 0.25 * prof[:, :, :-2] + 0.5 * prof[:, :, 1:-1] + 0.25 * prof[:, :, 2:]
     level_out = np.asarray(level_out, float)
     out = level_out[:, None] if level_out.ndim == 1 else level_out  # (n, 1) or per ray (n, rays)
-    sign = np.sign(level_in - np.nanmedian(out, axis=1))
+    sign = np.sign(level_in - _nanmedian(out, 1))
     q = sign[:, None, None] * (prof - 0.5 * (level_in[:, None] + out)[:, :, None])
     inside = q > 0  # nan (outside the image) counts as outside
     cross = inside[..., :-1] & ~inside[..., 1:]
@@ -426,8 +433,7 @@ def _fit(edges):
     conic, ok = fit_conics(edges, weight)
     res = conic_distance(conic, edges)
     a = np.abs(np.where(weight > 0, res, np.nan))
-    with np.errstate(all="ignore"):
-        scale = 1.4826 * np.nanmedian(a, axis=1)
+    scale = 1.4826 * _nanmedian(a, 1)
     limit = np.maximum(OUTLIER_SIGMAS * np.nan_to_num(scale), RESIDUAL_FLOOR_PX)
     weight = np.where(np.nan_to_num(a, nan=np.inf) <= limit[:, None], weight, 0.0)
     conic, ok2 = fit_conics(edges, weight)
