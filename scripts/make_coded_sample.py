@@ -69,8 +69,8 @@ BLUR_PX = (0.5, 1.2)  # Gaussian defocus, per photo in this range
 #: at 16 samples: more than the detector's own error)
 SUPERSAMPLE = 4
 JPEG_QUALITY = 88
-MAX_INCIDENCE_DEG = 75  # a person would not mark a target seen more obliquely,
-MIN_SEMI_AXIS_PX = 2.0  # or whose dot is less than 4 px across in its narrowest direction
+MAX_INCIDENCE_DEG = 70  # a person would not mark a target seen more obliquely,
+MIN_SEMI_AXIS_PX = 2.5  # or whose dot is less than 5 px across in its narrowest direction
 
 # -- the object (metres; plate top at z = 0) -------------------------------------------------------------
 PLATE = ((-0.60, -0.45, -0.02), (0.60, 0.45, 0.0))
@@ -113,7 +113,7 @@ def cameras():
         r, h = (0.95, 0.55) if low else (0.78, 0.85)
         centres.append(np.array([r * np.cos(az), r * np.sin(az), h]))
         Rs.append(look_at(centres[-1], aim + [0.02 * (k % 3), -0.02 * (k % 2), 0.0], roll_deg=rolls[k]))
-    for c, a, roll in (((-0.3, -1.05, 0.3), (-0.15, 0.0, 0.1), 0), ((1.05, 0.2, 0.32), (0.1, -0.05, 0.05), 0),
+    for c, a, roll in (((-1.0, -0.45, 0.4), (-0.2, 0.0, 0.1), 0), ((1.05, 0.2, 0.32), (0.1, -0.05, 0.05), 0),
                        ((0.08, -0.12, 1.2), (0.0, 0.0, 0.0), 0), ((-0.12, 0.16, 1.1), (0.0, 0.0, 0.0), 90)):
         centres.append(np.array(c))
         Rs.append(look_at(centres[-1], np.array(a), up=(0, 1, 0) if c[2] > 1 else (0, 0, 1), roll_deg=roll))
@@ -226,6 +226,21 @@ def build_scene(tmp):
     return sc, ob, names, np.array(xyz), np.array(nrm), r
 
 
+def _image_ellipses(cam, R, C, xyz, normals, r, n=32):
+    """Per target: the smaller semi-axis of its dot's image (px) and how far its
+    dot reaches from the centre, from the projected rim."""
+    a = 2 * np.pi * np.arange(n) / n
+    u = np.cross(normals, np.where(np.abs(normals[:, 2:3]) < 0.9, [[0, 0, 1.0]], [[1.0, 0, 0]]))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(normals, u)
+    rim = xyz[:, None] + r * (np.cos(a)[None, :, None] * u[:, None] + np.sin(a)[None, :, None] * v[:, None])
+    px = cm.project_to_pixel(cam, R, C, rim.reshape(-1, 3)).reshape(len(xyz), n, 2)
+    d = px - px.mean(axis=1, keepdims=True)
+    cov = np.einsum("kni,knj->kij", d, d) / n  # an ellipse sampled evenly in its parameter: A A^T / 2
+    semi = np.sqrt(2 * np.linalg.eigvalsh(cov)[:, 0])
+    return semi, np.linalg.norm(d, axis=2).max(axis=1)
+
+
 def visible(scene, centre, X, n, r):
     """Target X (normal n, dot radius r) facing the camera and its dot not occluded."""
     d = centre - X
@@ -280,12 +295,9 @@ def main(argv=None):
             ms._save_jpeg(scene, photo, os.path.join(out, rel))
             photos.append(Photo(pid, 0, rel))
             true_px = cm.project_to_pixel(cam, R, C, xyz)
-            dist = np.linalg.norm(xyz - C, axis=1)
-            radius_px = TRUE["c"] * r / dist / PIXEL_MM
-            cos_inc = np.sum(normals * (C - xyz), axis=1) / dist
-            inside = ((true_px[:, 0] > radius_px) & (true_px[:, 0] < WIDTH - radius_px)
-                      & (true_px[:, 1] > radius_px) & (true_px[:, 1] < HEIGHT - radius_px)
-                      & (radius_px * cos_inc >= MIN_SEMI_AXIS_PX))
+            semi, reach = _image_ellipses(cam, R, C, xyz, normals, r)
+            inside = ((true_px[:, 0] > reach) & (true_px[:, 0] < WIDTH - reach)
+                      & (true_px[:, 1] > reach) & (true_px[:, 1] < HEIGHT - reach) & (semi >= MIN_SEMI_AXIS_PX))
             seen = [j for j in range(len(xyz)) if inside[j] and visible(scene, C, xyz[j], normals[j], r)]
             views[pid] = {"blur_px": round(blur, 3), "center": C.tolist(), "R": R.tolist(),
                           "visible": {names[j]: [round(float(v), 4) for v in true_px[j]] for j in seen}}

@@ -118,3 +118,49 @@ def scene(registered_addon):
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     return bpy.context.scene
+
+
+# -- automatic targets: photos read as arrays, the targets detected once per session ---------------
+def read_photo_array(path):
+    """A photo file as a (h, w) float32 grey array, rows top-down: PNG/PPM by the
+    solver's own reader, anything else (JPEG) by Pillow when installed, else by
+    Blender's image loading (the bpy module); skips the test when neither can."""
+    import numpy as np
+
+    from solver.io import images
+    from solver.project import ProjectError
+    from solver.sensor.detect import as_grey
+    try:
+        return as_grey(images.read_image(path)) / 255.0
+    except ProjectError:
+        pass
+    bpy = pytest.importorskip("bpy", reason=f"reading {os.path.basename(path)} needs Pillow or the bpy module")
+    img = bpy.data.images.load(str(path), check_existing=False)
+    try:
+        w, h = img.size
+        buf = np.empty(w * h * img.channels, np.float32)
+        img.pixels.foreach_get(buf)
+        return as_grey(buf.reshape(h, w, img.channels)[::-1])
+    finally:
+        bpy.data.images.remove(img)
+
+
+@pytest.fixture(scope="session")
+def camcal_targets(shared):
+    """camcal's project (its marks are DBAT's) and the targets detected on each of its 21 photos."""
+    from solver.io.tables import read_project
+    from solver.referencing.commands import detect_photos, photo_path
+
+    project = read_project(shared / "data" / "camcal")
+    return project, detect_photos(project, read=lambda i: read_photo_array(photo_path(project, i)))
+
+
+@pytest.fixture(scope="session")
+def coded_sample(repo):
+    """The coded sample (no marks), its truth and the targets detected on its photos."""
+    from solver.referencing.commands import detect_photos, photo_path, read_inputs
+
+    folder = repo / "sample_coded"
+    project = read_inputs(folder)
+    truth = json.loads((folder / "truth.json").read_text(encoding="utf-8"))
+    return project, truth, detect_photos(project, read=lambda i: read_photo_array(photo_path(project, i)))

@@ -13,7 +13,8 @@ Pure functions over arrays (no project, no solve):
   photo and counted where a free target lies within the tolerance; the
   candidates are taken in the order of their support, each target used once,
   and a target claimed by two different candidates of equal support is left
-  free (ambiguous).
+  free (ambiguous), as is a photo where two targets lie within twice the
+  tolerance of the point.
 * :func:`point_normals`: the plane of each circular target from the two
   possible normals of its ellipse on every photo (the true one is common to
   all photos, the false ones scatter).
@@ -60,6 +61,11 @@ class View:
         self.ideal_px = ideal / self.camera.pixel_mm
         self.rays = intersection.rays(self.R, np.column_stack([ideal, np.full(len(ideal), -self.params[cm.C])]))
         self.tree = cKDTree(self.ideal_px) if len(ideal) else None
+        # a target with another one within twice the tolerance: which is which cannot be told here
+        self.crowded = np.zeros(len(ideal), bool)
+        if len(ideal) > 1:
+            d, _ = self.tree.query(self.ideal_px, k=2)
+            self.crowded = d[:, 1] <= 2 * self.tol_px
 
     @property
     def focal_px(self) -> float:
@@ -128,6 +134,8 @@ def epipolar_points(views: list) -> tuple:
         nrm = np.cross(base, ua)
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
         off = np.abs(nrm @ ub.T) * views[b].focal_px  # px from the epipolar line (small angles)
+        off[views[a].crowded] = np.inf
+        off[:, views[b].crowded] = np.inf
         ia, ib = np.nonzero(off <= views[b].tol_px)
         if len(ia) == 0:
             continue
@@ -174,10 +182,13 @@ def _support(views, X, fixed: dict) -> np.ndarray:
         xy, front = v.project(X)
         if not front.any():
             continue
-        d, k = v.tree.query(xy[front], distance_upper_bound=v.tol_px)
-        hit = np.isfinite(d)
+        nn = min(2, len(v.xy_px))
+        d, k = v.tree.query(xy[front], k=nn)
+        d, k = d.reshape(-1, nn), k.reshape(-1, nn)
+        second = d[:, 1] if nn == 2 else np.full(len(d), np.inf)
+        hit = (d[:, 0] <= v.tol_px) & (second > 2 * v.tol_px)  # a second target as near: cannot tell which
         col = np.full(q, -1)
-        col[np.flatnonzero(front)[hit]] = k[hit]
+        col[np.flatnonzero(front)[hit]] = k[hit, 0]
         out[:, i] = col
     return out
 
@@ -252,12 +263,21 @@ def _intersect_and_check(views, members):
 
 def point_normals(point: np.ndarray, normals_obj: np.ndarray, n_points: int) -> np.ndarray:
     """The plane normal (n_points, 3) of every point from the two candidate normals
-    (k, 2, 3) (object frame) of each of its k images: the dominant direction
-    of all candidates' outer products (nan for points without images)."""
+    (k, 2, 3) (object frame) of each of its k images (nan for points without
+    images): the dominant direction of all candidates' outer products picks, on
+    every image, the candidate nearer to it; the dominant direction of those is
+    the normal."""
     ok = np.isfinite(normals_obj).all((1, 2))
-    outer = np.einsum("kci,kcj->kij", normals_obj[ok], normals_obj[ok]).reshape(-1, 9)
-    S = np.stack([np.bincount(point[ok], outer[:, e], n_points) for e in range(9)], -1).reshape(n_points, 3, 3)
-    lam, V = np.linalg.eigh(S)
-    out = V[:, :, 2]
-    out[lam[:, 2] <= 0] = np.nan
-    return out
+    point, cand = point[ok], normals_obj[ok]
+
+    def dominant(vectors):  # (k, c, 3) -> per point the dominant direction of all their outer products
+        outer = np.einsum("kci,kcj->kij", vectors, vectors).reshape(-1, 9)
+        S = np.stack([np.bincount(point, outer[:, e], n_points) for e in range(9)], -1).reshape(n_points, 3, 3)
+        lam, V = np.linalg.eigh(S)
+        out = V[:, :, 2]
+        out[lam[:, 2] <= 0] = np.nan
+        return out
+
+    first = dominant(cand)
+    near = np.argmax(np.abs(np.einsum("kci,ki->kc", cand, np.nan_to_num(first[point]))), axis=1)
+    return dominant(cand[np.arange(len(cand)), near][:, None, :])

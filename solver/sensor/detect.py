@@ -28,7 +28,8 @@ all targets at once (no per-target Python loop):
    of its rays and an RMS distance of the edge points from the ellipse below
    ``RMS_LIMIT_PX + RMS_LIMIT_REL * radius`` (arcs, squares and blobs of
    texture fail it).  ``sigma_px`` is the centre's standard deviation from
-   the fit, ``rms * sqrt(2 / n_edges)``, with a floor ``SIGMA_FLOOR_PX`` for
+   the fit, ``rms * sqrt(2 / EFFECTIVE_EDGES)`` (the edge points' errors are
+   correlated along the edge), combined with a floor ``SIGMA_FLOOR_PX`` for
    what the fit cannot see (pixel response, compression); ``quality`` is
    ``coverage * (1 - rms / limit)``, 1 for a clean ellipse seen all round.
 5. *Codes.*  The ring around each dot is read by :mod:`solver.sensor.codes`;
@@ -91,6 +92,12 @@ RMS_LIMIT_PX, RMS_LIMIT_REL = 0.15, 0.012
 #: the first pass keeps candidates within this factor of the final limits
 FIRST_PASS_SLACK = 2.5
 SIGMA_FLOOR_PX = 0.05
+#: two targets overlap when one's centre lies within this multiple of the other's ellipse
+OVERLAP = 1.2
+#: the edge points' deviations from the ellipse are correlated along the edge (a blurred, sampled,
+#: compressed edge is wrong in stretches): they count as this many independent ones for the centre's
+#: precision (rendered targets with known centres: errors 0.5 x the edge RMS beyond the floor)
+EFFECTIVE_EDGES = 8
 
 
 @dataclass
@@ -434,7 +441,8 @@ def _fit(edges):
     res = conic_distance(conic, edges)
     a = np.abs(np.where(weight > 0, res, np.nan))
     scale = 1.4826 * _nanmedian(a, 1)
-    limit = np.maximum(OUTLIER_SIGMAS * np.nan_to_num(scale), RESIDUAL_FLOOR_PX)
+    with np.errstate(over="ignore", invalid="ignore"):  # a degenerate fit has huge residuals: all dropped
+        limit = np.maximum(OUTLIER_SIGMAS * np.nan_to_num(scale), RESIDUAL_FLOOR_PX)
     weight = np.where(np.nan_to_num(a, nan=np.inf) <= limit[:, None], weight, 0.0)
     conic, ok2 = fit_conics(edges, weight)
     res = conic_distance(conic, edges)
@@ -443,7 +451,7 @@ def _fit(edges):
 
 def _rms(weight, res):
     n_used = weight.sum(1)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         return np.sqrt(np.nansum(weight * np.nan_to_num(res) ** 2, axis=1) / n_used), n_used
 
 
@@ -519,7 +527,7 @@ def detect(image: np.ndarray, *, polarity: str = "both", min_radius_px: float = 
     r = {k: v[keep] for k, v in r.items()}
     dark, radius, limit = dark[keep], radius[keep], limit[keep]
     n_used = r["coverage"] * RAYS
-    sigma = np.sqrt(r["rms"] ** 2 * 2.0 / n_used + SIGMA_FLOOR_PX ** 2)
+    sigma = np.sqrt(r["rms"] ** 2 * 2.0 / np.minimum(n_used, EFFECTIVE_EDGES) + SIGMA_FLOOR_PX ** 2)
     quality = np.clip(r["coverage"] * (1.0 - r["rms"] / limit), 0.0, 1.0)
     t = Targets(r["xy"], r["axes"], r["angle"], r["conic"], dark, r["level_in"], r["level_out"], r["rms"],
                 sigma, quality, np.zeros(len(keep), int), np.zeros(len(keep), int), r["edges"])
@@ -532,25 +540,35 @@ def detect(image: np.ndarray, *, polarity: str = "both", min_radius_px: float = 
 
 
 def _unique(t: Targets) -> Targets:
-    """One target where candidates found the same blob twice (the better one)."""
+    """No two targets overlap: of two whose centres lie within the other's
+    ellipse (OVERLAP times it), e.g. a foreshortened dot merged with part of its
+    ring beside the dot itself, the one of better quality stays."""
     if len(t) < 2:
         return t
     tree = cKDTree(t.xy_px)
-    pairs = tree.query_pairs(0.5 * float(np.max(t.radius_px)), output_type="ndarray")
+    pairs = tree.query_pairs(OVERLAP * float(np.max(t.axes_px[:, 0])), output_type="ndarray")
     if len(pairs) == 0:
         return t
-    d = np.linalg.norm(t.xy_px[pairs[:, 0]] - t.xy_px[pairs[:, 1]], axis=1)
-    close = d < 0.5 * np.minimum(t.radius_px[pairs[:, 0]], t.radius_px[pairs[:, 1]])
-    pairs = pairs[close]
-    worse = np.where(t.quality[pairs[:, 0]] >= t.quality[pairs[:, 1]], pairs[:, 1], pairs[:, 0])
+    inv = np.linalg.inv(_affine(t.axes_px, t.angle))
+    a, b = pairs[:, 0], pairs[:, 1]
+    d = t.xy_px[b] - t.xy_px[a]
+    rho_ab = np.linalg.norm(np.einsum("nij,nj->ni", inv[a], d), axis=1)  # b's centre in a's ellipse
+    rho_ba = np.linalg.norm(np.einsum("nij,nj->ni", inv[b], d), axis=1)
+    clash = (rho_ab < OVERLAP) | (rho_ba < OVERLAP)
+    a, b = a[clash], b[clash]
     keep = np.ones(len(t), bool)
-    keep[worse] = False
+    for i in np.argsort(-np.minimum(t.quality[a], t.quality[b]), kind="stable"):  # the clearest decisions first
+        if keep[a[i]] and keep[b[i]]:
+            keep[b[i] if t.quality[a[i]] >= t.quality[b[i]] else a[i]] = False
     return t.subset(keep)
 
 
 def _drop_code_marks(t: Targets) -> Targets:
-    """Drop the targets that are parts of a coded target's ring: smaller than
-    the coded dot and inside its quiet zone."""
+    """Drop the targets that are parts of a coded target's ring: between its
+    clear ring and the edge of its quiet zone, which a read code keeps clear of
+    anything else; around a dot with marks that read as no code, only those
+    smaller than the dot and of no better quality (neighbouring dots stay, and
+    a piece of ring foreshortened into an ellipse does not drop a dot beside it)."""
     ringed = np.flatnonzero(t.code_state != codes_.NO_RING)
     if len(ringed) == 0:
         return t
@@ -563,9 +581,10 @@ def _drop_code_marks(t: Targets) -> Targets:
         idx = np.asarray([i for i in idx if i != ringed[k]], int)
         if len(idx) == 0:
             continue
-        u = np.einsum("ij,nj->ni", inv[k], t.xy_px[idx] - t.xy_px[ringed[k]])
-        part = ((np.linalg.norm(u, axis=1) < codes_.QUIET_RADIUS) & (t.code[idx] == 0)
-                & (t.radius_px[idx] < 0.8 * t.radius_px[ringed[k]]))
+        rho = np.linalg.norm(np.einsum("ij,nj->ni", inv[k], t.xy_px[idx] - t.xy_px[ringed[k]]), axis=1)
+        part = (rho > codes_.CLEAR_INNER) & (rho < codes_.QUIET_RADIUS) & (t.code[idx] == 0)
+        if t.code[ringed[k]] == 0:  # marks around a dot, not read: perhaps neighbouring dots, keep those
+            part &= (t.radius_px[idx] < 0.8 * t.radius_px[ringed[k]]) & (t.quality[idx] <= t.quality[ringed[k]])
         keep[idx[part]] = False
     return t.subset(keep)
 
