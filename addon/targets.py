@@ -18,6 +18,7 @@ Mark properties added here (on ``CRP_Mark``, saved in the .blend):
 """
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -154,6 +155,25 @@ def apply_detection(crp, project, where, referencing) -> dict:
         added += 1
     bridge.ensure_points(crp)
     return {"added": added, "kept": kept, "left_out": dict(referencing.left_out)}
+
+
+CODED_SAMPLE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sample_coded")
+
+
+def load_photos_and_cameras(crp, folder):
+    """A project-tables folder without marks (cameras.csv, photos.csv and, if
+    there, control, scale bars, check points) into crp, replacing its project,
+    with the photos' images attached; returns the Project."""
+    project = bridge.target_commands.read_inputs(folder)
+    bridge.scene_from_project(crp, project)
+    crp.project_dir = folder
+    for ph in crp.photos:
+        if ph.filepath and os.path.exists(ph.filepath):
+            try:
+                ph.image = bpy.data.images.load(ph.filepath, check_existing=True)
+            except RuntimeError:
+                pass
+    return project
 
 
 def _options(op) -> dict:
@@ -298,6 +318,26 @@ class CRP_OT_detect_targets(Operator):
         _running["op"] = None
 
 
+class CRP_OT_load_coded_sample(Operator):
+    """Load the coded-target sample (12 rendered photos, no marks), replacing the current project; then Detect Targets"""
+    bl_idname = "crp.load_coded_sample"
+    bl_label = "Load Coded Sample"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _crp(context) is not None and os.path.exists(os.path.join(CODED_SAMPLE_DIR, "photos.csv"))
+
+    def execute(self, context):
+        try:
+            P = load_photos_and_cameras(_crp(context), CODED_SAMPLE_DIR)  # read only: nothing is written there
+        except bridge.ProjectError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Coded sample: {P.n_photos} photos, no marks; press Detect Targets, then Solve")
+        return {'FINISHED'}
+
+
 def _detected_marks(crp, photo: str, point: str):
     """(photo, mark index) of the detected marks: of one photo (or all), of one point (or all)."""
     for ph in crp.photos:
@@ -369,6 +409,8 @@ class _TargetsPanel:
         row = layout.row(align=True)
         row.operator("crp.detect_targets", text="All Photos", icon='VIEWZOOM').scope = 'ALL'
         row.operator("crp.detect_targets", text="Active Photo").scope = 'ACTIVE'
+        if not crp.photos:
+            layout.operator("crp.load_coded_sample", icon='FILE_FOLDER')
         n = sum(1 for _ in _detected_marks(crp, "", ""))
         if n:
             layout.label(text=f"{n} detected marks to review")
@@ -385,7 +427,7 @@ def _panels():
                   "bl_parent_id": "CRP_PT_photos" + suffix}) for space, suffix in panels.SPACES]
 
 
-_classes = (CRP_OT_detect_targets, CRP_OT_detected_accept, CRP_OT_detected_delete)
+_classes = (CRP_OT_detect_targets, CRP_OT_detected_accept, CRP_OT_detected_delete, CRP_OT_load_coded_sample)
 _registered = []
 
 

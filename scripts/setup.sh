@@ -53,11 +53,16 @@ echo "setup: reconstructing the bundled sample (sample/) headless"
 mkdir -p out
 start=$(date +%s)
 OMP_NUM_THREADS="${OMP_NUM_THREADS:-2}" .venv/bin/python scripts/reconstruct.py sample out/sample.blend --report out/sample-report.html
-for f in out/sample.blend out/sample-report.html; do
+echo "setup: the coded sample (sample_coded/, no marks): targets detected and referenced, then reconstructed"
+OMP_NUM_THREADS="${OMP_NUM_THREADS:-2}" .venv/bin/python scripts/detect_targets.py sample_coded out/coded \
+    --blend out/coded.blend --report out/coded-report.html
+for f in out/sample.blend out/sample-report.html out/coded/marks.csv out/coded.blend out/coded-report.html; do
     [[ -s "$f" ]] || { echo "setup: $f was not written" >&2; exit 1; }
 done
 echo
 echo "setup: done in $(( $(date +%s) - start )) s. Written:"
 echo "  $REPO/out/sample.blend        the cameras and points (open it in Blender)"
 echo "  $REPO/out/sample-report.html  the report of the solve (open it in a browser)"
+echo "  $REPO/out/coded/              the coded sample's automatic marks (project tables, targets.csv)"
+echo "  $REPO/out/coded.blend         ... reconstructed, and out/coded-report.html its report"
 echo "  next: bash scripts/test.sh    (the whole test suite)"

@@ -192,7 +192,9 @@ def targets_table(project, targets, referencing=None) -> str:
     return buf.getvalue()
 
 
-def run_detect(args) -> int:
+def run_detect(args, read=None) -> int:
+    """``python -m solver detect`` (``read(i)``: another reader of photo i, e.g.
+    Blender's, see scripts/detect_targets.py)."""
     from ..io.outputs import Staging, check_output_path
     from ..io.tables import write_project
     from .loop import SOURCES, reference
@@ -203,9 +205,10 @@ def run_detect(args) -> int:
                    codes=not args.no_codes)
 
     def progress(stage, fraction):
-        print(f"\r{stage} {100 * fraction:3.0f} %", end="", file=sys.stderr, flush=True)
+        if sys.stderr.isatty():
+            print(f"\r{stage} {100 * fraction:3.0f} %", end="", file=sys.stderr, flush=True)
 
-    targets = detect_photos(P, progress=progress, **options)
+    targets = detect_photos(P, read=read, progress=progress, **options)
     t1 = time.perf_counter()
     n_found = sum(len(t) for t in targets)
     n_coded = sum(int(np.sum(t.code > 0)) for t in targets)

@@ -122,3 +122,18 @@ def test_a_cancelled_detection_changes_nothing(scene, photos):
 def test_poll_needs_photos(scene):
     import bpy
     assert not bpy.ops.crp.detect_targets.poll()
+
+
+def test_coded_sample_load_detect_solve(scene, repo):
+    """The add-on's own demonstration: Load Coded Sample (no marks), Detect Targets, Solve."""
+    import bpy
+    from addon import operators
+    assert bpy.ops.crp.load_coded_sample() == {'FINISHED'}
+    crp = scene.crp
+    assert len(crp.photos) == 12 and all(ph.image is not None for ph in crp.photos)
+    assert sum(len(ph.marks) for ph in crp.photos) == 0
+    assert bpy.ops.crp.detect_targets('EXEC_DEFAULT') == {'FINISHED'}
+    assert sum(len(ph.marks) for ph in crp.photos) > 700
+    result = operators.solve_scene(scene, backgrounds=False)
+    assert np.all(result.photo_ok) and result.converged
+    assert abs(result.camera_params[0, 0] - 16.4) < 0.005
