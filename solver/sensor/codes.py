@@ -27,9 +27,9 @@ checks it).  An unmarked dot (all sectors clear) and a full ring both differ
 from every code in at least 4 sectors.
 
 Decoding (:func:`ring_samples`, :func:`read_rings`), vectorised over targets: the ring is sampled on
-ellipses (the dot's fitted ellipse scaled to radii 2.3 .. 3.1, an affine
+ellipses (the dot's fitted ellipse scaled to radii 2.45 and 2.95, an affine
 approximation of the perspective that holds for targets small against their
-distance), 8 samples per sector; the sector grid is aligned by the phase that
+distance), 6 samples per sector; the sector grid is aligned by the phase that
 makes the sectors most decisive; each sector's mean, between the dot's level
 and the background's (measured in the clear rings at radius 1.5 and 3.8),
 gives its bit and a margin.  A reading is accepted when
@@ -62,9 +62,9 @@ DOT_RADIUS = 1.0
 RING_INNER, RING_OUTER = 2.0, 3.4
 QUIET_RADIUS = 4.2
 #: where the decoder samples: the code band (inside the ring, clear of its edges) and the two clear rings
-SAMPLE_RADII = (2.3, 2.7, 3.1)
+SAMPLE_RADII = (2.45, 2.95)
 CLEAR_INNER, CLEAR_OUTER = 1.5, 3.8
-SAMPLES_PER_SECTOR = 8
+SAMPLES_PER_SECTOR = 6
 
 #: a sector's level must lie this far (fraction of dot-to-background contrast) from the middle to count as read
 MIN_MARGIN = 0.2
@@ -188,7 +188,7 @@ def ring_points(centre: np.ndarray, affine: np.ndarray, radii, n_angles: int) ->
 
 
 def ring_samples(centre_px: np.ndarray, affine: np.ndarray):
-    """Where to sample the image around dots: ``(band (n, 3, m, 2), clear (n, 2, m, 2))``,
+    """Where to sample the image around dots: ``(band (n, 2, m, 2), clear (n, 2, m, 2))``,
     the code band at SAMPLE_RADII and the clear rings at CLEAR_INNER and CLEAR_OUTER,
     m = BITS * SAMPLES_PER_SECTOR angles.
 
@@ -198,8 +198,9 @@ def ring_samples(centre_px: np.ndarray, affine: np.ndarray):
     determinant (a mirrored map would read the ring backwards)."""
     m = BITS * SAMPLES_PER_SECTOR
     centre_px = np.asarray(centre_px, float)
-    return (ring_points(centre_px, affine, SAMPLE_RADII, m),
-            ring_points(centre_px, affine, (CLEAR_INNER, CLEAR_OUTER), m))
+    pts = ring_points(centre_px, affine, SAMPLE_RADII + (CLEAR_INNER, CLEAR_OUTER), m)
+    k = len(SAMPLE_RADII)
+    return pts[:, :k], pts[:, k:]
 
 
 def read_rings(band: np.ndarray, clear: np.ndarray, dot_level: np.ndarray, background_level: np.ndarray):

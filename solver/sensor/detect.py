@@ -78,9 +78,9 @@ MIN_AXIS_RATIO = 0.2
 RAYS = 64
 #: first (coarse) pass: rays, and samples along each ray from RHO_FIRST[0] to RHO_FIRST[1] (in units of
 #: the moment ellipse); candidates far from an ellipse stop here
-RAYS_FIRST, RHO_FIRST, STEPS_FIRST = 24, (0.3, 1.8), 21
+RAYS_FIRST, RHO_FIRST, STEPS_FIRST = 16, (0.3, 1.8), 16
 #: second pass: around the fitted ellipse
-RHO_SECOND, STEPS_SECOND = (0.6, 1.4), 41
+RHO_SECOND, STEPS_SECOND = (0.7, 1.3), 25
 #: where the inside and the surroundings are measured (units of the ellipse); the second pass takes the
 #: surroundings' level per ray, averaged over GROUND_RAYS neighbouring rays
 INSIDE_RHO, OUTSIDE_RHO = 0.45, (1.5, 1.8)
@@ -366,32 +366,42 @@ def sample(grey: np.ndarray, xy_px: np.ndarray) -> np.ndarray:
     """Grey values of a float32 image at pixel-frame positions (..., 2), bilinear
     between pixel centres, nan outside: :func:`solver.sensor.targets.sample_bilinear`
     in single precision with flat-index gathers (the hot loop of the detector)."""
+    return sample_xy(grey, xy_px[..., 0], xy_px[..., 1])
+
+
+def sample_xy(grey: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`sample` with the coordinates as two arrays."""
     h, w = grey.shape
-    c = xy_px[..., 0] - 0.5
-    r = xy_px[..., 1] - 0.5
-    c0, r0 = np.floor(c), np.floor(r)
-    fc, fr = (c - c0).astype(np.float32), (r - r0).astype(np.float32)
-    inside = (c0 >= 0) & (c0 < w - 1) & (r0 >= 0) & (r0 < h - 1)
-    idx = np.where(inside, r0 * w + c0, 0).astype(np.intp)
+    x = x - 0.5  # array coordinates of the pixel centres
+    y = y - 0.5
+    ix = x.astype(np.int32)  # truncation: wrong only below 0, which is outside anyway
+    iy = y.astype(np.int32)
+    fx = (x - ix).astype(np.float32)
+    fy = (y - iy).astype(np.float32)
+    bad = (x < 0) | (ix >= w - 1) | (y < 0) | (iy >= h - 1)
+    idx = iy * np.int64(w) + ix
+    np.putmask(idx, bad, 0)
     flat = grey.ravel()
-    v00, v01 = flat[idx], flat[idx + 1]
-    v10, v11 = flat[idx + w], flat[idx + w + 1]
-    top = v00 + fc * (v01 - v00)
-    v = top + fr * (v10 + fc * (v11 - v10) - top)
-    v[~inside] = np.nan
+    v00, v01 = flat.take(idx), flat.take(idx + 1)
+    top = v00 + fx * (v01 - v00)
+    idx += w
+    v10, v11 = flat.take(idx), flat.take(idx + 1)
+    v = top + fy * (v10 + fx * (v11 - v10) - top)
+    v[bad] = np.nan
     return v
 
 
 def _profiles(grey, centre, affine, rho, rays=RAYS):
     d = np.einsum("nij,kj->nki", affine, _ray_dirs(rays))  # (n, K, 2) px per unit of rho
-    pts = centre[:, None, None, :] + rho[None, None, :, None] * d[:, :, None, :]
-    return sample(grey, pts), d
+    x = centre[:, 0, None, None] + rho[None, None, :] * d[:, :, None, 0]
+    y = centre[:, 1, None, None] + rho[None, None, :] * d[:, :, None, 1]
+    return sample_xy(grey, x, y), d
 
 
 def _levels(grey, centre, affine):
     """Grey levels inside (rho < INSIDE_RHO) and around (OUTSIDE_RHO) each candidate."""
-    rho_in = np.linspace(0.0, INSIDE_RHO, 4)
-    rho_out = np.linspace(*OUTSIDE_RHO, 4)
+    rho_in = np.linspace(0.0, INSIDE_RHO, 3)
+    rho_out = np.linspace(*OUTSIDE_RHO, 3)
     p_in, _ = _profiles(grey, centre, affine, rho_in, RAYS_FIRST)
     p_out, _ = _profiles(grey, centre, affine, rho_out, RAYS_FIRST)
     n = len(centre)
@@ -460,37 +470,53 @@ def rms_limit(radius_px):
     return RMS_LIMIT_PX + RMS_LIMIT_REL * np.asarray(radius_px)
 
 
-def refine(grey: np.ndarray, centre: np.ndarray, affine: np.ndarray, min_contrast: float = 0.0):
-    """Sub-pixel ellipses of candidates (steps 2-4 of the module docstring).
+def _targets(xy, axes, angle, conic, dark, level_in, level_out, rms, coverage, edges, rays) -> Targets:
+    """Targets from fits: sigma and quality from the edge RMS and coverage (module docstring, step 4)."""
+    radius = np.sqrt(np.abs(axes[:, 0] * axes[:, 1]))
+    limit = rms_limit(radius)
+    n_used = coverage * rays
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sigma = np.sqrt(rms ** 2 * 2.0 / np.minimum(n_used, EFFECTIVE_EDGES) + SIGMA_FLOOR_PX ** 2)
+        quality = np.clip(coverage * (1.0 - rms / limit), 0.0, 1.0)
+    n = len(xy)
+    return Targets(xy, axes, angle, conic, dark, level_in, level_out, rms, sigma, np.nan_to_num(quality),
+                   np.zeros(n, int), np.zeros(n, int), edges)
 
-    Returns a dict of arrays over the candidates that pass the first, coarse
-    fit: ``index`` (into the candidates), ``ok``, ``xy``, ``axes``, ``angle``,
-    ``affine``, ``conic``, ``level_in``, ``level_out``, ``rms``, ``coverage``,
-    ``edges`` (the accepted edge points, nan elsewhere)."""
+
+def first_fit(grey: np.ndarray, centre: np.ndarray, affine: np.ndarray, dark: np.ndarray,
+              min_contrast: float = 0.0) -> Targets:
+    """The coarse ellipses of candidates (RAYS_FIRST rays from the moment
+    ellipse); only those within FIRST_PASS_SLACK of the final limits."""
     level_in, level_out = _levels(grey, centre, affine)
-    ok = np.abs(level_in - level_out) >= 0.5 * min_contrast
     edges = _edges(grey, centre, affine, level_in, level_out, RHO_FIRST, STEPS_FIRST, RAYS_FIRST)
     conic, fit_ok, weight, res = _fit(edges)
     xy, axes, angle, aff = conic_geometry(conic)
     rms, n_used = _rms(weight, res)
     radius = np.sqrt(np.abs(np.linalg.det(affine)))
-    ok &= (fit_ok & np.isfinite(xy).all(1) & np.isfinite(aff).all((1, 2))
-           & (np.linalg.norm(xy - centre, axis=1) < 0.5 * radius + 1.0)
-           & (n_used >= MIN_COVERAGE * RAYS_FIRST / FIRST_PASS_SLACK ** 0.5)
-           & (rms <= FIRST_PASS_SLACK * rms_limit(radius)))
-    index = np.flatnonzero(ok)
-    xy, aff, level_in, level_out = xy[index], aff[index], level_in[index], level_out[index]
-    edges = _edges(grey, xy, aff, level_in, _ground_per_ray(grey, xy, aff, level_out), RHO_SECOND, STEPS_SECOND,
-                   RAYS)
+    ok = ((np.abs(level_in - level_out) >= 0.5 * min_contrast) & fit_ok & np.isfinite(xy).all(1)
+          & np.isfinite(aff).all((1, 2)) & (np.linalg.norm(xy - centre, axis=1) < 0.5 * radius + 1.0)
+          & (n_used >= MIN_COVERAGE * RAYS_FIRST / FIRST_PASS_SLACK ** 0.5)
+          & (rms <= FIRST_PASS_SLACK * rms_limit(radius)))
+    k = np.flatnonzero(ok)
+    return _targets(xy[k], axes[k], angle[k], conic[k], dark[k], level_in[k], level_out[k], rms[k],
+                    n_used[k] / RAYS_FIRST, np.where(weight[k, :, None] > 0, edges[k], np.nan), RAYS_FIRST)
+
+
+def second_fit(grey: np.ndarray, first: Targets) -> tuple:
+    """The final ellipses (RAYS rays from the first fit, the surroundings' level per
+    ray); returns (targets, ok) with the first fit's codes carried over."""
+    aff = _affine(first.axes_px, first.angle)
+    edges = _edges(grey, first.xy_px, aff, first.level_in, _ground_per_ray(grey, first.xy_px, aff, first.level_out),
+                   RHO_SECOND, STEPS_SECOND, RAYS)
     conic, ok, weight, res = _fit(edges)
-    xy2, axes, angle, aff = conic_geometry(conic)
+    xy, axes, angle, _ = conic_geometry(conic)
     rms, n_used = _rms(weight, res)
-    ok &= (np.isfinite(xy2).all(1) & np.isfinite(axes).all(1)
-           & (np.linalg.norm(xy2 - xy, axis=1) < 0.25 * np.sqrt(np.abs(np.linalg.det(aff))) + 0.5))
-    edges = np.where(weight[..., None] > 0, edges, np.nan)
-    return {"index": index, "ok": ok, "xy": xy2, "axes": axes, "angle": angle, "affine": aff, "conic": conic,
-            "level_in": level_in, "level_out": level_out, "rms": rms, "coverage": n_used / RAYS,
-            "edges": edges}
+    ok &= (np.isfinite(xy).all(1) & np.isfinite(axes).all(1)
+           & (np.linalg.norm(xy - first.xy_px, axis=1) < 0.25 * first.radius_px + 0.5))
+    t = _targets(xy, axes, angle, conic, first.dark, first.level_in, first.level_out, rms, n_used / RAYS,
+                 np.where(weight[..., None] > 0, edges, np.nan), RAYS)
+    t.code, t.code_state = first.code.copy(), first.code_state.copy()
+    return t, ok
 
 
 # -- the whole photo ---------------------------------------------------------------------------------
@@ -515,28 +541,18 @@ def detect(image: np.ndarray, *, polarity: str = "both", min_radius_px: float = 
                                      max_radius_px=max_radius_px, min_contrast=min_contrast)
     if len(xy) == 0:
         return empty_targets()
-    r = refine(grey, xy, aff, cmin)
-    dark = dark[r.pop("index")]
-    radius = np.sqrt(np.abs(r["axes"][:, 0] * r["axes"][:, 1]))
-    limit = rms_limit(radius)
-    ok = (r["ok"] & (r["coverage"] >= MIN_COVERAGE) & (r["rms"] <= limit) & (radius >= 0.8 * min_radius_px)
-          & (r["axes"][:, 1] >= MIN_AXIS_RATIO * r["axes"][:, 0]))
-    if max_radius_px is not None:
-        ok &= r["axes"][:, 0] <= max_radius_px
-    keep = np.flatnonzero(ok)
-    r = {k: v[keep] for k, v in r.items()}
-    dark, radius, limit = dark[keep], radius[keep], limit[keep]
-    n_used = r["coverage"] * RAYS
-    sigma = np.sqrt(r["rms"] ** 2 * 2.0 / np.minimum(n_used, EFFECTIVE_EDGES) + SIGMA_FLOOR_PX ** 2)
-    quality = np.clip(r["coverage"] * (1.0 - r["rms"] / limit), 0.0, 1.0)
-    t = Targets(r["xy"], r["axes"], r["angle"], r["conic"], dark, r["level_in"], r["level_out"], r["rms"],
-                sigma, quality, np.zeros(len(keep), int), np.zeros(len(keep), int), r["edges"])
-    t = _unique(t)
-    if codes and len(t):
+    t = first_fit(grey, xy, aff, dark, cmin)
+    if codes and len(t):  # read on the first ellipses, so that the rings' parts need no second fit
         band, clear = codes_.ring_samples(t.xy_px, _affine(t.axes_px, t.angle))
         t.code, t.code_state, _ = codes_.read_rings(sample(grey, band), sample(grey, clear), t.level_in, t.level_out)
         t = _drop_code_marks(t)
-    return t
+    t, ok = second_fit(grey, t)
+    ok &= ((t.quality > 0) & (np.isfinite(t.edges_px).all(-1).mean(1) >= MIN_COVERAGE)
+           & (t.rms_px <= rms_limit(t.radius_px)) & (t.radius_px >= 0.8 * min_radius_px)
+           & (t.axes_px[:, 1] >= MIN_AXIS_RATIO * t.axes_px[:, 0]))
+    if max_radius_px is not None:
+        ok &= t.axes_px[:, 0] <= max_radius_px
+    return _unique(t.subset(ok))
 
 
 def _unique(t: Targets) -> Targets:
@@ -570,22 +586,21 @@ def _drop_code_marks(t: Targets) -> Targets:
     smaller than the dot and of no better quality (neighbouring dots stay, and
     a piece of ring foreshortened into an ellipse does not drop a dot beside it)."""
     ringed = np.flatnonzero(t.code_state != codes_.NO_RING)
-    if len(ringed) == 0:
+    if len(ringed) == 0 or len(t) < 2:
         return t
-    aff = _affine(t.axes_px[ringed], t.angle[ringed])
-    inv = np.linalg.inv(aff)
-    tree = cKDTree(t.xy_px)
-    near = tree.query_ball_point(t.xy_px[ringed], codes_.QUIET_RADIUS * t.axes_px[ringed, 0])
+    pairs = cKDTree(t.xy_px[ringed]).query_ball_tree(cKDTree(t.xy_px), codes_.QUIET_RADIUS * float(
+        np.max(t.axes_px[ringed, 0])))
+    a = np.repeat(ringed, [len(p) for p in pairs])  # the ringed target
+    b = np.fromiter((j for p in pairs for j in p), int, len(a))  # a target near it
+    keep_pair = a != b
+    a, b = a[keep_pair], b[keep_pair]
+    inv = np.linalg.inv(_affine(t.axes_px[a], t.angle[a]))
+    rho = np.linalg.norm(np.einsum("nij,nj->ni", inv, t.xy_px[b] - t.xy_px[a]), axis=1)
+    part = (rho > codes_.CLEAR_INNER) & (rho < codes_.QUIET_RADIUS) & (t.code[b] == 0)
+    unread = t.code[a] == 0  # marks around a dot, not read: perhaps neighbouring dots, keep those
+    part &= ~unread | ((t.radius_px[b] < 0.8 * t.radius_px[a]) & (t.quality[b] <= t.quality[a]))
     keep = np.ones(len(t), bool)
-    for k, idx in enumerate(near):
-        idx = np.asarray([i for i in idx if i != ringed[k]], int)
-        if len(idx) == 0:
-            continue
-        rho = np.linalg.norm(np.einsum("ij,nj->ni", inv[k], t.xy_px[idx] - t.xy_px[ringed[k]]), axis=1)
-        part = (rho > codes_.CLEAR_INNER) & (rho < codes_.QUIET_RADIUS) & (t.code[idx] == 0)
-        if t.code[ringed[k]] == 0:  # marks around a dot, not read: perhaps neighbouring dots, keep those
-            part &= (t.radius_px[idx] < 0.8 * t.radius_px[ringed[k]]) & (t.quality[idx] <= t.quality[ringed[k]])
-        keep[idx[part]] = False
+    keep[b[part]] = False
     return t.subset(keep)
 
 
