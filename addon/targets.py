@@ -348,10 +348,8 @@ def _detected_marks(crp, photo: str, point: str):
                 yield ph, k
 
 
-class CRP_OT_detected_accept(Operator):
-    """Accept detected marks: they become ordinary marks (of one photo, or of all photos when none is named)"""
-    bl_idname = "crp.detected_accept"
-    bl_label = "Accept Detected Marks"
+class _DetectedMarksOperator:
+    """Accept or delete the detected marks of one photo (all when none is named), of one point (all when none)."""
     bl_options = {'REGISTER', 'UNDO'}
     photo: StringProperty(name="Photo", description="Only this photo (empty: all photos)")
     point: StringProperty(name="Point", description="Only this point's marks (empty: all)")
@@ -362,35 +360,34 @@ class CRP_OT_detected_accept(Operator):
         return crp is not None and next(_detected_marks(crp, "", ""), None) is not None
 
     def execute(self, context):
-        n = 0
-        for ph, k in list(_detected_marks(_crp(context), self.photo, self.point)):
-            ph.marks[k].detected = False
-            n += 1
-        self.report({'INFO'}, f"{n} detected marks accepted")
+        chosen = sorted(_detected_marks(_crp(context), self.photo, self.point), key=lambda pk: -pk[1])
+        for ph, k in chosen:  # from the end: the indices stay valid when marks are removed
+            self.apply(ph, k)
+        self.report({'INFO'}, f"{len(chosen)} detected marks {self.done}")
         return {'FINISHED'}
 
 
-class CRP_OT_detected_delete(Operator):
+class CRP_OT_detected_accept(_DetectedMarksOperator, Operator):
+    """Accept detected marks: they become ordinary marks (of one photo, or of all photos when none is named)"""
+    bl_idname = "crp.detected_accept"
+    bl_label = "Accept Detected Marks"
+    done = "accepted"
+
+    @staticmethod
+    def apply(ph, k):
+        ph.marks[k].detected = False
+
+
+class CRP_OT_detected_delete(_DetectedMarksOperator, Operator):
     """Delete detected marks not yet accepted (of one photo, or of all photos when none is named)"""
     bl_idname = "crp.detected_delete"
     bl_label = "Delete Detected Marks"
-    bl_options = {'REGISTER', 'UNDO'}
-    photo: StringProperty(name="Photo", description="Only this photo (empty: all photos)")
-    point: StringProperty(name="Point", description="Only this point's marks (empty: all)")
+    done = "deleted"
 
-    @classmethod
-    def poll(cls, context):
-        return CRP_OT_detected_accept.poll(context)
-
-    def execute(self, context):
-        crp = _crp(context)
-        gone = list(_detected_marks(crp, self.photo, self.point))
-        for ph, k in sorted(gone, key=lambda pk: -pk[1]):  # from the end: the indices stay valid
-            ph.marks.remove(k)
-            if ph.active_mark_index >= len(ph.marks):
-                ph.active_mark_index = len(ph.marks) - 1
-        self.report({'INFO'}, f"{len(gone)} detected marks deleted")
-        return {'FINISHED'}
+    @staticmethod
+    def apply(ph, k):
+        ph.marks.remove(k)
+        ph.active_mark_index = min(ph.active_mark_index, len(ph.marks) - 1)
 
 
 class _TargetsPanel:

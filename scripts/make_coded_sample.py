@@ -52,7 +52,7 @@ from scipy import ndimage  # noqa: E402
 import make_sample as ms  # noqa: E402  (the scene helpers, the JPEG writer, the distortion warp)
 from solver.io import sheet  # noqa: E402
 from solver.io.tables import write_project  # noqa: E402
-from solver.project import Camera, Photo, make_project  # noqa: E402
+from solver.project import PARAM_KEYS, Camera, Photo, make_project  # noqa: E402
 from solver.sensor import camera as cm  # noqa: E402
 from solver.sensor import codes  # noqa: E402
 from solver.simulate import look_at  # noqa: E402
@@ -167,22 +167,8 @@ def _place(name, parts, origin, ex, ey, lift, mat):
 
 def build_scene(tmp):
     """The scene; returns (point ids, centres (n, 3), normals (n, 3), radius)."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = ms.workbench_scene(render_aa="OFF")  # supersampled instead (SUPERSAMPLE)
     addon_utils.enable("io_curve_svg", default_set=True)
-    sc = bpy.context.scene
-    sc.render.engine = "BLENDER_WORKBENCH"
-    sh = sc.display.shading
-    sh.light = "FLAT"
-    sh.color_type = "MATERIAL"
-    for attr in ("show_object_outline", "show_cavity", "show_shadows", "show_specular_highlight", "show_xray"):
-        if hasattr(sh, attr):
-            setattr(sh, attr, False)
-    sc.display.render_aa = "OFF"
-    sc.view_settings.view_transform = "Standard"
-    sc.view_settings.look = "None"
-    if sc.world is None:
-        sc.world = bpy.data.worlds.new("World")
-    sc.world.color = (0.02, 0.02, 0.02)
     ms._box("plate", *PLATE, ms._material("plate", GREY["plate"]))
     ms._box("box_a", *BOX_A, ms._material("box_a", GREY["box_a"]))
     ms._box("box_b", *BOX_B, ms._material("box_b", GREY["box_b"]))
@@ -205,24 +191,7 @@ def build_scene(tmp):
         names.append(f"dot{k + 1}")
         xyz.append(c + INK_LIFT * n)
         nrm.append(n)
-    cam = bpy.data.cameras.new("camera")
-    ob = bpy.data.objects.new("camera", cam)
-    sc.collection.objects.link(ob)
-    sc.camera = ob
-    w, h = WIDTH + 2 * ms.MARGIN_PX, HEIGHT + 2 * ms.MARGIN_PX
-    sc.render.resolution_x, sc.render.resolution_y = w * SUPERSAMPLE, h * SUPERSAMPLE
-    sc.render.resolution_percentage = 100
-    sc.render.pixel_aspect_x = sc.render.pixel_aspect_y = 1.0
-    cam.sensor_fit = "HORIZONTAL"
-    cam.sensor_width = w * PIXEL_MM
-    cam.lens_unit = "MILLIMETERS"
-    cam.lens = TRUE["c"]
-    cam.shift_x = -TRUE["x0"] / cam.sensor_width
-    cam.shift_y = -TRUE["y0"] / cam.sensor_width
-    cam.clip_start, cam.clip_end = 0.05, 10.0
-    sc.render.image_settings.file_format = "PNG"
-    sc.render.image_settings.color_mode = "BW"
-    sc.render.image_settings.color_depth = "16"
+    ob = ms.camera_object(sc, TRUE, SUPERSAMPLE)
     return sc, ob, names, np.array(xyz), np.array(nrm), r
 
 
@@ -239,26 +208,6 @@ def _image_ellipses(cam, R, C, xyz, normals, r, n=32):
     cov = np.einsum("kni,knj->kij", d, d) / n  # an ellipse sampled evenly in its parameter: A A^T / 2
     semi = np.sqrt(2 * np.linalg.eigvalsh(cov)[:, 0])
     return semi, np.linalg.norm(d, axis=2).max(axis=1)
-
-
-def visible(scene, centre, X, n, r):
-    """Target X (normal n, dot radius r) facing the camera and its dot not occluded."""
-    d = centre - X
-    dist = np.linalg.norm(d)
-    if np.dot(n, d / dist) < np.cos(np.radians(MAX_INCIDENCE_DEG)):
-        return False
-    u = np.cross(n, (0, 0, 1) if abs(n[2]) < 0.9 else (1, 0, 0))
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    dg = bpy.context.evaluated_depsgraph_get()
-    for p in [X] + [X + r * (np.cos(a) * u + np.sin(a) * v) for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]:
-        ray = p - centre
-        length = np.linalg.norm(ray)
-        hit, *_ = scene.ray_cast(dg, mathutils.Vector(centre), mathutils.Vector(ray / length),
-                                 distance=length - 0.002)
-        if hit:
-            return False
-    return True
 
 
 def main(argv=None):
@@ -298,7 +247,8 @@ def main(argv=None):
             semi, reach = _image_ellipses(cam, R, C, xyz, normals, r)
             inside = ((true_px[:, 0] > reach) & (true_px[:, 0] < WIDTH - reach)
                       & (true_px[:, 1] > reach) & (true_px[:, 1] < HEIGHT - reach) & (semi >= MIN_SEMI_AXIS_PX))
-            seen = [j for j in range(len(xyz)) if inside[j] and visible(scene, C, xyz[j], normals[j], r)]
+            seen = [j for j in range(len(xyz)) if inside[j] and ms.visible(scene, C, xyz[j], normals[j], r, 0.0,
+                                                                           MAX_INCIDENCE_DEG)]
             views[pid] = {"blur_px": round(blur, 3), "center": C.tolist(), "R": R.tolist(),
                           "visible": {names[j]: [round(float(v), 4) for v in true_px[j]] for j in seen}}
             print(f"{pid}: {len(seen)} targets visible, blur {blur:.2f} px", flush=True)
@@ -318,8 +268,7 @@ def main(argv=None):
                  " object frame in metres, R turns object vectors into the camera frame (solver/project.py);"
                  " photos.<id>.visible: the targets a person would mark there, with their true image positions",
         "camera": {"camera": "cam", "width_px": WIDTH, "height_px": HEIGHT, "pixel_mm": PIXEL_MM,
-                   **{k: float(params[i]) for i, k in enumerate(("c_mm", "x0_mm", "y0_mm", "k1", "k2", "k3",
-                                                                 "p1", "p2", "b1", "b2"))}},
+                   **{k: float(params[i]) for i, k in enumerate(PARAM_KEYS)}},
         "dot_diameter_mm": DOT_DIAMETER_MM,
         "points": {n: {"xyz": [round(float(v), 7) for v in xyz[j]], "normal": normals[j].tolist(),
                        "coded": not n.startswith("dot")} for j, n in enumerate(names)},

@@ -168,7 +168,9 @@ def _disc(name, centre, normal, radius, mat, n=96):
     return ob
 
 
-def build_scene(xyz, normals):
+def workbench_scene(render_aa="16"):
+    """A factory-fresh scene rendered by Workbench: flat material colours, no
+    outlines, cavities, shadows or highlights, the Standard view transform."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     sc.render.engine = "BLENDER_WORKBENCH"
@@ -178,13 +180,18 @@ def build_scene(xyz, normals):
     for attr in ("show_object_outline", "show_cavity", "show_shadows", "show_specular_highlight", "show_xray"):
         if hasattr(sh, attr):
             setattr(sh, attr, False)
-    sc.display.render_aa = "16"
+    sc.display.render_aa = render_aa
     sc.view_settings.view_transform = "Standard"
     sc.view_settings.look = "None"
     sc.render.film_transparent = False
     if sc.world is None:
         sc.world = bpy.data.worlds.new("World")
     sc.world.color = (0.02, 0.02, 0.02)
+    return sc
+
+
+def build_scene(xyz, normals):
+    sc = workbench_scene()
     lo, hi = PLATE
     _box("plate", lo, hi, _material("plate", GREYS["plate"]))
     for name, (lo, hi) in BOXES.items():
@@ -194,6 +201,12 @@ def build_scene(xyz, normals):
         surface = p - DISC_LIFT * n
         _disc(f"ring_{j + 1}", surface + RING_LIFT * n, n, RING_R, black)
         _disc(f"disc_{j + 1}", p, n, DISC_R, white)
+    return sc, camera_object(sc, TRUE)
+
+
+def camera_object(sc, true, supersample=1):
+    """The scene's camera for the ideal render of the true camera (c, x0, y0), and
+    the render settings (16-bit grey PNG, ``supersample`` times the resolution)."""
     cam = bpy.data.cameras.new("camera")
     ob = bpy.data.objects.new("camera", cam)
     sc.collection.objects.link(ob)
@@ -201,22 +214,22 @@ def build_scene(xyz, normals):
     # The ideal render is larger than the photo by MARGIN_PX on every side, so that
     # the distortion warp never samples outside it.
     w, h = WIDTH + 2 * MARGIN_PX, HEIGHT + 2 * MARGIN_PX
-    sc.render.resolution_x, sc.render.resolution_y = w, h
+    sc.render.resolution_x, sc.render.resolution_y = w * supersample, h * supersample
     sc.render.resolution_percentage = 100
     sc.render.pixel_aspect_x = sc.render.pixel_aspect_y = 1.0
     cam.sensor_fit = "HORIZONTAL"
     cam.sensor_width = w * PIXEL_MM
     cam.lens_unit = "MILLIMETERS"
-    cam.lens = TRUE["c"]
+    cam.lens = true["c"]
     # Blender's shift moves the image window (in units of the larger image side):
     # the principal point then lies at -shift * sensor_width from the image centre.
-    cam.shift_x = -TRUE["x0"] / cam.sensor_width
-    cam.shift_y = -TRUE["y0"] / cam.sensor_width
+    cam.shift_x = -true["x0"] / cam.sensor_width
+    cam.shift_y = -true["y0"] / cam.sensor_width
     cam.clip_start, cam.clip_end = 0.05, 10.0
     sc.render.image_settings.file_format = "PNG"
     sc.render.image_settings.color_mode = "BW"
     sc.render.image_settings.color_depth = "16"
-    return sc, ob
+    return ob
 
 
 def _load_grey(path):
@@ -263,19 +276,21 @@ def distort_render(ideal, params, rng):
     return np.clip(out, 0.0, 1.0)
 
 
-def visible(scene, centre, X, n):
-    """Target X (normal n) seen whole from centre: facing it and not occluded."""
+def visible(scene, centre, X, n, rim_radius=RING_R, rim_drop=DISC_LIFT, max_incidence_deg=MAX_INCIDENCE_DEG):
+    """Target X (normal n) seen whole from centre: facing it (within
+    ``max_incidence_deg``) and not occluded at its centre nor at 12 points of its
+    rim (``rim_radius`` around it, ``rim_drop`` below it)."""
     import mathutils
 
     d = centre - X
     dist = np.linalg.norm(d)
-    if np.dot(n, d / dist) < np.cos(np.radians(MAX_INCIDENCE_DEG)):
+    if np.dot(n, d / dist) < np.cos(np.radians(max_incidence_deg)):
         return False
     u = np.cross(n, (0, 0, 1) if abs(n[2]) < 0.9 else (1, 0, 0))
     u /= np.linalg.norm(u)
     v = np.cross(n, u)
     dg = bpy.context.evaluated_depsgraph_get()
-    probes = [X] + [X - DISC_LIFT * n + RING_R * (np.cos(a) * u + np.sin(a) * v) for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
+    probes = [X] + [X - rim_drop * n + rim_radius * (np.cos(a) * u + np.sin(a) * v) for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
     for p in probes:
         ray = p - centre
         length = np.linalg.norm(ray)

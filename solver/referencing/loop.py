@@ -42,7 +42,9 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, Optional
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from ..geometry.epipolar import predict_px
 from ..project import Marks, Project, ProjectError
 from ..result import Result
 from ..sensor import detect as det
@@ -243,7 +245,6 @@ def _start(st: _State, code_prefix: str) -> None:
         k = np.flatnonzero(seeds.photo == i)
         if len(k) == 0 or len(t) == 0:
             continue
-        from scipy.spatial import cKDTree
         d, j = cKDTree(t.xy_px).query(seeds.xy_px[k])
         ok = d <= np.maximum(SNAP_PX, 0.5 * t.radius_px[j])
         uniq, counts = np.unique(j[ok], return_counts=True)
@@ -335,7 +336,6 @@ def _free(st: _State, i: int) -> np.ndarray:
 def _match_known(st: _State, P: Project, result: Result, relax: float) -> int:
     n = 0
     rms = result.photo_rms_px()
-    from ..geometry.epipolar import predict_px
     solved = np.flatnonzero(result.point_ok)
     for i, t in enumerate(st.targets):
         if not result.photo_ok[i] or len(t) == 0:

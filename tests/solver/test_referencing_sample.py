@@ -79,12 +79,12 @@ def test_every_mark_is_on_a_target(referenced):
     """Besides the visible targets, the marks are targets beyond what a person
     would mark (more oblique, smaller): every mark lies on some target's true
     image, under that target's name where it is coded."""
-    from solver.project import Camera
+    from solver.project import PARAM_KEYS, Camera
     from solver.sensor import camera as cm
     project, truth, ref = referenced
     tc = truth["camera"]
     cam = Camera("cam", tc["width_px"], tc["height_px"], tc["pixel_mm"],
-                 np.array([tc[k] for k in ("c_mm", "x0_mm", "y0_mm", "k1", "k2", "k3", "p1", "p2", "b1", "b2")]))
+                 np.array([tc[k] for k in PARAM_KEYS]))
     names = list(truth["points"])
     xyz = np.array([truth["points"][n]["xyz"] for n in names])
     P = ref.project
