@@ -18,6 +18,7 @@ Mark properties added here (on ``CRP_Mark``, saved in the .blend):
 """
 from __future__ import annotations
 
+import math
 import os
 import queue
 import threading
@@ -151,7 +152,8 @@ def apply_detection(crp, project, where, referencing) -> dict:
         m.x_px, m.y_px = float(P.marks.xy_px[t, 0]), float(P.marks.xy_px[t, 1])
         m.sigma_px = float(P.marks.sigma_px[t]) if P.marks.sigma_px[t] > 0 else default_sigma
         m.detected = True
-        m.quality = float(referencing.quality[t]) if referencing.quality[t] == referencing.quality[t] else 0.0
+        q = float(referencing.quality[t])
+        m.quality = q if math.isfinite(q) else 0.0
         added += 1
     bridge.ensure_points(crp)
     return {"added": added, "kept": kept, "left_out": dict(referencing.left_out)}

@@ -6,11 +6,12 @@ whole automatic pipeline on the real camcal photos.
 Tables (wall-clock seconds, the best of ``--repeat`` runs; the machine is
 shared: compare within one run; "cpu s" is the process time of the best run):
 
-* detection: photos of 2 .. 50 MP made by tiling the coded sample's first photo
-  (1600 x 1200, 69 coded targets and dots; so a 20 MP photo holds about 700
-  targets and twice as many candidates), grey float32 as the add-on reads
-  them, and uint8 RGB as a photo file gives them; and camcal's 21 real photos
-  (2272 x 1704, ~100 dots and PhotoModeler's coded targets on a wooden floor);
+* detection: photos of 2 .. 50 MP made by tiling the coded sample's second photo
+  (1600 x 1200, 86 targets of which 66 coded, and their rings' sectors; so a
+  20 MP photo holds about 900 targets and three times as many candidates),
+  grey float32 as the add-on reads them, and uint8 RGB as a photo file gives
+  them; and a real camcal photo (PhotoModeler's sheet on a wooden floor, ~105
+  targets) resampled to the same sizes (bigger targets, the same number);
 * referencing: the loop (solver.referencing.loop) on camcal from eight seed
   marks per photo, and on the coded sample from nothing;
 * the automatic pipeline on camcal: reading the 21 JPEGs (Blender's image
@@ -70,6 +71,19 @@ def bench_detection(sizes, repeat):
         print(f"| {nx} x {ny} tiles | {img.shape[1]} x {img.shape[0]} ({px:.1f} MP) | {len(t)} ({int(np.sum(t.code > 0))})"
               f" | {s:.3f} | {1000 * s / px:.0f} | {s8:.3f} | {1000 * s8 / px:.0f} |")
         del img, rgb
+    camcal = os.path.join(SHARED, "images", "P8250021.JPG")
+    if not os.path.exists(camcal):
+        return
+    from scipy import ndimage
+    photo = _read(camcal).astype(np.float32)
+    for mp in sizes:
+        z = np.sqrt(mp * 1e6 / photo.size)
+        img = ndimage.zoom(photo, z, order=1)
+        t, s, cpu = best_of(lambda: detect.detect(img), repeat)
+        px = img.size / 1e6
+        print(f"| camcal P8250021 resampled x{z:.2f} | {img.shape[1]} x {img.shape[0]} ({px:.1f} MP) | {len(t)} (0) |"
+              f" {s:.3f} (cpu {cpu:.3f}) | {1000 * s / px:.0f} | | |")
+        del img
 
 
 def camcal_photos():
