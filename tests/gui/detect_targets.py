@@ -21,6 +21,7 @@ OUT = os.environ.get("CRP_SCREENS", os.path.join(REPO, "out", "screens"))
 sys.path.insert(0, REPO)
 try:
     import numpy  # noqa: F401
+    import scipy  # noqa: F401
 except ImportError:  # Debian's Blender in blender-matrix: borrow the bpy venv's packages (same Python)
     import glob
     sys.path += glob.glob("/opt/bpy/lib/python3*/site-packages")
