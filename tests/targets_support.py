@@ -33,8 +33,9 @@ def render(camera: Camera, R, X0, targets, *, ss=4, blur_px=0.0, noise=0.0, rng=
            origin=(0.0, 0.0, 0.0), axes=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), params=None):
     """A grey photo (h, w) float of ``targets``: rows (x, y, radius, code_id) in
     plane units (code_id 0: a plain dot); the plane through ``origin`` spanned
-    by ``axes`` (orthonormal; the plane's x and y as printed).  Pixels near a
-    target are supersampled ``ss`` x ``ss`` (the grey value is the area covered)."""
+    by ``axes`` (orthonormal; the plane's x and y as printed).  Pixels that an
+    edge passes through are supersampled ``ss`` x ``ss`` (the grey value is the
+    area covered)."""
     from scipy.spatial import cKDTree
     p = camera.params if params is None else params
     h, w = camera.height_px, camera.width_px
@@ -60,19 +61,20 @@ def render(camera: Camera, R, X0, targets, *, ss=4, blur_px=0.0, noise=0.0, rng=
         inside = (rho <= 1.0) | ((rho >= codes.RING_INNER) & (rho <= codes.RING_OUTER) & (bit == 1))
         return inside & (s > 0), np.where(s > 0, rho, np.inf)
 
-    yy, xx = np.mgrid[0:h, 0:w]
-    centres = np.column_stack([xx.ravel() + 0.5, yy.ravel() + 0.5])
-    ink, rho = shade(centres)
-    out = np.where(ink, dark, light)
-    # a pixel is at most ~1 px from its centre: supersample where an edge may pass
-    near = np.flatnonzero(rho <= codes.RING_OUTER + 0.6)
+    # the classes at the pixel corners: a pixel whose four corners agree is taken as uniform
+    # (every feature here is larger than a pixel), the others are supersampled
+    yy, xx = np.mgrid[0:h + 1, 0:w + 1]
+    corner = shade(np.column_stack([xx.ravel(), yy.ravel()]).astype(float))[0].reshape(h + 1, w + 1)
+    c4 = corner[:-1, :-1].astype(int) + corner[1:, :-1] + corner[:-1, 1:] + corner[1:, 1:]
+    out = np.where(c4 == 4, dark, light).ravel().astype(float)
+    mixed = np.flatnonzero(((c4 > 0) & (c4 < 4)).ravel())
+    centres = np.column_stack([mixed % w + 0.5, mixed // w + 0.5])
     t = (np.arange(ss) + 0.5) / ss - 0.5
     offs = np.stack(np.meshgrid(t, t), -1).reshape(-1, 2)
-    for k0 in range(0, len(near), 65536):
-        idx = near[k0:k0 + 65536]
-        sub = (centres[idx][:, None, :] + offs[None]).reshape(-1, 2)
-        cover = shade(sub)[0].reshape(len(idx), -1).mean(axis=1)
-        out[idx] = light + (dark - light) * cover
+    for k0 in range(0, len(mixed), 65536):
+        sub = (centres[k0:k0 + 65536][:, None, :] + offs[None]).reshape(-1, 2)
+        cover = shade(sub)[0].reshape(-1, len(offs)).mean(axis=1)
+        out[mixed[k0:k0 + 65536]] = light + (dark - light) * cover
     out = out.reshape(h, w)
     if blur_px > 0:
         out = ndimage.gaussian_filter(out, blur_px, mode="nearest")
