@@ -156,7 +156,13 @@ def detect_photos(project, read=None, progress=None, should_stop=None, **options
         from ..io.images import read_image
 
         def read(i):
-            return read_image(photo_path(project, i))
+            try:
+                return read_image(photo_path(project, i))
+            except ProjectError as e:
+                if "Pillow" not in str(e):
+                    raise
+                raise ProjectError(f"{e}; or run scripts/detect_targets.py, which reads the photos with Blender"
+                                   ) from None
     out = []
     for i in range(project.n_photos):
         if should_stop is not None and should_stop():
