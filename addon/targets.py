@@ -321,7 +321,7 @@ class CRP_OT_detect_targets(Operator):
 
 
 class CRP_OT_load_coded_sample(Operator):
-    """Load the coded-target sample (12 rendered photos, no marks), replacing the current project; then Detect Targets"""
+    """Load the coded-target sample (12 rendered photos, no marks), replacing the project; then Detect Targets"""
     bl_idname = "crp.load_coded_sample"
     bl_label = "Load Coded Sample"
     bl_options = {'REGISTER', 'UNDO'}

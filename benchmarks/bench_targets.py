@@ -68,8 +68,8 @@ def bench_detection(sizes, repeat):
         t, s, _ = best_of(lambda: detect.detect(img), repeat)
         _, s8, _ = best_of(lambda: detect.detect(rgb), repeat)
         px = img.size / 1e6
-        print(f"| {nx} x {ny} tiles | {img.shape[1]} x {img.shape[0]} ({px:.1f} MP) | {len(t)} ({int(np.sum(t.code > 0))})"
-              f" | {s:.3f} | {1000 * s / px:.0f} | {s8:.3f} | {1000 * s8 / px:.0f} |")
+        print(f"| {nx} x {ny} tiles | {img.shape[1]} x {img.shape[0]} ({px:.1f} MP) | {len(t)}"
+              f" ({int(np.sum(t.code > 0))}) | {s:.3f} | {1000 * s / px:.0f} | {s8:.3f} | {1000 * s8 / px:.0f} |")
         del img, rgb
     camcal = os.path.join(SHARED, "images", "P8250021.JPG")
     if not os.path.exists(camcal):

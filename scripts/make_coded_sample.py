@@ -54,7 +54,6 @@ from solver.io import sheet  # noqa: E402
 from solver.io.tables import write_project  # noqa: E402
 from solver.project import PARAM_KEYS, Camera, Photo, make_project  # noqa: E402
 from solver.sensor import camera as cm  # noqa: E402
-from solver.sensor import codes  # noqa: E402
 from solver.simulate import look_at  # noqa: E402
 
 # -- the true camera (the photo format of scripts/make_sample.py: 1600 x 1200, 15 um) ---------------------

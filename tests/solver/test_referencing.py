@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solver.project import Camera, Marks, Photo, ProjectError, make_project
+from solver.project import Camera, Photo, ProjectError, make_project
 from solver.referencing import matching
 from solver.referencing.loop import CODED, EPIPOLAR, PREDICTED, SEED, reference
 from solver.sensor import camera as cm
