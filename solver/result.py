@@ -45,10 +45,13 @@ class Result:
     xyz_cov: Optional[np.ndarray] = None  # (n, 3, 3) covariance of each point (nan if unknown)
     residuals_px: Optional[np.ndarray] = None  # (nmarks, 2) measured - computed, nan if unused
     used_marks: Optional[np.ndarray] = None  # (nmarks,) bool
-    flagged: list = field(default_factory=list)  # dicts: photo, point, residual_px, mark index, w
+    #: flagged marks, dicts: photo, point, mark (index), residual_px, w, reason, excluded
+    flagged: list = field(default_factory=list)
     screened: list = field(default_factory=list)  # marks rejected while approximating
     warnings: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    #: scale bars: "<a>-<b>" -> {"length", "std", "given"} (adjusted length, its standard deviation)
+    scalebars: dict = field(default_factory=dict)
     #: why the adjustment stopped: an ``solver.numerics.lm.Termination`` value (0 converged); None: not adjusted
     status: Optional[int] = None
     #: (nmarks, 2) redundancy numbers of the marks' coordinates (nan if unused or not computed)
@@ -110,13 +113,15 @@ class Result:
             photos[ph.id] = d
         rays = self.point_rays()
         points = {}
-        for j, pid in enumerate(P.point_ids):
-            if not self.point_ok[j]:
-                continue
-            d = {"xyz": _list(self.xyz[j]), "rays": int(rays[j])}
-            if self.xyz_std is not None:
-                d["std"] = _list(self.xyz_std[j])
-            points[pid] = d
+        ok = np.flatnonzero(self.point_ok)
+        xyz, ray_l = _list(self.xyz[ok]), rays[ok].tolist()  # whole arrays at once (large projects)
+        std = _list(self.xyz_std[ok]) if self.xyz_std is not None else None
+        ids = P.point_ids
+        for t, j in enumerate(ok.tolist()):
+            d = {"xyz": xyz[t], "rays": ray_l[t]}
+            if std is not None:
+                d["std"] = std[t]
+            points[ids[j]] = d
         checks = {}
         for q in range(len(P.checkpoints)):
             j = P.checkpoints.point[q]
@@ -137,8 +142,8 @@ class Result:
             "points": points,
             "unpositioned": dict(self.unpositioned),
             "checkpoints": checks,
-            "flagged": [{k: (_list(v) if isinstance(v, np.ndarray) else v) for k, v in fl.items()}
-                        for fl in self.flagged],
+            "flagged": [{k: _json_value(v) for k, v in fl.items()} for fl in self.flagged],
+            "scalebars": {k: {kk: _json_value(vv) for kk, vv in v.items()} for k, v in self.scalebars.items()},
             "screened": list(self.screened),
             "warnings": list(self.warnings),
             "timing_s": {k: f(v) for k, v in self.timing.items()},
@@ -172,13 +177,57 @@ def brief_report(d: dict, n_photos: Optional[int] = None) -> str:
     return f"{head}: {', '.join(figures)}"
 
 
+#: dicts and lists of the result JSON with at most this many entries are written one entry a line
+JSON_LINES_MAX = 2000
+
+
+def to_json(d: dict) -> str:
+    """The result JSON as text: strict (NaN or infinity raise ValueError: to_dict
+    writes them as null), one line per top-level key and, up to JSON_LINES_MAX
+    entries, per entry of the photos, points, flagged marks... (readable,
+    diff-able), all of it written by json's C encoder (indentation would make json
+    use its slow Python encoder; a large table is one line)."""
+    import json
+
+    enc = json.JSONEncoder(allow_nan=False, separators=(", ", ": "))
+    lines = []
+    for key, value in d.items():
+        head = f" {enc.encode(key)}: "
+        if isinstance(value, dict) and 0 < len(value) <= JSON_LINES_MAX and key != "timing_s":
+            items = [f"  {enc.encode(k)}: {enc.encode(v)}" for k, v in value.items()]
+            lines.append(head + "{\n" + ",\n".join(items) + "}")
+        elif isinstance(value, list) and 0 < len(value) <= JSON_LINES_MAX:
+            lines.append(head + "[\n" + ",\n".join(f"  {enc.encode(v)}" for v in value) + "]")
+        else:
+            lines.append(head + enc.encode(value))
+    return "{\n" + ",\n".join(lines) + "\n}\n"
+
+
+def _json_value(v):
+    """A value of the result JSON: numbers finite or None (strict JSON), arrays as lists."""
+    if isinstance(v, (bool, np.bool_, str)) or v is None:
+        return bool(v) if isinstance(v, np.bool_) else v
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return _num(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_json_value(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _json_value(x) for k, x in v.items()}
+    return v
+
+
 def _num(v):
     v = float(v)
     return v if np.isfinite(v) else None
 
 
 def _list(a):
+    """Nested lists of floats, None where not finite (strict JSON)."""
     a = np.asarray(a, float)
+    if np.all(np.isfinite(a)):
+        return a.tolist()
     return [_list(x) for x in a] if a.ndim > 1 else [_num(x) for x in a]
 
 
@@ -255,6 +304,7 @@ def _result_from_dict(cls, data: dict, project: Project, *, residuals_px: Option
     r.unoriented, r.unpositioned = dict(data.get("unoriented") or {}), dict(data.get("unpositioned") or {})
     r.screened, r.warnings = list(data.get("screened") or []), list(data.get("warnings") or [])
     r.timing = {k: num(v) for k, v in (data.get("timing_s") or {}).items()}
+    r.scalebars = {k: {kk: num(vv) for kk, vv in v.items()} for k, v in (data.get("scalebars") or {}).items()}
     return r
 
 

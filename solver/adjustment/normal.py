@@ -40,9 +40,9 @@ from __future__ import annotations
 from typing import NamedTuple, Optional
 
 import numpy as np
-import scipy.linalg as sla
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+# scipy (linalg, sparse: 0.3-0.6 s to import) is imported where a large network needs it, not
+# here: a small adjustment (a calibration, a ring of photos) runs on numpy alone
 
 CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
 DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elimination
@@ -52,6 +52,8 @@ BLOCK = 512  # rows and columns of the cache-sized blocks of the symmetrisations
 SPARSE_ABOVE = 3000  # reduced systems larger than this are factored sparse when sparse enough
 SPARSE_DENSITY = 0.08  # ... i.e. with at most this share of nonzeros
 SPARSE_PIVOT_RTOL = 1e-13  # a sparse factor's pivot below this times the largest: not positive definite
+NUMPY_FACTOR_MAX = 400  # reduced systems up to this size are factored by numpy (no scipy import)
+SPARSE_SEGMENTS_ABOVE = 20000  # rows from which segment sums are a sparse product (faster; scipy)
 
 
 class Scatter:
@@ -75,7 +77,7 @@ class Scatter:
             summ = None
             if len(starts) < len(o):
                 grp = np.cumsum(np.r_[True, k[1:] != k[:-1]]) - 1
-                summ = segment_sum_matrix(grp, len(starts))
+                summ = SegmentSum(grp, len(starts))
             self.chunks.append((o, summ, flat))
 
     def add(self, T, blocks_of, scale=1.0):
@@ -118,6 +120,7 @@ class GroupedProducts:
             self.chunks.append((g, g1, int(p0), int(ends[g1 - 1]),
                                 list(zip((starts[g:g1] - p0).tolist(), (ends[g:g1] - p0).tolist()))))
             g = g1
+        self._summers = None
 
     def add(self, T, Xt, Yt, scale=1.0):
         """Xt (Lr, nX, k), Yt (Lc, nY, k): the blocks, first axis the rows of a block."""
@@ -135,31 +138,31 @@ class GroupedProducts:
             Tf[self.flat[g0:g1].ravel()] += out.ravel()
 
 
-    def block_sums(self, Q, Xt, Yt, lp, n_out, sym):
-        """For every pair p: ``X_a^T Q[rows_p, cols_p] Y_b`` (kx x k), summed into
-        ``lp[a]`` (an (n_out, kx, k) array; with ``sym`` plus its transpose): the
-        point covariance terms, the marks' cofactors.  Q's block is fetched once per group and applied to
-        all the group's Y blocks with one product."""
-        kx, k = Xt.shape[2], Yt.shape[2]
-        out = np.zeros(n_out * kx * k)
-        if not self.P:
-            return out.reshape(n_out, kx, k)
-        Qf = Q.reshape(-1)
-        kk = np.arange(kx * k)
+    def row_sums(self, Q: np.ndarray, YT: np.ndarray, n_out: int) -> np.ndarray:
+        """For every pair p: ``(Q[rows_p, cols_p] Y_b)^T`` (k x Lr, b = ib[p]),
+        summed into ``ia[p]``: an (n_out, k, Lr) array.  ``YT`` (nY, k, Lc): the
+        blocks Y transposed.  Q's block is fetched once per group and applied to
+        all the group's Y blocks with one product; the sums over the pairs of a
+        target are one sparse summation per chunk."""
+        import scipy.sparse as sp  # large networks only (the pair-by-pair elimination)
+
+        k = YT.shape[1]
         Lr, Lc = self.Lr, self.Lc
-        for g0, g1, p0, p1, se in self.chunks:
-            ia = self.ia[p0:p1]
-            Xs = np.take(Xt, ia, axis=1)
-            Ys = np.take(Yt, self.ib[p0:p1], axis=1)
+        out = np.zeros((n_out, k * Lr))
+        if not self.P:
+            return out.reshape(n_out, k, Lr)
+        Qf = Q.reshape(-1)
+        if self._summers is None or self._summers[0] != n_out:
+            self._summers = (n_out, [sp.csr_matrix((np.ones(p1 - p0), (self.ia[p0:p1], np.arange(p1 - p0))),
+                                                   shape=(n_out, p1 - p0)) for _, _, p0, p1, _ in self.chunks])
+        for (g0, g1, p0, p1, se), summer in zip(self.chunks, self._summers[1]):
+            Ys = np.take(YT, self.ib[p0:p1], axis=0)  # (m, k, Lc)
             Qb = Qf[self.flat[g0:g1].reshape(g1 - g0, -1)].reshape(g1 - g0, Lr, Lc)
-            Z = np.empty((Lr, p1 - p0, k))
+            Z = np.empty((p1 - p0, k, Lr))
             for g, (s, e) in enumerate(se):
-                Z[:, s:e] = (Qb[g] @ Ys[:, s:e].reshape(Lc, -1)).reshape(Lr, -1, k)
-            M = np.matmul(Xs.transpose(1, 2, 0), Z.transpose(1, 0, 2))
-            if sym:
-                M = M + M.transpose(0, 2, 1)
-            out += np.bincount((lp[ia][:, None] * (kx * k) + kk).ravel(), M.reshape(-1), minlength=n_out * kx * k)
-        return out.reshape(n_out, kx, k)
+                np.matmul(Ys[s:e].reshape(-1, Lc), Qb[g].T, out=Z[s:e].reshape(-1, Lr))
+            out += summer @ Z.reshape(p1 - p0, -1)
+        return out.reshape(n_out, k, Lr)
 
 
 def rows_first(X):
@@ -167,11 +170,35 @@ def rows_first(X):
     return np.ascontiguousarray(X.transpose(1, 0, 2))
 
 
-def segment_sum_matrix(group, n_groups):
-    """Sparse (n_groups x n) matrix summing the rows of each group: ``M @ X``
-    sums X (n, ...) by group, much faster than np.add.reduceat on small blocks."""
-    n = len(group)
-    return sp.csr_matrix((np.ones(n), (group, np.arange(n))), shape=(n_groups, n))
+class SegmentSum:
+    """Sums the rows of an (n, m) array by contiguous groups (``group`` sorted,
+    every group present): ``S @ X`` is (n_groups, m).  numpy's reduceat for few
+    rows, a sparse summation matrix (scipy, much faster on many small groups)
+    for many; both add the rows of a group in order."""
+
+    def __init__(self, group: np.ndarray, n_groups: int):
+        group = np.asarray(group)
+        n = len(group)
+        self.shape = (int(n_groups), n)
+        self._starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]]) if n else np.zeros(0, int)
+        contiguous = n == 0 or (np.all(np.diff(group) >= 0) and len(self._starts) == n_groups
+                                and group[0] == 0)
+        self._csr = None
+        if n > SPARSE_SEGMENTS_ABOVE or not contiguous:
+            import scipy.sparse as sp
+            self._csr = sp.csr_matrix((np.ones(n), (group, np.arange(n))), shape=self.shape)
+
+    def __matmul__(self, X: np.ndarray) -> np.ndarray:
+        if self._csr is not None:
+            return self._csr @ X
+        if not self.shape[1]:
+            return np.zeros((self.shape[0],) + X.shape[1:])
+        return np.add.reduceat(X, self._starts, axis=0)
+
+
+def segment_sum_matrix(group, n_groups) -> SegmentSum:
+    """The summation of rows by group (:class:`SegmentSum`): ``M @ X`` sums X (n, ...) by group."""
+    return SegmentSum(group, n_groups)
 
 
 def seg_sum(M, X):
@@ -235,6 +262,7 @@ class Structure:
         ce = mk_cam[:ne]
         ubrk = np.flatnonzero(np.r_[True, (pe[1:] != pe[:-1]) | (ce[1:] != ce[:-1])]) if ne else np.zeros(0, int)
         self.unit_len = np.diff(np.r_[ubrk, ne]).astype(np.int64)
+        self.unit_start = ubrk  # the first mark of each unit
         self.unit_lp = self.mk_lp[ubrk] if ne else np.zeros(0, int)
         self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
         self.mk_unit = np.repeat(np.arange(len(ubrk)), self.unit_len)
@@ -293,6 +321,7 @@ class Structure:
             self.z_flat_p = (self.pidx[:ne][:, :, None] * m3 + 3 * self.mk_lp[:, None, None] + three).ravel()
             self.z_flat_c = (uidx[:, :, None] * m3 + 3 * self.unit_lp[:, None, None] + three).ravel()
         self._pair_scatters = None
+        self._qy_products = None
 
     def pair_scatters(self):
         """The Scatters of the pair-by-pair elimination (built on first use)."""
@@ -306,20 +335,24 @@ class Structure:
                                    G(self.cc_a, self.cc_b, uidx[self.cc_a], uidx[self.cc_b], n1))
         return self._pair_scatters
 
-    def cofactor_products(self):
-        """GroupedProducts of every ordered pair (mark a, unit b) of a point, the
-        block of Q at a's reduced columns (photo and camera) x b's (built on first
-        use): the cross terms of the marks' cofactors."""
-        if getattr(self, "_cofactor_products", None) is None:
+    def qy_products(self):
+        """GroupedProducts for the rows of Q Y_j (built on first use): every ordered
+        pair of units of a point, the block of Q at the first's columns x the
+        second's; the first a mark (its photo columns) or a camera unit (its camera
+        columns), the second a mark or a camera unit: (mark, mark), (mark, camera
+        unit), (camera unit, mark), (camera unit, camera unit)."""
+        if self._qy_products is None:
             G, n1, ne = GroupedProducts, self.n1, self.n_e
-            idx = np.concatenate([self.pidx[:ne], self.cidx[:ne]], axis=1)
-            pe = self.pidx[:ne]
-            self._cofactor_products = (
-                G(self.pp_eq, self.pp_eq, idx[self.pp_eq], pe[self.pp_eq], n1),
-                G(self.pp_a, self.pp_b, idx[self.pp_a], pe[self.pp_b], n1),
-                G(self.pp_b, self.pp_a, idx[self.pp_b], pe[self.pp_a], n1),
-                G(self.pc_a, self.pc_u, idx[self.pc_a], self.uidx[self.pc_u], n1))
-        return self._cofactor_products
+            pe, u = self.pidx[:ne], self.uidx
+            a = np.concatenate([self.pp_eq, self.pp_a, self.pp_b])
+            b = np.concatenate([self.pp_eq, self.pp_b, self.pp_a])
+            ua = np.concatenate([self.cc_eq, self.cc_a, self.cc_b])
+            ub = np.concatenate([self.cc_eq, self.cc_b, self.cc_a])
+            self._qy_products = (G(a, b, pe[a], pe[b], n1),
+                                 G(self.pc_a, self.pc_u, pe[self.pc_a], u[self.pc_u], n1),
+                                 G(self.pc_u, self.pc_a, u[self.pc_u], pe[self.pc_a], n1),
+                                 G(ua, ub, u[ua], u[ub], n1))
+        return self._qy_products
 
     def dense_points(self, Xp, Xc):
         """The dense (n1, 3 n_points) matrix whose column block j holds the mark
@@ -368,18 +401,21 @@ class Linearisation:
     """The products of one linearisation (Jacobians fixed), from which the
     reduced system is formed for any damping."""
 
-    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None, AC=None):
+    def __init__(self, st: Structure, e, A, C, B, pt_prior_w=None, pt_prior_g=None, pt_fixed=None, ACB=None):
+        """``ACB``: A, C and B side by side in one (n, 2, 6+K+3) array whose views A,
+        C and B are (then every per-mark product is one batched product)."""
         self.st = st
         ne = st.n_e
         n1 = st.n1
         self.e = e
         self.A, self.B, self.C = A, B, C  # the weighted Jacobians (photo, point, camera)
+        if ACB is None:
+            ACB = np.concatenate([A, C, B], axis=2)
+        L = A.shape[2] + C.shape[2]  # photo and camera columns
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
-        Jr = np.take(np.concatenate([A, C], axis=2) if AC is None else AC, st.by_photo, 0)
-        L = Jr.shape[2]
-        Jr = Jr.reshape(-1, L)
+        Jr = np.take(ACB[:, :, :L], st.by_photo, 0).reshape(-1, L)
         if st.photo_runs:
             grams = np.stack([Jr[2 * i0:2 * i1].T @ Jr[2 * i0:2 * i1] for i0, i1, _ in st.photo_runs])
             np.add.at(T.reshape(-1), st.photo_gram_flat, 0.5 * grams.reshape(-1))
@@ -392,22 +428,26 @@ class Linearisation:
             st.s_BB.add(T, lambda it: BB[it], 0.5)
         self.T_direct = T
         self.V_diag = 2.0 * np.diag(T)[: st.n_red].copy()
-        g = -_tvec(A, e)
-        rhs = np.bincount(st.pidx.ravel(), g.ravel(), minlength=n1)
-        gc = -_tvec(C, e)
-        rhs += np.bincount(st.cidx.ravel(), gc.ravel(), minlength=n1)
+        # every mark's J^T e at once: photo, camera and point parts
+        Je = -_tvec(ACB, e)  # (n, 6+K+3)
+        na = A.shape[2]
+        rhs = np.bincount(st.pidx.ravel(), Je[:, :na].ravel(), minlength=n1)
+        rhs += np.bincount(st.cidx.ravel(), Je[:, na:L].ravel(), minlength=n1)
         if len(rp):
-            gb = -_tvec(B[rp], e[rp])
-            rhs += np.bincount(st.ridx.ravel(), gb.ravel(), minlength=n1)
+            rhs += np.bincount(st.ridx.ravel(), Je[rp, L:].ravel(), minlength=n1)
         self.g_red = rhs
-        # point part
-        Be, Ae, Ce, ee = B[:ne], A[:ne], C[:ne], e[:ne]
+        # point part: [A C B]^T B of the eliminated marks in one batched product
         if ne:
-            U = seg_sum(st.sum_pt, _tdot(Be, Be))
-            gp = -seg_sum(st.sum_pt, _tvec(Be, ee))
+            JB = _tdot(ACB[:ne], B[:ne])  # (ne, 6+K+3, 3)
+            U = seg_sum(st.sum_pt, JB[:, L:])
+            gp = seg_sum(st.sum_pt, Je[:ne, L:])
+            self.Wp = JB[:, :na]  # (ne, 6, 3)
+            self.Wc = seg_sum(st.sum_unit, JB[:, na:L])  # camera units (nu, K, 3)
         else:
             U = np.zeros((0, 3, 3))
             gp = np.zeros((0, 3))
+            self.Wp = np.zeros((0, na, 3))
+            self.Wc = np.zeros((0, st.K, 3))
         di = np.arange(3)
         if pt_prior_w is not None:
             U[:, di, di] += pt_prior_w
@@ -417,9 +457,6 @@ class Linearisation:
             gp[pt_fixed] = 0.0
         self.U, self.g_pt = U, gp
         self.U_diag = U[:, di, di].copy()
-        self.Wp = _tdot(Ae, Be)  # (ne, 6, 3)
-        WcM = _tdot(Ce, Be)  # (ne, K, 3)
-        self.Wc = seg_sum(st.sum_unit, WcM) if ne else np.zeros((0, st.K, 3))
         self._Wt = None  # W in the layout of the pair products (built on first use)
         self._Wd = None  # dense W of the dense elimination (built on first use)
 
@@ -521,8 +558,9 @@ def symmetrise_in_place(T, n, block=BLOCK):
 
 # -- solving the reduced system ------------------------------------------------------
 class Factor:
-    """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix
-    (dense LAPACK, or SuperLU for large sparse systems)."""
+    """Cholesky factor of a Jacobi-scaled symmetric positive definite matrix:
+    numpy for small systems (no scipy import), LAPACK through scipy for larger
+    ones, SuperLU for large sparse ones."""
 
     def __init__(self, S, sparse_above=SPARSE_ABOVE):
         n = S.shape[0]
@@ -534,9 +572,18 @@ class Factor:
         Ss *= self.scale[None, :]
         self.sparse = False
         self._Ss = None
+        self._numpy = n <= NUMPY_FACTOR_MAX
+        if self._numpy:  # a small system: numpy's Cholesky (the check and the pivots), LU to solve
+            L = np.linalg.cholesky(Ss)
+            self._Ss = Ss
+            self.min_pivot = float(np.min(np.diag(L)) ** 2) if n else 1.0
+            return
+        import scipy.linalg as sla
         if n > sparse_above:
             nnz = np.count_nonzero(Ss)
             if nnz < SPARSE_DENSITY * n * n:
+                import scipy.sparse as sp
+                import scipy.sparse.linalg as spla
                 self.sparse = True
                 self._Ss = Ss  # kept for a dense inverse
                 A = sp.csc_matrix(Ss)
@@ -553,21 +600,30 @@ class Factor:
 
     def solve(self, b):
         bs = b * (self.scale if b.ndim == 1 else self.scale[:, None])
-        x = self.lu.solve(bs) if self.sparse else sla.cho_solve(self.cf, bs, check_finite=False)
+        if self._numpy:
+            x = np.linalg.solve(self._Ss, bs) if len(bs) else bs
+        elif self.sparse:
+            x = self.lu.solve(bs)
+        else:
+            import scipy.linalg as sla
+            x = sla.cho_solve(self.cf, bs, check_finite=False)
         return x * (self.scale if b.ndim == 1 else self.scale[:, None])
 
     def inverse(self):
         """The full inverse (dense), for the covariance of the reduced unknowns:
         LAPACK's inverse from the Cholesky factor (dpotri, a third of the work of
-        solving for the identity); a sparse factor is replaced by a dense one."""
-        if self.sparse:
-            cf = sla.cho_factor(self._Ss, lower=False, check_finite=False)[0]
+        solving for the identity); a sparse factor is replaced by a dense one;
+        a small system: numpy's inverse."""
+        if self._numpy:
+            X = np.linalg.inv(self._Ss) if len(self._Ss) else self._Ss.copy()
+            X = 0.5 * (X + X.T)
         else:
-            cf = self.cf[0]
-        X, info = sla.lapack.dpotri(cf, lower=0, overwrite_c=False)
-        if info != 0:
-            raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
-        X = symmetric_from_upper(X)
+            import scipy.linalg as sla
+            cf = sla.cho_factor(self._Ss, lower=False, check_finite=False)[0] if self.sparse else self.cf[0]
+            X, info = sla.lapack.dpotri(cf, lower=0, overwrite_c=False)
+            if info != 0:
+                raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
+            X = symmetric_from_upper(X)
         X *= self.scale[:, None]
         X *= self.scale[None, :]
         return X

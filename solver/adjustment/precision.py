@@ -6,8 +6,12 @@ points eliminated (solver/normal.py):
 * reduced unknowns (photos, cameras, scale-bar points): ``Q_rr = S^-1``
   (one dense inverse of the reduced matrix);
 * point j: ``Q_jj = U_j^-1 + Y_j^T Q_rr Y_j`` with ``Y_j = W_j U_j^-1``: only
-  the 3x3 diagonal blocks, summed over the pairs of the point's marks and
-  camera units - the full inverse of N is never formed;
+  the 3x3 diagonal blocks, from the rows of ``Q_rr Y_j`` at the columns of
+  each of the point's units (its marks' photo columns, its camera units'
+  camera columns), summed over the ordered pairs of its units with Q's blocks
+  taken once per photo pair (large networks), or one dense product ``Q Y``
+  (small ones); those rows give the marks' cofactors too (blunders.py) - the
+  full inverse of N is never formed;
 * standard deviations ``sigma0 * sqrt(diag Q)`` (a-posteriori sigma0);
 * free networks (inner constraints): the covariance is S-transformed from the
   temporary minimal datum onto the minimum-trace datum,
@@ -26,7 +30,7 @@ from typing import Optional
 import numpy as np
 
 from . import datum as dm
-from .normal import Factor, Reduced, Structure, rows_first
+from .normal import Factor, Reduced, Structure, seg_sum
 from .problem import Linearised, Problem, State
 from ..project import PARAM_NAMES
 from ..result import Result
@@ -67,6 +71,7 @@ class Covariance:
     M: Optional[object] = None  # sparse coupling matrix (column block j: Y_j), when formed
     QY: Optional[np.ndarray] = None  # Q Y (dense elimination)
     inner: Optional[dict] = None  # inner-constraint blocks (free networks): points, photos, red_points
+    R: Optional[np.ndarray] = None  # (n_e, 3, 6+K): per mark a, ((Q Y_j)[a's columns])^T, j its point
 
 
 def parameter_names(prob: Problem) -> list[str]:
@@ -152,7 +157,7 @@ def weak_points(prob: Problem, lin: Linearised) -> list[str]:
 def coupling_matrix(st: Structure, Yp: np.ndarray, Yc: np.ndarray):
     """M (n1 x 3 n_points, sparse CSC): column block j is Y_j = W_j U_j^-1 of point j,
     so that cov(reduced, point j) = -Q M_j and Q_jj = U_j^-1 + M_j^T Q M_j."""
-    import scipy.sparse as sp
+    import scipy.sparse as sp  # a large network only
     ne = st.n_e
     npts = st.n_e_points
     three = np.arange(3)
@@ -223,32 +228,37 @@ def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[R
     Q1[: st.n_red, : st.n_red] = Q
     npts = st.n_e_points
     Qp = Uinv.copy()
-    M = QY = None
+    M = QY = Rq = None
+    ne = st.n_e
     if npts and st.dense_schur:
         # few reduced unknowns: Y dense (n1 x 3 n_points), Q Y one BLAS product
         Yd = st.dense_points(Yp, Yc)
         QY = Q1 @ Yd
         Qp += np.einsum("rja,rjb->jab", Yd.reshape(n1, npts, 3), QY.reshape(n1, npts, 3), optimize=True)
-        fx = prob.pt_fixed_e
-        Qp[:, np.arange(3), np.arange(3)] *= ~fx
+        idx = np.concatenate([st.pidx[:ne], st.cidx[:ne]], axis=1)
+        Rq = QY[idx[:, None, :], 3 * st.mk_lp[:, None, None] + np.arange(3)[None, :, None]]  # (ne, 3, L)
     elif npts:
         if use_pairs(st):
-            # sum over the pairs of each point's units, Q's blocks taken once per photo pair
-            s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            Ypt, Yct = rows_first(Yp), rows_first(Yc)
-            lpm, lpu = st.mk_lp, st.unit_lp
-            extra = s_ppeq.block_sums(Q1, Ypt, Ypt, lpm, npts, False)
-            extra += s_pplt.block_sums(Q1, Ypt, Ypt, lpm, npts, True)
-            extra += s_pc.block_sums(Q1, Ypt, Yct, lpm, npts, True)
-            extra += s_cceq.block_sums(Q1, Yct, Yct, lpu, npts, False)
-            extra += s_cclt.block_sums(Q1, Yct, Yct, lpu, npts, True)
+            # the rows of Q Y_j at every mark's columns, R_a = ((Q Y_j)[cols_a])^T, summed over
+            # the ordered pairs (mark, unit) of each point, Q's blocks taken once per photo pair;
+            # Y_j^T Q Y_j from them (and the marks' cofactors: blunders.mark_cofactors)
+            g_mm, g_mc, g_cm, g_cc = st.qy_products()
+            YpT = np.ascontiguousarray(Yp.transpose(0, 2, 1))
+            YcT = np.ascontiguousarray(Yc.transpose(0, 2, 1))
+            nu = len(st.unit_lp)
+            Rp = g_mm.row_sums(Q1, YpT, ne) + g_mc.row_sums(Q1, YcT, ne)  # photo rows of each mark
+            Rc = g_cm.row_sums(Q1, YpT, nu) + g_cc.row_sums(Q1, YcT, nu)  # camera rows of each unit
+            Rq = np.concatenate([Rp, Rc[st.mk_unit]], axis=2)  # (ne, 3, 6+K)
+            extra = seg_sum(st.sum_pt, np.matmul(Rp, Yp))
+            extra += seg_sum(st.sum_pu, np.matmul(Rc, Yc))
+            extra = 0.5 * (extra + extra.transpose(0, 2, 1))  # Y_j^T Q Y_j, symmetric
         else:
             M = coupling_matrix(st, Yp, Yc)
             extra, _ = coupled_blocks(st, Q1, M)
         Qp += extra
-        fx = prob.pt_fixed_e
-        Qp[:, np.arange(3), np.arange(3)] *= ~fx
-    cov = Covariance(Q, Q1, Qp, Uinv, Yp, Yc, f, M, QY)
+    if npts:
+        Qp[:, np.arange(3), np.arange(3)] *= ~prob.pt_fixed_e
+    cov = Covariance(Q, Q1, Qp, Uinv, Yp, Yc, f, M, QY, R=Rq)
     if prob.datum.inner:
         cov.inner = _inner_transform(prob, lin, state, cov)
     return cov
@@ -321,10 +331,9 @@ def _inner_transform(prob: Problem, lin: Linearised, state: State, cov: Covarian
     return out
 
 
-def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduced: Optional[Reduced] = None,
-            factor: Optional[Factor] = None) -> Covariance:
-    """Fill the result's standard deviations and correlations; returns the Covariance."""
-    cov = covariance(prob, lin, state, reduced, factor)
+def fill(prob: Problem, cov: Covariance, state: State, result: Result) -> None:
+    """Fill the result's standard deviations, point covariances, correlations and
+    the scale bars' standard deviations from the cofactors ``cov`` of ``state``."""
     s0 = result.sigma0 if np.isfinite(result.sigma0) else 1.0
     st = prob.st
     P = prob.project
@@ -353,13 +362,17 @@ def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduce
             Qr = cov.Q[idx[:, :, None], idx[:, None, :]]
         xs[rp] = np.sqrt(np.maximum(np.einsum("nii->ni", Qr), 0.0)) * s0
     xs[prob.fixed_all & ~prob.datum.temp_fixed] = 0.0
+    xs[~result.point_ok] = np.nan
     result.xyz_std = xs
     xc = np.full((n, 3, 3), np.nan)  # the 3x3 blocks, for error ellipsoids
     xc[prob.e_points] = Qpt * s0 ** 2
     if len(rp):
         xc[rp] = Qr * s0 ** 2
     xc[prob.fixed_all & ~prob.datum.temp_fixed] = 0.0
+    xc[~result.point_ok] = np.nan
     result.xyz_cov = xc
+    result.angle_std[~result.photo_ok] = np.nan
+    result.X0_std[~result.photo_ok] = np.nan
     ncam = len(P.cameras)
     cstd = np.full((ncam, 10), np.nan)
     for q in range(ncam):
@@ -382,4 +395,35 @@ def compute(prob: Problem, lin: Linearised, state: State, result: Result, reduce
             result.warnings.append(f"camera {P.cameras[q].id}: {names[a]} and {names[b]} are correlated "
                                    f"{corr[a, b]:+.3f} (above {CORRELATION_WARNING})")
     result.camera_std = cstd
-    return cov
+    result.scalebars = scalebars(prob, state, cov, s0)
+
+
+def scalebars(prob: Problem, state: State, cov: Optional[Covariance], s0: float) -> dict:
+    """The project's scale bars in the adjustment: adjusted length, its standard
+    deviation (from the cofactors of both ends, their cross terms included; a
+    distance is estimable in any datum that fixes the scale) and the given one.
+    Keys ``"<a>-<b>"``."""
+    D = prob.datum
+    P = prob.project
+    xyz = state[3]
+    st = prob.st
+    out = {}
+    for k in range(len(D.sb_a)):
+        if D.sb_index[k] < 0:  # the user frame's distance, not a scale bar of the project
+            continue
+        a, b = D.sb_a[k], D.sb_b[k]
+        diff = xyz[a] - xyz[b]
+        L = float(np.linalg.norm(diff))
+        std = float("nan")
+        if cov is not None:
+            u = diff / max(L, 1e-300)
+            ca, cb = st.rpt_col[a] + np.arange(3), st.rpt_col[b] + np.arange(3)
+            J = np.zeros(len(cov.Q))
+            J[ca] += u
+            J[cb] -= u
+            c = np.r_[ca, cb]
+            std = s0 * float(np.sqrt(max(J[c] @ cov.Q[np.ix_(c, c)] @ J[c], 0.0)))
+        g = P.scalebars
+        out[f"{P.point_ids[a]}-{P.point_ids[b]}"] = {"length": L, "std": std,
+                                                     "given": float(g.distance[D.sb_index[k]])}
+    return out

@@ -20,6 +20,7 @@ LAYERS = {
     "approximation": 5,
     "adjustment": 5,
     "pipeline": 6,
+    "measure": 6,
     "io": 6,
     "referencing": 6.5,  # detected targets to named marks: calls the pipeline, used by the command line
     "cli": 7,
