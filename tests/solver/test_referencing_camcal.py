@@ -66,16 +66,19 @@ def test_referenced_from_seed_marks_like_dbats(referenced):
 
 
 def test_the_solve_on_the_automatic_marks_matches_dbats(referenced):
-    """c within 0.01 mm of DBAT's 7.457 and residuals no larger than with DBAT's marks;
-    the automatic marks with DBAT's a-priori sigma (0.1 px) for a like-for-like solve."""
+    """c within 0.01 mm of DBAT's 7.457 and residuals no larger than with DBAT's marks,
+    the automatic marks with DBAT's a-priori sigma (0.1 px) for a like-for-like solve:
+    by default (flagged marks left out) and as DBAT does (every mark in the least
+    squares: DBAT's 0.153 px)."""
     project, ref = referenced
     P = ref.project
-    with_dbat_marks = solver.solve(project)
-    auto = solver.solve(P.with_marks(solver.Marks(P.marks.photo, P.marks.point, P.marks.xy_px,
-                                                  np.full(len(P.marks), 0.1))))
-    assert auto.converged and np.all(auto.photo_ok)
-    assert abs(auto.camera_params[0, 0] - DBAT_C_MM) < 0.01
-    assert abs(with_dbat_marks.rms_px - 0.153) < 0.001
-    assert auto.rms_px <= with_dbat_marks.rms_px
+    auto_marks = P.with_marks(solver.Marks(P.marks.photo, P.marks.point, P.marks.xy_px, np.full(len(P.marks), 0.1)))
+    for options in ({}, {"keep_flagged": True}):
+        with_dbat_marks = solver.solve(project, **options)
+        auto = solver.solve(auto_marks, **options)
+        assert auto.converged and np.all(auto.photo_ok)
+        assert abs(auto.camera_params[0, 0] - DBAT_C_MM) < 0.01, options
+        assert auto.rms_px <= with_dbat_marks.rms_px, options
+    assert abs(with_dbat_marks.rms_px - 0.153) < 0.001  # every mark: DBAT's figure
     # and the loop's own last solve (sigma from the fit) is the same camera
     assert abs(ref.result.camera_params[0, 0] - auto.camera_params[0, 0]) < 0.002
