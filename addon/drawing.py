@@ -41,6 +41,7 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from . import bridge, viewmath
+from .precision import double, doubles
 
 _handle = None
 
@@ -96,7 +97,7 @@ def _orientation(crp, photo):
     if cam is None or not photo.oriented:
         return None
     model = bridge.camera_model(cam)
-    return model, np.array(photo.R, float).reshape(3, 3), np.array(photo.center, float)
+    return model, np.array(doubles(photo, "R")).reshape(3, 3), np.array(doubles(photo, "center"))
 
 
 def overlay_geometry(crp, photo, want_epipolar=True):
@@ -117,7 +118,7 @@ def overlay_geometry(crp, photo, want_epipolar=True):
     names = [p.name for p in crp.points if p.solved and p.name not in marked]
     out["hidden"] = []
     if names:
-        xyz = np.array([tuple(crp.points[n].xyz) for n in names], float)
+        xyz = np.array([doubles(crp.points[n], "xyz") for n in names], float)
         xy, vis = epi.predict_px(model, R, X0, xyz)
         if crp.settings.hide_occluded and vis.any():
             hid = np.zeros(len(names), bool)
@@ -143,7 +144,7 @@ def overlay_geometry(crp, photo, want_epipolar=True):
         o = _orientation(crp, other)
         if o is None:
             continue
-        curves = epi.epipolar_polyline(o[0], o[1], o[2], (m.x_px, m.y_px), model, R, X0)
+        curves = epi.epipolar_polyline(o[0], o[1], o[2], m.xy(), model, R, X0)
         if curves:
             out["epipolar"][name] = curves
         if len(out["epipolar"]) >= 200:  # enough to guide; keep the redraw fast
@@ -157,7 +158,7 @@ _occ_cache = {}
 
 def _seen_from(crp, point):
     """Centres of the oriented photos that marked ``point`` (used marks)."""
-    return np.array([tuple(ph.center) for ph in crp.photos if ph.oriented and ph.find_mark(point) >= 0
+    return np.array([doubles(ph, "center") for ph in crp.photos if ph.oriented and ph.find_mark(point) >= 0
                      and ph.marks[ph.find_mark(point)].use], float).reshape(-1, 3)
 
 
@@ -167,8 +168,8 @@ def occluded(crp, photo, model, X0, pred_xy, pred_xyz, pred_names=()):
     (viewmath.occluded_by_marked).  Cached until the photo, the points or the meshes change."""
     pairs = [(m, crp.points.get(m.point)) for m in photo.marks if m.use and not m.excluded]
     pairs = [(m, p) for m, p in pairs if p is not None and p.solved]
-    seen_xy = np.array([(m.x_px, m.y_px) for m, _p in pairs], float).reshape(-1, 2)
-    seen_xyz = np.array([tuple(p.xyz) for _m, p in pairs], float).reshape(-1, 3)
+    seen_xy = np.array([m.xy() for m, _p in pairs], float).reshape(-1, 2)
+    seen_xyz = np.array([doubles(p, "xyz") for _m, p in pairs], float).reshape(-1, 3)
     meshes = [o for o in _user_meshes() if _can_hide(o, X0, pred_xyz, seen_xyz)]
     key = (photo.name, tuple(np.round(X0, 9)), np.asarray(pred_xyz).tobytes(), seen_xy.tobytes(),
            tuple((o.name, tuple(map(tuple, o.matrix_world))) for o in meshes))
@@ -347,15 +348,15 @@ def draw_photo_overlay(context):
                 _text(mid[0] + 6, mid[1] + 6, f"{name} (epipolar)", COL_EPI_ACTIVE, font_size)
 
     marks = list(photo.marks)
-    xy = np.array([(m.x_px, m.y_px) for m in marks], float).reshape(-1, 2)
+    xy = np.array([m.xy() for m in marks], float).reshape(-1, 2)
     reg = vm.px_to_region(xy) if len(marks) else np.zeros((0, 2))
 
     # residual vectors
     if st.show_residuals and len(marks):
         idx = [k for k, m in enumerate(marks) if m.has_residual]
         if idx:
-            v = np.array([tuple(marks[k].residual) for k in idx], float)
-            sig = np.array([marks[k].sigma_px for k in idx], float)
+            v = np.array([doubles(marks[k], "residual") for k in idx], float)
+            sig = np.array([double(marks[k], "sigma_px") for k in idx], float)
             used = np.array([marks[k].use and not marks[k].excluded for k in idx], bool)
             scale = viewmath.auto_residual_scale(v[used] if used.any() else v, vm.px_per_region_px()) \
                 if st.residual_auto else st.residual_scale
@@ -500,7 +501,7 @@ def draw_magnifier(context, crp, photo, image, vm, cursor, st, ui):
     _lines(_cross_segments(np.array([c]), 14 * ui, 4 * ui), _rep((0.3, 1.0, 0.3, 0.9), 8), 1.0 * ui, viewport)
     # the marks inside, at the magnifier's scale
     if len(photo.marks):
-        xy = np.array([(m.x_px, m.y_px) for m in photo.marks], float)
+        xy = np.array([m.xy() for m in photo.marks], float)
         inner = np.column_stack([c[0] + (xy[:, 0] - centre_px[0]) * zoom, c[1] - (xy[:, 1] - centre_px[1]) * zoom])
         inside = (np.abs(inner[:, 0] - c[0]) < box / 2) & (np.abs(inner[:, 1] - c[1]) < box / 2)
         if inside.any():

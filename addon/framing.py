@@ -27,6 +27,7 @@ import numpy as np
 from mathutils import Vector
 
 from . import blas, bridge, jobs
+from .precision import doubles
 from . import scene as crp_scene
 
 #: a point counts as hidden when a surface is hit before it by more than this fraction of its distance
@@ -61,8 +62,8 @@ def _our_collections(scene) -> set:
 
 def result_points(crp):
     """(solved points (n, 3), camera centres (m, 3)) in the scene's frame."""
-    pts = np.array([tuple(p.xyz) for p in crp.points if p.solved], float).reshape(-1, 3)
-    cams = np.array([tuple(ph.center) for ph in crp.photos if ph.oriented], float).reshape(-1, 3)
+    pts = np.array([tuple(doubles(p, "xyz")) for p in crp.points if p.solved], float).reshape(-1, 3)
+    cams = np.array([tuple(doubles(ph, "center")) for ph in crp.photos if ph.oriented], float).reshape(-1, 3)
     return pts, cams
 
 
@@ -72,12 +73,12 @@ def marked_rays(crp, limit=OCCLUSION_SAMPLES):
     for ph in crp.photos:
         if not ph.oriented:
             continue
-        c = tuple(ph.center)
+        c = tuple(doubles(ph, "center"))
         for m in ph.marks:
             p = crp.points.get(m.point)
             if p is not None and p.solved and m.use:
                 o.append(c)
-                t.append(tuple(p.xyz))
+                t.append(tuple(doubles(p, "xyz")))
     o, t = np.array(o, float).reshape(-1, 3), np.array(t, float).reshape(-1, 3)
     if len(o) > limit:
         k = np.linspace(0, len(o) - 1, limit).astype(int)
@@ -103,7 +104,7 @@ def occluders(context, crp) -> list:
         inside = []
         for ph in crp.photos:
             if ph.oriented:
-                c = np.array(inv @ Vector(tuple(ph.center)))
+                c = np.array(inv @ Vector(tuple(doubles(ph, "center"))))
                 if np.all((lo <= c) & (c <= hi)):
                     inside.append(ph.name)
         if inside:

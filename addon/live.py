@@ -29,6 +29,7 @@ import bpy
 import numpy as np
 
 from . import blas, bridge, guide
+from .precision import doubles, set_doubles
 
 #: seconds after the last change before a live solve starts
 DEBOUNCE_S = 0.05
@@ -66,7 +67,7 @@ def sync_auto_estimates(crp) -> dict:
             for q in pts:
                 counts[q] = counts.get(q, 0) + 1
         est = guide.auto_estimate(len(photos), sum(1 for n in counts.values() if n >= guide.AUTO_MIN_PHOTOS))
-        for n in ("c", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2"):
+        for n in bridge.PARAM_NAMES:
             setattr(cam, "est_" + n, n in est)
         out[cam.name] = est
     return out
@@ -95,7 +96,7 @@ def carry_flags(crp, result, index) -> None:
         m = crp.photos[pi].marks[mi]
         if m.flagged or m.excluded:
             flags.append({"photo": crp.photos[pi].name, "point": m.point, "mark": t, "w": float(m.w),
-                          "residual_px": [float(m.residual[0]), float(m.residual[1])],
+                          "residual_px": doubles(m, "residual"),
                           "excluded": bool(m.excluded and not m.keep)})
     result.flagged = flags
 
@@ -106,7 +107,7 @@ def apply(crp, result, index, *, live: bool) -> None:
     for pi, mi in index.marks:
         m = crp.photos[pi].marks[mi]
         if m.flagged or m.excluded:
-            old[(pi, mi)] = (tuple(m.residual), m.has_residual)
+            old[(pi, mi)] = (doubles(m, "residual"), m.has_residual)
     bridge.apply_result(crp, result, index)
     apply_gui(crp, result, index, live=live, old_residuals=old)
 
@@ -135,9 +136,10 @@ def apply_gui(crp, result, index, *, live: bool, old_residuals=None) -> None:
         item.excluded = excluded
         item.reason = str(fl.get("reason", "")) or _reason(m.w, excluded)
         if excluded and (pi, mi) in old and old[(pi, mi)][1] and not m.has_residual:
-            m.residual, m.has_residual = old[(pi, mi)]
+            set_doubles(m, "residual", old[(pi, mi)][0])
+            m.has_residual = True
         elif excluded and not m.has_residual and "residual_px" in fl:
-            m.residual = [float(v) for v in fl["residual_px"]]
+            set_doubles(m, "residual", fl["residual_px"])
             m.has_residual = True
     r.hint = residual_hint(crp)
 
@@ -158,8 +160,8 @@ def residual_hint(crp) -> str:
                 continue
             for m in ph.marks:
                 if m.has_residual and m.use and not m.excluded:
-                    xy.append((m.x_px, m.y_px))
-                    v.append(tuple(m.residual))
+                    xy.append(m.xy())
+                    v.append(doubles(m, "residual"))
         hint = guide.distortion_hint(xy, v, (cam.width_px, cam.height_px), cam.name, est)
         if hint:
             return hint

@@ -42,6 +42,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 from bpy.types import Operator, PropertyGroup, WorkSpaceTool
 
 from . import bridge, drawing, guide, live, viewmath
+from .precision import double, doubles, set_double
 
 TOOL_ID = "crp.mark_tool"
 
@@ -158,10 +159,10 @@ def add_mark(crp, photo, point, x, y, sigma=None):
     if k < 0:
         m = photo.marks.add()
         m.point = point
-        m.sigma_px = sigma if sigma is not None else crp.settings.default_sigma_px
+        set_double(m, "sigma_px", sigma if sigma is not None else crp.settings.default_sigma_px)
         k = len(photo.marks) - 1
     m = photo.marks[k]
-    m.x_px, m.y_px = x, y
+    m.set_xy(x, y)
     reset_solved(m)
     photo.active_mark_index = k
     set_active_point(crp, point)
@@ -252,7 +253,7 @@ def _editor_state(context):
 def _mark_under_cursor(photo, vm, cursor, radius):
     if not len(photo.marks):
         return -1
-    xy = np.array([(m.x_px, m.y_px) for m in photo.marks], float)
+    xy = np.array([m.xy() for m in photo.marks], float)
     return viewmath.nearest(vm.px_to_region(xy), cursor, radius)
 
 
@@ -474,12 +475,12 @@ class CRP_OT_mark_refine(Operator):
         for k in ks:
             m = photo.marks[k]
             try:
-                x, y = refine_position(crp, photo, (m.x_px, m.y_px), self.kind, self.radius)
+                x, y = refine_position(crp, photo, m.xy(), self.kind, self.radius)
             except ValueError as e:
                 failed.append(f"{m.point} ({e})")
                 continue
-            shift.append(np.hypot(x - m.x_px, y - m.y_px))
-            m.x_px, m.y_px = x, y
+            shift.append(np.hypot(x - m.xy()[0], y - m.xy()[1]))
+            m.set_xy(x, y)
             reset_solved(m)
             moved += 1
         if failed:
@@ -525,7 +526,7 @@ class CRP_OT_show_mark(Operator):
         if photo.image is not None:
             space.image = photo.image
         if k >= 0:
-            centre_view_on(context, area, crp, photo, (photo.marks[k].x_px, photo.marks[k].y_px), self.zoom)
+            centre_view_on(context, area, crp, photo, photo.marks[k].xy(), self.zoom)
         _redraw(context)
         return {'FINISHED'}
 
@@ -658,7 +659,7 @@ class CRP_OT_mark_click(Operator):
                 set_active_point(crp, m.point)
                 self._photo = photo.name
                 self._k = k
-                self._orig = (m.x_px, m.y_px)
+                self._orig = m.xy()
                 self._last = cursor
                 self._moved = False
                 context.window_manager.modal_handler_add(self)
@@ -712,8 +713,8 @@ class CRP_OT_mark_click(Operator):
             drawing.HOVER.update(area=context.area.as_pointer(), xy=now)  # the magnifier follows the drag
             d = vm.region_to_px(now) - vm.region_to_px(self._last)
             f = 0.1 if event.shift else 1.0
-            m.x_px += f * d[0]
-            m.y_px += f * d[1]
+            x, y = m.xy()
+            m.set_xy(x + f * d[0], y + f * d[1])
             self._last = now
             self._moved = True
             _redraw(context)
@@ -725,7 +726,7 @@ class CRP_OT_mark_click(Operator):
                 _changed(context)
             return {'FINISHED'}
         if event.type in {'RIGHTMOUSE', 'ESC'}:
-            m.x_px, m.y_px = self._orig
+            m.set_xy(*self._orig)
             context.workspace.status_text_set(None)
             _redraw(context)
             return {'CANCELLED'}
@@ -862,10 +863,11 @@ class CRP_OT_accept_predictions(Operator):
                 k = photo.find_mark(name)
                 if k < 0:
                     m = photo.marks.add()
-                    m.point, m.sigma_px = name, crp.settings.default_sigma_px
+                    m.point = name
+                    set_double(m, "sigma_px", crp.settings.default_sigma_px)
                     k = len(photo.marks) - 1
                 m = photo.marks[k]
-                m.x_px, m.y_px = float(x), float(y)
+                m.set_xy(float(x), float(y))
                 reset_solved(m)
                 added += 1
         self.report({'INFO'}, f"marked {added} predicted point(s)" + (f"; no target found at {missed}" if missed
@@ -971,7 +973,7 @@ def follow_in_other_editors(context, crp, point):
             continue
         k = photo.find_mark(point)
         if k >= 0:
-            xy = (photo.marks[k].x_px, photo.marks[k].y_px)
+            xy = photo.marks[k].xy()
         else:
             geo = drawing.overlay_geometry(crp, photo, want_epipolar=False)
             if point not in geo["pred_names"]:

@@ -12,7 +12,7 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from . import blas, bridge, exif, framing, jobs, live, worker
+from . import blas, bridge, exif, framing, jobs, live, properties, worker
 from . import scene as crp_scene
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
@@ -20,6 +20,17 @@ IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
 
 def _crp(context):
     return context.scene.crp
+
+
+def user_message(e: BaseException) -> str:
+    """What the add-on reports for an error: a ProjectError's message verbatim (what
+    the command line prints after "error: "), a file error with its file, anything
+    else by its type and message; never a traceback."""
+    if isinstance(e, bridge.ProjectError):
+        return str(e)
+    if isinstance(e, OSError) and e.filename:
+        return f"{e.filename}: {e.strerror or e}"
+    return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
 
 
 def _has_marks(crp):
@@ -213,8 +224,8 @@ class CRP_OT_import_tables(Operator):
         crp = _crp(context)
         try:
             P = import_tables(crp, bpy.path.abspath(self.directory))
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Imported {len(P.cameras)} camera(s), {P.n_photos} photos, {P.n_points} points, "
                     f"{len(P.marks)} marks")
@@ -237,8 +248,8 @@ class CRP_OT_load_sample(Operator):
     def execute(self, context):
         try:
             P = import_tables(_crp(context), SAMPLE_DIR)  # read only: nothing is written there
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Sample: {P.n_photos} photos, {P.n_points} points; press Solve")
         return {'FINISHED'}
@@ -264,8 +275,8 @@ class CRP_OT_export_tables(Operator):
         try:
             project, _ = bridge.project_from_scene(crp, no_control=False)
             bridge.write_tables(project, bpy.path.abspath(self.directory))
-        except (bridge.ProjectError, OSError) as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Wrote the project tables to {self.directory}")
         return {'FINISHED'}
@@ -276,21 +287,34 @@ _running = {"op": None}
 
 
 def apply_and_build(context_scene, result, index, *, backgrounds=True, cache=None):
-    """After a successful solve: write the result into crp and update the scene."""
+    """After a successful solve: write the result into crp and update the scene, all
+    or nothing: if either fails or is interrupted, crp's previous solution and the
+    previous scene are left exactly as they were and the error propagates."""
     crp = context_scene.crp
-    bridge.apply_result(crp, result, index)
-    return crp_scene.build_scene(context_scene, backgrounds=backgrounds, cache=cache)
+    before = properties.snapshot_solution(crp)
+    try:
+        bridge.apply_result(crp, result, index)
+        return crp_scene.build_scene(context_scene, backgrounds=backgrounds, cache=cache)
+    except BaseException:
+        properties.restore_solution(crp, before)
+        raise
 
 
-def solve_scene(scene, *, backgrounds=True, cache=None, **options):
-    """Solve synchronously (scripts, headless): returns the Result; the scene is
-    changed only when the solve succeeds (else the exception propagates)."""
+def solve_and_build(scene, *, backgrounds=True, cache=None, **options):
+    """Solve synchronously (scripts, headless): returns the Result and what the
+    scene build counted; the scene is changed only when the solve succeeds (else
+    the exception propagates)."""
     crp = scene.crp
     project, index = bridge.project_from_scene(crp)
     result = bridge.solve(project, crp.settings, **options)
     bridge.check_result(result)
-    result.scene_counts = apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
-    return result
+    built = apply_and_build(scene, result, index, backgrounds=backgrounds, cache=cache)
+    return result, built
+
+
+def solve_scene(scene, *, backgrounds=True, cache=None, **options):
+    """:func:`solve_and_build`, the Result only."""
+    return solve_and_build(scene, backgrounds=backgrounds, cache=cache, **options)[0]
 
 
 def _report_result(op, crp, built=None):
@@ -379,8 +403,8 @@ class CRP_OT_solve(Operator):
                                            **_solve_options(crp, context.scene, self.from_scratch))
             bridge.check_result(result)
             built = _finish_solve(context, result, index, backgrounds_job=False)
-        except (bridge.ProjectError, ValueError, RuntimeError, ImportError, ArithmeticError) as e:
-            self.report({'ERROR'}, f"Solve failed: {e}")
+        except Exception as e:  # noqa: BLE001 - reported; the scene and the result are as they were
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         crp.result.wait_s = time.perf_counter() - t0
         _report_result(self, crp, built)
@@ -407,8 +431,8 @@ class CRP_OT_solve(Operator):
             return False
         try:
             project, self._index, mask, protect = live.prepare(crp, full=True)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return False
         self._marks = _marks_key(project)
         # what the worker shares with this operator: a plain object, never the operator itself (a Blender
@@ -482,13 +506,13 @@ class CRP_OT_solve(Operator):
             self.report({'WARNING'}, "Solve cancelled: nothing was changed")
             return {'CANCELLED'}
         if self._work.error is not None:
-            self.report({'ERROR'}, f"Solve failed: {self._work.error}")
+            self.report({'ERROR'}, user_message(self._work.error))
             return {'CANCELLED'}
         try:
             bridge.check_result(self._work.result)
             built = _finish_solve(context, self._work.result, self._index)
-        except (ValueError, RuntimeError, OSError) as e:
-            self.report({'ERROR'}, f"Solve failed: {e}")
+        except Exception as e:  # noqa: BLE001 - reported; the scene and the result are as they were
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         crp.result.wait_s = time.perf_counter() - self._t0
         _report_result(self, crp, built)
@@ -520,8 +544,8 @@ class CRP_OT_build_scene(Operator):
     def execute(self, context):
         try:
             n = crp_scene.build_scene(context.scene)
-        except (ValueError, RuntimeError, OSError) as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported; the scene is as it was
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         self.report({'INFO'}, f"{n['cameras']} cameras, {n['points']} points")
         for w in n["warnings"][:5]:

@@ -16,9 +16,9 @@ the intersection of rays):
   to be oriented, or no usable previous solution, makes it a *cold* solve
   (the whole approximation), reported as such in ``Result.live``.
 * :func:`solve` -- the full solve (approximation, adjustment, precision,
-  blunders) whose returned solution EXCLUDES the marks it flags, unless the
-  user has put them back (``protect``): each flag says whether it was
-  excluded, why (its normalised residual w against the critical value), and
+  blunders): the adjustment's solution leaves out the marks it flags; those the
+  user has put back (``protect``) are kept in; each flag says whether it is
+  left out, why (its normalised residual w against the critical value), and
   its residual against the clean solution.
 
 ``Result.live`` (a dict) says how a result was made: ``start`` ("warm" or
@@ -47,27 +47,30 @@ MIN_PAIR_POINTS = 8
 MIN_PHOTO_MARKS = 5
 #: normalised residual above which the adjustment flags a mark (its default critical value)
 CRITICAL_W = 4.0
-#: rounds of "exclude the flagged marks, adjust again" in the full solve
-EXCLUDE_ROUNDS = 2
 
 
 # -- the full solve, flagged marks excluded --------------------------------------------------------
 def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bool = True, progress=None,
           should_stop=None, first=None, previous: Result | None = None, **options) -> Result:
-    """The full solve of ``project`` (marks outside ``mark_mask`` left out), whose
-    solution leaves out the marks the blunder detection flags, except those in
-    ``protect`` (bool per mark: the user vouches for them).  Every flag gets
-    ``excluded`` (bool) and ``reason`` (text with its w).  ``options`` go to
-    :func:`solver.pipeline.solve` (no_control, approx_only, ...), or to ``first``
-    when given (a function like it that makes the first pass).  With ``previous`` (the
-    last live solution) the adjustment starts from it when every photo it can orient
-    is oriented there (no approximation from nothing); else, or when that does not
-    converge, from the approximation."""
+    """The full solve of ``project`` (marks outside ``mark_mask`` left out).  The
+    adjustment leaves out the marks its blunder detection flags
+    (solver.adjustment.adjust); those in ``protect`` (bool per mark: the user
+    vouches for them) are put back: the solution is then adjusted again with every
+    other flagged mark left out and the protected ones in, flagged but kept
+    (``excluded`` False).  ``exclude_flagged`` False keeps every mark in
+    (``keep_flagged``).  ``options`` go to :func:`solver.pipeline.solve`
+    (no_control, approx_only, ...), or to ``first`` when given (a function like it
+    that makes the first pass).  With ``previous`` (the last live solution) the
+    adjustment starts from it when every photo it can orient is oriented there (no
+    approximation from nothing); else, or when that does not converge, from the
+    approximation."""
     t0 = time.perf_counter()
     n = len(project.marks)
     keep = np.ones(n, bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
     protect = np.zeros(n, bool) if protect is None else np.asarray(protect, bool)
     options = {k: v for k, v in options.items() if k != "drop_flagged"}
+    if not exclude_flagged:
+        options["keep_flagged"] = True
     adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}
     work = project.without_control() if options.get("no_control") else project
     start, why, _n = warm_start(work, previous, keep) if previous is not None and not options.get(
@@ -78,30 +81,21 @@ def solve(project: Project, *, mark_mask=None, protect=None, exclude_flagged: bo
             start = None
     if start is None:
         result = _cold(project, keep, progress=progress, should_stop=should_stop, first=first, **options)
-    excluded = []
-    for _ in range(EXCLUDE_ROUNDS if exclude_flagged else 0):
-        if result.stage != "adjustment" or not result.flagged or (should_stop and should_stop()):
-            break
-        out = [fl for fl in result.flagged if not protect[fl["mark"]]]
-        if not out:
-            break
+    back = [fl for fl in result.flagged if fl.get("excluded") and protect[fl["mark"]]]
+    if back and result.stage == "adjustment" and not (should_stop and should_stop()):
+        out = [fl for fl in result.flagged if fl.get("excluded") and not protect[fl["mark"]]]
         for fl in out:
             keep[fl["mark"]] = False
-        again = adjust(work, result, progress=progress, should_stop=should_stop, mark_mask=keep, **adjust_opts)
-        if not again.converged and result.converged:
-            for fl in out:  # leaving them out broke the solve: keep them in, flagged
-                keep[fl["mark"]] = True
-            break
-        excluded += out
-        again.warnings = [w for w in result.warnings if "flagged as blunders" not in w] + [
-            w for w in again.warnings if w not in result.warnings]
-        result = replace(again, screened=result.screened, timing=result.timing)
-    flags = [_flag(fl, True) for fl in excluded] + [_flag(fl, False) for fl in result.flagged]
-    flags.sort(key=lambda f: -f["w"])
-    result.flagged = flags
-    if excluded:
-        result.warnings.append(f"{len(excluded)} flagged marks left out of the solution (normalised residual "
-                               f"above {CRITICAL_W:g}); put one back to use it again")
+        again = adjust(work, result, progress=progress, should_stop=should_stop, mark_mask=keep,
+                       **{**adjust_opts, "keep_flagged": True})
+        if again.converged or not result.converged:
+            kept = [{**fl, "excluded": False} for fl in again.flagged]
+            again.flagged = sorted(out + kept, key=lambda f: -f["w"] if np.isfinite(f["w"]) else 0.0)
+            again.warnings.append(f"{len(back)} flagged marks put back by the user are kept in the solution")
+            result = replace(again, screened=result.screened, timing=result.timing)
+    for fl in result.flagged:
+        fl["excluded"] = bool(fl.get("excluded", False))
+        fl["reason"] = explain(fl)
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
     result.live = {"start": "warm" if start is not None else "cold", "why": "full solve", "new_points": 0,
                    "seconds": result.timing["total"]}
@@ -114,12 +108,14 @@ def adjust(*args, **kwargs):
     return _adjust(*args, **kwargs)
 
 
-def _flag(fl: dict, excluded: bool) -> dict:
+def explain(fl: dict) -> str:
+    """A flag's reason in words, with its w (after the adjustment's own reason, when it gives one)."""
     w = float(fl.get("w", np.nan))
-    what = "left out of the solution" if excluded else "kept in the solution (put back by the user)"
-    reason = (f"normalised residual w = {w:.1f}: its residual is {w:.1f} times its standard deviation "
-              f"(above {CRITICAL_W:g} flags a blunder); {what}")
-    return {**fl, "excluded": bool(excluded), "reason": reason}
+    what = "left out of the solution" if fl.get("excluded") else "kept in the solution"
+    base = (f"normalised residual w = {w:.1f}: its residual is {w:.1f} times its standard deviation (above "
+            f"{CRITICAL_W:g} flags a blunder); {what}")
+    own = str(fl.get("reason", "") or "")
+    return base if not own or "normalised residual w =" in own else f"{own}; {base}"
 
 
 def _cold(project, keep, *, progress=None, should_stop=None, first=None, **options) -> Result:

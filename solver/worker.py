@@ -77,9 +77,8 @@ def main():
             write_frame(stdout, ("progress", str(stage), float(fraction)))
         try:
             out = getattr(live, name)(progress=progress, should_stop=lambda: os.path.exists(stop_file), **kwargs)
-            for k in ("_problem", "_run"):  # the adjustment's internals: not needed, not small
-                if hasattr(out, k):
-                    delattr(out, k)
+            if getattr(out, "adjustment", None) is not None:  # the adjustment's internals: not needed, large
+                out.adjustment = None
             write_frame(stdout, ("result", out))
         except Exception as e:  # noqa: BLE001 - reported by the add-on
             write_frame(stdout, ("error", f"{type(e).__name__}: {e}"))

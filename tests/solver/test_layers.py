@@ -10,6 +10,7 @@ SOLVER = REPO / "solver"
 
 #: the layers, bottom first: a module may import its own layer's package and the layers below
 LAYERS = {
+    "numerics": 0,  # generic numerical methods: import nothing of the solver
     "project": 0,
     "sensor": 1,
     "geometry": 2,
@@ -19,8 +20,10 @@ LAYERS = {
     "approximation": 5,
     "adjustment": 5,
     "pipeline": 6,
+    "measure": 6,
     "live": 7,  # above the pipeline it composes (solver/live.py: warm re-solves for the GUI)
     "io": 6,
+    "referencing": 6.5,  # detected targets to named marks: calls the pipeline, used by the command line
     "cli": 7,
     "__main__": 8,
     "worker": 8,  # solver/worker.py: the solver's own process for the GUI
