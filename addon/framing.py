@@ -210,9 +210,12 @@ def after_solve(context) -> list:
 
 # -- undistorted backgrounds in the background ---------------------------------------------------------
 def queue_backgrounds(context, cache=None):
-    """Queue the undistorted backgrounds of the oriented photos (see the module docstring)."""
+    """Queue the undistorted backgrounds of the oriented photos (see the module docstring).
+    The tasks find the scene by its name each time (an undo replaces Blender's data:
+    a scene held from before it is gone; jobs.py cancels the job on undo anyway)."""
     scene = context.scene
     crp = scene.crp
+    name = scene.name
     if not crp.settings.undistort_backgrounds:
         for ph in crp.photos:
             if ph.object is not None and ph.object.type == 'CAMERA':
@@ -222,26 +225,31 @@ def queue_backgrounds(context, cache=None):
     for ph in crp.photos:
         if ph.object is None or ph.object.type != 'CAMERA':
             continue
-        tasks.append(_background_task(scene, ph.name, cache))
+        tasks.append(_background_task(name, ph.name, cache))
     if not tasks:
         return None
     t0 = time.perf_counter()
 
     def on_end(job):
-        crp2 = scene.crp
-        crp2.result.backgrounds_s = time.perf_counter() - t0
+        sc = bpy.data.scenes.get(name)
+        if sc is None or job.cancelled:
+            return
+        sc.crp.result.backgrounds_s = time.perf_counter() - t0
         if job.errors:
-            crp2.result.warnings.add().name = "backgrounds: " + "; ".join(job.errors[:3])
+            sc.crp.result.warnings.add().name = "backgrounds: " + "; ".join(job.errors[:3])
 
     return jobs.start(jobs.Job("Undistorting backgrounds", tasks, on_end=on_end), context)
 
 
-def _background_task(scene, name, cache):
+def _background_task(scene_name, name, cache):
     state = {}
 
+    def photo():
+        sc = bpy.data.scenes.get(scene_name)
+        return (sc.crp, sc.crp.photos.get(name)) if sc is not None else (None, None)
+
     def prepare():
-        crp = scene.crp
-        ph = crp.photos.get(name)
+        crp, ph = photo()
         cam = crp.cameras.get(ph.camera) if ph is not None else None
         if ph is None or cam is None or ph.object is None:
             return None
@@ -270,8 +278,7 @@ def _background_task(scene, name, cache):
     def finish(und):
         if und is None:
             return
-        crp = scene.crp
-        ph = crp.photos.get(name)
+        crp, ph = photo()
         if ph is None or ph.object is None:
             return
         crp_scene.set_background(ph.object.data, crp_scene.write_undistorted(ph, state["img"], state["path"], und))

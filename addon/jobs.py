@@ -163,7 +163,10 @@ def _step() -> bool:
     job.seconds = time.perf_counter() - job.started
     _current.update(job=None, thread=None, out=None, error=None, data=None)
     if job.on_end is not None:
-        job.on_end(job)
+        try:
+            job.on_end(job)
+        except (ReferenceError, AttributeError, RuntimeError) as e:  # its data went (undo, file load)
+            job.errors.append(f"end: {e}")
     return bool(_queue)
 
 
@@ -241,9 +244,12 @@ class CRP_OT_jobs(Operator):
 
 @bpy.app.handlers.persistent
 def _on_load(*_args):
-    """A file load ends the jobs (they refer to the old file's data)."""
+    """A file load, an undo or a redo ends the jobs (they refer to data that is replaced)."""
     cancel()
     _queue.clear()
+
+
+_HANDLERS = ("load_pre", "undo_pre", "redo_pre")
 
 
 classes = (CRP_OT_jobs,)
@@ -252,12 +258,15 @@ classes = (CRP_OT_jobs,)
 def register():
     for c in classes:
         bpy.utils.register_class(c)
-    bpy.app.handlers.load_pre.append(_on_load)
+    for name in _HANDLERS:
+        getattr(bpy.app.handlers, name).append(_on_load)
 
 
 def unregister():
-    if _on_load in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.remove(_on_load)
+    for name in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if _on_load in handlers:
+            handlers.remove(_on_load)
     cancel()
     _queue.clear()
     for c in reversed(classes):
