@@ -55,21 +55,7 @@ def main_area():
     return max(window().screen.areas, key=lambda a: a.width * a.height)
 
 
-DOCS = os.path.join(REPO, "docs", "screenshots")
-
-
-def shot(name, crop=None, docs=True):
-    """A screenshot of the X screen (bpy.ops.screen.screenshot reads black under Xvfb);
-    a small copy (cropped ``WxH+X+Y``, 256 colours) goes to docs/screenshots."""
-    import subprocess
-    path = os.path.join(OUT, name)
-    subprocess.run(["import", "-window", "root", path], check=False)
-    log("screenshot", path)
-    if docs:
-        os.makedirs(DOCS, exist_ok=True)
-        args = ["convert", path] + (["-crop", crop, "+repage"] if crop else []) + [
-            "-colors", "128", "-define", "png:compression-level=9", "PNG8:" + os.path.join(DOCS, name)]
-        subprocess.run(args, check=False)
+from guikit import shot  # noqa: E402  (the shared screenshot helper of the GUI scripts)
 
 
 def xdo(*args):
