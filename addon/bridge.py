@@ -25,6 +25,7 @@ import numpy as np
 
 # The add-on's one door into the solver: every solver module it uses is imported here.
 try:  # inside the installed extension (the solver is the add-on's sibling package)
+    from ..solver import live, worker as solver_worker  # GUI: live re-solves, the solver's process
     from ..solver.sensor import targets, undistort as _undist
     from ..solver.geometry import epipolar, rotation as _rot
     from ..solver.io import calibration, colmap, dbat, jaicov, photomodeler, points_csv, report, tables as _tables
@@ -34,7 +35,9 @@ try:  # inside the installed extension (the solver is the add-on's sibling packa
     from ..solver.sensor import camera as sensor_camera  # modelling: projection onto the undistorted photos
     from ..solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
     from ..solver.approximation.feasibility import camera_problem, value_problem  # the solver's ranges
+    from ..solver.referencing import commands as target_commands, loop as referencing  # addon/targets.py
 except ImportError:  # a source checkout, with the repository root on sys.path
+    from solver import live, worker as solver_worker  # GUI: live re-solves, the solver's process
     from solver.sensor import targets, undistort as _undist
     from solver.geometry import epipolar, rotation as _rot
     from solver.io import calibration, colmap, dbat, jaicov, photomodeler, points_csv, report, tables as _tables
@@ -44,6 +47,7 @@ except ImportError:  # a source checkout, with the repository root on sys.path
     from solver.sensor import camera as sensor_camera  # modelling: projection onto the undistorted photos
     from solver.project import PARAM_NAMES, Camera, Photo, Project, ProjectError, UserFrame, make_project
     from solver.approximation.feasibility import camera_problem, value_problem  # the solver's ranges
+    from solver.referencing import commands as target_commands, loop as referencing  # addon/targets.py
 
 from .precision import double, doubles, set_double, set_doubles
 
@@ -514,3 +518,45 @@ def result_from_scene(crp):
     r.flagged = [{**known.get((photo, point), {}), "photo": photo, "point": point, "residual_px": v, "mark": t}
                  for t, photo, point, v in flags]
     return r
+
+
+# -- the GUI's solves and background work (issue 14) ------------------------------------------------------
+def solve_full(project: Project, **options):
+    """The GUI's full solve: :func:`solve` (its first pass), then the flagged marks left
+    out of the solution unless protected (solver.live.solve; options: mark_mask, protect,
+    exclude_flagged, progress, should_stop, no_control, approx_only)."""
+    return live.solve(project, first=lambda p, **kw: solve(p, None, **kw), **options)
+
+
+def solver_package() -> str:
+    """The name the solver package was imported by (``solver`` or the extension's)."""
+    return live.__name__.rsplit(".", 1)[0]
+
+
+_warm = {"thread": None}
+
+
+def warm_up() -> None:
+    """Import the solver's heavy parts (scipy) in a worker thread, once, so that the first
+    solve does not wait for them (called when photos or marks arrive)."""
+    import importlib
+    import threading
+    if _warm["thread"] is not None:
+        return
+    base = live.__name__.rsplit(".", 1)[0]
+
+    def run():
+        for mod in ("approximation.network", "adjustment.bundle", "adjustment.blunders", "adjustment.precision"):
+            try:
+                importlib.import_module(f"{base}.{mod}")
+            except ImportError:  # reported by the solve itself
+                return
+    _warm["thread"] = threading.Thread(target=run, name="crp-warm-up", daemon=True)
+    _warm["thread"].start()
+
+
+# -- the GUI's background work (addon/jobs.py, issue 14) ------------------------------------------------
+def undistort_with(pixels: np.ndarray, camera: Camera) -> np.ndarray:
+    """:func:`undistort_image` with a solver Camera made beforehand (``camera_model``, on the
+    main thread): safe to run in a worker thread, which must not read Blender data."""
+    return _undist.undistort_image(pixels, camera)

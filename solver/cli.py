@@ -1,4 +1,12 @@
-"""Command line: ``python -m solver solve PROJECT_DIR -o result.json``."""
+"""Command line: ``python -m solver solve PROJECT_DIR -o result.json``.
+
+BLAS threads: ``python -m solver`` runs numpy's and scipy's BLAS with one thread
+unless OPENBLAS_NUM_THREADS / OMP_NUM_THREADS / MKL_NUM_THREADS say otherwise
+(set in solver/__init__.py before numpy is imported: threadpoolctl is not a
+dependency).  The adjustment's dense systems are small (a few hundred to a few
+thousand unknowns), where a second thread gains little on an idle machine and
+costs many times over on a loaded one.
+"""
 from __future__ import annotations
 
 import argparse
@@ -6,21 +14,29 @@ import json
 import sys
 
 from .project import ProjectError
+from .referencing import commands as referencing_commands
 
 
 def _solve(args) -> int:
+    """Exit status: 0 solved (converged, or the approximation asked for), 2 bad
+    input (ProjectError), 3 not converged."""
+    import time
+
+    t0 = time.perf_counter()
     from .io.tables import read_project
     from .pipeline import solve
+    from .result import to_json
 
     from .io.convert import check_outputs, project_inputs, write_solve_outputs
     check_outputs(args, inputs=project_inputs(args.project))  # before any work: a bad output path is exit 2
     project = read_project(args.project)
     result = solve(project, no_control=args.no_control, approx_only=args.approx_only,
-                   drop_flagged=args.drop_flagged)
+                   drop_flagged=args.drop_flagged, **({"keep_flagged": True} if args.keep_flagged else {}))
+    result.timing["total"] = time.perf_counter() - t0  # from reading the tables to the finished result
     data = result.to_dict()
     from .measure import add_record
     add_record(data, result, args.project)  # what `python -m solver measure` needs to rebuild the covariance
-    text = json.dumps(data, indent=1)
+    text = to_json(data)  # strict JSON, json's C encoder (json.dumps(indent=1) is three times slower)
     write_solve_outputs(result, text, args)  # all outputs staged, then renamed together
     from .result import brief_report
     print(brief_report(data, project.n_photos), file=sys.stderr)
@@ -85,7 +101,11 @@ def main(argv=None) -> int:
     s.add_argument("-o", "--output", default="-", help="result JSON file (default: standard output)")
     s.add_argument("--no-control", action="store_true", help="ignore control.csv (free network)")
     s.add_argument("--approx-only", action="store_true", help="only the automatic approximation")
-    s.add_argument("--drop-flagged", action="store_true", help="remove flagged marks and solve again")
+    s.add_argument("--keep-flagged", action="store_true",
+                   help="return the least-squares solution of all marks; flagged marks are only reported "
+                        "(by default the solution leaves them out)")
+    s.add_argument("--drop-flagged", action="store_true",
+                   help="with --keep-flagged: remove the flagged marks and solve again")
     s.add_argument("--report", metavar="HTML", help="also write a readable HTML report")
     from .io.convert import add_export_options, add_import_parser
     add_export_options(s)
@@ -99,6 +119,7 @@ def main(argv=None) -> int:
     from .io.tables import read_project
     from .measure import add_parser as add_measure_parser
     add_measure_parser(sub, read_project)
+    referencing_commands.add_parsers(sub)  # detect, targets-sheet
     args = ap.parse_args(argv)
     try:
         return args.func(args)
