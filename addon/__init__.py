@@ -65,8 +65,9 @@ def unregister():
 # The workaround (root cause inside bpy): at exit, while the interpreter is
 # still whole, unregister what is still registered and drop the globals of our
 # modules, as Python itself does for the modules it still holds; then ``bpy`` is
-# freed in finalisation and Blender shuts down normally.  Nothing runs in a
-# full Blender before its own exit, which finalises Python itself.
+# freed in finalisation and Blender shuts down normally.  Only the bpy module
+# (whose ``bpy.app.binary_path`` is empty) gets the hook: a full Blender frees
+# the classes itself before it finalises Python, where an unregister would fail.
 _exit_hook = {"installed": False}
 
 
@@ -88,6 +89,9 @@ def _release_at_exit():
 
 
 def _install_exit_hook():
+    import bpy
+    if bpy.app.binary_path:  # a full Blender (GUI or --background) ends Python itself
+        return
     if not _exit_hook["installed"]:
         atexit.register(_release_at_exit)
         _exit_hook["installed"] = True
