@@ -12,7 +12,7 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from . import bridge, exif, properties
+from . import blas, bridge, exif, framing, jobs, live, properties, worker
 from . import scene as crp_scene
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr", ".webp")
@@ -73,7 +73,8 @@ def add_photos(crp, paths, *, sigma_px=None):
             cam.name = name
             cam.width_px, cam.height_px = w, h
             cam.pixel_mm, cam.c = guess["pixel_mm"], guess["c"]
-            cam.est_c = True
+            cam.sensor, cam.exif_focal_mm = guess.get("sensor", ""), guess.get("focal_mm", 0.0)
+            cam.auto_estimate = True  # c x0 y0 k1 k2 once the network carries them (addon/live.py)
             cam.make, cam.model, cam.lens = tags.get("Make", ""), tags.get("Model", ""), tags.get("LensModel", "")
             f35 = tags.get("FocalLengthIn35mmFilm")
             cam.focal_35mm = float(f35) if isinstance(f35, int) else 0.0
@@ -125,6 +126,7 @@ class CRP_OT_import_photos(Operator):
             self.report({'ERROR'}, "No image files selected")
             return {'CANCELLED'}
         added, cams, skipped = add_photos(_crp(context), paths)
+        bridge.warm_up()
         for s in skipped:
             self.report({'WARNING'}, s)
         if not added:
@@ -317,16 +319,65 @@ def solve_scene(scene, *, backgrounds=True, cache=None, **options):
 
 def _report_result(op, crp, built=None):
     r = crp.result
-    op.report({'INFO'}, bridge.result_summary(crp))
+    op.report({'INFO'}, bridge.result_summary(crp) + f"; you waited {r.wait_s:.1f} s")
     for w in list(r.warnings)[:5] + list((built or {}).get("warnings", []))[:5]:
         op.report({'WARNING'}, w if isinstance(w, str) else w.name)
 
 
+#: seconds between two looks at the solve's worker
+POLL_S = 0.2
+
+
+def solve_running() -> bool:
+    return _running["op"] is not None
+
+
+def _solve_options(crp, scene=None, from_scratch=False) -> dict:
+    st = crp.settings
+    opts = dict(no_control=bool(st.no_control), approx_only=bool(st.approx_only),
+                exclude_flagged=bool(st.exclude_flagged))
+    if scene is not None and not from_scratch:
+        opts["previous"] = live.remembered(scene)  # warm from the live solution (None: from nothing)
+    return opts
+
+
+def _finish_solve(context, result, index, *, backgrounds_job=True) -> dict:
+    """After a successful full solve: the result and the scene (apply_and_build), what the
+    GUI adds (flags left out, hint), the view framed and hidden occluders the first time,
+    the undistorted backgrounds queued in the background.  Returns the build's counts."""
+    scene = context.scene
+    crp = scene.crp
+    t = time.perf_counter()
+    built = apply_and_build(scene, result, index, backgrounds=not backgrounds_job)
+    live.apply_gui(crp, result, index, live=False)
+    live.remember(scene, result, current=True)
+    framing.after_solve(context)
+    t3 = time.perf_counter()
+    crp.result.build_s = t3 - t
+    if backgrounds_job:
+        framing.queue_backgrounds(context)
+    return built
+
+
+class SolveWork:
+    """The state a solve's worker thread shares with the operator (plain Python)."""
+
+    def __init__(self):
+        self.stop = False
+        self.stage, self.fraction = "starting", 0.0
+        self.result = self.error = None
+
+
 class CRP_OT_solve(Operator):
-    """Orient the photos and position the points: approximation, then the bundle adjustment (Esc cancels)"""
+    """Orient the photos and position the points: approximation, bundle adjustment, precision and blunder check;
+    flagged marks are left out of the solution (Esc cancels, Blender stays usable)"""
     bl_idname = "crp.solve"
     bl_label = "Solve"
     bl_options = {'REGISTER', 'UNDO'}
+
+    from_scratch: BoolProperty(name="From scratch", default=False,
+                               description="Approximate every photo and point anew instead of starting from the"
+                               " live solution")
 
     @classmethod
     def poll(cls, context):
@@ -339,45 +390,75 @@ class CRP_OT_solve(Operator):
         return True
 
     def execute(self, context):  # synchronous (scripts, redo)
+        crp = _crp(context)
+        t0 = time.perf_counter()
+        why = live.ready(crp)
+        if why:
+            self.report({'ERROR'}, f"Cannot solve yet: {why}")
+            return {'CANCELLED'}
         try:
-            _, built = solve_and_build(context.scene)
+            project, index, mask, protect = live.prepare(crp, full=True)
+            with blas.single_threaded():
+                result = bridge.solve_full(project, mark_mask=mask, protect=protect,
+                                           **_solve_options(crp, context.scene, self.from_scratch))
+            bridge.check_result(result)
+            built = _finish_solve(context, result, index, backgrounds_job=False)
         except Exception as e:  # noqa: BLE001 - reported; the scene and the result are as they were
             self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
-        _report_result(self, _crp(context), built)
+        crp.result.wait_s = time.perf_counter() - t0
+        _report_result(self, crp, built)
         return {'FINISHED'}
 
     def invoke(self, context, event):
+        self._t0 = time.perf_counter()
+        if not self._start(context):
+            return {'CANCELLED'}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(POLL_S, window=context.window)
+        self._shown = None
+        wm.progress_begin(0, 100)
+        _running["op"] = self
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _start(self, context) -> bool:
+        """Read the project (main thread) and start the solve in a worker thread."""
         crp = _crp(context)
+        why = live.ready(crp)
+        if why:
+            self.report({'ERROR'}, f"Cannot solve yet: {why}")
+            return False
         try:
-            project, self._index = bridge.project_from_scene(crp)
+            project, self._index, mask, protect = live.prepare(crp, full=True)
         except Exception as e:  # noqa: BLE001 - reported, nothing was changed
             self.report({'ERROR'}, user_message(e))
-            return {'CANCELLED'}
-        self._stop = False
-        self._stage, self._fraction = "starting", 0.0
-        self._result = self._error = None
-        settings = {k: getattr(crp.settings, k) for k in ("no_control", "drop_flagged", "approx_only")}
+            return False
+        self._marks = _marks_key(project)
+        # what the worker shares with this operator: a plain object, never the operator itself (a Blender
+        # struct: touching it from another thread stalls Blender's own thread for seconds)
+        w = self._work = SolveWork()
+        options = _solve_options(crp, context.scene, self.from_scratch)
 
         def progress(stage, fraction):
-            self._stage, self._fraction = str(stage), float(fraction)
+            w.stage, w.fraction = str(stage), float(fraction)
 
         def work():
             try:
-                self._result = bridge.solve(project, None, progress=progress, should_stop=lambda: self._stop,
-                                            **settings)
+                try:  # in the solver's own process: a solve in this one would stall Blender's thread
+                    w.result = worker.call(bridge.solver_package(), "solve", progress=progress,
+                                           should_stop=lambda: w.stop, project=project, mark_mask=mask,
+                                           protect=protect, **options)
+                except worker.WorkerUnavailable:
+                    with blas.single_threaded():  # BLAS threads would take the CPU from Blender's thread
+                        w.result = bridge.solve_full(project, mark_mask=mask, protect=protect, progress=progress,
+                                                     should_stop=lambda: w.stop, **options)
             except Exception as e:  # noqa: BLE001 - reported to the user on the main thread
-                self._error = e
+                w.error = e
 
         self._thread = threading.Thread(target=work, name="crp-solve", daemon=True)
-        self._t0 = time.perf_counter()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.progress_begin(0, 100)
-        _running["op"] = self
         self._thread.start()
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
+        return True
 
     def _finish(self, context):
         wm = context.window_manager
@@ -389,38 +470,64 @@ class CRP_OT_solve(Operator):
 
     def modal(self, context, event):
         if event.type == 'ESC' and event.value == 'PRESS':
-            self._stop = True
-        if event.type != 'TIMER':
-            return {'RUNNING_MODAL'} if self._thread.is_alive() else self._done(context)
-        if self._thread.is_alive():
-            context.window_manager.progress_update(int(100 * min(max(self._fraction, 0.0), 1.0)))
-            if context.workspace is not None:
-                msg = "cancelling..." if self._stop else f"{self._stage} {100 * self._fraction:.0f} %"
-                context.workspace.status_text_set(f"Photogrammetry: {msg} ({time.perf_counter() - self._t0:.0f} s)"
-                                                  "  Esc: cancel")
+            self._work.stop = True
             return {'RUNNING_MODAL'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}  # Blender stays usable while it solves
+        if self._thread.is_alive():
+            w = self._work
+            pct = int(100 * min(max(w.fraction, 0.0), 1.0))
+            shown = (w.stop, w.stage, pct, int(time.perf_counter() - self._t0))
+            if shown != self._shown:  # only what changed is redrawn: the solve needs the CPU
+                self._shown = shown
+                context.window_manager.progress_update(pct)
+                if context.workspace is not None:
+                    msg = "cancelling..." if w.stop else f"{w.stage} {pct} %"
+                    context.workspace.status_text_set(f"Photogrammetry: solving, {msg} "
+                                                      f"({shown[3]} s)  Esc: cancel")
+                jobs.redraw_panels(context)  # the sidebars' progress bars, never the viewports
+            return {'PASS_THROUGH'}
         return self._done(context)
 
     def _done(self, context):
+        crp = _crp(context)
+        if not self._work.stop and self._work.error is None:
+            try:
+                project, _index = bridge.project_from_scene(crp)
+            except bridge.ProjectError:
+                project = None
+            if project is None or _marks_key(project) != self._marks:
+                # the user marked meanwhile: solve the new marks (the time waited goes on)
+                self.report({'INFO'}, "The marks changed while solving: solving again")
+                if self._start(context):
+                    return {'RUNNING_MODAL'}
         self._finish(context)
-        if self._stop:
+        if self._work.stop:
             self.report({'WARNING'}, "Solve cancelled: nothing was changed")
             return {'CANCELLED'}
-        if self._error is not None:
-            self.report({'ERROR'}, user_message(self._error))
+        if self._work.error is not None:
+            self.report({'ERROR'}, user_message(self._work.error))
             return {'CANCELLED'}
         try:
-            bridge.check_result(self._result)
-            built = apply_and_build(context.scene, self._result, self._index)
+            bridge.check_result(self._work.result)
+            built = _finish_solve(context, self._work.result, self._index)
         except Exception as e:  # noqa: BLE001 - reported; the scene and the result are as they were
             self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
-        _report_result(self, _crp(context), built)
+        crp.result.wait_s = time.perf_counter() - self._t0
+        _report_result(self, crp, built)
         return {'FINISHED'}
 
     def cancel(self, context):
-        self._stop = True
+        self._work.stop = True
         self._finish(context)
+
+
+def _marks_key(project) -> tuple:
+    """What the marks of a project are, to tell whether they changed."""
+    m = project.marks
+    return (tuple(p.id for p in project.photos), tuple(project.point_ids), m.photo.tobytes(), m.point.tobytes(),
+            m.xy_px.tobytes())
 
 
 class CRP_OT_build_scene(Operator):
@@ -462,7 +569,8 @@ class CRP_OT_camera_add(Operator):
         cam.name = name
         cam.c = 50.0
         cam.pixel_mm = 36.0 / cam.width_px
-        cam.est_c = True
+        cam.auto_estimate = True
+        cam["crp_first_guess"] = "guess"  # the guide asks for the sensor
         crp.active_camera_index = len(crp.cameras) - 1
         return {'FINISHED'}
 

@@ -21,9 +21,12 @@ LAYERS = {
     "adjustment": 5,
     "pipeline": 6,
     "measure": 6,
+    "live": 7,  # above the pipeline it composes (solver/live.py: warm re-solves for the GUI)
     "io": 6,
+    "referencing": 6.5,  # detected targets to named marks: calls the pipeline, used by the command line
     "cli": 7,
     "__main__": 8,
+    "worker": 8,  # solver/worker.py: the solver's own process for the GUI
     "__init__": 8,
 }
 
