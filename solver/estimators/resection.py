@@ -430,10 +430,10 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
         Jw = J * wt[:, None, None]
         starts = np.flatnonzero(np.r_[True, ph[1:] != ph[:-1]])
         bounds = np.r_[starts, len(ph)]
-        Nm = np.zeros((m, 6, 6))
-        g = np.zeros((m, 6))
-        Nm[ph[starts]] = run_grams(Jw, J, bounds)
-        g[ph[starts]] = run_grams(Jw, r[:, :, None], bounds)[:, :, 0]
+        # per photo, one product: [N | g] = Jw^T [J | r]
+        Ng = np.zeros((m, 6, 7))
+        Ng[ph[starts]] = run_grams(Jw, np.concatenate([J, r[:, :, None]], axis=2), bounds)
+        Nm, g = Ng[:, :, :6], Ng[:, :, 6]
         act = np.flatnonzero(live)
         A = Nm[act] + (1e-12 * np.trace(Nm[act], axis1=1, axis2=2))[:, None, None] * np.eye(6)
         dx = np.zeros((m, 6))

@@ -37,9 +37,19 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
     # A = sum w (I - u u^T) = (sum w) I - sum w u u^T (symmetric: six sums), b = sum w (C - u (u.C))
     wu = u * w[:, None]
     uc = np.sum(u * centre, axis=1)
-    terms = (w, w > 0, wu[:, 0] * u[:, 0], wu[:, 1] * u[:, 1], wu[:, 2] * u[:, 2], wu[:, 0] * u[:, 1],
-             wu[:, 0] * u[:, 2], wu[:, 1] * u[:, 2], *(w * centre[:, i] - wu[:, i] * uc for i in range(3)))
-    sums = np.column_stack([np.bincount(point, t, minlength=n_points) for t in terms])
+    # per ray the eleven terms: w, w > 0, the six of w u u^T, the three of w (C - u (u.C))
+    T = np.empty((len(point), 11))
+    T[:, 0], T[:, 1] = w, w > 0
+    T[:, 2:5] = wu * u
+    T[:, 5], T[:, 6], T[:, 7] = wu[:, 0] * u[:, 1], wu[:, 0] * u[:, 2], wu[:, 1] * u[:, 2]
+    T[:, 8:11] = w[:, None] * centre - wu * uc[:, None]
+    if len(point) and np.all(point[1:] >= point[:-1]):
+        # rays grouped by point (as triangulation gives them): one pass of sums over the runs
+        starts = np.flatnonzero(np.r_[True, point[1:] != point[:-1]])
+        sums = np.zeros((n_points, 11))
+        sums[point[starts]] = np.add.reduceat(T, starts, axis=0)
+    else:
+        sums = np.column_stack([np.bincount(point, T[:, i], minlength=n_points) for i in range(11)])
     wsum, n = sums[:, 0], np.rint(sums[:, 1]).astype(np.int64)
     xyz = np.full((n_points, 3), np.nan)
     angle = np.zeros(n_points)
