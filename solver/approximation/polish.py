@@ -52,6 +52,11 @@ MIN_DECREASE = 1e-3
 TIKHONOV = 1e-12
 #: the reduced system is solved densely (Cholesky) up to this many photos, else as a sparse matrix
 DENSE_MAX_PHOTOS = 400
+#: a dense system whose photos see this share of its points or more, and whose photo x point
+#: incidence has at most PRODUCT_MAX_CELLS cells, is reduced by one matrix product over all its
+#: marks (a close, strong network: the per-pair products would be many and short)
+PRODUCT_MIN_FILL = 0.2
+PRODUCT_MAX_CELLS = 100_000
 
 
 def robust_cost(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray):
@@ -181,7 +186,10 @@ class Layout:
         self.order = np.argsort(ci, kind="stable")  # the marks by photo: a photo's marks are one slice
         self.ci, self.pj = ci[self.order], pj[self.order]
         self.by_photo, self.by_point = Grouping(self.ci, mc), Grouping(self.pj, npt)
-        self.pairs = point_pairs(self.ci, self.pj)
+        # one product over the photo x point incidence, or per photo pair (point_pairs)
+        self.product = mc <= DENSE_MAX_PHOTOS and mc * npt <= PRODUCT_MAX_CELLS \
+            and len(ci) >= PRODUCT_MIN_FILL * mc * npt
+        self.pairs = None if self.product else point_pairs(self.ci, self.pj)
 
 
 class ReducedCameraSystem:
@@ -211,6 +219,7 @@ class ReducedCameraSystem:
         Jc, Jx, wt, r = Jc[o], Jx[o], wt[o], r[o]
         self.mc, self.npt, self.pj, self.ci = mc, npt, lay.pj, lay.ci
         self.by_photo, self.by_point, self.pairs = lay.by_photo, lay.by_point, lay.pairs
+        self.product = lay.product
         Wc = Jc * wt[:, None, None]
         Wx = Jx * wt[:, None, None]
         self.Q = Q = 0 if Ji is None else Ji.shape[2]
@@ -243,6 +252,13 @@ class ReducedCameraSystem:
             self.WtB = np.concatenate([self.Wt, self.Wi[self.pj].transpose(0, 2, 1)], axis=2)
         else:
             self.WtB = self.Wt
+        if self.product:
+            # [W | g_x | Wi^T] over the whole photo x point incidence (3 npt rows): the same at every
+            # damping; the reduction is then Y^T of it, Y (3 npt, 6 mc) the W V^-1 at the damping
+            B = np.zeros((npt, 3, mc, 6))
+            B[self.pj, :, self.ci, :] = self.Wt
+            self.B = np.concatenate([B.reshape(3 * npt, 6 * mc), self.gx.reshape(-1, 1)]
+                                    + ([self.Wi.transpose(0, 2, 1).reshape(3 * npt, Q)] if Q else []), axis=1)
 
     def _system(self, lam: float):
         """The reduced (and bordered) system at the damping lam (Levenberg-Marquardt
@@ -252,28 +268,38 @@ class ReducedCameraSystem:
         V = self.V0 + (lam * dV + TIKHONOV * (dV.max(1, keepdims=True) + 1e-30))[:, :, None] * np.eye(3)
         Vinv = np.linalg.inv(V)
         Yt = Vinv[self.pj] @ self.Wt  # (n,3,6): (W V^-1)^T per mark
-        # per photo, one product: Y [W^T | Wi^T | g_x]
-        G = self.by_photo.gram(Yt, np.concatenate([self.WtB, self.gx[self.pj][:, :, None]], axis=2))
-        diag = U - G[:, :, :6]
-        rhs = self.gc - G[:, :, -1]
-        a, b, bounds, ka, kb = self.pairs
-        off = -run_grams(Yt[a], self.Wt[b], bounds) if len(a) else np.zeros((0, 6, 6))
-        Q = self.Q
+        Q, n6, k = self.Q, 6 * mc, np.arange(mc)
+        if self.product:
+            # all blocks at once: Y^T [W | g_x | Wi^T] over the photo x point incidence
+            Y = np.zeros((self.npt, 3, mc, 6))
+            Y[self.pj, :, self.ci, :] = Yt
+            M = Y.reshape(-1, n6).T @ self.B
+            S4 = -0.5 * (M[:, :n6] + M[:, :n6].T).reshape(mc, 6, mc, 6)
+            S4[k, :, k, :] += U
+            rhs = self.gc - M[:, n6].reshape(mc, 6)
+            YWi = M[:, n6 + 1:].reshape(mc, 6, Q)
+        else:
+            # per photo, one product: Y [W^T | Wi^T | g_x]; per pair of photos one more
+            G = self.by_photo.gram(Yt, np.concatenate([self.WtB, self.gx[self.pj][:, :, None]], axis=2))
+            diag = U - G[:, :, :6]
+            rhs = self.gc - G[:, :, -1]
+            YWi = G[:, :, 6:6 + Q]
+            a, b, bounds, ka, kb = self.pairs
+            off = -run_grams(Yt[a], self.Wt[b], bounds) if len(a) else np.zeros((0, 6, 6))
         if Q:
             Ui = self.Uii + np.diag(lam * self.dUi + TIKHONOV * (self.dUi.max() + 1e-30) + self.prior_w)
             # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
-            Spi = self.Upi - G[:, :, 6:6 + Q]
+            Spi = self.Upi - YWi
             Zi = self.Wi @ Vinv  # (npt, Q, 3)
             Sii = Ui - np.einsum("jqa,jpa->qp", Zi, self.Wi)
             rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
         b_all = np.concatenate([rhs.ravel(), rhs_i]) if Q else rhs.ravel()
-        n6 = 6 * mc
         if self.dense:
-            S4 = np.zeros((mc, 6, mc, 6))
-            k = np.arange(mc)
-            S4[k, :, k, :] = diag
-            S4[ka, :, kb, :] = off
-            S4[kb, :, ka, :] = off.transpose(0, 2, 1)
+            if not self.product:
+                S4 = np.zeros((mc, 6, mc, 6))
+                S4[k, :, k, :] = diag
+                S4[ka, :, kb, :] = off
+                S4[kb, :, ka, :] = off.transpose(0, 2, 1)
             if not Q:
                 return S4.reshape(n6, n6), b_all, Vinv
             S = np.empty((n6 + Q, n6 + Q))

@@ -42,10 +42,12 @@ def _full_normal_equations(Jc, Jx, wt, r, ci, pj, mc, npt, lam, Ji=None, prior_w
 
 
 @pytest.mark.parametrize("interior", [False, True])
-@pytest.mark.parametrize("dense", [True, False])
+@pytest.mark.parametrize("dense,product", [(True, True), (True, False), (False, False)])
 @pytest.mark.parametrize("blas_run", [1, 8, 10 ** 9])
-def test_reduced_camera_system_solves_the_full_normal_equations(monkeypatch, interior, dense, blas_run):
+def test_reduced_camera_system_solves_the_full_normal_equations(monkeypatch, interior, dense, product, blas_run):
     monkeypatch.setattr(resection, "BLAS_RUN", blas_run)  # both ways of summing the blocks
+    # one product over the photo x point incidence, or per photo and per pair of photos
+    monkeypatch.setattr(polish, "PRODUCT_MAX_CELLS", 10 ** 9 if product else 0)
     rng = np.random.default_rng(0)
     mc, npt = 7, 40
     ci, pj = _network(rng, mc, npt)
@@ -58,6 +60,7 @@ def test_reduced_camera_system_solves_the_full_normal_equations(monkeypatch, int
         Q = 3
         kw = dict(Ji=rng.normal(size=(n, 2, Q)), prior_w=rng.random(Q), prior_off=rng.normal(size=Q))
     system = polish.ReducedCameraSystem(Jc, Jx, wt, r, ci, pj, mc, npt, **kw)
+    assert system.product == product
     system.dense = dense
     lam = 0.1
     dc, dx, di = system.solve(lam)
