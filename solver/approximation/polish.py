@@ -52,11 +52,13 @@ MIN_DECREASE = 1e-3
 TIKHONOV = 1e-12
 #: the reduced system is solved densely (Cholesky) up to this many photos, else as a sparse matrix
 DENSE_MAX_PHOTOS = 400
-#: a dense system whose photos see this share of its points or more, and whose photo x point
-#: incidence has at most PRODUCT_MAX_CELLS cells, is reduced by one matrix product over all its
-#: marks (a close, strong network: the per-pair products would be many and short)
-PRODUCT_MIN_FILL = 0.2
+#: a dense system whose photo x point incidence has at most PRODUCT_MAX_CELLS cells is reduced
+#: by one matrix product over the whole incidence when that product, 216 photos^2 points
+#: multiplications, costs less than summing the blocks per pair of marks of one point, each pair
+#: counted as PAIR_COST multiplications of the product (measured: a close, strong network such as
+#: camcal, jaicov or a ring, where the per-pair products are many and short)
 PRODUCT_MAX_CELLS = 100_000
+PAIR_COST = 20_000
 
 
 def robust_cost(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray):
@@ -187,8 +189,9 @@ class Layout:
         self.ci, self.pj = ci[self.order], pj[self.order]
         self.by_photo, self.by_point = Grouping(self.ci, mc), Grouping(self.pj, npt)
         # one product over the photo x point incidence, or per photo pair (point_pairs)
+        rays = np.bincount(pj, minlength=npt)
         self.product = mc <= DENSE_MAX_PHOTOS and mc * npt <= PRODUCT_MAX_CELLS \
-            and len(ci) >= PRODUCT_MIN_FILL * mc * npt
+            and 216 * mc * mc * npt < PAIR_COST * float(np.sum(rays * (rays - 1) / 2))
         self.pairs = None if self.product else point_pairs(self.ci, self.pj)
 
 
@@ -274,7 +277,7 @@ class ReducedCameraSystem:
             Y = np.zeros((self.npt, 3, mc, 6))
             Y[self.pj, :, self.ci, :] = Yt
             M = Y.reshape(-1, n6).T @ self.B
-            S4 = -0.5 * (M[:, :n6] + M[:, :n6].T).reshape(mc, 6, mc, 6)
+            S4 = -M[:, :n6].reshape(mc, 6, mc, 6)  # symmetric to rounding (Cholesky reads one half)
             S4[k, :, k, :] += U
             rhs = self.gc - M[:, n6].reshape(mc, 6)
             YWi = M[:, n6 + 1:].reshape(mc, 6, Q)

@@ -48,6 +48,7 @@ def test_reduced_camera_system_solves_the_full_normal_equations(monkeypatch, int
     monkeypatch.setattr(resection, "BLAS_RUN", blas_run)  # both ways of summing the blocks
     # one product over the photo x point incidence, or per photo and per pair of photos
     monkeypatch.setattr(polish, "PRODUCT_MAX_CELLS", 10 ** 9 if product else 0)
+    monkeypatch.setattr(polish, "PAIR_COST", 10 ** 9)
     rng = np.random.default_rng(0)
     mc, npt = 7, 40
     ci, pj = _network(rng, mc, npt)
