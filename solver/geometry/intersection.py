@@ -35,36 +35,31 @@ def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: in
     point = np.asarray(point)
     w = np.ones(len(point)) if weights is None else np.asarray(weights, float)
     # A = sum w (I - u u^T) = (sum w) I - sum w u u^T (symmetric: six sums), b = sum w (C - u (u.C))
-    wu = u * w[:, None]
-    uc = np.sum(u * centre, axis=1)
-    # per ray the eleven terms: w, w > 0, the six of w u u^T, the three of w (C - u (u.C))
-    T = np.empty((len(point), 11))
-    T[:, 0], T[:, 1] = w, w > 0
-    T[:, 2:5] = wu * u
-    T[:, 5], T[:, 6], T[:, 7] = wu[:, 0] * u[:, 1], wu[:, 0] * u[:, 2], wu[:, 1] * u[:, 2]
-    T[:, 8:11] = w[:, None] * centre - wu * uc[:, None]
-    if len(point) and np.all(point[1:] >= point[:-1]):
-        # rays grouped by point (as triangulation gives them): one pass of sums over the runs
-        starts = np.flatnonzero(np.r_[True, point[1:] != point[:-1]])
-        sums = np.zeros((n_points, 11))
-        sums[point[starts]] = np.add.reduceat(T, starts, axis=0)
-    else:
-        sums = np.column_stack([np.bincount(point, T[:, i], minlength=n_points) for i in range(11)])
-    wsum, n = sums[:, 0], np.rint(sums[:, 1]).astype(np.int64)
+    # per ray the eleven terms (rows: w, w > 0, the six of w u u^T, the three of b),
+    # each summed per point by one bincount
+    ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
+    uc = ux * centre[:, 0] + uy * centre[:, 1] + uz * centre[:, 2]
+    wx, wy, wz = w * ux, w * uy, w * uz
+    terms = (w, w > 0, wx * ux, wy * uy, wz * uz, wx * uy, wx * uz, wy * uz,
+             w * centre[:, 0] - wx * uc, w * centre[:, 1] - wy * uc, w * centre[:, 2] - wz * uc)
+    sums = np.empty((11, n_points))
+    for i, t in enumerate(terms):
+        sums[i] = np.bincount(point, t, minlength=n_points)
+    n = np.rint(sums[1]).astype(np.int64)
     xyz = np.full((n_points, 3), np.nan)
     angle = np.zeros(n_points)
     ok = n >= 2
     if ok.any():
-        s_ = sums[ok]
-        ws = s_[:, 0]
-        a00, a11, a22 = ws - s_[:, 2], ws - s_[:, 3], ws - s_[:, 4]
-        a01, a02, a12 = -s_[:, 5], -s_[:, 6], -s_[:, 7]
+        s_ = sums[:, ok]
+        ws = s_[0]
+        a00, a11, a22 = ws - s_[2], ws - s_[3], ws - s_[4]
+        a01, a02, a12 = -s_[5], -s_[6], -s_[7]
         lmin = smallest_eigenvalue(a00, a11, a22, a01, a02, a12) / np.maximum(ws, 1e-300)
         angle[ok] = np.arccos(np.clip(1 - 2 * lmin, -1, 1))
         good = lmin > 1e-10
         if good.any():
             xyz[np.flatnonzero(ok)[good]] = solve_symmetric(a00[good], a11[good], a22[good], a01[good], a02[good],
-                                                            a12[good], s_[good, 8:11])
+                                                            a12[good], s_[8:11, good].T)
     return xyz, n, angle
 
 
