@@ -404,8 +404,10 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
     pts, pj = np.unique(obs.point[live], return_inverse=True)
     layout = Layout(ci, pj, len(cams), len(pts))
     params_in = obs.params
+    carried = None  # the cost and linearisation at the state the last accepted step reached
     for it in range(iterations):
-        cost0, lin = robust_cost(net, obs, use, th_red)
+        cost0, lin = carried if carried is not None else robust_cost(net, obs, use, th_red)
+        carried = None
         _, ph, pt, R, p, w, r, wt = lin
         if np.count_nonzero(wt) < MIN_MARKS:
             break
@@ -445,11 +447,12 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
                 net.xyz[pts] = saved[2][pts] + dx
                 if interior is not None:
                     obs.set_params(interior.apply(params0, di), only=live)
-                cost1, _ = robust_cost(net, obs, use, th_red)
+                cost1, lin1 = robust_cost(net, obs, use, th_red)
+                at_step = (cost1, lin1)
                 if interior is not None:
                     cost1 += float(np.sum(prior_w * (off + di) ** 2))
                 if cost1 < cost0:
-                    accepted = True
+                    accepted, carried = True, at_step
                     lam = max(lam / LAMBDA_DOWN, LAMBDA_MIN)
                     break
             net.R, net.X0, net.xyz = (a_.copy() for a_ in saved)
