@@ -59,6 +59,10 @@ DENSE_MAX_PHOTOS = 400
 #: camcal, jaicov or a ring, where the per-pair products are many and short)
 PRODUCT_MAX_CELLS = 100_000
 PAIR_COST = 20_000
+#: dense systems up to this many unknowns are solved by numpy's LU: at that size Cholesky saves
+#: nothing, and a small network's approximation then needs no scipy.linalg (its import costs
+#: 0.05-0.2 s, more than camcal's whole polish)
+SMALL_DENSE = 300
 
 
 def robust_cost(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray):
@@ -326,11 +330,14 @@ class ReducedCameraSystem:
         return Spp.tocsc(), b_all, Vinv
 
     def _solve_any(self, S, b):
-        """S x = b: Cholesky (LU where it fails) for the dense system, SuperLU for the sparse one."""
+        """S x = b: LU for a small dense system, Cholesky (LU where it fails) for a larger one,
+        SuperLU for the sparse one."""
         if not self.dense:
             import scipy.sparse.linalg as spl
 
             return spl.spsolve(S, b)
+        if S.shape[0] <= SMALL_DENSE:
+            return np.linalg.solve(S, b)
         import scipy.linalg as sl
 
         try:
