@@ -31,7 +31,8 @@ from ..project import ProjectError
 #: approximation's own error is some 0.1 % of it
 CONTROL_FIT_SHARE = 0.01
 #: a control point off by more than this share of the extent, and by WRONG_FACTOR times the
-#: rms of the others, has wrong coordinates (or wrong marks): refused
+#: rms of the others, has wrong coordinates (or wrong marks): refused (judged on a clean model
+#: of the photos only: network.CLEAN_SCREENED_SHARE)
 CONTROL_WRONG_SHARE = 0.1
 WRONG_FACTOR = 20.0
 #: ... and a weighted one also by more than this many of its standard deviations
@@ -60,7 +61,7 @@ def _list(names, values, unit="") -> str:
     return ", ".join(pairs[:NAMED]) + (f" and {len(pairs) - NAMED} more" if len(pairs) > NAMED else "")
 
 
-def judge_control(names, src, dst, sigma, warnings: list):
+def judge_control(names, src, dst, sigma, warnings: list, refuse_outliers: bool = True):
     """The similarity (s, R, t) of the full control points ``dst`` to their model
     positions ``src``, after judging whether they fit (ProjectError when they
     cannot be the control of these photos):
@@ -70,7 +71,9 @@ def judge_control(names, src, dst, sigma, warnings: list):
     * a few points far off where the photos and the other control points put
       them (a typing error, a wrong id): refused when gross (CONTROL_WRONG_SHARE
       of the extent and WRONG_FACTOR times the others' rms), else a warning;
-      the similarity is then that of the others;
+      the similarity is then that of the others (with ``refuse_outliers`` False
+      always a warning: the model may be bent by wrong marks, which the
+      adjustment's blunder detection then finds);
     * no majority that fits: refused when gross, else a warning."""
     k = len(src)
     D = _extent(dst)
@@ -119,7 +122,7 @@ def judge_control(names, src, dst, sigma, warnings: list):
             its = "their"
         text += (f"other control points put {'it' if len(bad) == 1 else 'them'} (those agree to {rms_good:.3g}; "
                  f"the control spans {D:.3g})")
-        if gross.any():
+        if gross.any() and refuse_outliers:
             raise ProjectError(f"{text}: {its} coordinates or marks are wrong (correct them, or make the point a "
                                "check point)")
         warnings.append(f"{text}: check {its} coordinates and marks")
@@ -134,11 +137,11 @@ def judge_control(names, src, dst, sigma, warnings: list):
     return s, R, t
 
 
-def from_control(project, xyz, point_ok, warnings: list | None = None):
+def from_control(project, xyz, point_ok, warnings: list | None = None, refuse_outliers: bool = True):
     """(s, R, t, sentence, rms) from the control points positioned in the model,
     or None when the control does not fix a similarity.  Control that cannot
     fit the photos is refused, control that fits badly said in ``warnings``
-    (judge_control)."""
+    (judge_control; ``refuse_outliers``: see there)."""
     C = project.control
     if len(C) == 0:
         return None
@@ -153,7 +156,8 @@ def from_control(project, xyz, point_ok, warnings: list | None = None):
     full = kn.all(1)
     names = [project.point_ids[j] for j in C.point[use]]
     if full.sum() >= 3 and _spread(src[full]) > 1e-9 and full.sum() == len(kn):
-        s, R, t = judge_control(names, src, dst, C.sigma[use], [] if warnings is None else warnings)
+        s, R, t = judge_control(names, src, dst, C.sigma[use], [] if warnings is None else warnings,
+                                refuse_outliers)
         res = s * src @ R.T + t - dst
         rms = float(np.sqrt(np.mean(np.sum(res ** 2, 1))))
         return s, R, t, (f"object frame of the control: similarity (Arun's SVD) to {len(src)} full control "
@@ -295,7 +299,7 @@ def place(project, net, in_object_frame: bool, offset, datum, warnings: list) ->
         net.X0 += offset
         net.xyz += offset
         s, Rf, t = 1.0, np.eye(3), np.zeros(3)
-        got = from_control(P, net.xyz, net.known, warnings)
+        got = from_control(P, net.xyz, net.known, warnings, refuse_outliers=False)
         if got is not None:
             s, Rf, t, sentence, rms = got
             sentence += "; start: photos oriented from the control"
@@ -303,7 +307,7 @@ def place(project, net, in_object_frame: bool, offset, datum, warnings: list) ->
             sentence = "object frame of the control (photos oriented from the control)"
         by = "the control"
     else:
-        got = from_control(P, net.xyz, net.known, warnings)
+        got = from_control(P, net.xyz, net.known, warnings, refuse_outliers=False)
         if got is not None:
             s, Rf, t, sentence, rms = got
             by = "the control"

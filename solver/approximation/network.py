@@ -62,6 +62,9 @@ from .seed import datum_model
 from .state import Network
 from .triangulation import triangulate
 
+#: the photos' own model (no control) judges the control only when it screened at most this
+#: share of the marks and oriented every photo
+CLEAN_SCREENED_SHARE = 0.01
 #: the generous residual threshold while growing, as a fraction of the image diagonal
 GROW_FRACTION = 0.02
 #: rounds of growth by resection and model connection
@@ -171,7 +174,11 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         # frame, wrong points): judge the control against the photos' own geometry, which raises
         # ProjectError, saying what is wrong, when it cannot be this project's control
         free = approximate(P.without_control())
-        frame.from_control(P, free.xyz, free.point_ok, [])
+        # control points far off are refused only when the photos' own model is clean: marks the
+        # free approximation had to screen (blunders, a photo with x and y swapped) can bend it
+        # by a tenth of its extent, and the adjustment's blunder detection then finds them
+        clean = len(free.screened) <= CLEAN_SCREENED_SHARE * len(P.marks) and not free.unoriented
+        frame.from_control(P, free.xyz, free.point_ok, [], refuse_outliers=clean)
         if refused is not None:
             raise refused
     if len(P.control) and not net.oriented.all():
