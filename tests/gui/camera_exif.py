@@ -24,9 +24,7 @@ def steps():
     g.register_addon()
     from addon import panels
     area = g.area_of('VIEW_3D')
-    g.sidebar(area)
-    yield 1.0
-    yield from g.open_tab(area)
+    yield from g.open_sidebar(area)
     with g.override(area):
         bpy.ops.crp.import_photos(directory=os.path.join(CAMCAL, "images") + "/", files=[{"name": f} for f in FILES])
     crp = bpy.context.scene.crp

@@ -41,9 +41,7 @@ def steps():
     m = project.marks
     pos = {(project.photos[i].id, project.point_ids[j]): xy for i, j, xy in zip(m.photo, m.point, m.xy_px)}
     area = g.area_of('VIEW_3D')
-    g.sidebar(area)
-    yield 1.0
-    yield from g.open_tab(area)
+    yield from g.open_sidebar(area)
 
     def step():
         with g.override(area):

@@ -214,6 +214,14 @@ def open_tab(area, tab="Photogrammetry", step=18):
     return False
 
 
+
+def open_sidebar(area, tab="Photogrammetry"):
+    """In a steps() generator: ``ok = yield from open_sidebar(area)``: the editor's sidebar
+    shown, a second for its first draw, then its tab clicked as a user does (``open_tab``)."""
+    sidebar(area)
+    yield 1.0
+    return (yield from open_tab(area, tab))
+
 # -- the add-on's scenes -------------------------------------------------------------------------------
 def load_sample(area=None):
     """Load the bundled sample (an operator, as its button does)."""
@@ -227,6 +235,17 @@ def solve(area=None, timeout=120.0):
     with override(area or area_of('VIEW_3D') or main_area()):
         bpy.ops.crp.solve('INVOKE_DEFAULT')
     yield from wait_for(lambda: not operators.solve_running(), timeout)
+
+
+def solved_sample():
+    """In a steps() generator: ``area3d = yield from solved_sample()``: the add-on registered,
+    the bundled sample loaded and solved in the 3D View, live solving off (the script drives)."""
+    register_addon()
+    area = area_of('VIEW_3D')
+    load_sample(area)
+    yield from solve(area)
+    bpy.context.scene.crp.live.enabled = False
+    return area
 
 
 def photo_to_screen(area, photo, xy_px):

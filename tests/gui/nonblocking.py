@@ -38,9 +38,7 @@ def steps():
     g.register_addon()
     from addon import jobs, operators
     area = g.area_of('VIEW_3D')
-    g.sidebar(area)
-    yield 1.0
-    yield from g.open_tab(area)
+    yield from g.open_sidebar(area)
     with g.override(area):
         bpy.ops.crp.import_tables(directory="/shared/data/camcal/")
     crp = bpy.context.scene.crp

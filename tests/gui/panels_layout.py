@@ -17,9 +17,7 @@ import guikit as g  # noqa: E402
 def steps():
     g.register_addon()
     area = g.area_of('VIEW_3D')
-    g.sidebar(area)
-    yield 1.0
-    yield from g.open_tab(area)
+    yield from g.open_sidebar(area)
     g.load_sample(area)
     yield 0.5
     crp = bpy.context.scene.crp

@@ -24,13 +24,9 @@ BOXES = (((-0.25, -0.04, 0.0), (-0.06, 0.16, 0.12)), ((0.03, -0.19, 0.0), (0.27,
 
 def steps():
     import numpy as np
-    g.register_addon()
+    area3d = yield from g.solved_sample()
     from addon import drawing, viewmath
-    area3d = g.area_of('VIEW_3D')
-    g.load_sample(area3d)
-    yield from g.solve(area3d)
     crp = bpy.context.scene.crp
-    crp.live.enabled = False
     for lo, hi in BOXES:
         lo, hi = np.array(lo), np.array(hi)
         with g.override(area3d):

@@ -35,9 +35,7 @@ def steps():
     area = g.area_of('VIEW_3D')
     cube = bpy.data.objects.get("Cube")
     g.check("factory_cube_present", cube is not None and cube.visible_get())
-    g.sidebar(area)
-    yield 1.0
-    g.check("photogrammetry_tab", (yield from g.open_tab(area)))
+    g.check("photogrammetry_tab", (yield from g.open_sidebar(area)))
     with g.override(area):
         bpy.ops.crp.load_sample('INVOKE_DEFAULT')
     yield 1.0

@@ -21,13 +21,9 @@ def reg_box(area):
 
 
 def steps():
-    g.register_addon()
+    yield from g.solved_sample()
     from addon import drawing, marking
-    area3d = g.area_of('VIEW_3D')
-    g.load_sample(area3d)
-    yield from g.solve(area3d)
     crp = bpy.context.scene.crp
-    crp.live.enabled = False
     crp.active_photo_index = crp.photos.find("IMG_05")
     area = g.image_editor()
     with g.override(area):
