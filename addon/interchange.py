@@ -18,7 +18,7 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatPrope
 from bpy.types import Operator, OperatorFileListElement
 
 from . import bridge
-from .operators import user_message
+from .operators import FileBrowserOperator, attach_images, user_message
 
 try:
     from .preferences import prefs
@@ -36,19 +36,10 @@ def _fmt(name):
     return getattr(bridge, name)
 
 
-def _attach_images(crp):
-    for ph in crp.photos:
-        if ph.filepath and os.path.exists(ph.filepath) and getattr(ph, "image", None) is None:
-            try:
-                ph.image = bpy.data.images.load(ph.filepath, check_existing=True)
-            except RuntimeError:
-                pass
-
-
 def _replace_project(op, context, project, what):
     crp = _crp(context)
     bridge.scene_from_project(crp, project)
-    _attach_images(crp)
+    attach_images(crp)
     for note in getattr(project, "notes", []):  # what the importer assumed where the files did not say
         op.report({'INFO'}, f"{what}: {note}")
     op.report({'INFO'}, f"Imported {what}: {len(project.cameras)} camera(s), {project.n_photos} photos, "
@@ -92,7 +83,7 @@ def _library_camera(context, name, cam_id="1"):
 
 
 # -- import ----------------------------------------------------------------------------------------
-class CRP_OT_import_photomodeler(Operator):
+class CRP_OT_import_photomodeler(FileBrowserOperator, Operator):
     """Import PhotoModeler's 2D (and 3D) point tables, control file and status report, replacing the current project"""
     bl_idname = "crp.import_photomodeler"
     bl_label = "Import PhotoModeler Tables"
@@ -126,10 +117,6 @@ class CRP_OT_import_photomodeler(Operator):
                             " 1 px for the others (Non-sub-pixel, manual, SmartPoints)")
     images_dir: StringProperty(name="Photos folder", subtype='DIR_PATH',
                                description="Where the photo files are (default: beside the tables)")
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def _camera(self, context, pm):
         if self.camera_file:
@@ -166,13 +153,9 @@ class CRP_OT_import_photomodeler(Operator):
         return {'FINISHED'}
 
 
-class _ImportFile:
+class _ImportFile(FileBrowserOperator):
     """A file import: the file browser, then ``read(path)`` -> Project replaces the project
     whole, or the error is reported and nothing changes."""
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         path = bpy.path.abspath(self.filepath)
@@ -314,54 +297,50 @@ class _ExportFile:
         return path if path.lower().endswith(self.ext) else path + self.ext
 
 
-class CRP_OT_export_report(_ExportFile, Operator):
+class _ExportResult(_ExportFile):
+    """An export of the last solve into one file: ``write(result, path)`` writes it and returns
+    what to report; a file that cannot be written is reported with its path."""
+
+    @classmethod
+    def poll(cls, context):
+        return _has_result(context)
+
+    def execute(self, context):
+        r = _result(self, context)
+        if r is None:
+            return {'CANCELLED'}
+        path = self._path()
+        try:
+            message = self.write(r, path)
+        except OSError as e:
+            self.report({'ERROR'}, f"{path}: {e.strerror}")
+            return {'CANCELLED'}
+        self.report({'INFO'}, message)
+        return {'FINISHED'}
+
+
+class CRP_OT_export_report(_ExportResult, Operator):
     """Write a readable HTML report of the last solve (summary, calibration, residual plots, ...)"""
     bl_idname = "crp.export_report"
     bl_label = "Export Report (HTML)"
     ext, suffix = ".html", "-report"
     filter_glob: StringProperty(default="*.html", options={'HIDDEN'})
 
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
-
-    def execute(self, context):
-        r = _result(self, context)
-        if r is None:
-            return {'CANCELLED'}
-        path = self._path()
-        try:
-            bridge.write_report(r, path)
-        except OSError as e:
-            self.report({'ERROR'}, f"{path}: {e.strerror}")
-            return {'CANCELLED'}
-        self.report({'INFO'}, f"Wrote the report {os.path.basename(path)}")
-        return {'FINISHED'}
+    def write(self, r, path):
+        bridge.write_report(r, path)
+        return f"Wrote the report {os.path.basename(path)}"
 
 
-class CRP_OT_export_points_csv(_ExportFile, Operator):
+class CRP_OT_export_points_csv(_ExportResult, Operator):
     """Write the solved points with their precisions as CSV"""
     bl_idname = "crp.export_points_csv"
     bl_label = "Export Points (CSV)"
     ext, suffix = ".csv", "-points"
     filter_glob: StringProperty(default="*.csv", options={'HIDDEN'})
 
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
-
-    def execute(self, context):
-        r = _result(self, context)
-        if r is None:
-            return {'CANCELLED'}
-        path = self._path()
-        try:
-            n = _fmt("points_csv").write_points_csv(r, path)
-        except OSError as e:
-            self.report({'ERROR'}, f"{path}: {e.strerror}")
-            return {'CANCELLED'}
-        self.report({'INFO'}, f"Wrote {n} points to {os.path.basename(path)}")
-        return {'FINISHED'}
+    def write(self, r, path):
+        n = _fmt("points_csv").write_points_csv(r, path)
+        return f"Wrote {n} points to {os.path.basename(path)}"
 
 
 def _camera_items(self, context):
@@ -439,7 +418,7 @@ def _blender_reader(path):
             bpy.data.images.remove(img)
 
 
-class CRP_OT_export_colmap(Operator):
+class CRP_OT_export_colmap(FileBrowserOperator, Operator):
     """Write a COLMAP text model (cameras, images, points) with the photos undistorted to pinhole,
     for COLMAP, OpenMVS, Gaussian splatting and NeRF tools"""
     bl_idname = "crp.export_colmap"
@@ -452,10 +431,6 @@ class CRP_OT_export_colmap(Operator):
     @classmethod
     def poll(cls, context):
         return _has_result(context)
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         r = _result(self, context)

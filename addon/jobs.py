@@ -200,6 +200,27 @@ def redraw_panels(context, force=False):
                         region.tag_redraw()
 
 
+# -- a modal operator of its own (Solve, Detect Targets) -------------------------------------------
+def begin_modal(op, context, interval_s: float, running: dict) -> None:
+    """Start a modal operator that polls its worker thread: a window timer every
+    ``interval_s``, the progress cursor and ``running["op"] = op`` (what the panels ask)."""
+    wm = context.window_manager
+    op._timer = wm.event_timer_add(interval_s, window=context.window)
+    wm.progress_begin(0, 100)
+    running["op"] = op
+    wm.modal_handler_add(op)
+
+
+def end_modal(op, context, running: dict) -> None:
+    """Undo what ``begin_modal`` started, and clear the status bar."""
+    wm = context.window_manager
+    wm.event_timer_remove(op._timer)
+    wm.progress_end()
+    if context.workspace is not None:
+        context.workspace.status_text_set(None)
+    running["op"] = None
+
+
 class CRP_OT_jobs(Operator):
     """Runs the add-on's background work (status bar: progress; Esc cancels)"""
     bl_idname = "crp.jobs"

@@ -89,6 +89,29 @@ def _photo(crp, name):
     return ph if ph is not None else crp.active_photo
 
 
+def _op_photo(op, crp):
+    """The photo a mark operator names in ``op.photo`` (empty or unknown: the active photo);
+    None, reported, when there is none."""
+    photo = _photo(crp, op.photo)
+    if photo is None:
+        op.report({'ERROR'}, "no photo")
+    return photo
+
+
+def _op_mark(op, crp, missing: str):
+    """(photo, index) of the mark a mark operator aims at: the mark of ``op.point`` on its photo,
+    the photo's active mark when ``op.point`` is empty.  When there is no such mark the index is
+    -1 and ``missing`` (``{photo}``: the photo's name) is reported as a warning."""
+    photo = _op_photo(op, crp)
+    if photo is None:
+        return None, -1
+    k = photo.find_mark(op.point) if op.point else photo.active_mark_index
+    if not 0 <= k < len(photo.marks):
+        op.report({'WARNING'}, missing.format(photo=photo.name))
+        return photo, -1
+    return photo, k
+
+
 def _set_active_photo(crp, photo):
     for i, p in enumerate(crp.photos):
         if p == photo:
@@ -349,14 +372,8 @@ class CRP_OT_mark_delete(Operator):
         return self.execute(context)
 
     def execute(self, context):
-        crp = context.scene.crp
-        photo = _photo(crp, self.photo)
-        if photo is None:
-            self.report({'ERROR'}, "no photo")
-            return {'CANCELLED'}
-        k = photo.find_mark(self.point) if self.point else photo.active_mark_index
-        if not 0 <= k < len(photo.marks):
-            self.report({'WARNING'}, f"no mark to delete on photo {photo.name}")
+        photo, k = _op_mark(self, context.scene.crp, "no mark to delete on photo {photo}")
+        if k < 0:
             return {'CANCELLED'}
         name = photo.marks[k].point
         photo.marks.remove(k)
@@ -403,13 +420,11 @@ class CRP_OT_mark_rename(Operator):
 
     def execute(self, context):
         crp = context.scene.crp
-        photo = _photo(crp, self.photo)
-        if photo is None:
-            self.report({'ERROR'}, "no photo")
-            return {'CANCELLED'}
-        k = photo.find_mark(self.point) if self.point else photo.active_mark_index
         new = self.new_name.strip()
-        if not 0 <= k < len(photo.marks) or not new:
+        photo, k = _op_mark(self, crp, "no mark or no new name")
+        if k < 0:
+            return {'CANCELLED'}
+        if not new:
             self.report({'WARNING'}, "no mark or no new name")
             return {'CANCELLED'}
         other = photo.find_mark(new)
@@ -459,16 +474,14 @@ class CRP_OT_mark_refine(Operator):
 
     def execute(self, context):
         crp = context.scene.crp
-        photo = _photo(crp, self.photo)
-        if photo is None:
-            self.report({'ERROR'}, "no photo")
-            return {'CANCELLED'}
         if self.all_marks:
+            photo = _op_photo(self, crp)
+            if photo is None:
+                return {'CANCELLED'}
             ks = range(len(photo.marks))
         else:
-            k = photo.find_mark(self.point) if self.point else photo.active_mark_index
-            if not 0 <= k < len(photo.marks):
-                self.report({'WARNING'}, f"no mark to refine on photo {photo.name}")
+            photo, k = _op_mark(self, crp, "no mark to refine on photo {photo}")
+            if k < 0:
                 return {'CANCELLED'}
             ks = [k]
         moved, failed, shift = 0, [], []

@@ -102,7 +102,16 @@ def add_photos(crp, paths, *, sigma_px=None):
     return added, new_cams, skipped
 
 
-class CRP_OT_import_photos(Operator):
+class FileBrowserOperator:
+    """Mix-in of an operator that opens Blender's file browser first: the browser fills its
+    ``filepath`` / ``directory`` / ``files`` properties, then runs its ``execute``."""
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+
+class CRP_OT_import_photos(FileBrowserOperator, Operator):
     """Add photos (many at once); photos of the same camera body, lens and size share a camera"""
     bl_idname = "crp.import_photos"
     bl_label = "Add Photos"
@@ -113,10 +122,6 @@ class CRP_OT_import_photos(Operator):
     filepath: StringProperty(subtype='FILE_PATH')
     filter_image: BoolProperty(default=True, options={'HIDDEN'})
     filter_folder: BoolProperty(default=True, options={'HIDDEN'})
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         names = [f.name for f in self.files if f.name]
@@ -199,26 +204,28 @@ def import_tables(crp, folder):
     project = bridge.read_tables(folder)
     bridge.scene_from_project(crp, project)
     crp.project_dir = folder
-    for ph in crp.photos:  # attach the images that exist
+    attach_images(crp)
+    return project
+
+
+def attach_images(crp) -> None:
+    """Each photo's image from its file where the file exists (one Blender cannot read stays
+    without: the photo keeps its marks)."""
+    for ph in crp.photos:
         if ph.filepath and os.path.exists(ph.filepath):
             try:
                 ph.image = bpy.data.images.load(ph.filepath, check_existing=True)
             except RuntimeError:
                 pass
-    return project
 
 
-class CRP_OT_import_tables(Operator):
+class CRP_OT_import_tables(FileBrowserOperator, Operator):
     """Read a project-tables folder (cameras.csv, photos.csv, marks.csv, ...), replacing the current project"""
     bl_idname = "crp.import_tables"
     bl_label = "Import Project Tables"
     bl_options = {'REGISTER', 'UNDO'}
 
     directory: StringProperty(subtype='DIR_PATH')
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         crp = _crp(context)
@@ -255,7 +262,7 @@ class CRP_OT_load_sample(Operator):
         return {'FINISHED'}
 
 
-class CRP_OT_export_tables(Operator):
+class CRP_OT_export_tables(FileBrowserOperator, Operator):
     """Write the project as project tables (CSV) into a folder"""
     bl_idname = "crp.export_tables"
     bl_label = "Export Project Tables"
@@ -265,10 +272,6 @@ class CRP_OT_export_tables(Operator):
     @classmethod
     def poll(cls, context):
         return len(_crp(context).photos) > 0
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         crp = _crp(context)
@@ -414,12 +417,8 @@ class CRP_OT_solve(Operator):
         self._t0 = time.perf_counter()
         if not self._start(context):
             return {'CANCELLED'}
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(POLL_S, window=context.window)
         self._shown = None
-        wm.progress_begin(0, 100)
-        _running["op"] = self
-        wm.modal_handler_add(self)
+        jobs.begin_modal(self, context, POLL_S, _running)
         return {'RUNNING_MODAL'}
 
     def _start(self, context) -> bool:
@@ -461,12 +460,7 @@ class CRP_OT_solve(Operator):
         return True
 
     def _finish(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        _running["op"] = None
+        jobs.end_modal(self, context, _running)
 
     def modal(self, context, event):
         if event.type == 'ESC' and event.value == 'PRESS':
@@ -747,11 +741,4 @@ classes = (CRP_OT_import_photos, CRP_OT_remove_photo, CRP_OT_look_through, CRP_O
            CRP_OT_scalebar_add, CRP_OT_scalebar_remove)
 
 
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+register, unregister = bpy.utils.register_classes_factory(classes)

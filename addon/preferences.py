@@ -74,11 +74,4 @@ def prefs(context=None):
 classes = (CRP_LibraryCamera, CRP_Preferences)
 
 
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -480,6 +480,17 @@ def _build(scene, tx, backgrounds, cache) -> dict:
         if obj.name != name and bpy.data.objects.get(name) is None:
             tx.set(obj, "name", name)
 
+    def drop_unwanted(have, wanted, items=()):
+        """Remove our objects whose names are no longer wanted; the items (photos, points)
+        that pointed at one point at nothing."""
+        for name, obj in have.items():
+            if name not in wanted:
+                tx.remove(obj)
+                counts["removed"] += 1
+        for item in items:
+            if item.name not in wanted and item.object is not None:
+                tx.set(item, "object", None)
+
     # cameras
     have = _our_objects(cols["cameras"], "crp_photo")
     wanted = set()
@@ -513,13 +524,7 @@ def _build(scene, tx, backgrounds, cache) -> dict:
             _set_background(obj.data, img, tx)
         tx.set(ph, "object", obj)
         counts["cameras"] += 1
-    for name, obj in have.items():
-        if name not in wanted:
-            tx.remove(obj)
-            counts["removed"] += 1
-    for ph in crp.photos:
-        if ph.name not in wanted and ph.object is not None:
-            tx.set(ph, "object", None)
+    drop_unwanted(have, wanted, crp.photos)
 
     # points
     size = st.empty_size if st.empty_size > 0 else 0.01 * ext
@@ -543,13 +548,7 @@ def _build(scene, tx, backgrounds, cache) -> dict:
         tx.set(obj, "show_name", True)
         tx.set(pt, "object", obj)
         counts["points"] += 1
-    for name, obj in have.items():
-        if name not in wanted:
-            tx.remove(obj)
-            counts["removed"] += 1
-    for pt in crp.points:
-        if pt.name not in wanted and pt.object is not None:
-            tx.set(pt, "object", None)
+    drop_unwanted(have, wanted, crp.points)
 
     # precision ellipsoids
     have = _our_objects(cols["precision"], "crp_ellipsoid")
@@ -567,10 +566,7 @@ def _build(scene, tx, backgrounds, cache) -> dict:
                 obj.hide_render = True
             tx.set_matrix(obj, _ellipsoid_matrix(pt, st.ellipsoid_scale))
             counts["ellipsoids"] += 1
-    for name, obj in have.items():
-        if name not in wanted:
-            tx.remove(obj)
-            counts["removed"] += 1
+    drop_unwanted(have, wanted)
     _keep_model_meshes(cols, tx)
     from .modelling import sync as sync_model  # the points mesh, fits and textures follow the points
     counts["model"] = sync_model(scene)

@@ -28,8 +28,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy.types import Operator, Panel
 
-from . import bridge, properties
+from . import bridge, jobs, properties
 from .marking import grey_image
+from .operators import attach_images
 
 #: the mark properties this module adds to properties.CRP_Mark
 MARK_PROPS = {
@@ -45,6 +46,8 @@ POLARITIES = (('BOTH', "Dark and Light", "Dark targets on a light ground and lig
               ('BRIGHT', "Light", "Light or retro-reflective targets on a dark ground"))
 
 _running = {"op": None}
+#: seconds between two ticks of Detect Targets (each hands the worker thread one photo)
+POLL_S = 0.05
 
 
 def _crp(context):
@@ -169,12 +172,7 @@ def load_photos_and_cameras(crp, folder):
     project = bridge.target_commands.read_inputs(folder)
     bridge.scene_from_project(crp, project)
     crp.project_dir = folder
-    for ph in crp.photos:
-        if ph.filepath and os.path.exists(ph.filepath):
-            try:
-                ph.image = bpy.data.images.load(ph.filepath, check_existing=True)
-            except RuntimeError:
-                pass
+    attach_images(crp)
     return project
 
 
@@ -263,11 +261,7 @@ class CRP_OT_detect_targets(Operator):
         self._thread = threading.Thread(target=self._job.run, name="crp-detect", daemon=True)
         self._thread.start()
         self._t0 = time.perf_counter()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.05, window=context.window)
-        wm.progress_begin(0, 100)
-        _running["op"] = self
-        wm.modal_handler_add(self)
+        jobs.begin_modal(self, context, POLL_S, _running)
         return {'RUNNING_MODAL'}
 
     def _status(self, context):
@@ -301,12 +295,7 @@ class CRP_OT_detect_targets(Operator):
         return self._done(context)
 
     def _done(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        _running["op"] = None
+        jobs.end_modal(self, context, _running)
         return self._finish_job(context, self._job)
 
     def cancel(self, context):
@@ -314,10 +303,7 @@ class CRP_OT_detect_targets(Operator):
         if self._todo:
             self._job.queue.put(None)
         self._thread.join()
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        _running["op"] = None
+        jobs.end_modal(self, context, _running)
 
 
 class CRP_OT_load_coded_sample(Operator):

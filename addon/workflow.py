@@ -218,11 +218,4 @@ classes = (CRP_OT_explain, CRP_OT_open_marking, CRP_OT_camera_set_sensor, CRP_OT
            CRP_OT_show_hidden_objects, CRP_OT_frame_result)
 
 
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+register, unregister = bpy.utils.register_classes_factory(classes)
