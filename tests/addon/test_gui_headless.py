@@ -113,6 +113,24 @@ def test_rename_and_delete(crp):
         assert 'UNDO' in op.bl_options
 
 
+def test_mark_operators_refuse_a_missing_photo_or_mark(crp):
+    """Delete, Rename and Refine aim at one mark (named, else the active one): without a photo
+    the error names that, without that mark nothing changes."""
+    for op, kw in ((bpy.ops.crp.mark_delete, {}), (bpy.ops.crp.mark_rename, {"new_name": "B"}),
+                   (bpy.ops.crp.mark_refine, {}), (bpy.ops.crp.mark_refine, {"all_marks": True})):
+        with pytest.raises(RuntimeError, match="no photo"):
+            op(photo="p1", point="1", **kw)
+    ph = one_photo(crp)
+    bpy.ops.crp.mark_add(x_px=10.0, y_px=10.0)
+    before = [(m.point, m.x_px, m.y_px) for m in ph.marks]
+    assert bpy.ops.crp.mark_rename(photo="p1", point="nope", new_name="B") == {'CANCELLED'}
+    assert bpy.ops.crp.mark_rename(photo="p1", point="1", new_name="  ") == {'CANCELLED'}
+    assert bpy.ops.crp.mark_refine(photo="p1", point="nope") == {'CANCELLED'}
+    ph.active_mark_index = -1
+    assert bpy.ops.crp.mark_delete(photo="p1") == {'CANCELLED'}  # no point named, no active mark
+    assert [(m.point, m.x_px, m.y_px) for m in ph.marks] == before
+
+
 @pytest.mark.parametrize("cx,cy", [(123.37, 77.81), (200.5, 150.5)])
 def test_refine_on_a_blender_image_finds_the_disc_centre(crp, cx, cy):
     """Through Blender's bottom-up pixel buffer: the refined mark is the disc centre in the
