@@ -455,26 +455,33 @@ class CRP_OT_export_colmap(FileBrowserOperator, Operator):
 
 
 # -- menus -----------------------------------------------------------------------------------------
-def menu_import(self, context):
-    layout = self.layout
+#: the File > Import and File > Export entries: (operator, menu text); the project tables' operators
+#: live in operators.py and are left out when that module is not registered
+IMPORT_ENTRIES = (("crp.import_tables", "Photogrammetry Project Tables (folder)"),
+                  (CRP_OT_import_photomodeler.bl_idname, "PhotoModeler Tables (.txt)"),
+                  (CRP_OT_import_dbat.bl_idname, "DBAT Script (.xml)"),
+                  (CRP_OT_import_jaicov.bl_idname, "JAICOV / AICON Project (.ior .phc ...)"),
+                  (CRP_OT_import_calibration.bl_idname, "Camera Calibration (.json)"))
+EXPORT_ENTRIES = (("crp.export_tables", "Photogrammetry Project Tables (folder)"),
+                  (CRP_OT_export_colmap.bl_idname, "COLMAP Model, Undistorted (folder)"),
+                  (CRP_OT_export_points_csv.bl_idname, "Photogrammetry Points (.csv)"),
+                  (CRP_OT_export_calibration.bl_idname, "Camera Calibration (.json)"),
+                  (CRP_OT_export_report.bl_idname, "Photogrammetry Report (.html)"))
+
+
+def _menu_entries(layout, entries):
     layout.separator()
-    if hasattr(bpy.types, "CRP_OT_import_tables"):
-        layout.operator("crp.import_tables", text="Photogrammetry Project Tables (folder)")
-    layout.operator(CRP_OT_import_photomodeler.bl_idname, text="PhotoModeler Tables (.txt)")
-    layout.operator(CRP_OT_import_dbat.bl_idname, text="DBAT Script (.xml)")
-    layout.operator(CRP_OT_import_jaicov.bl_idname, text="JAICOV / AICON Project (.ior .phc ...)")
-    layout.operator(CRP_OT_import_calibration.bl_idname, text="Camera Calibration (.json)")
+    for idname, text in entries:
+        if hasattr(bpy.types, idname.replace("crp.", "CRP_OT_", 1)):  # registered
+            layout.operator(idname, text=text)
+
+
+def menu_import(self, context):
+    _menu_entries(self.layout, IMPORT_ENTRIES)
 
 
 def menu_export(self, context):
-    layout = self.layout
-    layout.separator()
-    if hasattr(bpy.types, "CRP_OT_export_tables"):
-        layout.operator("crp.export_tables", text="Photogrammetry Project Tables (folder)")
-    layout.operator(CRP_OT_export_colmap.bl_idname, text="COLMAP Model, Undistorted (folder)")
-    layout.operator(CRP_OT_export_points_csv.bl_idname, text="Photogrammetry Points (.csv)")
-    layout.operator(CRP_OT_export_calibration.bl_idname, text="Camera Calibration (.json)")
-    layout.operator(CRP_OT_export_report.bl_idname, text="Photogrammetry Report (.html)")
+    _menu_entries(self.layout, EXPORT_ENTRIES)
 
 
 classes = (CRP_OT_import_photomodeler, CRP_OT_import_dbat, CRP_OT_import_jaicov, CRP_OT_import_calibration, CRP_OT_export_report,

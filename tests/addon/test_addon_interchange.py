@@ -125,6 +125,32 @@ def test_menus_list_the_entries():
     from addon import interchange
     assert interchange.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
     assert interchange.menu_export in bpy.types.TOPBAR_MT_file_export._dyn_ui_initialize()
+    # drawn: every entry, each an operator that exists, with its text
+    drawn = {}
+
+    class Layout:
+        def separator(self):
+            pass
+
+        def operator(self, idname, text=""):
+            assert hasattr(bpy.ops.crp, idname.split(".")[1]), idname
+            drawn.setdefault(self.menu, []).append((idname, text))
+
+    for menu in (interchange.menu_import, interchange.menu_export):
+        layout = Layout()
+        layout.menu = menu.__name__
+        menu(type("Menu", (), {"layout": layout})(), bpy.context)
+    assert drawn["menu_import"] == [
+        ("crp.import_tables", "Photogrammetry Project Tables (folder)"),
+        ("crp.import_photomodeler", "PhotoModeler Tables (.txt)"), ("crp.import_dbat", "DBAT Script (.xml)"),
+        ("crp.import_jaicov", "JAICOV / AICON Project (.ior .phc ...)"),
+        ("crp.import_calibration", "Camera Calibration (.json)")]
+    assert drawn["menu_export"] == [
+        ("crp.export_tables", "Photogrammetry Project Tables (folder)"),
+        ("crp.export_colmap", "COLMAP Model, Undistorted (folder)"),
+        ("crp.export_points_csv", "Photogrammetry Points (.csv)"),
+        ("crp.export_calibration", "Camera Calibration (.json)"),
+        ("crp.export_report", "Photogrammetry Report (.html)")]
 
 
 @pytest.mark.skipif(not (SHARED / "jaicov-example" / "example.phc").exists(), reason=f"shared data not found at {SHARED}")
