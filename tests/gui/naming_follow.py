@@ -22,6 +22,20 @@ sys.path.insert(0, os.path.join(os.environ.get("CRP_REPO", "/project"), "tests",
 import guikit as g  # noqa: E402
 
 
+def click_in_order(area, crp, photo, order, pos, n, wait_s):
+    """In steps(): ``want, got = yield from click_in_order(...)``: real clicks at the targets of
+    the first ``n`` points of ``order`` seen on ``photo`` (``pos``: (photo, point) -> pixel), in
+    that order; ``got`` the name each click's mark was given."""
+    want = [p for p in order if (photo, p) in pos][:n]
+    got = []
+    for p in want:
+        g.click_photo(area, crp.photos[photo], pos[(photo, p)])
+        yield wait_s
+        ph = crp.photos[photo]
+        got.append(ph.marks[len(ph.marks) - 1].point if len(ph.marks) else "")
+    return want, got
+
+
 def steps():
     g.register_addon()
     import demo
@@ -46,13 +60,7 @@ def steps():
     yield 1.0
     yield from g.open_tab(area)
     # photo 2: clicks at the targets of photo 1's points visible on 2, in photo 1's order
-    want = [p for p in order1 if ("2", p) in pos][:18]
-    got = []
-    for p in want:
-        g.click_photo(area, crp.photos["2"], pos[("2", p)])
-        yield 0.6
-        ph2 = crp.photos["2"]
-        got.append(ph2.marks[len(ph2.marks) - 1].point if len(ph2.marks) else "")
+    want, got = yield from click_in_order(area, crp, "2", order1, pos, 18, 0.6)
     g.check("names_follow_photo_1", got == want, f"clicked {want}, named {got}")
     yield from g.wait_for(lambda: crp.photos["1"].oriented and crp.photos["2"].oriented and not live.busy(), 30)
     g.check("live_orients_the_first_pair", crp.photos["1"].oriented and crp.photos["2"].oriented
@@ -81,13 +89,7 @@ def steps():
     g.show(area, "3")
     yield 1.0
     order2 = [mk.point for mk in crp.photos["2"].marks]
-    want3 = [p for p in order2 if ("3", p) in pos][:5]
-    got3 = []
-    for p in want3:
-        g.click_photo(area, crp.photos["3"], pos[("3", p)])
-        yield 0.8
-        ph3 = crp.photos["3"]
-        got3.append(ph3.marks[len(ph3.marks) - 1].point if len(ph3.marks) else "")
+    want3, got3 = yield from click_in_order(area, crp, "3", order2, pos, 5, 0.8)
     g.check("names_follow_photo_2", got3 == want3, f"clicked {want3}, named {got3}")
     yield from g.wait_for(lambda: crp.photos["3"].oriented and not live.busy(), 30)
     from addon import drawing
