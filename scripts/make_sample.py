@@ -139,16 +139,21 @@ def _material(name, grey):
     return m
 
 
-def _box(name, lo, hi, mat):
-    lo, hi = np.array(lo), np.array(hi)
-    v = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    f = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+def _mesh_object(name, verts, faces, mat):
+    """A mesh object of one material in the scene's collection."""
     me = bpy.data.meshes.new(name)
-    me.from_pydata(v, [], f)
+    me.from_pydata(verts, [], faces)
     me.materials.append(mat)
     ob = bpy.data.objects.new(name, me)
     bpy.context.scene.collection.objects.link(ob)
     return ob
+
+
+def _box(name, lo, hi, mat):
+    lo, hi = np.array(lo), np.array(hi)
+    v = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    f = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    return _mesh_object(name, v, f, mat)
 
 
 def _disc(name, centre, normal, radius, mat, n=96):
@@ -160,12 +165,7 @@ def _disc(name, centre, normal, radius, mat, n=96):
     ring = centre + radius * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
     verts = [tuple(centre)] + [tuple(p) for p in ring]
     faces = [(0, 1 + i, 1 + (i + 1) % n) for i in range(n)]
-    me = bpy.data.meshes.new(name)
-    me.from_pydata(verts, [], faces)
-    me.materials.append(mat)
-    ob = bpy.data.objects.new(name, me)
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+    return _mesh_object(name, verts, faces, mat)
 
 
 def workbench_scene(render_aa="16"):
