@@ -281,6 +281,14 @@ def _result(op, context):
         return None
 
 
+class _OfTheResult:
+    """Mix-in of an export of the last solve: available once there is one."""
+
+    @classmethod
+    def poll(cls, context):
+        return _has_result(context)
+
+
 class _ExportFile:
     filepath: StringProperty(subtype='FILE_PATH')
 
@@ -297,13 +305,9 @@ class _ExportFile:
         return path if path.lower().endswith(self.ext) else path + self.ext
 
 
-class _ExportResult(_ExportFile):
+class _ExportResult(_OfTheResult, _ExportFile):
     """An export of the last solve into one file: ``write(result, path)`` writes it and returns
     what to report; a file that cannot be written is reported with its path."""
-
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
 
     def execute(self, context):
         r = _result(self, context)
@@ -418,7 +422,7 @@ def _blender_reader(path):
             bpy.data.images.remove(img)
 
 
-class CRP_OT_export_colmap(FileBrowserOperator, Operator):
+class CRP_OT_export_colmap(_OfTheResult, FileBrowserOperator, Operator):
     """Write a COLMAP text model (cameras, images, points) with the photos undistorted to pinhole,
     for COLMAP, OpenMVS, Gaussian splatting and NeRF tools"""
     bl_idname = "crp.export_colmap"
@@ -427,10 +431,6 @@ class CRP_OT_export_colmap(FileBrowserOperator, Operator):
     directory: StringProperty(subtype='DIR_PATH')
     write_images: BoolProperty(name="Undistorted photos", default=True,
                                description="Write the photos undistorted to the pinhole cameras (images/*.png)")
-
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
 
     def execute(self, context):
         r = _result(self, context)
