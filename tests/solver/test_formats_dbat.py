@@ -15,6 +15,11 @@ if not XML.exists():
     pytest.skip(f"shared data not found at {CAMCAL} (../shared beside the repository)", allow_module_level=True)
 
 
+
+def _r(v) -> str:
+    """The shortest text that reads back as the same float (numpy 2 reprs show the type)."""
+    return repr(float(v))
+
 def _marks(P):
     return {(P.photos[P.marks.photo[i]].id, P.point_ids[P.marks.point[i]]): (*P.marks.xy_px[i], P.marks.sigma_px[i])
             for i in range(len(P.marks))}
@@ -146,12 +151,12 @@ def _dbat_camera_xml(cam, p, *, internal=True, with_id=True, cc=True):
     W, H = cam.sensor_mm
     x_pm, y_pm = W / 2 + p[1], H / 2 - p[2]
     s = -1.0 if internal else 1.0
-    K = ",".join(repr(s * v) for v in p[3:6])
-    Pv = ",".join(repr(s * v) for v in p[6:8])
+    K = ",".join(_r(s * v) for v in p[3:6])
+    Pv = ",".join(_r(s * v) for v in p[6:8])
     return (f"<camera>{'<id>1</id>' if with_id else ''}<name>synthetic</name><unit>mm</unit>"
-            f"<sensor>auto,{H!r}</sensor><image>{cam.width_px},{cam.height_px}</image><aspect>1</aspect>"
-            f"<focal>{p[0] * 0.97!r}</focal>" + (f"<cc>{p[0]!r}</cc>" if cc else "")
-            + f"<pp>{x_pm!r},{-y_pm if internal else y_pm!r}</pp><model>3</model><nK>3</nK><nP>2</nP>"
+            f"<sensor>auto,{_r(H)}</sensor><image>{cam.width_px},{cam.height_px}</image><aspect>1</aspect>"
+            f"<focal>{_r(p[0] * 0.97)}</focal>" + (f"<cc>{_r(p[0])}</cc>" if cc else "")
+            + f"<pp>{_r(x_pm)},{_r(-y_pm if internal else y_pm)}</pp><model>3</model><nK>3</nK><nP>2</nP>"
             f"<K>{K}</K><P>{Pv}</P><skew>0</skew></camera>")
 
 
@@ -161,13 +166,13 @@ def _write_script(d, P, cam_xml, *, marks_split=1, external_camera=False, ops_io
     (d / "images.txt").write_text("# id, path\n" + "".join(f"{i + 1}, $DBAT/photos/{ph.id}.jpg\n"
                                                            for i, ph in enumerate(P.photos)))
     m = P.marks
-    rows = [f"{m.photo[t] + 1}, {P.point_ids[m.point[t]]}, {m.xy_px[t, 0]!r}, {m.xy_px[t, 1]!r}\n"
+    rows = [f"{m.photo[t] + 1}, {P.point_ids[m.point[t]]}, {_r(m.xy_px[t, 0])}, {_r(m.xy_px[t, 1])}\n"
             for t in range(len(m))]
     files = ""
     for k in range(marks_split):
         (d / f"marks{k}.txt").write_text("# im, id, x, y\n" + "".join(rows[k::marks_split]))
         files += f'<file format="im,id,x,y" sxy="{0.3 + 0.1 * k}">marks{k}.txt</file>'
-    ctrl = "".join(f"{pid},P{pid},{x!r},{y!r},{z!r},0.001,0.001,0.002\n" for pid, (x, y, z) in
+    ctrl = "".join(f"{pid},P{pid},{_r(x)},{_r(y)},{_r(z)},0.001,0.001,0.002\n" for pid, (x, y, z) in
                    zip(P.point_ids[:8], simulate_xyz(P)[:8]))
     (d / "ctrl.txt").write_text("# id,label,x,y,z,sx,sy,sz\n" + ctrl)
     if external_camera:
