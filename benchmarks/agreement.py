@@ -14,8 +14,11 @@ and the worst difference in sigmas is printed beside the relative one.
 
 Every fingerprint project is solved twice: as the default solve does (flagged
 marks excluded) and with ``keep_flagged=True`` (every mark kept: the
-least-squares solution the reference holds).  Projects whose default solve
-flags nothing must agree in both; the others in the kept solve.  Prints one
+least-squares solution an older reference holds).  Projects whose default solve
+flags nothing must agree in both; the others in the kept solve, or, when the
+reference itself left its flagged marks out (references written since the
+blunder handling ends in a clean solution), in the default solve, whose flagged
+marks are then compared too.  Prints one
 line per project and exits 1 when a difference exceeds ``--rtol``.  Iteration
 counts and messages are printed, not compared (a sounder convergence test may
 stop one iteration earlier or later).
@@ -90,10 +93,20 @@ def main(argv=None) -> int:
         project, options = make()
         default = fingerprint._result_json(project, options)
         kept = fingerprint._result_json(project, dict(options, keep_flagged=True))
-        rows = [("kept", kept)] + ([("default", default)] if not default.get("flagged") else [])
+        # a reference that left its flagged marks out (the default since the blunder handling ends
+        # in a clean solution) is compared with the default solve: the same marks flagged, the same
+        # clean solution; an older one (flags kept) with the least-squares solution of every mark
+        excluded = any(f.get("excluded") for f in ref.get("flagged", []))
+        rows = [("default", default)] if excluded else (
+            [("kept", kept)] + ([("default", default)] if not default.get("flagged") else []))
         for label, d in rows:
             diffs = []
             worst = fingerprint._diff(_pick(ref, a.all), _pick(d, a.all), "", diffs)
+            if label == "default" and excluded:
+                marks = sorted(f["mark"] for f in ref.get("flagged", []))
+                if marks != sorted(f["mark"] for f in d.get("flagged", [])):
+                    worst = math.inf
+                    diffs.insert(0, "flagged marks differ")
             in_sigma = _worst_in_sigmas(ref, d)
             rel_other = _worst_relative(ref, d, a.rtol, a.sigma_tol)
             ok = worst <= a.rtol or (rel_other <= a.rtol and in_sigma <= a.sigma_tol)

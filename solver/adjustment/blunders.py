@@ -294,8 +294,36 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         res.warnings.append(f"the blunder detection did not settle within {CLEAN_PASSES} passes: "
                             f"{cp.unsettled} marks are near the critical value")
     res.reasons = _reasons(prob, cp.run.state, res, cp.out, cp.s0, crit)
+    extra = res.flagged[prob.mark_idx] & ~cp.out
+    if extra.any():  # the reasons flag more (every mark of a photo with x and y swapped): leave them out too
+        cp2 = _converged_pass(prob, cp.run.state, lm_opt, cp.out | extra, cp.s0, cp.passes)
+        if cp2 is not None:
+            reasons, warnings = res.reasons, res.warnings
+            res = _screening(prob, cp2.v, cp2.e, cp2.q, cp2.out, cp2.testable, cp2.s0, cp2.cov, cp2.run, n_marks)
+            res.passes, res.seconds_covariance = cp2.passes, cp2.seconds_covariance
+            res.covariance_ls, res.redundancy_ls, res.seconds_covariance_ls = out.covariance, out.redundancy, \
+                out.seconds_covariance
+            res.reasons, res.warnings = reasons, warnings
+            cp = cp2
     _suspect_points(prob, res, cp.out)
     return res
+
+
+def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, s0: float, passes: int):
+    """The solution with the marks ``out`` (structure order) left out, converged, and
+    its statistics (a :class:`_Pass`; None when it does not converge)."""
+    prob.leave_out(out)
+    try:
+        cl = iterate(prob, state, **lm_opt)
+        if not cl.converged:
+            return None
+        t = time.perf_counter()
+        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
+        t_cov = time.perf_counter() - t
+        v, e, q = mark_statistics(prob, cl.state, cov, prob.wt0)
+    except np.linalg.LinAlgError:
+        return None
+    return _Pass(out, cl, cov, v, e, q, s0, _testable(prob, out), t_cov, passes + 1, 0)
 
 
 class _Pass(NamedTuple):

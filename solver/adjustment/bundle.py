@@ -12,15 +12,20 @@ least.
   this is DBAT's residual and reproduces its sigma0 on the camcal project.
 * Solution: the generic Levenberg-Marquardt of solver/numerics/lm.py
   (Marquardt's diagonal damping of the full normal matrix, Nielsen's damping
-  update) on the problem of solver/adjustment/problem.py, with analytic
-  Jacobians; each step solves the reduced normal equations after eliminating
-  the 3x3 point blocks (solver/adjustment/normal.py), Jacobi-scaled and
-  Cholesky-factored.  Rotation updates are multiplicative (R <- exp([d]x) R),
-  so no angle is ever singular.
-* Convergence: when no estimable function changes by more than ``tolerance``
-  times its standard deviation (``sqrt(d^T N d) / sigma0``, the same in every
-  datum: sound for free networks), or the cost stops decreasing (relative
-  1e-12).  Free networks: every step is projected onto the inner-constraint
+  update; undamped Gauss-Newton steps once the linear model holds, chord steps
+  from the last factor while they shrink fast) on the problem of
+  solver/adjustment/problem.py, with analytic Jacobians; each step solves the
+  reduced normal equations after eliminating the 3x3 point blocks
+  (solver/adjustment/normal.py), Jacobi-scaled and Cholesky-factored.
+  Rotation updates are multiplicative (R <- exp([d]x) R), so no angle is ever
+  singular.
+* Convergence: when the step solved at a fresh linearisation changes no
+  estimable function by more than ``tolerance`` times its standard deviation
+  (``sqrt(d^T N d) / sigma0``, the same in every datum: sound for free
+  networks); a step that can no longer lower the cost measurably (relative
+  1e-12) is followed by chord steps until one is below the tolerance.  The
+  last, converged step is taken without a new linearisation, and the rank
+  check reuses that linearisation's undamped factor.  Free networks: every step is projected onto the inner-constraint
   datum with the Helmert basis of the current state (problem.py).  Divergence (damping beyond 1e10, no convergence within
   ``max_iterations``, points behind their cameras, non-finite values) stops
   the iteration and is reported: ``converged`` False, ``status`` (an
@@ -168,8 +173,9 @@ def _rank_check(adj: AdjustmentState) -> str:
     """'' when the undamped reduced system is regular (its factor kept), else why not."""
     prob, lin = adj.problem, adj.run.lin
     try:
-        adj.reduced = prob.reduced_system(lin, 0.0)
-        msg, adj.factor = precision.rank_check(prob, adj.reduced.S)
+        done = prob.undamped(lin)  # the convergence test's undamped solve at this state
+        adj.reduced = done[0] if done is not None else prob.reduced_system(lin, 0.0)
+        msg, adj.factor = precision.rank_check(prob, adj.reduced.S, None if done is None else done[1])
     except np.linalg.LinAlgError:
         msg = "rank deficient: singular point blocks"
     weak = precision.weak_points(prob, lin)

@@ -428,37 +428,60 @@ class Linearisation:
             st.s_BB.add(T, lambda it: BB[it], 0.5)
         self.T_direct = T
         self.V_diag = 2.0 * np.diag(T)[: st.n_red].copy()
-        # every mark's J^T e at once: photo, camera and point parts
-        Je = -_tvec(ACB, e)  # (n, 6+K+3)
-        na = A.shape[2]
-        rhs = np.bincount(st.pidx.ravel(), Je[:, :na].ravel(), minlength=n1)
-        rhs += np.bincount(st.cidx.ravel(), Je[:, na:L].ravel(), minlength=n1)
-        if len(rp):
-            rhs += np.bincount(st.ridx.ravel(), Je[rp, L:].ravel(), minlength=n1)
-        self.g_red = rhs
+        self.ACB = ACB
+        self._pt_fixed = pt_fixed if pt_fixed is not None and pt_fixed.any() else None
+        self.g_red, gp = self.gradient(e, pt_prior_g)
         # point part: [A C B]^T B of the eliminated marks in one batched product
+        na = A.shape[2]
         if ne:
             JB = _tdot(ACB[:ne], B[:ne])  # (ne, 6+K+3, 3)
             U = seg_sum(st.sum_pt, JB[:, L:])
-            gp = seg_sum(st.sum_pt, Je[:ne, L:])
             self.Wp = JB[:, :na]  # (ne, 6, 3)
             self.Wc = seg_sum(st.sum_unit, JB[:, na:L])  # camera units (nu, K, 3)
         else:
             U = np.zeros((0, 3, 3))
-            gp = np.zeros((0, 3))
             self.Wp = np.zeros((0, na, 3))
             self.Wc = np.zeros((0, st.K, 3))
         di = np.arange(3)
         if pt_prior_w is not None:
             U[:, di, di] += pt_prior_w
-            gp += pt_prior_g
-        if pt_fixed is not None and pt_fixed.any():
-            U[:, di, di] += pt_fixed
-            gp[pt_fixed] = 0.0
+        if self._pt_fixed is not None:
+            U[:, di, di] += self._pt_fixed
         self.U, self.g_pt = U, gp
         self.U_diag = U[:, di, di].copy()
         self._Wt = None  # W in the layout of the pair products (built on first use)
         self._Wd = None  # dense W of the dense elimination (built on first use)
+
+    def gradient(self, e: np.ndarray, pt_prior_g: Optional[np.ndarray] = None, ACB: Optional[np.ndarray] = None):
+        """``-J^T e`` of the weighted residuals ``e`` (n, 2) and Jacobians ``ACB``
+        (default this linearisation's; those of a later state for a chord step): the
+        reduced unknowns' part (n1,) and the eliminated points' (n_points, 3), point
+        priors' gradient ``pt_prior_g`` added, fixed coordinates zero."""
+        st = self.st
+        ACB = self.ACB if ACB is None else ACB
+        n1 = st.n1
+        na, L = self.A.shape[2], self.A.shape[2] + self.C.shape[2]
+        Je = -_tvec(ACB, e)  # every mark's J^T e at once: photo, camera and point parts (n, 6+K+3)
+        rhs = np.bincount(st.pidx.ravel(), Je[:, :na].ravel(), minlength=n1)
+        rhs += np.bincount(st.cidx.ravel(), Je[:, na:L].ravel(), minlength=n1)
+        rp = st.rp_marks
+        if len(rp):
+            rhs += np.bincount(st.ridx.ravel(), Je[rp, L:].ravel(), minlength=n1)
+        gp = seg_sum(st.sum_pt, Je[: st.n_e, L:]) if st.n_e else np.zeros((0, 3))
+        if pt_prior_g is not None:
+            gp += pt_prior_g
+        if self._pt_fixed is not None:
+            gp[self._pt_fixed] = 0.0
+        return rhs, gp
+
+    def reduced_rhs(self, g_red: np.ndarray, g_pt: np.ndarray, Yp: np.ndarray, Yc: np.ndarray) -> np.ndarray:
+        """``g_red - W U^-1 g_pt`` (n1,) with Y = W U^-1 of some damping."""
+        st = self.st
+        g = g_red.copy()
+        if len(g_pt):
+            g -= np.bincount(st.pidx[: st.n_e].ravel(), _mvec(Yp, g_pt[st.mk_lp]).ravel(), minlength=st.n1)
+            g -= np.bincount(st.uidx.ravel(), _mvec(Yc, g_pt[st.unit_lp]).ravel(), minlength=st.n1)
+        return g
 
     # -- the reduced system for a damping lam ---------------------------------------
     def reduce(self, lam: float = 0.0, extra_S: Optional[np.ndarray] = None,
@@ -495,14 +518,7 @@ class Linearisation:
             s_cclt.add(T, Yct, Wct, -1.0)
         n = st.n_red
         S = symmetrise_in_place(T, n)
-        g = self.g_red.copy()
-        if len(U):
-            gp = self.g_pt
-            g -= np.bincount(st.pidx[: st.n_e].ravel(), _mvec(Yp, gp[st.mk_lp]).ravel(),
-                             minlength=st.n1)
-            g -= np.bincount(st.uidx.ravel(), _mvec(Yc, gp[st.unit_lp]).ravel(),
-                             minlength=st.n1)
-        g = g[:n]
+        g = self.reduced_rhs(self.g_red, self.g_pt, Yp, Yc)[:n]
         if extra_S is not None:
             S += extra_S
         if extra_g is not None:

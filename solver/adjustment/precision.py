@@ -92,11 +92,12 @@ def parameter_names(prob: Problem) -> list[str]:
     return names
 
 
-def rank_check(prob: Problem, S: np.ndarray) -> tuple[Optional[str], Optional[Factor]]:
+def rank_check(prob: Problem, S: np.ndarray, factor: Optional[Factor] = None) -> tuple[Optional[str], Optional[Factor]]:
     """(None, its factor) if the reduced matrix is regular, else (a message naming
-    the parameters of its null space and why, None)."""
+    the parameters of its null space and why, None).  ``factor``: S's factor if
+    already computed."""
     try:
-        f = Factor(S)
+        f = factor if factor is not None else Factor(S)
         if f.min_pivot > MIN_PIVOT:
             return None, f
     except np.linalg.LinAlgError:

@@ -18,7 +18,7 @@ and :func:`iterate` runs the iteration on it.  A state is the tuple
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -214,6 +214,7 @@ class Problem:
         self._res = None
         self._jac = None
         self._G = None
+        self._solved = None  # (lin, lam, reduced system, factor) of the last solve
 
     def _derive(self) -> None:
         """The arrays that follow from the fixed coordinates, the marks left out and
@@ -385,20 +386,23 @@ class Problem:
     def linearise(self, state: State) -> Linearised:
         cam_params, R, X0, xyz = state
         v, uvw, e, A, B, C, ACB = self.weighted_jacobians(cam_params, R, X0, xyz)
-        D = self.datum
-        pw = self.pt_prior_w_e
-        pg = None
-        if (pw > 0).any():
-            pe = self.e_points
-            dd = np.where(pw > 0, xyz[pe] - np.nan_to_num(D.prior_xyz[pe]), 0.0)
-            pg = -pw * dd
-        lin = Linearisation(self.st, e, A, C, B, pw if pg is not None else None, pg, self.pt_fixed_e, ACB=ACB)
+        pg = self._point_prior_gradient(xyz)
+        lin = Linearisation(self.st, e, A, C, B, self.pt_prior_w_e if pg is not None else None, pg, self.pt_fixed_e,
+                            ACB=ACB)
         cost_x, Sx, gx = self.extra_terms(cam_params, xyz)
         gf = lin.g_red[: self.n_red] + gx
         if len(self.red_fixed):
             gf[self.red_fixed] = 0.0
         return Linearised(lin, v, uvw, e, float(np.sum(e * e)) + cost_x, gf, Sx, gx,
                           int(np.sum(~(uvw[:, 2] < 0))))
+
+    def _point_prior_gradient(self, xyz: np.ndarray) -> Optional[np.ndarray]:
+        """-w (X - X_prior) of the eliminated points' weighted control (None: none)."""
+        pw = self.pt_prior_w_e
+        if not (pw > 0).any():
+            return None
+        pe = self.e_points
+        return -pw * np.where(pw > 0, xyz[pe] - np.nan_to_num(self.datum.prior_xyz[pe]), 0.0)
 
     def reduced_system(self, lin: Linearised, lam: float) -> Reduced:
         """The reduced normal equations for damping ``lam`` (fixed reduced unknowns held)."""
@@ -423,25 +427,84 @@ class Problem:
     def damped_step(self, lin: Linearised, lam: float) -> Optional[lm.Step]:
         """The Levenberg-Marquardt step for damping ``lam``: the reduced system
         solved, the points back-substituted; None when it cannot be solved."""
+        self._solved = None
         red = self.reduced_system(lin, lam)
         try:
-            d_red = Factor(red.S).solve(red.g)
-            d_pt = lin.normal.back_substitute(d_red, red.Uinv)
+            f = Factor(red.S)
+        except np.linalg.LinAlgError:
+            return None
+        self._solved = (lin, float(lam), red, f)  # a chord step and the rank check reuse them
+        return self._step(lin, f, red, red.g, lin.normal.g_pt, lin.g_red, lam, lin.cost)
+
+    def chord_step(self, lin: Linearised, state: State) -> Optional[lm.Step]:
+        """The simplified Newton (chord) step for ``state``: the normal matrix and
+        factor of the last undamped solve of ``lin`` (an earlier state), the gradient
+        of ``state`` (its residuals and Jacobians: a linearisation that follows reuses
+        them); None when there is no such factor."""
+        c = self._solved
+        if c is None or c[0] is not lin or c[1] != 0.0:
+            return None
+        _, _, red, f = c
+        cam_params, R, X0, xyz = state
+        cost = self._res[3] if self._res is not None and self._res[0] is state else None
+        v, uvw, e, A, B, C, ACB = self.weighted_jacobians(cam_params, R, X0, xyz)
+        if cost is None:
+            cost = float(np.sum(e * e)) + self.extra_terms(cam_params, xyz)[0]
+        N = lin.normal
+        g_red, g_pt = N.gradient(e, self._point_prior_gradient(xyz), ACB)
+        cost_x, _, gx = self.extra_terms(cam_params, xyz)
+        gf = g_red[: self.n_red] + gx
+        if len(self.red_fixed):
+            gf[self.red_fixed] = 0.0
+        g = N.reduced_rhs(np.r_[gf, 0.0], g_pt, red.Yp, red.Yc)[: self.n_red]
+        if len(self.red_fixed):
+            g[self.red_fixed] = 0.0
+        return self._step(lin, f, red, g, g_pt, gf, 0.0, cost)
+
+    def _step(self, lin, f, red, g, g_pt, g_full, lam, cost) -> Optional[lm.Step]:
+        """The step of factor ``f`` (of ``red``, damping ``lam``) for the reduced
+        right-hand side ``g``, the points' ``g_pt`` and the full gradient ``g_full``."""
+        try:
+            d_red = f.solve(g)
+            d_pt = lin.normal.back_substitute(d_red, red.Uinv, g_pt)
         except np.linalg.LinAlgError:
             return None
         if not (np.all(np.isfinite(d_red)) and np.all(np.isfinite(d_pt))):
             return None
         N = lin.normal
-        dvd = self.v_diag(lin)
-        dDd = float(np.sum(dvd * d_red ** 2)) + float(np.sum(N.U_diag * d_pt ** 2))
-        dg = float(d_red @ lin.g_red + np.sum(d_pt * N.g_pt))
+        dDd = 0.0
+        if lam:
+            dvd = self.v_diag(lin)
+            dDd = float(np.sum(dvd * d_red ** 2)) + float(np.sum(N.U_diag * d_pt ** 2))
+        dg = float(d_red @ g_full + np.sum(d_pt * g_pt))
         predicted = dg + lam * dDd
         # the convergence measure: the largest change of any estimable function in units
         # of its standard deviation, max |a^T d| / (s0 sqrt(a^T N^-1 a)) = sqrt(d^T N d) / s0
         # (Cauchy-Schwarz), and d^T N d = d^T g - lam d^T D d; the same in every datum
-        s0_2 = lin.cost / self.redundancy if self.redundancy > 0 and lin.cost > 0 else 1.0
+        s0_2 = cost / self.redundancy if self.redundancy > 0 and cost > 0 else 1.0
         size = float(np.sqrt(max(dg - lam * dDd, 0.0) / s0_2))
         return lm.Step((d_red, d_pt), predicted, size)
+
+    def refresh(self, lin: Linearised, state: State) -> Linearised:
+        """``lin`` (the normal equations of an earlier state) with the residuals, cost
+        and violations of ``state`` (the state :meth:`evaluate` saw last): after the
+        converged step, below the tolerance, whose normal equations would differ from
+        ``lin``'s by a negligible amount."""
+        if self._res is None or self._res[0] is not state:
+            self.evaluate(state)
+        key, (v, uvw), _, cost = self._res
+        new = replace(lin, v_mm=v, uvw=uvw, e=v * self.wt[:, None], cost=cost,
+                      violations=int(np.sum(~(uvw[:, 2] < 0))))
+        if self._solved is not None and self._solved[0] is lin:
+            self._solved = (new,) + self._solved[1:]
+        return new
+
+    def undamped(self, lin: Linearised):
+        """(reduced system, factor) of the last undamped solve of ``lin``, if there was one."""
+        c = self._solved
+        if c is not None and c[0] is lin and c[1] == 0.0:
+            return c[2], c[3]
+        return None
 
     def update(self, state: State, step: lm.Step) -> State:
         """New state from the increments (reduced unknowns, eliminated points)."""
@@ -486,7 +549,7 @@ class Problem:
 
     def forget(self) -> None:
         """Drop the caches (they hold per-mark arrays of the last states)."""
-        self._res = self._jac = None
+        self._res = self._jac = self._solved = None
 
 
 def iterate(prob: Problem, state: State, *, max_iterations: int, tolerance: float, lambda0: float,
@@ -502,7 +565,7 @@ def iterate(prob: Problem, state: State, *, max_iterations: int, tolerance: floa
         state, prob.linearise, prob.damped_step, prob.update, prob.evaluate,
         max_iterations=max_iterations, tolerance=tolerance, lambda0=lambda0, reweight=reweight,
         should_stop=should_stop, progress=None if progress is None else (lambda f: progress("adjustment", f)),
-        last=prob.residuals if residuals_only else None)
+        last=prob.residuals if residuals_only else None, resolve=prob.chord_step, refresh=prob.refresh)
     if run.converged and run.lin.violations > 0:
         run.status = lm.Termination.REJECTED
     return run

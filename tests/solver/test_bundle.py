@@ -390,7 +390,11 @@ def test_dense_and_pairwise_elimination_agree(monkeypatch):
     for mode in ("pairs", "sparse"):
         b = runs[mode]
         assert abs(a.sigma0 - b.sigma0) < 1e-10
-        assert np.allclose(a.camera_params, b.camera_params, rtol=1e-10, atol=1e-13)
+        # the same solution to far below the convergence tolerance (1e-5 sigma): the two
+        # eliminations round differently, and the iteration may take a chord step more or less
+        est = np.isfinite(a.camera_std) & (a.camera_std > 0)
+        assert np.all(np.abs(a.camera_params - b.camera_params)[est] < 1e-7 * a.camera_std[est])
+        assert np.array_equal(a.camera_params[~est], b.camera_params[~est])
         assert np.allclose(a.camera_std, b.camera_std, rtol=1e-7, equal_nan=True)
         assert np.allclose(a.xyz_std, b.xyz_std, rtol=1e-7, equal_nan=True)
         assert np.allclose(a.redundancy_numbers, b.redundancy_numbers, rtol=1e-7, atol=1e-10, equal_nan=True)

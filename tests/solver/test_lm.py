@@ -140,3 +140,52 @@ def test_reweighting_delays_convergence_until_the_weights_settle():
     assert run.converged and rounds[-1] is False and any(rounds)
     assert w[7] < 0.01  # the outlier weighted down
     assert np.allclose(run.state, TRUE, atol=0.05)
+
+
+def _chord(y):
+    """resolve(lin, x): the step from lin's normal matrix and the gradient at x."""
+    lin_f = _functions(y)[0]
+
+    def resolve(lin, x):
+        now = lin_f(x)
+        N = lin.J.T @ lin.J
+        g = -now.J.T @ now.r
+        d = np.linalg.solve(N, g)
+        return lm.Step(d, float(d @ g), float(np.max(np.abs(d) * np.sqrt(np.diag(N)))))
+
+    return resolve
+
+
+def test_chord_steps_reach_the_same_solution_with_fewer_linearisations():
+    y = _data()
+    x0 = np.array([1.0, 0.5, 0.0])
+    kw = dict(max_iterations=50, tolerance=1e-10, lambda0=1e-3)
+    plain = lm.levenberg_marquardt(x0, *_functions(y), **kw)
+    chord = lm.levenberg_marquardt(x0, *_functions(y), resolve=_chord(y), **kw)
+    ref = least_squares(lambda x: _model(x) - y, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    assert plain.converged and chord.converged
+    assert np.allclose(chord.state, ref, rtol=1e-9, atol=1e-12)
+    assert chord.linearisations < plain.linearisations <= plain.iterations + 1
+    # convergence is verified on a linearisation of the solution: its step is below the tolerance
+    lin_f, solve = _functions(y)[:2]
+    assert solve(lin_f(chord.state), 0.0).size < kw["tolerance"] * 10
+
+
+def test_gauss_newton_once_the_model_holds_and_damping_when_it_fails():
+    """After a step whose gain ratio says the linear model holds, the next step is
+    undamped (solve called with lam = 0); a start far off still converges."""
+    y = _data()
+    lams = []
+    lin_f, solve, update, evaluate = _functions(y)
+
+    def solve_logged(lin, lam):
+        lams.append(lam)
+        return solve(lin, lam)
+
+    run = lm.levenberg_marquardt(np.array([1.0, 0.5, 0.0]), lin_f, solve_logged, update, evaluate,
+                                 max_iterations=50, tolerance=1e-8, lambda0=1e-3)
+    assert run.converged and lams[0] == 1e-3 and 0.0 in lams
+    far = lm.levenberg_marquardt(np.array([20.0, 5.0, -3.0]), *_functions(y), max_iterations=200,
+                                 tolerance=1e-8, lambda0=1e-3)
+    ref = least_squares(lambda x: _model(x) - y, np.array([1.0, 0.5, 0.0]), xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    assert far.converged and np.allclose(far.state, ref, rtol=1e-6)
