@@ -56,6 +56,8 @@ from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col
 from .options import AdjustOptions
+from . import deletion
+from .deletion import Deletion, Singular
 from .precision import Covariance, coupled_blocks, coupling_matrix, covariance
 from .problem import Linearised, Problem, State, iterate
 
@@ -74,6 +76,10 @@ ROBUST_TRIGGER_SIGMA = 1.2
 ROBUST_TRIGGER_SHARE = 0.01
 #: clean passes at most (each may take back false alarms or add marks that a larger blunder hid)
 CLEAN_PASSES = 3
+#: Newton steps of a clean pass after the first (the first pass's factor updated) at most, and
+#: of the last one before its converging iteration
+PASS_STEPS = 1
+FINAL_STEPS = 8
 #: the robust reweighting converges to this tolerance (sigmas of estimable functions); the clean
 #: passes before the last take one Gauss-Newton step (a test needs the solution to a fraction
 #: of a sigma, which one step from the previous pass gives), the last one converges
@@ -202,13 +208,15 @@ def robust_sigma(w: np.ndarray, crit: Optional[float] = None) -> float:
     return s
 
 
-def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray):
+def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray, jacobians: bool = False):
     """For every mark of the structure at ``state`` (the problem's last
     linearisation): residuals v (mm), residuals e normalised by the a-priori
-    sigma, and the diagonal q (n, 2) of the cofactor J Q J^T."""
-    v, uvw, e, A, B, C, _ = prob.weighted_jacobians(*state, wt=wt)
+    sigma, and the diagonal q (n, 2) of the cofactor J Q J^T; with ``jacobians``
+    also the Jacobian rows (n, 2, 6+K+3) weighted by ``wt``."""
+    v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
     JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
-    return v, e, np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+    q = np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+    return (v, e, q, ACB) if jacobians else (v, e, q)
 
 
 def test_statistics(e: np.ndarray, q: np.ndarray, out_s: np.ndarray, s0: float) -> np.ndarray:
@@ -344,18 +352,102 @@ class _Pass(NamedTuple):
 
 def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float):
     """The clean passes (module docstring, 3): leave the candidates out, adjust,
-    test every mark again, until the set stays.  The test's sigma0 is the first
-    clean solution's, held for the re-tests (a sigma0 that drops as marks go out
-    would flag ever more marks near the critical value); the passes take one
-    Gauss-Newton step each (a test needs the residuals to a fraction of a sigma),
-    the last converges fully; a mark taken back goes out again only beyond
-    RETURN_FACTOR times the critical value (no cycles).  None when no converged
+    test every mark again, until the set stays.  The first pass linearises the
+    problem without the candidates, forms its covariance and takes one
+    Gauss-Newton step (a test needs the residuals to a fraction of a sigma); the
+    passes after it change that problem by Woodbury's identity (deletion.py: the
+    marks that go out or come back, no new linearisation or covariance), take one
+    Newton step with it and test with its cofactors; the set that stays is
+    converged fully and tested once more with its own covariance (the precision
+    of the solution returned).  The test's sigma0 is the first clean solution's,
+    held for the re-tests (a sigma0 that drops as marks go out would flag ever
+    more marks near the critical value); a mark taken back goes out again only
+    beyond RETURN_FACTOR times the critical value (no cycles).  A set that
+    freezes photos or points (or an update that is singular) continues with
+    :func:`_refit_passes`.  None when no converged clean solution was reached."""
+    wt0 = prob.wt0
+    back = np.zeros_like(cand)
+    prob.leave_out(cand)
+    if prob.frozen_photo.any() or prob.frozen_point.any():
+        return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
+    try:  # the first pass, and the base of the updates
+        lin = prob.linearise(state)
+        step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
+        if step is None:
+            return None
+        red, fac = prob.undamped(lin)
+        cov = covariance(prob, lin, state, red, fac)
+        _, _, q_base, J0 = mark_statistics(prob, state, cov, wt0, jacobians=True)
+    except np.linalg.LinAlgError:
+        return None
+    dl = Deletion(prob, lin, red, fac, base_out=cand, J0=J0)
+    new_state = prob.update(state, step)
+    cost, behind = prob.evaluate(new_state)
+    if not np.isfinite(cost) or behind > lin.violations:
+        return None
+    state = new_state
+    e = prob._res[1][0] * wt0[:, None]
+    s0_test = _sigma0(prob, cost)
+    q = q_base
+    k = 1
+    while True:
+        new = _retest(prob, e, q, cand, back, s0_test, crit)
+        back |= cand & ~new
+        done = np.array_equal(new, cand)
+        cand = new
+        prob.leave_out(cand)
+        try:
+            dl.prepare(cand)
+        except Singular:
+            return _refit_passes(prob, state, lm_opt, cand, crit, s0_test, back, k)
+        if done or k >= CLEAN_PASSES:
+            break
+        got = deletion.converge(prob, dl, state, PASS_TOLERANCE, PASS_STEPS)
+        if got is None:
+            return _refit_passes(prob, state, lm_opt, cand, crit, s0_test, back, k)
+        state, cost = got
+        e = prob._res[1][0] * wt0[:, None]  # the residuals of the state (normalised by the a-priori sigmas)
+        q = dl.cofactors(q_base)
+        k += 1
+    # converged with this set: Newton steps of the update to the tolerance, then the iteration
+    # from there (a linearisation and a solve: the precision's factor)
+    state = (deletion.converge(prob, dl, state, lm_opt["tolerance"], FINAL_STEPS) or (state,))[0]
+    try:
+        cl = iterate(prob, state, **lm_opt, gauss_newton=True)
+        if not cl.converged:
+            return None
+        t = time.perf_counter()
+        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
+        t_cov = time.perf_counter() - t
+        v, e, q = mark_statistics(prob, cl.state, cov, wt0)
+    except np.linalg.LinAlgError:
+        return None
+    new = _retest(prob, e, q, cand, back, s0_test, crit)
+    return _Pass(cand, cl, cov, v, e, q, s0_test, _testable(prob, cand), t_cov, k + 1,
+                 int(np.count_nonzero(new != cand)))
+
+
+def _retest(prob: Problem, e: np.ndarray, q: np.ndarray, cand: np.ndarray, back: np.ndarray, s0: float,
+            crit: float) -> np.ndarray:
+    """The marks beyond the critical value with ``cand`` left out (a mark taken back
+    goes out again only beyond RETURN_FACTOR times it); untestable candidates stay out."""
+    ok = _testable(prob, cand)
+    tau = test_statistics(e, q, cand, s0)
+    return (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok)
+
+
+def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
+                  s0_test: Optional[float], back: np.ndarray, k0: int):
+    """The clean passes of a set that freezes photos or points (a photo or a point
+    the candidates leave undetermined): each pass linearises the problem without
+    the candidates, forms its covariance and takes one Gauss-Newton step (a test
+    needs the residuals to a fraction of a sigma), the last converges fully.
+    Photos and points left undetermined are oriented or intersected anew from the
+    clean network and the candidates that fit go back.  None when no converged
     clean solution was reached."""
     wt0 = prob.wt0
-    s0_test = None
-    back = np.zeros_like(cand)
     final = False
-    for k in range(CLEAN_PASSES + 1):
+    for k in range(k0, CLEAN_PASSES + 1):
         prob.leave_out(cand)
         try:
             if final:  # converged: the solution returned
@@ -370,11 +462,11 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                 state = cl.state
             else:  # one Gauss-Newton step, tested with the cofactors of its start
                 lin = prob.linearise(state)
-                cov = covariance(prob, lin, state)
-                _, _, q = mark_statistics(prob, state, cov, wt0)
-                step = prob.damped_step(lin, lm_opt["lambda0"])
+                step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
                 if step is None:
                     return None
+                cov = covariance(prob, lin, state, *(prob.undamped(lin) or ()))
+                _, _, q = mark_statistics(prob, state, cov, wt0)
                 new_state = prob.update(state, step)
                 cost, behind = prob.evaluate(new_state)
                 if not np.isfinite(cost) or behind > lin.violations:
@@ -587,6 +679,8 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     looks = {}
     photos = np.unique(mk.photo[idx])
     rms = _photo_rms(prob, res)
+    pts = np.flatnonzero(pos_ok)
+    todo = []
     for i in photos:
         ks = idx[mk.photo[idx] == i]
         n_on = int(np.count_nonzero(mk.photo[prob.mark_idx] == i))
@@ -598,11 +692,12 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
                     reasons[int(k)] = why
                     res.flagged[k] = True
                 continue
-        if prob.frozen_photo[i]:
-            continue
-        cam = P.cameras[P.photos[i].camera]
-        pts = np.flatnonzero(pos_ok)
-        px = cm.project_to_pixel(cam, R[i], X0[i], xyz[pts], cam_params[P.photos[i].camera])
+        if not prob.frozen_photo[i]:
+            todo.append(i)
+    projected = _projections(P, state, np.array(todo, int), xyz[pts])
+    for i in todo:
+        ks = idx[mk.photo[idx] == i]
+        px = projected[i]
         for k in ks:
             d = np.linalg.norm(px - mk.xy_px[k], axis=1)
             d = np.where(np.isfinite(d), d, np.inf)
@@ -621,6 +716,27 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
         else:
             reasons[k] = f"wrong point id? the mark lies where point {P.point_ids[q]} is seen ({reasons[k]})"
     return reasons
+
+
+def _projections(P: Project, state: State, photos: np.ndarray, X: np.ndarray,
+                 max_elems: int = 2 ** 20) -> dict:
+    """photo -> the pixel positions of the points X on it (distorted), for the photos
+    given: the photos of one camera projected together, in chunks."""
+    cam_params, R, X0, xyz = state
+    out = {}
+    qs = P.photo_camera()[photos] if len(photos) else np.zeros(0, int)
+    step = max(1, max_elems // max(len(X), 1))
+    for q in np.unique(qs):
+        cam = P.cameras[q]
+        mine = photos[qs == q]
+        for f0 in range(0, len(mine), step):
+            f = mine[f0:f0 + step]
+            uvw = np.einsum("fij,fpj->fpi", R[f], X[None, :, :] - X0[f][:, None, :])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ideal = -cam_params[q, cm.C] * uvw[..., :2] / uvw[..., 2:3]
+            px = cm.image_to_pixel(cm.distort(ideal, cam_params[q]), cam)
+            out.update(zip(f.tolist(), px))
+    return out
 
 
 def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:

@@ -450,6 +450,7 @@ class Linearisation:
         self.U, self.g_pt = U, gp
         self.U_diag = U[:, di, di].copy()
         self._Wt = None  # W in the layout of the pair products (built on first use)
+        self._WpT = self._WcT = None  # W transposed, for back substitutions of many right-hand sides
         self._Wd = None  # dense W of the dense elimination (built on first use)
 
     def gradient(self, e: np.ndarray, pt_prior_g: Optional[np.ndarray] = None, ACB: Optional[np.ndarray] = None):
@@ -530,12 +531,33 @@ class Linearisation:
 
     def back_substitute(self, d_red, Uinv, g_pt=None):
         """Point increments (n_e_points, 3) from the reduced increments
-        (``g_pt``: the points' right-hand side, default the linearisation's)."""
+        (``g_pt``: the points' right-hand side, default the linearisation's); with
+        several right-hand sides, ``d_red`` (n_red, k) and ``g_pt`` (n_e_points, 3, k)
+        give (n_e_points, 3, k)."""
         st = self.st
+        many = d_red.ndim == 2
         if not len(Uinv):
-            return np.zeros((0, 3))
+            return np.zeros((0, 3) + d_red.shape[1:])
         g_pt = self.g_pt if g_pt is None else g_pt
-        dr = np.r_[d_red, 0.0]
+        dr = np.concatenate([d_red, np.zeros((1,) + d_red.shape[1:])])
+        if many:  # photo by photo and camera by camera: one BLAS product each
+            k = d_red.shape[1]
+            ne = st.n_e
+            if self._WpT is None:
+                self._WpT = np.ascontiguousarray(self.Wp.transpose(0, 2, 1)).reshape(-1, 6)  # (3 ne, 6)
+                self._WcT = np.ascontiguousarray(self.Wc.transpose(0, 2, 1))  # (nu, 3, K)
+            t = np.empty((ne, 3, k))
+            for i0, i1, cols in st.photo_runs:
+                a = st.by_photo[i0:i1]
+                a = a[a < ne]
+                t[a] = (self._WpT.reshape(ne, 3, 6)[a].reshape(-1, 6) @ dr[cols[:6]]).reshape(-1, 3, k)
+            s = seg_sum(st.sum_pt, t)
+            tu = np.empty((len(st.unit_cam), 3, k))
+            for q in np.unique(st.unit_cam):
+                u = np.flatnonzero(st.unit_cam == q)
+                tu[u] = (self._WcT[u].reshape(-1, st.K) @ dr[st.cam_cols[q]]).reshape(-1, 3, k)
+            s += seg_sum(st.sum_pu, tu)
+            return np.matmul(Uinv, g_pt - s)
         t = _tvec(self.Wp, dr[st.pidx[: st.n_e]])
         s = seg_sum(st.sum_pt, t)
         tu = _tvec(self.Wc, dr[st.uidx])

@@ -554,10 +554,11 @@ class Problem:
 
 def iterate(prob: Problem, state: State, *, max_iterations: int, tolerance: float, lambda0: float,
             progress: Optional[Callable[[str, float], None]] = None, should_stop: Optional[Callable[[], bool]] = None,
-            reweight: Optional[Callable[[State], bool]] = None, residuals_only: bool = False) -> lm.LMRun:
+            reweight: Optional[Callable[[State], bool]] = None, residuals_only: bool = False,
+            gauss_newton: bool = False) -> lm.LMRun:
     """Levenberg-Marquardt on ``prob`` from ``state`` (solver/numerics/lm.py).
 
-    ``reweight(state)``: see ``lm.levenberg_marquardt``.  ``residuals_only``: when
+    ``reweight(state)``, ``gauss_newton``: see ``lm.levenberg_marquardt``.  ``residuals_only``: when
     the iterations run out, the returned ``lin`` is only the :class:`Residuals` of
     the last state (the caller changes the weights and linearises anew).  A run
     that converges with points behind their cameras is REJECTED."""
@@ -565,7 +566,8 @@ def iterate(prob: Problem, state: State, *, max_iterations: int, tolerance: floa
         state, prob.linearise, prob.damped_step, prob.update, prob.evaluate,
         max_iterations=max_iterations, tolerance=tolerance, lambda0=lambda0, reweight=reweight,
         should_stop=should_stop, progress=None if progress is None else (lambda f: progress("adjustment", f)),
-        last=prob.residuals if residuals_only else None, resolve=prob.chord_step, refresh=prob.refresh)
+        last=prob.residuals if residuals_only else None, resolve=prob.chord_step, refresh=prob.refresh,
+        gauss_newton=gauss_newton)
     if run.converged and run.lin.violations > 0:
         run.status = lm.Termination.REJECTED
     return run

@@ -131,7 +131,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                         reweight: Optional[Callable] = None, should_stop: Optional[Callable[[], bool]] = None,
                         progress: Optional[Callable[[float], None]] = None,
                         last: Optional[Callable] = None, resolve: Optional[Callable] = None,
-                        refresh: Optional[Callable] = None) -> LMRun:
+                        refresh: Optional[Callable] = None, gauss_newton: bool = False) -> LMRun:
     """Levenberg-Marquardt from ``state`` (see the module docstring).
 
     reweight(state) -> bool: called after every accepted step (iteratively
@@ -145,8 +145,10 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
         linearisation (a caller that changes the weights next needs only residuals).
     resolve(lin, state) -> Step | None: the chord step (module docstring).
     refresh(lin, state) -> lin: ``lin`` (of the state before the last, converged step)
-        with the residuals and cost of ``state`` (just evaluated): returned instead of
-        a new linearisation after that step (default: a new linearisation).
+        with the residuals and cost of ``state``: returned instead of a new
+        linearisation after that step (default: a new linearisation).
+    gauss_newton: the first step undamped (a warm start near the solution; a step
+        that fails falls back to the damping ``lambda0``).
     """
     lam = float(lambda0)
     nu = NU0
@@ -159,7 +161,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
     violations0 = lin.violations
     first_cost = cost = lin.cost
     fresh = True  # lin is the linearisation of state
-    gauss_newton = False  # the next solve undamped
+    gauss_newton = bool(gauss_newton)  # the next solve undamped
     chord = False  # the next step a chord step (resolve)
     near = False  # the cost cannot decrease measurably any more: chord steps polish below the tolerance
     prev_size = np.inf
@@ -226,7 +228,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                 tiny = step.size < tol or near
                 if ok and (c_new < cost or (tiny and c_new <= cost * (1 + TINY_STEP_COST_SLACK))):
                     rho = (cost - c_new) / max(step.predicted, _TINY)
-                    if not chord:
+                    if not chord and not tiny:  # (a tiny step's gain ratio is rounding noise)
                         lam *= max(NIELSEN_MIN_FACTOR, 1.0 - (2.0 * rho - 1.0) ** 3)
                     nu = NU0
                     accepted = True
