@@ -13,12 +13,16 @@ import sys
 _MODULES = (
     "properties",   # PropertyGroups saved in the .blend (scene.crp)
     "preferences",  # add-on preferences (camera library)
+    "jobs",         # background work with progress and Esc
+    "live",         # live solving after every mark
     "operators",    # import, solve, scene building
     "interchange",  # import/export menus for other programs' files
     "marking",      # the marking tool in the Image Editor
+    "workflow",     # the guided flow's buttons (open marking, pick a sensor, flagged marks)
     "drawing",      # overlays: marks, predictions, epipolar lines, residuals
     "panels",       # the UI
     "modelling",    # points mesh, faces, fits, photo textures, measurements, scene axes (its own panel)
+    "targets",      # Detect Targets: automatic marks of circular and coded targets (after panels: a sub-panel)
 )
 
 _loaded = []

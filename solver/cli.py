@@ -14,6 +14,7 @@ import json
 import sys
 
 from .project import ProjectError
+from .referencing import commands as referencing_commands
 
 
 def _solve(args) -> int:
@@ -118,6 +119,7 @@ def main(argv=None) -> int:
     from .io.tables import read_project
     from .measure import add_parser as add_measure_parser
     add_measure_parser(sub, read_project)
+    referencing_commands.add_parsers(sub)  # detect, targets-sheet
     args = ap.parse_args(argv)
     try:
         return args.func(args)
