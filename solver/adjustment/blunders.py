@@ -58,6 +58,7 @@ from . import collinearity as col
 from .options import AdjustOptions
 from . import deletion
 from .deletion import Deletion, Singular
+from .normal import Factor, Reduced
 from .precision import Covariance, coupled_blocks, coupling_matrix, covariance
 from .problem import Linearised, Problem, State, iterate
 
@@ -283,7 +284,10 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         state = _robust(prob, run.state, opt.lm(), tau, sq_r, testable, crit)  # new weights: cold damping
         wc = np.abs(_residuals(prob, state)[1]) / sq_r
         cand = testable & (np.max(wc, axis=1) / robust_sigma(wc[testable], crit) > crit)
-    passes = _clean_passes(prob, state, lm_opt, cand, crit)
+    base = None
+    if state is run.state and adj.reduced is not None and adj.factor is not None:
+        base = _Base(run.lin, adj.reduced, adj.factor, q)
+    passes = _clean_passes(prob, state, lm_opt, cand, crit, base)
     if passes is None:  # no clean solution: the candidates on the least-squares solution
         prob.leave_out(none)
         out.flagged[prob.mark_idx] = cand
@@ -350,12 +354,27 @@ class _Pass(NamedTuple):
     unsettled: int  # marks the final test would still move (0: settled)
 
 
-def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float):
+class _Base(NamedTuple):
+    """A factored least-squares solution the clean passes may start from: its
+    linearisation, undamped reduced system and factor, and its marks' cofactors
+    (the diagonal of J Q J^T, structure order)."""
+
+    lin: Linearised
+    reduced: Reduced
+    factor: Factor
+    q: np.ndarray
+
+
+def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
+                  base: Optional[_Base] = None):
     """The clean passes (module docstring, 3): leave the candidates out, adjust,
-    test every mark again, until the set stays.  The first pass linearises the
-    problem without the candidates, forms its covariance and takes one
-    Gauss-Newton step (a test needs the residuals to a fraction of a sigma); the
-    passes after it change that problem by Woodbury's identity (deletion.py: the
+    test every mark again, until the set stays.  The first pass changes the
+    least-squares solution's factor (``base``, when the candidates come straight
+    from it) by Woodbury's identity for the candidates left out and takes one
+    Newton step with it; without a base (after the robust reweighting) it
+    linearises the problem without the candidates, forms its covariance and takes
+    one Gauss-Newton step (a test needs the residuals to a fraction of a sigma).
+    The passes after it change that problem by Woodbury's identity (deletion.py: the
     marks that go out or come back, no new linearisation or covariance), take one
     Newton step with it and test with its cofactors; the set that stays is
     converged fully and tested once more with its own covariance (the precision
@@ -367,28 +386,46 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     :func:`_refit_passes`.  None when no converged clean solution was reached."""
     wt0 = prob.wt0
     back = np.zeros_like(cand)
+    dl = None
+    if base is not None:  # the least-squares solution's factor, every mark in it
+        dl = Deletion(prob, base.lin, base.reduced, base.factor)
     prob.leave_out(cand)
     if prob.frozen_photo.any() or prob.frozen_point.any():
         return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
-    try:  # the first pass, and the base of the updates
-        lin = prob.linearise(state)
-        step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
-        if step is None:
+    if dl is not None:  # the first pass by the update of that factor
+        got = None
+        if dl.fits(np.count_nonzero(cand)):
+            try:
+                dl.prepare(cand)
+                got = deletion.converge(prob, dl, state, PASS_TOLERANCE, PASS_STEPS)
+            except Singular:
+                pass
+        if got is None:
+            dl = None
+        else:
+            state, cost = got
+            q_base = base.q
+            q = dl.cofactors(q_base)
+    if dl is None:
+        try:  # the first pass, and the base of the updates
+            lin = prob.linearise(state)
+            step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
+            if step is None:
+                return None
+            red, fac = prob.undamped(lin)
+            cov = covariance(prob, lin, state, red, fac)
+            _, _, q_base, J0 = mark_statistics(prob, state, cov, wt0, jacobians=True)
+        except np.linalg.LinAlgError:
             return None
-        red, fac = prob.undamped(lin)
-        cov = covariance(prob, lin, state, red, fac)
-        _, _, q_base, J0 = mark_statistics(prob, state, cov, wt0, jacobians=True)
-    except np.linalg.LinAlgError:
-        return None
-    dl = Deletion(prob, lin, red, fac, base_out=cand, J0=J0)
-    new_state = prob.update(state, step)
-    cost, behind = prob.evaluate(new_state)
-    if not np.isfinite(cost) or behind > lin.violations:
-        return None
-    state = new_state
+        dl = Deletion(prob, lin, red, fac, base_out=cand, J0=J0)
+        new_state = prob.update(state, step)
+        cost, behind = prob.evaluate(new_state)
+        if not np.isfinite(cost) or behind > lin.violations:
+            return None
+        state = new_state
+        q = q_base
     e = prob._res[1][0] * wt0[:, None]
     s0_test = _sigma0(prob, cost)
-    q = q_base
     k = 1
     while True:
         new = _retest(prob, e, q, cand, back, s0_test, crit)
