@@ -104,6 +104,9 @@ SUSPECT_POINT_FLAGS = 3
 #: a flagged mark "looks like" another point when that point's projection is this much
 #: closer than the labelled one's and within the critical value times the photo's RMS
 ID_RATIO = 10.0
+#: the points whose ideal projection lies within this many times that radius (scaled by the
+#: lens's local magnification) of a flagged mark's ideal position are projected exactly
+NEAR_MARGIN = 3.0
 #: a photo is tested for x and y swapped when at least this share of its marks is flagged
 SWAP_TEST_SHARE = 0.5
 #: ... and named when the marks with x and y exchanged agree with one orientation (this share)
@@ -717,7 +720,6 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     photos = np.unique(mk.photo[idx])
     rms = _photo_rms(prob, res)
     pts = np.flatnonzero(pos_ok)
-    todo = []
     for i in photos:
         ks = idx[mk.photo[idx] == i]
         n_on = int(np.count_nonzero(mk.photo[prob.mark_idx] == i))
@@ -729,20 +731,16 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
                     reasons[int(k)] = why
                     res.flagged[k] = True
                 continue
-        if not prob.frozen_photo[i]:
-            todo.append(i)
-    projected = _projections(P, state, np.array(todo, int), xyz[pts])
-    for i in todo:
-        ks = idx[mk.photo[idx] == i]
-        px = projected[i]
-        for k in ks:
-            d = np.linalg.norm(px - mk.xy_px[k], axis=1)
-            d = np.where(np.isfinite(d), d, np.inf)
-            best = int(np.argmin(d))
-            own = np.flatnonzero(pts == mk.point[k])
-            d_own = d[own[0]] if len(own) else np.inf
-            if pts[best] != mk.point[k] and d[best] * ID_RATIO < d_own and d[best] < crit * max(rms[i], 0.5):
-                looks[int(k)] = int(pts[best])
+        if prob.frozen_photo[i]:
+            continue
+        own = np.searchsorted(pts, mk.point[ks])
+        own = np.where((own < len(pts)) & (pts[np.minimum(own, len(pts) - 1)] == mk.point[ks]), own, -1)
+        radius = crit * max(rms[i], 0.5)
+        best, d_best, d_own = _nearest_projections(P, state, i, xyz[pts], mk.xy_px[ks], own, radius)
+        for t, k in enumerate(ks):
+            if best[t] >= 0 and pts[best[t]] != mk.point[k] and d_best[t] * ID_RATIO < d_own[t] \
+                    and d_best[t] < radius:
+                looks[int(k)] = int(pts[best[t]])
     for k, q in looks.items():
         p = int(mk.point[k])
         i = mk.photo[k]
@@ -755,25 +753,43 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     return reasons
 
 
-def _projections(P: Project, state: State, photos: np.ndarray, X: np.ndarray,
-                 max_elems: int = 2 ** 20) -> dict:
-    """photo -> the pixel positions of the points X on it (distorted), for the photos
-    given: the photos of one camera projected together, in chunks."""
-    cam_params, R, X0, xyz = state
-    out = {}
-    qs = P.photo_camera()[photos] if len(photos) else np.zeros(0, int)
-    step = max(1, max_elems // max(len(X), 1))
-    for q in np.unique(qs):
-        cam = P.cameras[q]
-        mine = photos[qs == q]
-        for f0 in range(0, len(mine), step):
-            f = mine[f0:f0 + step]
-            uvw = np.einsum("fij,fpj->fpi", R[f], X[None, :, :] - X0[f][:, None, :])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ideal = -cam_params[q, cm.C] * uvw[..., :2] / uvw[..., 2:3]
-            px = cm.image_to_pixel(cm.distort(ideal, cam_params[q]), cam)
-            out.update(zip(f.tolist(), px))
-    return out
+def _nearest_projections(P: Project, state: State, i: int, X: np.ndarray, xy_px: np.ndarray,
+                         own: np.ndarray, radius_px: float):
+    """For marks ``xy_px`` (m, 2) on photo ``i``: the point of ``X`` whose (distorted)
+    projection lies nearest to each mark when one lies within ``radius_px`` (index
+    into X, else -1), its distance (px) and the distance of the point ``own``
+    (index into X per mark, -1: none; inf).  Only the points whose ideal projection
+    lies within NEAR_MARGIN times the radius (scaled by the lens's local
+    magnification) of the mark's ideal position go through the distortion's
+    iteration: no other can be within the radius."""
+    cam_params, R, X0, _ = state
+    q = P.photos[i].camera
+    cam, p = P.cameras[q], cam_params[q]
+    uvw = (X - X0[i]) @ R[i].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ideal = -p[cm.C] * uvw[:, :2] / uvw[:, 2:3]
+    mm = cm.pixel_to_image(xy_px, cam)
+    g = cm.correction_gradient(mm[:, 0] - p[cm.X0], mm[:, 1] - p[cm.Y0], p)  # d ideal / d measured
+    reach = NEAR_MARGIN * radius_px * cam.pixel_mm * np.linalg.norm(g, ord=2, axis=(1, 2))
+    at = cm.undistort(mm, p)
+    m = len(xy_px)
+    best, d_best, d_own = np.full(m, -1), np.full(m, np.inf), np.full(m, np.inf)
+    for t in range(m):
+        with np.errstate(invalid="ignore"):
+            sel = np.flatnonzero(np.linalg.norm(ideal - at[t], axis=1) < reach[t])
+        if own[t] >= 0:
+            sel = np.union1d(sel, [own[t]])
+        if not len(sel):
+            continue
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            d = np.linalg.norm(cm.image_to_pixel(cm.distort(ideal[sel], p), cam) - xy_px[t], axis=1)
+        d = np.where(np.isfinite(d), d, np.inf)
+        j = int(np.argmin(d))
+        if d[j] < radius_px:
+            best[t], d_best[t] = sel[j], d[j]
+        if own[t] >= 0:
+            d_own[t] = d[np.searchsorted(sel, own[t])]
+    return best, d_best, d_own
 
 
 def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:
