@@ -107,6 +107,10 @@ ID_RATIO = 10.0
 #: the points whose ideal projection lies within this many times that radius (scaled by the
 #: lens's local magnification) of a flagged mark's ideal position are projected exactly
 NEAR_MARGIN = 3.0
+#: (mark, point) distances formed at once in that selection at most
+NEAR_CHUNK_ELEMS = 2 ** 20
+#: up to this many points, every point is projected (the selection costs more than it saves)
+NEAR_ALL_POINTS = 2000
 #: a photo is tested for x and y swapped when at least this share of its marks is flagged
 SWAP_TEST_SHARE = 0.5
 #: ... and named when the marks with x and y exchanged agree with one orientation (this share)
@@ -720,6 +724,7 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     photos = np.unique(mk.photo[idx])
     rms = _photo_rms(prob, res)
     pts = np.flatnonzero(pos_ok)
+    jobs, marks = [], []
     for i in photos:
         ks = idx[mk.photo[idx] == i]
         n_on = int(np.count_nonzero(mk.photo[prob.mark_idx] == i))
@@ -735,8 +740,10 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
             continue
         own = np.searchsorted(pts, mk.point[ks])
         own = np.where((own < len(pts)) & (pts[np.minimum(own, len(pts) - 1)] == mk.point[ks]), own, -1)
-        radius = crit * max(rms[i], 0.5)
-        best, d_best, d_own = _nearest_projections(P, state, i, xyz[pts], mk.xy_px[ks], own, radius)
+        jobs.append((i, mk.xy_px[ks], own, crit * max(rms[i], 0.5)))
+        marks.append(ks)
+    for (_, _, _, radius), ks, (best, d_best, d_own) in zip(jobs, marks, _nearest_projections(P, state, xyz[pts],
+                                                                                               jobs)):
         for t, k in enumerate(ks):
             if best[t] >= 0 and pts[best[t]] != mk.point[k] and d_best[t] * ID_RATIO < d_own[t] \
                     and d_best[t] < radius:
@@ -753,43 +760,66 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     return reasons
 
 
-def _nearest_projections(P: Project, state: State, i: int, X: np.ndarray, xy_px: np.ndarray,
-                         own: np.ndarray, radius_px: float):
-    """For marks ``xy_px`` (m, 2) on photo ``i``: the point of ``X`` whose (distorted)
-    projection lies nearest to each mark when one lies within ``radius_px`` (index
-    into X, else -1), its distance (px) and the distance of the point ``own``
-    (index into X per mark, -1: none; inf).  Only the points whose ideal projection
-    lies within NEAR_MARGIN times the radius (scaled by the lens's local
-    magnification) of the mark's ideal position go through the distortion's
-    iteration: no other can be within the radius."""
+def _nearest_projections(P: Project, state: State, X: np.ndarray, jobs: list) -> list:
+    """For every job (photo i, marks ``xy_px`` (m, 2) on it, the index into X of
+    each mark's own point (-1: none), a radius in px): the point of ``X`` whose
+    (distorted) projection lies nearest to each mark when one lies within the
+    radius (index into X, else -1), its distance (px) and the distance of the
+    mark's own point (inf: none).  Only the points whose ideal projection lies
+    within NEAR_MARGIN times the radius (scaled by the lens's local magnification)
+    of a mark's ideal position go through the distortion's iteration (no other can
+    be within the radius; every point when there are few), those of the photos of
+    one camera together."""
     cam_params, R, X0, _ = state
-    q = P.photos[i].camera
-    cam, p = P.cameras[q], cam_params[q]
-    uvw = (X - X0[i]) @ R[i].T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ideal = -p[cm.C] * uvw[:, :2] / uvw[:, 2:3]
-    mm = cm.pixel_to_image(xy_px, cam)
-    g = cm.correction_gradient(mm[:, 0] - p[cm.X0], mm[:, 1] - p[cm.Y0], p)  # d ideal / d measured
-    reach = NEAR_MARGIN * radius_px * cam.pixel_mm * np.linalg.norm(g, ord=2, axis=(1, 2))
-    at = cm.undistort(mm, p)
-    m = len(xy_px)
-    best, d_best, d_own = np.full(m, -1), np.full(m, np.inf), np.full(m, np.inf)
-    for t in range(m):
-        with np.errstate(invalid="ignore"):
-            sel = np.flatnonzero(np.linalg.norm(ideal - at[t], axis=1) < reach[t])
-        if own[t] >= 0:
-            sel = np.union1d(sel, [own[t]])
-        if not len(sel):
+    sels, ideals = [], []
+    for i, xy_px, own, radius_px in jobs:
+        q = P.photos[i].camera
+        cam, p = P.cameras[q], cam_params[q]
+        uvw = (X - X0[i]) @ R[i].T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ideal = -p[cm.C] * uvw[:, :2] / uvw[:, 2:3]
+        if len(X) <= NEAR_ALL_POINTS:
+            sels.append(np.arange(len(X)))
+            ideals.append(ideal)
             continue
+        mm = cm.pixel_to_image(xy_px, cam)
+        g = cm.correction_gradient(mm[:, 0] - p[cm.X0], mm[:, 1] - p[cm.Y0], p)  # d ideal / d measured
+        reach = NEAR_MARGIN * radius_px * cam.pixel_mm * np.linalg.norm(g, ord=2, axis=(1, 2))
+        at = cm.undistort(mm, p)
+        near = np.zeros(len(X), bool)
+        step = max(1, NEAR_CHUNK_ELEMS // max(len(X), 1))
+        with np.errstate(invalid="ignore"):
+            for t0 in range(0, len(xy_px), step):
+                d = np.linalg.norm(ideal[None, :, :] - at[t0:t0 + step, None, :], axis=2)
+                near |= np.any(d < reach[t0:t0 + step, None], axis=0)
+        near[own[own >= 0]] = True
+        sels.append(np.flatnonzero(near))
+        ideals.append(ideal[sels[-1]])
+    qs = np.array([P.photos[job[0]].camera for job in jobs], int)
+    pxs = [None] * len(jobs)
+    for q in np.unique(qs):
+        mine = np.flatnonzero(qs == q)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            d = np.linalg.norm(cm.image_to_pixel(cm.distort(ideal[sel], p), cam) - xy_px[t], axis=1)
-        d = np.where(np.isfinite(d), d, np.inf)
-        j = int(np.argmin(d))
-        if d[j] < radius_px:
-            best[t], d_best[t] = sel[j], d[j]
-        if own[t] >= 0:
-            d_own[t] = d[np.searchsorted(sel, own[t])]
-    return best, d_best, d_own
+            px = cm.image_to_pixel(cm.distort(np.concatenate([ideals[k] for k in mine]), cam_params[q]),
+                                   P.cameras[q])
+        for k, part in zip(mine, np.split(px, np.cumsum([len(ideals[k]) for k in mine])[:-1])):
+            pxs[k] = part
+    out = []
+    for (i, xy_px, own, radius_px), sel, px in zip(jobs, sels, pxs):
+        m = len(xy_px)
+        best, d_best, d_own = np.full(m, -1), np.full(m, np.inf), np.full(m, np.inf)
+        if len(sel):
+            with np.errstate(invalid="ignore", over="ignore"):
+                d = np.linalg.norm(px[None, :, :] - xy_px[:, None, :], axis=2)  # (m, len(sel))
+            d = np.where(np.isfinite(d), d, np.inf)
+            j = np.argmin(d, axis=1)
+            dj = d[np.arange(m), j]
+            hit = dj < radius_px
+            best[hit], d_best[hit] = sel[j[hit]], dj[hit]
+            has = own >= 0
+            d_own[has] = d[np.flatnonzero(has), np.searchsorted(sel, own[has])]
+        out.append((best, d_best, d_own))
+    return out
 
 
 def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:

@@ -113,6 +113,32 @@ def test_swapped_point_ids_are_named(sample_project, sample_truth):
     _assert_flags_consistent(r)
 
 
+@pytest.mark.parametrize("select", [False, True], ids=["every-point", "near-points"])
+def test_a_wrong_point_id_is_named(sample_project, sample_truth, monkeypatch, select):
+    """A mark labelled with a point not seen on its photo: flagged, and named as
+    lying where its true point is seen.  With ``select`` only the points whose
+    projection lies near a flagged mark go through the distortion (what networks
+    of more than blunders.NEAR_ALL_POINTS points do): the true point is among them."""
+    if select:
+        from solver.adjustment import blunders
+        monkeypatch.setattr(blunders, "NEAR_ALL_POINTS", 0)
+    P = sample_project
+    mk = P.marks
+    i = 3
+    sel = np.flatnonzero(mk.photo == i)
+    elsewhere = np.setdiff1d(np.arange(P.n_points), mk.point[sel])
+    a = sel[2]
+    pt = mk.point.copy()
+    pt[a] = elsewhere[0]
+    r = solve(P.with_marks(replace(mk, point=pt)))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    assert [f["mark"] for f in r.flagged] == [a]
+    assert f"wrong point id? the mark lies where point {P.point_ids[mk.point[a]]} is seen" in r.flagged[0]["reason"]
+    _assert_flags_consistent(r)
+
+
 def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth):
     P = sample_project
     mk = P.marks
