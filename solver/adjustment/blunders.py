@@ -216,12 +216,20 @@ def robust_sigma(w: np.ndarray, crit: Optional[float] = None) -> float:
     return s
 
 
-def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray, jacobians: bool = False):
+def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray, jacobians: bool = False,
+                    lin: Optional[Linearised] = None):
     """For every mark of the structure at ``state`` (the problem's last
     linearisation): residuals v (mm), residuals e normalised by the a-priori
     sigma, and the diagonal q (n, 2) of the cofactor J Q J^T; with ``jacobians``
-    also the Jacobian rows (n, 2, 6+K+3) weighted by ``wt``."""
-    v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
+    also the Jacobian rows (n, 2, 6+K+3) weighted by ``wt``.  With ``lin`` (the
+    linearisation ``cov`` was formed from, weighted by ``wt``, its residuals those
+    of ``state``) its Jacobians: the cofactors of the normal matrix inverted (the
+    redundancy numbers sum to the redundancy), none evaluated anew."""
+    if lin is not None:
+        N = lin.normal
+        v, e, A, B, C, ACB = lin.v_mm, lin.e, N.A, N.B, N.C, N.ACB
+    else:
+        v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
     JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
     q = np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
     return (v, e, q, ACB) if jacobians else (v, e, q)
@@ -268,7 +276,9 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor)
     t_cov = time.perf_counter() - t
     wt0 = prob.wt0
-    v, e, q = mark_statistics(prob, run.state, cov, wt0)
+    # the least-squares solution's own linearisation (every mark in it, the weights wt0)
+    own = run.lin if not prob.out.any() and np.array_equal(prob.wt, wt0) else None
+    v, e, q = mark_statistics(prob, run.state, cov, wt0, lin=own)
     testable = _testable(prob, none)
     r0 = np.clip(1.0 - q, 0.0, 1.0)
     s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0)[testable],
