@@ -223,8 +223,8 @@ def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray
     sigma, and the diagonal q (n, 2) of the cofactor J Q J^T; with ``jacobians``
     also the Jacobian rows (n, 2, 6+K+3) weighted by ``wt``.  With ``lin`` (the
     linearisation ``cov`` was formed from, weighted by ``wt``, its residuals those
-    of ``state``) its Jacobians: the cofactors of the normal matrix inverted (the
-    redundancy numbers sum to the redundancy), none evaluated anew."""
+    of ``state``) its Jacobians: the rows of the normal matrix ``cov`` inverts
+    (the redundancy numbers consistent with it), none evaluated anew."""
     if lin is not None:
         N = lin.normal
         v, e, A, B, C, ACB = lin.v_mm, lin.e, N.A, N.B, N.C, N.ACB
