@@ -18,6 +18,7 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatPrope
 from bpy.types import Operator, OperatorFileListElement
 
 from . import bridge
+from .operators import FileBrowserOperator, attach_images, user_message
 
 try:
     from .preferences import prefs
@@ -35,19 +36,10 @@ def _fmt(name):
     return getattr(bridge, name)
 
 
-def _attach_images(crp):
-    for ph in crp.photos:
-        if ph.filepath and os.path.exists(ph.filepath) and getattr(ph, "image", None) is None:
-            try:
-                ph.image = bpy.data.images.load(ph.filepath, check_existing=True)
-            except RuntimeError:
-                pass
-
-
 def _replace_project(op, context, project, what):
     crp = _crp(context)
     bridge.scene_from_project(crp, project)
-    _attach_images(crp)
+    attach_images(crp)
     for note in getattr(project, "notes", []):  # what the importer assumed where the files did not say
         op.report({'INFO'}, f"{what}: {note}")
     op.report({'INFO'}, f"Imported {what}: {len(project.cameras)} camera(s), {project.n_photos} photos, "
@@ -91,7 +83,7 @@ def _library_camera(context, name, cam_id="1"):
 
 
 # -- import ----------------------------------------------------------------------------------------
-class CRP_OT_import_photomodeler(Operator):
+class CRP_OT_import_photomodeler(FileBrowserOperator, Operator):
     """Import PhotoModeler's 2D (and 3D) point tables, control file and status report, replacing the current project"""
     bl_idname = "crp.import_photomodeler"
     bl_label = "Import PhotoModeler Tables"
@@ -126,10 +118,6 @@ class CRP_OT_import_photomodeler(Operator):
     images_dir: StringProperty(name="Photos folder", subtype='DIR_PATH',
                                description="Where the photo files are (default: beside the tables)")
 
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
-
     def _camera(self, context, pm):
         if self.camera_file:
             path = bpy.path.abspath(self.camera_file)
@@ -158,27 +146,23 @@ class CRP_OT_import_photomodeler(Operator):
             project = pm.read_photomodeler(tables, p3 or None, ctrl or None, rep or None, self._camera(context, pm),
                                            sigma_px=self.sigma_px or None,
                                            images_dir=bpy.path.abspath(self.images_dir) if self.images_dir else None)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         _replace_project(self, context, project, os.path.basename(path))
         return {'FINISHED'}
 
 
-class _ImportFile:
+class _ImportFile(FileBrowserOperator):
     """A file import: the file browser, then ``read(path)`` -> Project replaces the project
     whole, or the error is reported and nothing changes."""
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         path = bpy.path.abspath(self.filepath)
         try:
             project = self.read(path)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         _replace_project(self, context, project, os.path.basename(path))
         return {'FINISHED'}
@@ -242,8 +226,8 @@ class CRP_OT_import_calibration(Operator):
         path = bpy.path.abspath(self.filepath)
         try:
             data = calib.read_calibration(path)
-        except bridge.ProjectError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # noqa: BLE001 - reported, nothing was changed
+            self.report({'ERROR'}, user_message(e))
             return {'CANCELLED'}
         cam = calib.camera_from_calibration(data)
         name = data["camera"].get("name") or os.path.splitext(os.path.basename(path))[0]
@@ -297,6 +281,14 @@ def _result(op, context):
         return None
 
 
+class _OfTheResult:
+    """Mix-in of an export of the last solve: available once there is one."""
+
+    @classmethod
+    def poll(cls, context):
+        return _has_result(context)
+
+
 class _ExportFile:
     filepath: StringProperty(subtype='FILE_PATH')
 
@@ -313,54 +305,46 @@ class _ExportFile:
         return path if path.lower().endswith(self.ext) else path + self.ext
 
 
-class CRP_OT_export_report(_ExportFile, Operator):
+class _ExportResult(_OfTheResult, _ExportFile):
+    """An export of the last solve into one file: ``write(result, path)`` writes it and returns
+    what to report; a file that cannot be written is reported with its path."""
+
+    def execute(self, context):
+        r = _result(self, context)
+        if r is None:
+            return {'CANCELLED'}
+        path = self._path()
+        try:
+            message = self.write(r, path)
+        except OSError as e:
+            self.report({'ERROR'}, f"{path}: {e.strerror}")
+            return {'CANCELLED'}
+        self.report({'INFO'}, message)
+        return {'FINISHED'}
+
+
+class CRP_OT_export_report(_ExportResult, Operator):
     """Write a readable HTML report of the last solve (summary, calibration, residual plots, ...)"""
     bl_idname = "crp.export_report"
     bl_label = "Export Report (HTML)"
     ext, suffix = ".html", "-report"
     filter_glob: StringProperty(default="*.html", options={'HIDDEN'})
 
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
-
-    def execute(self, context):
-        r = _result(self, context)
-        if r is None:
-            return {'CANCELLED'}
-        path = self._path()
-        try:
-            bridge.write_report(r, path)
-        except OSError as e:
-            self.report({'ERROR'}, f"{path}: {e.strerror}")
-            return {'CANCELLED'}
-        self.report({'INFO'}, f"Wrote the report {os.path.basename(path)}")
-        return {'FINISHED'}
+    def write(self, r, path):
+        bridge.write_report(r, path)
+        return f"Wrote the report {os.path.basename(path)}"
 
 
-class CRP_OT_export_points_csv(_ExportFile, Operator):
+class CRP_OT_export_points_csv(_ExportResult, Operator):
     """Write the solved points with their precisions as CSV"""
     bl_idname = "crp.export_points_csv"
     bl_label = "Export Points (CSV)"
     ext, suffix = ".csv", "-points"
     filter_glob: StringProperty(default="*.csv", options={'HIDDEN'})
 
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
-
-    def execute(self, context):
-        r = _result(self, context)
-        if r is None:
-            return {'CANCELLED'}
-        path = self._path()
-        try:
-            n = _fmt("points_csv").write_points_csv(r, path)
-        except OSError as e:
-            self.report({'ERROR'}, f"{path}: {e.strerror}")
-            return {'CANCELLED'}
-        self.report({'INFO'}, f"Wrote {n} points to {os.path.basename(path)}")
-        return {'FINISHED'}
+    def write(self, r, path):
+        n = _fmt("points_csv").write_points_csv(r, path)
+        return f"Wrote {n} points to {os.path.basename(path)}"
 
 
 def _camera_items(self, context):
@@ -438,7 +422,7 @@ def _blender_reader(path):
             bpy.data.images.remove(img)
 
 
-class CRP_OT_export_colmap(Operator):
+class CRP_OT_export_colmap(_OfTheResult, FileBrowserOperator, Operator):
     """Write a COLMAP text model (cameras, images, points) with the photos undistorted to pinhole,
     for COLMAP, OpenMVS, Gaussian splatting and NeRF tools"""
     bl_idname = "crp.export_colmap"
@@ -447,14 +431,6 @@ class CRP_OT_export_colmap(Operator):
     directory: StringProperty(subtype='DIR_PATH')
     write_images: BoolProperty(name="Undistorted photos", default=True,
                                description="Write the photos undistorted to the pinhole cameras (images/*.png)")
-
-    @classmethod
-    def poll(cls, context):
-        return _has_result(context)
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         r = _result(self, context)
@@ -479,26 +455,33 @@ class CRP_OT_export_colmap(Operator):
 
 
 # -- menus -----------------------------------------------------------------------------------------
-def menu_import(self, context):
-    layout = self.layout
+#: the File > Import and File > Export entries: (operator, menu text); the project tables' operators
+#: live in operators.py and are left out when that module is not registered
+IMPORT_ENTRIES = (("crp.import_tables", "Photogrammetry Project Tables (folder)"),
+                  (CRP_OT_import_photomodeler.bl_idname, "PhotoModeler Tables (.txt)"),
+                  (CRP_OT_import_dbat.bl_idname, "DBAT Script (.xml)"),
+                  (CRP_OT_import_jaicov.bl_idname, "JAICOV / AICON Project (.ior .phc ...)"),
+                  (CRP_OT_import_calibration.bl_idname, "Camera Calibration (.json)"))
+EXPORT_ENTRIES = (("crp.export_tables", "Photogrammetry Project Tables (folder)"),
+                  (CRP_OT_export_colmap.bl_idname, "COLMAP Model, Undistorted (folder)"),
+                  (CRP_OT_export_points_csv.bl_idname, "Photogrammetry Points (.csv)"),
+                  (CRP_OT_export_calibration.bl_idname, "Camera Calibration (.json)"),
+                  (CRP_OT_export_report.bl_idname, "Photogrammetry Report (.html)"))
+
+
+def _menu_entries(layout, entries):
     layout.separator()
-    if hasattr(bpy.types, "CRP_OT_import_tables"):
-        layout.operator("crp.import_tables", text="Photogrammetry Project Tables (folder)")
-    layout.operator(CRP_OT_import_photomodeler.bl_idname, text="PhotoModeler Tables (.txt)")
-    layout.operator(CRP_OT_import_dbat.bl_idname, text="DBAT Script (.xml)")
-    layout.operator(CRP_OT_import_jaicov.bl_idname, text="JAICOV / AICON Project (.ior .phc ...)")
-    layout.operator(CRP_OT_import_calibration.bl_idname, text="Camera Calibration (.json)")
+    for idname, text in entries:
+        if hasattr(bpy.types, idname.replace("crp.", "CRP_OT_", 1)):  # registered
+            layout.operator(idname, text=text)
+
+
+def menu_import(self, context):
+    _menu_entries(self.layout, IMPORT_ENTRIES)
 
 
 def menu_export(self, context):
-    layout = self.layout
-    layout.separator()
-    if hasattr(bpy.types, "CRP_OT_export_tables"):
-        layout.operator("crp.export_tables", text="Photogrammetry Project Tables (folder)")
-    layout.operator(CRP_OT_export_colmap.bl_idname, text="COLMAP Model, Undistorted (folder)")
-    layout.operator(CRP_OT_export_points_csv.bl_idname, text="Photogrammetry Points (.csv)")
-    layout.operator(CRP_OT_export_calibration.bl_idname, text="Camera Calibration (.json)")
-    layout.operator(CRP_OT_export_report.bl_idname, text="Photogrammetry Report (.html)")
+    _menu_entries(self.layout, EXPORT_ENTRIES)
 
 
 classes = (CRP_OT_import_photomodeler, CRP_OT_import_dbat, CRP_OT_import_jaicov, CRP_OT_import_calibration, CRP_OT_export_report,
