@@ -56,6 +56,9 @@ from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col
 from .options import AdjustOptions
+from . import deletion
+from .deletion import Deletion, Singular
+from .normal import Factor, Reduced
 from .precision import Covariance, coupled_blocks, coupling_matrix, covariance
 from .problem import Linearised, Problem, State, iterate
 
@@ -74,6 +77,10 @@ ROBUST_TRIGGER_SIGMA = 1.2
 ROBUST_TRIGGER_SHARE = 0.01
 #: clean passes at most (each may take back false alarms or add marks that a larger blunder hid)
 CLEAN_PASSES = 3
+#: Newton steps of a clean pass after the first (the first pass's factor updated) at most, and
+#: of the last one before its converging iteration
+PASS_STEPS = 1
+FINAL_STEPS = 8
 #: the robust reweighting converges to this tolerance (sigmas of estimable functions); the clean
 #: passes before the last take one Gauss-Newton step (a test needs the solution to a fraction
 #: of a sigma, which one step from the previous pass gives), the last one converges
@@ -97,6 +104,13 @@ SUSPECT_POINT_FLAGS = 3
 #: a flagged mark "looks like" another point when that point's projection is this much
 #: closer than the labelled one's and within the critical value times the photo's RMS
 ID_RATIO = 10.0
+#: the points whose ideal projection lies within this many times that radius (scaled by the
+#: lens's local magnification) of a flagged mark's ideal position are projected exactly
+NEAR_MARGIN = 3.0
+#: (mark, point) distances formed at once in that selection at most
+NEAR_CHUNK_ELEMS = 2 ** 20
+#: up to this many points, every point is projected (the selection costs more than it saves)
+NEAR_ALL_POINTS = 2000
 #: a photo is tested for x and y swapped when at least this share of its marks is flagged
 SWAP_TEST_SHARE = 0.5
 #: ... and named when the marks with x and y exchanged agree with one orientation (this share)
@@ -202,13 +216,23 @@ def robust_sigma(w: np.ndarray, crit: Optional[float] = None) -> float:
     return s
 
 
-def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray):
+def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray, jacobians: bool = False,
+                    lin: Optional[Linearised] = None):
     """For every mark of the structure at ``state`` (the problem's last
     linearisation): residuals v (mm), residuals e normalised by the a-priori
-    sigma, and the diagonal q (n, 2) of the cofactor J Q J^T."""
-    v, uvw, e, A, B, C, _ = prob.weighted_jacobians(*state, wt=wt)
+    sigma, and the diagonal q (n, 2) of the cofactor J Q J^T; with ``jacobians``
+    also the Jacobian rows (n, 2, 6+K+3) weighted by ``wt``.  With ``lin`` (the
+    linearisation ``cov`` was formed from, weighted by ``wt``, its residuals those
+    of ``state``) its Jacobians: the rows of the normal matrix ``cov`` inverts
+    (the redundancy numbers consistent with it), none evaluated anew."""
+    if lin is not None:
+        N = lin.normal
+        v, e, A, B, C, ACB = lin.v_mm, lin.e, N.A, N.B, N.C, N.ACB
+    else:
+        v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
     JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
-    return v, e, np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+    q = np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+    return (v, e, q, ACB) if jacobians else (v, e, q)
 
 
 def test_statistics(e: np.ndarray, q: np.ndarray, out_s: np.ndarray, s0: float) -> np.ndarray:
@@ -252,7 +276,9 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor)
     t_cov = time.perf_counter() - t
     wt0 = prob.wt0
-    v, e, q = mark_statistics(prob, run.state, cov, wt0)
+    # the least-squares solution's own linearisation (every mark in it, the weights wt0)
+    own = run.lin if not prob.out.any() and np.array_equal(prob.wt, wt0) else None
+    v, e, q = mark_statistics(prob, run.state, cov, wt0, lin=own)
     testable = _testable(prob, none)
     r0 = np.clip(1.0 - q, 0.0, 1.0)
     s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0)[testable],
@@ -275,7 +301,10 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         state = _robust(prob, run.state, opt.lm(), tau, sq_r, testable, crit)  # new weights: cold damping
         wc = np.abs(_residuals(prob, state)[1]) / sq_r
         cand = testable & (np.max(wc, axis=1) / robust_sigma(wc[testable], crit) > crit)
-    passes = _clean_passes(prob, state, lm_opt, cand, crit)
+    base = None
+    if state is run.state and adj.reduced is not None and adj.factor is not None:
+        base = _Base(run.lin, adj.reduced, adj.factor, q)
+    passes = _clean_passes(prob, state, lm_opt, cand, crit, base)
     if passes is None:  # no clean solution: the candidates on the least-squares solution
         prob.leave_out(none)
         out.flagged[prob.mark_idx] = cand
@@ -294,8 +323,36 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         res.warnings.append(f"the blunder detection did not settle within {CLEAN_PASSES} passes: "
                             f"{cp.unsettled} marks are near the critical value")
     res.reasons = _reasons(prob, cp.run.state, res, cp.out, cp.s0, crit)
+    extra = res.flagged[prob.mark_idx] & ~cp.out
+    if extra.any():  # the reasons flag more (every mark of a photo with x and y swapped): leave them out too
+        cp2 = _converged_pass(prob, cp.run.state, lm_opt, cp.out | extra, cp.s0, cp.passes)
+        if cp2 is not None:
+            reasons, warnings = res.reasons, res.warnings
+            res = _screening(prob, cp2.v, cp2.e, cp2.q, cp2.out, cp2.testable, cp2.s0, cp2.cov, cp2.run, n_marks)
+            res.passes, res.seconds_covariance = cp2.passes, cp2.seconds_covariance
+            res.covariance_ls, res.redundancy_ls, res.seconds_covariance_ls = out.covariance, out.redundancy, \
+                out.seconds_covariance
+            res.reasons, res.warnings = reasons, warnings
+            cp = cp2
     _suspect_points(prob, res, cp.out)
     return res
+
+
+def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, s0: float, passes: int):
+    """The solution with the marks ``out`` (structure order) left out, converged, and
+    its statistics (a :class:`_Pass`; None when it does not converge)."""
+    prob.leave_out(out)
+    try:
+        cl = iterate(prob, state, **lm_opt)
+        if not cl.converged:
+            return None
+        t = time.perf_counter()
+        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
+        t_cov = time.perf_counter() - t
+        v, e, q = mark_statistics(prob, cl.state, cov, prob.wt0)
+    except np.linalg.LinAlgError:
+        return None
+    return _Pass(out, cl, cov, v, e, q, s0, _testable(prob, out), t_cov, passes + 1, 0)
 
 
 class _Pass(NamedTuple):
@@ -314,20 +371,137 @@ class _Pass(NamedTuple):
     unsettled: int  # marks the final test would still move (0: settled)
 
 
-def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float):
+class _Base(NamedTuple):
+    """A factored least-squares solution the clean passes may start from: its
+    linearisation, undamped reduced system and factor, and its marks' cofactors
+    (the diagonal of J Q J^T, structure order)."""
+
+    lin: Linearised
+    reduced: Reduced
+    factor: Factor
+    q: np.ndarray
+
+
+def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
+                  base: Optional[_Base] = None):
     """The clean passes (module docstring, 3): leave the candidates out, adjust,
-    test every mark again, until the set stays.  The test's sigma0 is the first
-    clean solution's, held for the re-tests (a sigma0 that drops as marks go out
-    would flag ever more marks near the critical value); the passes take one
-    Gauss-Newton step each (a test needs the residuals to a fraction of a sigma),
-    the last converges fully; a mark taken back goes out again only beyond
-    RETURN_FACTOR times the critical value (no cycles).  None when no converged
+    test every mark again, until the set stays.  The first pass changes the
+    least-squares solution's factor (``base``, when the candidates come straight
+    from it) by Woodbury's identity for the candidates left out and takes one
+    Newton step with it; without a base (after the robust reweighting) it
+    linearises the problem without the candidates, forms its covariance and takes
+    one Gauss-Newton step (a test needs the residuals to a fraction of a sigma).
+    The passes after it change that problem by Woodbury's identity (deletion.py: the
+    marks that go out or come back, no new linearisation or covariance), take one
+    Newton step with it and test with its cofactors; the set that stays is
+    converged fully and tested once more with its own covariance (the precision
+    of the solution returned).  The test's sigma0 is the first clean solution's,
+    held for the re-tests (a sigma0 that drops as marks go out would flag ever
+    more marks near the critical value); a mark taken back goes out again only
+    beyond RETURN_FACTOR times the critical value (no cycles).  A set that
+    freezes photos or points (or an update that is singular) continues with
+    :func:`_refit_passes`.  None when no converged clean solution was reached."""
+    wt0 = prob.wt0
+    back = np.zeros_like(cand)
+    dl = None
+    if base is not None:  # the least-squares solution's factor, every mark in it
+        dl = Deletion(prob, base.lin, base.reduced, base.factor)
+    prob.leave_out(cand)
+    if prob.frozen_photo.any() or prob.frozen_point.any():
+        return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
+    if dl is not None:  # the first pass by the update of that factor
+        got = None
+        if dl.fits(np.count_nonzero(cand)):
+            try:
+                dl.prepare(cand)
+                got = deletion.converge(prob, dl, state, PASS_TOLERANCE, PASS_STEPS)
+            except Singular:
+                pass
+        if got is None:
+            dl = None
+        else:
+            state, cost = got
+            q_base = base.q
+            q = dl.cofactors(q_base)
+    if dl is None:
+        try:  # the first pass, and the base of the updates
+            lin = prob.linearise(state)
+            step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
+            if step is None:
+                return None
+            red, fac = prob.undamped(lin)
+            cov = covariance(prob, lin, state, red, fac)
+            _, _, q_base, J0 = mark_statistics(prob, state, cov, wt0, jacobians=True)
+        except np.linalg.LinAlgError:
+            return None
+        dl = Deletion(prob, lin, red, fac, base_out=cand, J0=J0)
+        new_state = prob.update(state, step)
+        cost, behind = prob.evaluate(new_state)
+        if not np.isfinite(cost) or behind > lin.violations:
+            return None
+        state = new_state
+        q = q_base
+    e = prob._res[1][0] * wt0[:, None]
+    s0_test = _sigma0(prob, cost)
+    k = 1
+    while True:
+        new = _retest(prob, e, q, cand, back, s0_test, crit)
+        back |= cand & ~new
+        done = np.array_equal(new, cand)
+        cand = new
+        prob.leave_out(cand)
+        try:
+            dl.prepare(cand)
+        except Singular:
+            return _refit_passes(prob, state, lm_opt, cand, crit, s0_test, back, k)
+        if done or k >= CLEAN_PASSES:
+            break
+        got = deletion.converge(prob, dl, state, PASS_TOLERANCE, PASS_STEPS)
+        if got is None:
+            return _refit_passes(prob, state, lm_opt, cand, crit, s0_test, back, k)
+        state, cost = got
+        e = prob._res[1][0] * wt0[:, None]  # the residuals of the state (normalised by the a-priori sigmas)
+        q = dl.cofactors(q_base)
+        k += 1
+    # converged with this set: Newton steps of the update to the tolerance, then the iteration
+    # from there (a linearisation and a solve: the precision's factor)
+    state = (deletion.converge(prob, dl, state, lm_opt["tolerance"], FINAL_STEPS) or (state,))[0]
+    try:
+        cl = iterate(prob, state, **lm_opt, gauss_newton=True)
+        if not cl.converged:
+            return None
+        t = time.perf_counter()
+        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
+        t_cov = time.perf_counter() - t
+        v, e, q = mark_statistics(prob, cl.state, cov, wt0)
+    except np.linalg.LinAlgError:
+        return None
+    new = _retest(prob, e, q, cand, back, s0_test, crit)
+    return _Pass(cand, cl, cov, v, e, q, s0_test, _testable(prob, cand), t_cov, k + 1,
+                 int(np.count_nonzero(new != cand)))
+
+
+def _retest(prob: Problem, e: np.ndarray, q: np.ndarray, cand: np.ndarray, back: np.ndarray, s0: float,
+            crit: float) -> np.ndarray:
+    """The marks beyond the critical value with ``cand`` left out (a mark taken back
+    goes out again only beyond RETURN_FACTOR times it); untestable candidates stay out."""
+    ok = _testable(prob, cand)
+    tau = test_statistics(e, q, cand, s0)
+    return (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok)
+
+
+def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
+                  s0_test: Optional[float], back: np.ndarray, k0: int):
+    """The clean passes of a set that freezes photos or points (a photo or a point
+    the candidates leave undetermined): each pass linearises the problem without
+    the candidates, forms its covariance and takes one Gauss-Newton step (a test
+    needs the residuals to a fraction of a sigma), the last converges fully.
+    Photos and points left undetermined are oriented or intersected anew from the
+    clean network and the candidates that fit go back.  None when no converged
     clean solution was reached."""
     wt0 = prob.wt0
-    s0_test = None
-    back = np.zeros_like(cand)
     final = False
-    for k in range(CLEAN_PASSES + 1):
+    for k in range(k0, CLEAN_PASSES + 1):
         prob.leave_out(cand)
         try:
             if final:  # converged: the solution returned
@@ -342,11 +516,11 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                 state = cl.state
             else:  # one Gauss-Newton step, tested with the cofactors of its start
                 lin = prob.linearise(state)
-                cov = covariance(prob, lin, state)
-                _, _, q = mark_statistics(prob, state, cov, wt0)
-                step = prob.damped_step(lin, lm_opt["lambda0"])
+                step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
                 if step is None:
                     return None
+                cov = covariance(prob, lin, state, *(prob.undamped(lin) or ()))
+                _, _, q = mark_statistics(prob, state, cov, wt0)
                 new_state = prob.update(state, step)
                 cost, behind = prob.evaluate(new_state)
                 if not np.isfinite(cost) or behind > lin.violations:
@@ -559,6 +733,8 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     looks = {}
     photos = np.unique(mk.photo[idx])
     rms = _photo_rms(prob, res)
+    pts = np.flatnonzero(pos_ok)
+    jobs, marks = [], []
     for i in photos:
         ks = idx[mk.photo[idx] == i]
         n_on = int(np.count_nonzero(mk.photo[prob.mark_idx] == i))
@@ -572,17 +748,16 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
                 continue
         if prob.frozen_photo[i]:
             continue
-        cam = P.cameras[P.photos[i].camera]
-        pts = np.flatnonzero(pos_ok)
-        px = cm.project_to_pixel(cam, R[i], X0[i], xyz[pts], cam_params[P.photos[i].camera])
-        for k in ks:
-            d = np.linalg.norm(px - mk.xy_px[k], axis=1)
-            d = np.where(np.isfinite(d), d, np.inf)
-            best = int(np.argmin(d))
-            own = np.flatnonzero(pts == mk.point[k])
-            d_own = d[own[0]] if len(own) else np.inf
-            if pts[best] != mk.point[k] and d[best] * ID_RATIO < d_own and d[best] < crit * max(rms[i], 0.5):
-                looks[int(k)] = int(pts[best])
+        own = np.searchsorted(pts, mk.point[ks])
+        own = np.where((own < len(pts)) & (pts[np.minimum(own, len(pts) - 1)] == mk.point[ks]), own, -1)
+        jobs.append((i, mk.xy_px[ks], own, crit * max(rms[i], 0.5)))
+        marks.append(ks)
+    for (_, _, _, radius), ks, (best, d_best, d_own) in zip(jobs, marks, _nearest_projections(P, state, xyz[pts],
+                                                                                               jobs)):
+        for t, k in enumerate(ks):
+            if best[t] >= 0 and pts[best[t]] != mk.point[k] and d_best[t] * ID_RATIO < d_own[t] \
+                    and d_best[t] < radius:
+                looks[int(k)] = int(pts[best[t]])
     for k, q in looks.items():
         p = int(mk.point[k])
         i = mk.photo[k]
@@ -593,6 +768,68 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
         else:
             reasons[k] = f"wrong point id? the mark lies where point {P.point_ids[q]} is seen ({reasons[k]})"
     return reasons
+
+
+def _nearest_projections(P: Project, state: State, X: np.ndarray, jobs: list) -> list:
+    """For every job (photo i, marks ``xy_px`` (m, 2) on it, the index into X of
+    each mark's own point (-1: none), a radius in px): the point of ``X`` whose
+    (distorted) projection lies nearest to each mark when one lies within the
+    radius (index into X, else -1), its distance (px) and the distance of the
+    mark's own point (inf: none).  Only the points whose ideal projection lies
+    within NEAR_MARGIN times the radius (scaled by the lens's local magnification)
+    of a mark's ideal position go through the distortion's iteration (no other can
+    be within the radius; every point when there are few), those of the photos of
+    one camera together."""
+    cam_params, R, X0, _ = state
+    sels, ideals = [], []
+    for i, xy_px, own, radius_px in jobs:
+        q = P.photos[i].camera
+        cam, p = P.cameras[q], cam_params[q]
+        uvw = (X - X0[i]) @ R[i].T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ideal = -p[cm.C] * uvw[:, :2] / uvw[:, 2:3]
+        if len(X) <= NEAR_ALL_POINTS:
+            sels.append(np.arange(len(X)))
+            ideals.append(ideal)
+            continue
+        mm = cm.pixel_to_image(xy_px, cam)
+        g = cm.correction_gradient(mm[:, 0] - p[cm.X0], mm[:, 1] - p[cm.Y0], p)  # d ideal / d measured
+        reach = NEAR_MARGIN * radius_px * cam.pixel_mm * np.linalg.norm(g, ord=2, axis=(1, 2))
+        at = cm.undistort(mm, p)
+        near = np.zeros(len(X), bool)
+        step = max(1, NEAR_CHUNK_ELEMS // max(len(X), 1))
+        with np.errstate(invalid="ignore"):
+            for t0 in range(0, len(xy_px), step):
+                d = np.linalg.norm(ideal[None, :, :] - at[t0:t0 + step, None, :], axis=2)
+                near |= np.any(d < reach[t0:t0 + step, None], axis=0)
+        near[own[own >= 0]] = True
+        sels.append(np.flatnonzero(near))
+        ideals.append(ideal[sels[-1]])
+    qs = np.array([P.photos[job[0]].camera for job in jobs], int)
+    pxs = [None] * len(jobs)
+    for q in np.unique(qs):
+        mine = np.flatnonzero(qs == q)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            px = cm.image_to_pixel(cm.distort(np.concatenate([ideals[k] for k in mine]), cam_params[q]),
+                                   P.cameras[q])
+        for k, part in zip(mine, np.split(px, np.cumsum([len(ideals[k]) for k in mine])[:-1])):
+            pxs[k] = part
+    out = []
+    for (i, xy_px, own, radius_px), sel, px in zip(jobs, sels, pxs):
+        m = len(xy_px)
+        best, d_best, d_own = np.full(m, -1), np.full(m, np.inf), np.full(m, np.inf)
+        if len(sel):
+            with np.errstate(invalid="ignore", over="ignore"):
+                d = np.linalg.norm(px[None, :, :] - xy_px[:, None, :], axis=2)  # (m, len(sel))
+            d = np.where(np.isfinite(d), d, np.inf)
+            j = np.argmin(d, axis=1)
+            dj = d[np.arange(m), j]
+            hit = dj < radius_px
+            best[hit], d_best[hit] = sel[j[hit]], dj[hit]
+            has = own >= 0
+            d_own[has] = d[np.flatnonzero(has), np.searchsorted(sel, own[has])]
+        out.append((best, d_best, d_own))
+    return out
 
 
 def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:
