@@ -129,7 +129,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
 
     # -- refinement, distortion, screening -----------------------------------------------------
     th_work = adaptive_threshold(net, obs, use, th_grow)
-    polish(net, obs, use, th_work, iterations=6)
+    settled = polish(net, obs, use, th_work, iterations=6)
     th_work = adaptive_threshold(net, obs, use, th_grow)
     triangulate(net, obs, use, th_work)
     new_params, changed = fit_radial(net, obs, inliers(net, obs, use, th_work))
@@ -141,9 +141,11 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         triangulate(net, obs, use, th_work)
         # the marks left out while growing may fit now
         grow(net, obs, use, th_grow)
+        settled = False
     th_fin = final_threshold(net, obs, use, th_grow)
     triangulate(net, obs, use, th_fin)
-    polish(net, obs, use, th_fin, iterations=2)
+    if not settled:  # (a polish that converged, with the same interior and photos, would only repeat itself)
+        polish(net, obs, use, th_fin, iterations=2)
     refine_poses(net, obs, use, th_fin)
     far = far_marks(net, obs, use, th_fin)
     screened.update(far)

@@ -378,17 +378,18 @@ class ReducedCameraSystem:
 
 
 def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 3,
-           with_interior: bool = True) -> None:
+           with_interior: bool = True) -> bool:
     """A few Levenberg-Marquardt steps on all oriented photos and known points
     at once (Huber weights): removes the drift a long chain of resections
     leaves in large blocks.  With ``with_interior`` the principal distance
     and the leading radial terms of the cameras that estimate them and have
     enough oriented photos are estimated too (lens.py; obs is reduced again
     through them).  Updates net (and obs) in place; the damping
-    ``net.lam`` carries over to the next polish."""
+    ``net.lam`` carries over to the next polish.  Returns whether it converged:
+    its last accepted step lowered the robust cost by less than MIN_DECREASE."""
     cams = np.flatnonzero(net.oriented)
     if len(cams) < 2:
-        return
+        return False
     lam = net.lam
     full_use = use
     use = thin(net, obs, use)
@@ -412,6 +413,7 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
     layout = Layout(ci, pj, len(cams), len(pts))
     params_in = obs.params
     carried = None  # the cost and linearisation at the state the last accepted step reached
+    converged = False
     for it in range(iterations):
         cost0, lin = carried if carried is not None else robust_cost(net, obs, use, th_red)
         carried = None
@@ -468,6 +470,7 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
             lam *= LAMBDA_UP
         net.lam = lam
         if not accepted or cost1 > (1 - MIN_DECREASE) * cost0:
+            converged = accepted
             break
     if not np.array_equal(obs.params, params_in):  # all marks through the new interior
         obs.set_params(obs.params)
@@ -475,3 +478,4 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
         rest = np.flatnonzero(net.known & ~np.isin(np.arange(obs.P.n_points), np.unique(obs.point[use])))
         if len(rest):
             triangulate(net, obs, use=full_use, th_red=th_red, points=rest)
+    return converged
