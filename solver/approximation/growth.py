@@ -42,6 +42,9 @@ MIN_REFINE = 3
 #: refine_poses determines a photo's pose from at most this many of its marks (a random choice)
 REFINE_POINTS = 300
 REFINE_SEED = 11
+#: Gauss-Newton iterations of refine_poses: from a polished network its poses change by less
+#: than 1e-7 (rad, and relative) after the third (grid-200, camcal; roma converges in three)
+REFINE_ITERATIONS = 3
 
 
 def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.ndarray, th_red: np.ndarray,
@@ -125,7 +128,8 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
     return added
 
 
-def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 5) -> None:
+def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
+                 iterations: int = REFINE_ITERATIONS) -> None:
     """Resection of every oriented photo from its current pose with all its
     marks of known points (after a polish on a thinned set), then intersection."""
     usable = use & net.known[obs.point]
