@@ -260,11 +260,15 @@ def step(prob: Problem, dl: Deletion, state: State):
 
 
 def converge(prob: Problem, dl: Deletion, state: State, tolerance: float, max_steps: int,
-             contraction: float = 0.5) -> Optional[tuple]:
+             contraction: float = 0.5, verified: bool = False) -> Optional[tuple]:
     """Newton steps of :func:`step` from ``state`` until one is below ``tolerance``
     sigmas (taken), while each is at most ``contraction`` times the one before and
     lowers the cost: (the last state reached, its cost), the problem's residuals
-    cache holding that state's (None: the first step failed)."""
+    cache holding that state's (None: the first step failed).  ``verified``: the
+    caller tests convergence again on a fresh linearisation, so the steps stop as
+    soon as the next one is predicted below the tolerance (the last step times the
+    contraction of the last two: these steps, the normal matrix of the base,
+    converge linearly) rather than after taking it."""
     cost, behind0 = prob.evaluate(state)
     prev = np.inf
     for _ in range(max_steps):
@@ -275,8 +279,9 @@ def converge(prob: Problem, dl: Deletion, state: State, tolerance: float, max_st
         c_new, behind = prob.evaluate(new)
         if not (np.isfinite(c_new) and behind <= behind0 and c_new <= cost * (1 + 1e-10)):
             break
+        predicted = s.size * s.size / prev if verified and np.isfinite(prev) else np.inf
         state, cost, prev = new, c_new, s.size
-        if s.size < tolerance:
+        if s.size < tolerance or predicted < tolerance:
             return state, cost
     if not np.isfinite(prev):
         return None
