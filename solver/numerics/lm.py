@@ -31,7 +31,8 @@ marks took 9 instead of 4); a Gauss-Newton step that fails falls back to the
 damping.  When even the model of an undamped step was exact to
 RHO_CHORD, the next steps are chord steps (``resolve``) while they shrink
 fast (CHORD_CONTRACTION), and the iteration linearises anew only to verify
-convergence or when they stop shrinking.
+convergence (as soon as the next chord step is predicted below the tolerance:
+the last one times their contraction) or when they stop shrinking.
 
 A step is taken when it lowers the cost without breaking more side conditions
 than the start.  Convergence is tested on the step solved at a fresh
@@ -282,6 +283,10 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
         gauss_newton = negligible or rho > (RHO_CHORD_GAUSS_NEWTON if was_chord else RHO_GAUSS_NEWTON)
         chord = (resolve is not None and (was_gn or was_chord) and it < maxit
                  and (negligible or abs(rho - 1.0) < RHO_CHORD))
+        if chord and was_chord and step.size * step.size < tol * prev_size:
+            # chord steps converge linearly: the next one (this one times their contraction) would be
+            # below the tolerance, which only a fresh linearisation verifies: linearise now
+            chord = False
         prev_size = step.size
         if chord:
             continue
