@@ -117,14 +117,6 @@ SWAP_TEST_SHARE = 0.5
 SWAP_INLIER_SHARE = 0.8
 
 
-class Jacobians(NamedTuple):
-    """Weighted Jacobians of marks (structure order): photo, point, camera."""
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-
-
 @dataclass
 class Screening:
     """The outcome of :func:`detect` (per-mark arrays indexed like the project's marks)."""
@@ -144,50 +136,47 @@ class Screening:
     seconds_covariance_ls: float = 0.0
 
 
-def mark_cofactors(prob: Problem, jac: Jacobians, cov: Covariance) -> np.ndarray:
-    """(n_used, 2, 2) cofactors J Q_xx J^T of the adjusted observations
-    (normalised by the a-priori sigmas), in structure order."""
+def mark_cofactors(prob: Problem, ACB: np.ndarray, cov: Covariance) -> np.ndarray:
+    """(n, 2): the diagonal of the cofactors J Q_xx J^T of the adjusted observations
+    (normalised by the a-priori sigmas), in structure order, from the weighted
+    Jacobian rows ``ACB`` (n, 2, 6+K+3: photo, camera and point columns side by
+    side).  Only the diagonal is formed: per coordinate row sums of elementwise
+    products (no 2x2 products of tiny matrices)."""
     st = prob.st
     n = len(st.mk_photo)
     ne = st.n_e
-    A, B, C = jac.A, jac.B, jac.C
     Q1 = cov.Q1
-    Jr = np.concatenate([A, C], axis=2)  # (n, 2, 6+K)
-    idx = np.concatenate([st.pidx, st.cidx], axis=1)  # (n, 6+K)
-    out = np.empty((n, 2, 2))
+    L = ACB.shape[2] - 3
+    Jr, B = ACB[:, :, :L], ACB[:, :, L:]
     # the reduced part photo by photo: every mark of a photo has the same columns
     # (its photo's and its camera's), so Q's block is taken once per photo
-    L = Jr.shape[2]
-    Js_all = np.take(Jr, st.by_photo, 0)
-    part = np.empty((n, 2, 2))
+    Js_all = np.take(Jr, st.by_photo, 0).reshape(-1, L)
+    part = np.empty(2 * n)
     for i0, i1, cols in st.photo_runs:
-        Js = Js_all[i0:i1]
-        H = Js.reshape(-1, L) @ Q1[np.ix_(cols, cols)]
-        part[i0:i1] = np.matmul(H.reshape(-1, 2, L), Js.transpose(0, 2, 1))
-    out[st.by_photo] = part
+        Js = Js_all[2 * i0:2 * i1]
+        part[2 * i0:2 * i1] = np.einsum("rl,rl->r", Js @ Q1[np.ix_(cols, cols)], Js)
+    out = np.empty((n, 2))
+    out[st.by_photo] = part.reshape(n, 2)
     if ne:
         if cov.R is None:  # the sparse coupling product: the rows of Q M_j at the mark's columns
             if cov.M is None:
                 cov.M = coupling_matrix(st, cov.Yp, cov.Yc)
             _, Rm = coupled_blocks(st, Q1, cov.M, want_marks=True)
             cov.R = Rm.transpose(0, 2, 1)
-        Kx = np.matmul(Jr[:ne], cov.R.transpose(0, 2, 1))  # (ne, 2, 3): J_a (Q Y_j)[a's columns]
+        # the diagonal of B Q_jj B^T - (T + T^T), T = J_a (Q Y_j)[a's columns] B^T
         Be = B[:ne]
-        T2 = Kx @ Be.transpose(0, 2, 1)
-        out[:ne] += -(T2 + T2.transpose(0, 2, 1)) + Be @ cov.Qp[st.mk_lp] @ Be.transpose(0, 2, 1)
+        W = np.matmul(Be, cov.Qp[st.mk_lp]) - 2.0 * np.einsum("nrl,nkl->nrk", Jr[:ne], cov.R)
+        out[:ne] += np.einsum("nrk,nrk->nr", W, Be)
     rp = st.rp_marks
     if len(rp):
+        idx = np.concatenate([st.pidx, st.cidx], axis=1)  # (n, 6+K)
         ridx = st.ridx
         Br = B[rp]
         Qrr = Q1[ridx[:, :, None], ridx[:, None, :]]
         Qxr = Q1[idx[rp][:, :, None], ridx[:, None, :]]
-        T2 = Jr[rp] @ Qxr @ Br.transpose(0, 2, 1)
-        out[rp] += T2 + T2.transpose(0, 2, 1) + Br @ Qrr @ Br.transpose(0, 2, 1)
+        W = 2.0 * np.matmul(Jr[rp], Qxr) + np.matmul(Br, Qrr)
+        out[rp] += np.einsum("nrk,nrk->nr", W, Br)
     return out
-
-
-def _jacobians(lin: Linearised) -> Jacobians:
-    return Jacobians(lin.normal.A, lin.normal.B, lin.normal.C)
 
 
 def truncated_normal_rms(c: float) -> float:
@@ -230,8 +219,7 @@ def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray
         v, e, A, B, C, ACB = lin.v_mm, lin.e, N.A, N.B, N.C, N.ACB
     else:
         v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
-    JQJ = mark_cofactors(prob, Jacobians(A, B, C), cov)
-    q = np.stack([JQJ[:, 0, 0], JQJ[:, 1, 1]], axis=1)
+    q = mark_cofactors(prob, ACB, cov)
     return (v, e, q, ACB) if jacobians else (v, e, q)
 
 

@@ -74,6 +74,7 @@ class Deletion:
         self._H = np.zeros((0, 0))
         self._met = np.zeros(0, int)
         self.out = None
+        self._by_photo = None  # the base's Jacobian rows in photo order (cofactors)
 
     # -- the columns Z = Q J_O^T ----------------------------------------------------------
     def _columns(self, marks: np.ndarray) -> np.ndarray:
@@ -187,28 +188,43 @@ class Deletion:
         """(n, 2): the diagonal of J Q' J^T of every mark (``q_base``: that of J Q J^T
         at the base, structure order; a used mark's redundancy numbers are 1 minus
         it, a left-out mark's predicted residual has the cofactor 1 plus it).  The
-        corrections K M^-1 K^T photo by photo: one product for the photo and camera
-        columns of all its marks, one batched product for their points."""
+        corrections K M^-1 K^T in photo order (the base's Jacobian rows put in that
+        order once): one product for the photo and camera columns of every photo's
+        marks, batched products for their points."""
         st = self.st
         q = q_base.copy()
         c = self.Zr.shape[1]
         if not c:
             return q
-        L, ne = self.L, st.n_e
-        J0 = self.J0
-        n = len(st.mk_photo)
+        L = self.L
+        Jbp, elim, lp, red, rr = self._photo_order()
+        n = len(Jbp)
         K = np.empty((n, 2, c))
         for i0, i1, cols in st.photo_runs:
-            a = st.by_photo[i0:i1]
-            K[a] = (J0[a, :, :L].reshape(-1, L) @ self.Zr[cols]).reshape(len(a), 2, c)
+            K[i0:i1] = (Jbp[i0:i1, :, :L].reshape(-1, L) @ self.Zr[cols]).reshape(i1 - i0, 2, c)
         step = max(1, CHUNK_ELEMS // (2 * c))
-        for a0 in range(0, ne, step):
-            a1 = min(ne, a0 + step)
-            K[a0:a1] += np.matmul(J0[a0:a1, :, L:], self.Zp[st.mk_lp[a0:a1]])
-        if n > ne:
-            K[ne:] += np.matmul(J0[ne:, :, L:], self.Zr[st.ridx])
-        q += np.einsum("nrc,nrc->nr", (K.reshape(-1, c) @ self.Minv).reshape(n, 2, c), K)
+        every = len(elim) == n  # no reduced points: the eliminated marks are all, in order
+        for t0 in range(0, len(elim), step):
+            t1 = min(len(elim), t0 + step)
+            sel = slice(t0, t1) if every else elim[t0:t1]
+            K[sel] += np.matmul(Jbp[sel, :, L:], self.Zp[lp[t0:t1]])
+        if len(red):
+            K[red] += np.matmul(Jbp[red, :, L:], self.Zr[rr])
+        q[st.by_photo] += np.einsum("nrc,nrc->nr", (K.reshape(-1, c) @ self.Minv).reshape(n, 2, c), K)
         return q
+
+    def _photo_order(self):
+        """The base's Jacobian rows of every mark in photo order (``st.by_photo``), the
+        positions of the marks of eliminated points in that order and their points,
+        those of the reduced points' marks and their columns (formed once)."""
+        if self._by_photo is None:
+            st = self.st
+            bp = st.by_photo
+            Jbp = np.take(self.J0, bp, 0)
+            is_e = bp < st.n_e
+            elim, red = np.flatnonzero(is_e), np.flatnonzero(~is_e)
+            self._by_photo = (Jbp, elim, st.mk_lp[bp[elim]], red, st.ridx[bp[red] - st.n_e])
+        return self._by_photo
 
     def solve(self, g_red: np.ndarray, g_pt: np.ndarray):
         """Q' g (reduced part (n_red,), points (n_points, 3)) for the gradient g of the
