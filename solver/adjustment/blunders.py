@@ -682,8 +682,10 @@ def _robust(prob: Problem, state: State, lm_opt: dict, tau: np.ndarray, sq_r: np
 
     prob.wt = wt0 * np.sqrt(weights)
     try:
+        # only the state is used: no linearisation after the last step
         rr = iterate(prob, state, **dict(lm_opt, max_iterations=ROBUST_ITERATIONS,
-                                         tolerance=max(lm_opt["tolerance"], PASS_TOLERANCE)), reweight=reweight)
+                                         tolerance=max(lm_opt["tolerance"], PASS_TOLERANCE)), reweight=reweight,
+                     residuals_only=True)
     finally:
         prob.wt = wt0.copy()
     return rr.state

@@ -290,7 +290,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
         prev_size = step.size
         if chord:
             continue
-        if last is not None and it >= maxit and not moving:
+        if last is not None and it >= maxit:
             lin = last(state)
             fresh = True
             break
