@@ -610,7 +610,7 @@ def test_ctrl_c_while_the_outputs_are_written_changes_nothing(tmp_path, monkeypa
 def test_an_interrupted_solve_exits_with_the_signal_and_writes_nothing(tmp_path, sig, code):
     # before: Ctrl+C ended in a KeyboardInterrupt traceback (status -2)
     d = tmp_path / "project"
-    P, _ = simulate.ring_network(60, 600, rng=3)
+    P, _ = simulate.ring_network(100, 1500, rng=3)  # 150,000 marks: a solve of ~13 s here, 4 s on a fast machine
     from solver.io.tables import write_project
     write_project(P, d)
     (tmp_path / "r.json").write_text("an earlier result\n")
@@ -618,7 +618,7 @@ def test_an_interrupted_solve_exits_with_the_signal_and_writes_nothing(tmp_path,
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
     p = subprocess.Popen([sys.executable, "-m", "solver", "solve", str(d), "-o", str(tmp_path / "r.json"), "--report",
                           str(tmp_path / "r.html")], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # python, numpy and scipy started; the solve runs
+    time.sleep(3.0)  # python, numpy and scipy started; the solve runs
     p.send_signal(sig)
     err = p.communicate(timeout=120)[1]
     if p.returncode == 0:
