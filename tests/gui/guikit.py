@@ -152,13 +152,18 @@ def register_addon():
     return addon
 
 
-def wait_for(cond, timeout=30.0, step=0.1):
-    """In a steps() generator: ``yield from wait_for(lambda: ...)``; returns True when met."""
+def wait_for(cond, timeout=30.0, step=0.1, on_step=None):
+    """In a steps() generator: ``yield from wait_for(lambda: ...)``; returns True when met.
+    ``on_step(seconds)`` gets the real length of every step (a freeze of Blender's
+    thread delays the next one by its length)."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         if cond():
             return True
+        t = time.perf_counter()
         yield step
+        if on_step is not None:
+            on_step(time.perf_counter() - t)
     return bool(cond())
 
 

@@ -24,22 +24,18 @@ PROBE = {"gap": 0.0, "on": False, "gaps": [], "t0": 0.0, "ticks": 0}
 
 
 def _note(gap: float) -> None:
+    """One measured step of Blender's timer (while PROBE is on)."""
+    if not PROBE["on"]:
+        return
     PROBE["ticks"] += 1
     PROBE["gap"] = max(PROBE["gap"], gap)
     if gap > 0.3:
         PROBE["gaps"].append((round(time.perf_counter() - gap - PROBE["t0"], 2), round(gap, 2)))
 
 
-def _sleep(seconds: float, until=None):
-    """In steps(): wait ``seconds`` (or until ``until()``) in 50 ms steps of Blender's
-    timer, each step's real length noted while PROBE is on (a freeze of Blender's
-    thread delays the next step by its length)."""
-    t_end = time.perf_counter() + seconds
-    while time.perf_counter() < t_end and not (until is not None and until()):
-        t = time.perf_counter()
-        yield 0.05
-        if PROBE["on"]:
-            _note(time.perf_counter() - t)
+def _sleep(seconds: float, until=lambda: False):
+    """In steps(): wait ``seconds`` (or until ``until()``) in 50 ms timer steps, each noted."""
+    return g.wait_for(until, seconds, 0.05, on_step=_note)
 
 
 def steps():
