@@ -15,7 +15,8 @@ through pycolmap's bundle adjuster (OPENCV camera), with the ratios.  Every
 measurement runs in its own process (clean memory figures, and a time cap for
 the slow ones: ``--lsq-cap`` seconds); runs shorter than a second are repeated
 from the same start (up to 5 times within 2 s) and the fastest kept, for ours,
-least_squares and Ceres alike.
+least_squares and Ceres alike.  Our workers set the C allocator as ``python -m
+solver`` does (solver/numerics/allocator.py: freed arrays kept for reuse).
 
 pycolmap is a benchmark-only dependency: give the Python of a separate venv
 that has it (``python3.11 -m venv /tmp/venv-colmap && /tmp/venv-colmap/bin/pip
@@ -479,6 +480,9 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.worker:
         stage, name, *rest = a.worker
+        if stage != "ceres":  # our solver's process as ``python -m solver`` sets it up
+            from solver.numerics.allocator import keep_freed_memory
+            keep_freed_memory()
         fn = {"approx": work_approx, "ours": work_ours, "lsq": work_lsq, "ceres": work_ceres,
               "blunders": work_blunders, "complete": work_complete}[stage]
         out = fn(name, *map(int, rest))

@@ -11,6 +11,9 @@ if _sys.argv[:1] == ["-m"]:  # ``python -m solver``: before numpy loads, one BLA
     # a second BLAS thread makes their factorisations many times slower, see solver/cli.py)
     for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         _os.environ.setdefault(_name, "1")
+    # and freed arrays kept for reuse rather than returned to the system (solver/numerics/allocator.py)
+    from .numerics.allocator import keep_freed_memory as _keep_freed_memory
+    _keep_freed_memory()
 from .project import Camera, Photo, Marks, Project, ProjectError, PARAM_NAMES  # noqa: F401
 from .io.tables import read_project, write_project  # noqa: F401
 from .result import Result  # noqa: F401
