@@ -211,12 +211,18 @@ def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray
     linearisation): residuals v (mm), residuals e normalised by the a-priori
     sigma, and the diagonal q (n, 2) of the cofactor J Q J^T; with ``jacobians``
     also the Jacobian rows (n, 2, 6+K+3) weighted by ``wt``.  With ``lin`` (the
-    linearisation ``cov`` was formed from, weighted by ``wt``, its residuals those
-    of ``state``) its Jacobians: the rows of the normal matrix ``cov`` inverts
-    (the redundancy numbers consistent with it), none evaluated anew."""
+    linearisation ``cov`` was formed from, with the problem's weights as they
+    stand, its residuals those of ``state``) its Jacobians: the rows of the normal
+    matrix ``cov`` inverts (the redundancy numbers consistent with it); only the
+    rows of the marks whose weight in ``wt`` differs (the marks left out) are
+    formed, at ``state``."""
     if lin is not None:
-        N = lin.normal
-        v, e, A, B, C, ACB = lin.v_mm, lin.e, N.A, N.B, N.C, N.ACB
+        v, ACB = lin.v_mm, lin.normal.ACB
+        differ = np.flatnonzero(prob.wt != wt)
+        if len(differ):
+            ACB = ACB.copy()
+            ACB[differ] = prob.jacobian_rows(state, differ, wt)
+        e = v * wt[:, None]
     else:
         v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
     q = mark_cofactors(prob, ACB, cov)
@@ -337,7 +343,7 @@ def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, 
         t = time.perf_counter()
         cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
         t_cov = time.perf_counter() - t
-        v, e, q = mark_statistics(prob, cl.state, cov, prob.wt0)
+        v, e, q = mark_statistics(prob, cl.state, cov, prob.wt0, lin=cl.lin)
     except np.linalg.LinAlgError:
         return None
     return _Pass(out, cl, cov, v, e, q, s0, _testable(prob, out), t_cov, passes + 1, 0)
@@ -402,7 +408,8 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         if dl.fits(np.count_nonzero(cand)):
             try:
                 dl.prepare(cand)
-                got = deletion.converge(prob, dl, state, PASS_TOLERANCE, PASS_STEPS)
+                # its state is the base's: the base's Jacobians are that state's (no new ones formed)
+                got = deletion.converge(prob, dl, state, PASS_TOLERANCE, PASS_STEPS, base_jacobians=True)
             except Singular:
                 pass
         if got is None:
@@ -461,7 +468,7 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         t = time.perf_counter()
         cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
         t_cov = time.perf_counter() - t
-        v, e, q = mark_statistics(prob, cl.state, cov, wt0)
+        v, e, q = mark_statistics(prob, cl.state, cov, wt0, lin=cl.lin)
     except np.linalg.LinAlgError:
         return None
     new = _retest(prob, e, q, cand, back, s0_test, crit)
@@ -499,7 +506,7 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                 t = time.perf_counter()
                 cov = covariance(prob, cl.lin, cl.state)
                 t_cov = time.perf_counter() - t
-                v, e, q = mark_statistics(prob, cl.state, cov, wt0)
+                v, e, q = mark_statistics(prob, cl.state, cov, wt0, lin=cl.lin)
                 cost = cl.lin.cost
                 state = cl.state
             else:  # one Gauss-Newton step, tested with the cofactors of its start

@@ -250,14 +250,24 @@ def _runs(start: np.ndarray, length: np.ndarray):
     return first + np.arange(len(which)), which
 
 
-def step(prob: Problem, dl: Deletion, state: State):
+def step(prob: Problem, dl: Deletion, state: State, base_jacobians: bool = False):
     """The Newton step at ``state`` of the problem as it stands (``dl`` prepared for
     its left-out marks, the weights ``prob.wt``; the gradient with the Jacobians of
     ``state``) with the normal matrix of ``dl`` (an ``lm.Step``, its size the change
-    of the largest estimable function in sigmas), or None."""
+    of the largest estimable function in sigmas), or None.
+
+    ``base_jacobians``: the gradient with the base's Jacobian rows and the residuals
+    of ``state`` (the state :meth:`Problem.evaluate` saw last), no Jacobians formed:
+    for a step from the base's own state (the first clean pass from the
+    least-squares solution), where they are that state's.  (Elsewhere its fixed
+    point would differ from the solution by (J - J_0)^T e: small, but enough to
+    move a mark at the critical value.)"""
     cam_params, R, X0, xyz = state
     N = dl.lin.normal
-    v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(cam_params, R, X0, xyz)
+    if base_jacobians:
+        e, ACB = prob.residuals(state).e, dl.J0
+    else:
+        v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(cam_params, R, X0, xyz)
     g_red, g_pt = N.gradient(e, prob._point_prior_gradient(xyz), ACB)
     cost_x, _, gx = prob.extra_terms(cam_params, xyz)
     gf = g_red[: prob.n_red] + gx
@@ -276,7 +286,7 @@ def step(prob: Problem, dl: Deletion, state: State):
 
 
 def converge(prob: Problem, dl: Deletion, state: State, tolerance: float, max_steps: int,
-             contraction: float = 0.5, verified: bool = False) -> Optional[tuple]:
+             contraction: float = 0.5, verified: bool = False, base_jacobians: bool = False) -> Optional[tuple]:
     """Newton steps of :func:`step` from ``state`` until one is below ``tolerance``
     sigmas (taken), while each is at most ``contraction`` times the one before and
     lowers the cost: (the last state reached, its cost), the problem's residuals
@@ -284,11 +294,12 @@ def converge(prob: Problem, dl: Deletion, state: State, tolerance: float, max_st
     caller tests convergence again on a fresh linearisation, so the steps stop as
     soon as the next one is predicted below the tolerance (the last step times the
     contraction of the last two: these steps, the normal matrix of the base,
-    converge linearly) rather than after taking it."""
+    converge linearly) rather than after taking it.  ``base_jacobians``: the steps'
+    gradients with the base's Jacobians (:func:`step`)."""
     cost, behind0 = prob.evaluate(state)
     prev = np.inf
     for _ in range(max_steps):
-        s = step(prob, dl, state)
+        s = step(prob, dl, state, base_jacobians)
         if s is None or s.size > contraction * prev:
             break
         new = prob.update(state, s)

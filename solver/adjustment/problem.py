@@ -383,6 +383,23 @@ class Problem:
         np.multiply(Jx, w3, out=ACB[:, :, na + nc:])
         return v, uvw, e, ACB[:, :, :na], ACB[:, :, na + nc:], ACB[:, :, na:na + nc], ACB
 
+    def jacobian_rows(self, state: State, marks: np.ndarray, wt: np.ndarray) -> np.ndarray:
+        """The Jacobian rows (len(marks), 2, 6+K+3: photo, camera and point columns,
+        as ``weighted_jacobians``' ACB) of the marks ``marks`` (structure order) at
+        ``state``, weighted by ``wt`` (every mark's): a few marks' rows without
+        forming everyone's."""
+        cam_params, R, X0, xyz = state
+        st = self.st
+        ph, cam = st.mk_photo[marks], st.mk_cam[marks]
+        _, _, Jp, Jx, Jc = col.jacobians(self.obs_mm[marks], cam_params[cam], R[ph], X0[ph], xyz[st.mk_point[marks]])
+        if self._fixed_any:
+            Jx *= ~self.fixed_mark[marks][:, None, :]
+        if self._one_sel is not None:
+            Jc = Jc[:, :, self._one_sel]
+        else:
+            Jc = np.take_along_axis(Jc, st.cam_sel[cam][:, None, :], axis=2) * st.cam_valid[marks][:, None, :]
+        return np.concatenate([Jp, Jc, Jx], axis=2) * wt[marks][:, None, None]
+
     def linearise(self, state: State) -> Linearised:
         cam_params, R, X0, xyz = state
         v, uvw, e, A, B, C, ACB = self.weighted_jacobians(cam_params, R, X0, xyz)
