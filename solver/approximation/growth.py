@@ -51,7 +51,8 @@ def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.n
                   rng=0, min_share: float = LAST_MAJORITY) -> list:
     """Resection of the photos from their marks of positioned points, all at
     once: per photo (the Resection or None, the marks used, why it failed)."""
-    sels = [obs.on(int(i), use & net.known[obs.point]) for i in photos]
+    usable = use & net.known[obs.point]  # (one mask for all photos of the batch)
+    sels = [obs.on(int(i), usable) for i in photos]
     idx = np.concatenate(sels) if sels else np.zeros(0, int)
     loc = np.repeat(np.arange(len(sels)), [len(s_) for s_ in sels])
     th = np.array([float(np.median(th_red[s_])) if len(s_) else np.nan for s_ in sels])

@@ -120,22 +120,33 @@ class InteriorUnknowns:
 
     def jacobian(self, obs: Observations, idx: np.ndarray) -> np.ndarray:
         """(k, 2, Q): d proj / d(terms) in the polish's convention (r = d - proj:
-        minus the derivative of the reduced image vector d of marks idx)."""
+        minus the derivative of the reduced image vector d of marks idx).  The
+        partials a camera's terms share (the correction's gradient for x0 and y0,
+        its partials for k1 and k2) are computed once per camera."""
         J = np.zeros((len(idx), 2, len(self)))
         cam = obs.cam[idx]
-        c = obs.params[cam, 0]
-        for q, (k, par) in enumerate(zip(self.cam, self.param)):
+        for k in np.unique(self.cam):
             on = cam == k
-            if par == PARAM_INDEX["c"]:  # d = ideal / c
-                J[on, :, q] = obs.d[idx[on], :2] * (self.unit[q] / c[on])[:, None]
-            elif par in (PARAM_INDEX["x0"], PARAM_INDEX["y0"]):  # xb = x - x0: d ideal / d x0 = -G[:, :, 0]
-                xb = obs.xb[idx[on]]
-                G = cm.correction_gradient(xb[:, 0], xb[:, 1], obs.params[k])
-                J[on, :, q] = G[:, :, par - PARAM_INDEX["x0"]] * (self.unit[q] / c[on])[:, None]
-            else:  # ideal = xb + dx with dx linear in k1, k2
-                xb = obs.xb[idx[on]]
-                part = cm.correction_partials(xb[:, 0], xb[:, 1])[:, :, par - PARAM_INDEX["k1"]]
-                J[on, :, q] = -part * (self.unit[q] / c[on])[:, None]
+            # one camera (the usual case): all marks, without a copy through the mask
+            sub = idx if on.all() else idx[on]
+            rows = slice(None) if sub is idx else on
+            c = obs.params[k, 0]
+            xb = grad = part = None
+            for q in np.flatnonzero(self.cam == k):
+                par = self.param[q]
+                if par == PARAM_INDEX["c"]:  # d = ideal / c
+                    J[rows, :, q] = obs.d[sub, :2] * (self.unit[q] / c)
+                    continue
+                if xb is None:
+                    xb = obs.xb[sub]
+                if par in (PARAM_INDEX["x0"], PARAM_INDEX["y0"]):  # xb = x - x0: d ideal / d x0 = -G[:, :, 0]
+                    if grad is None:
+                        grad = cm.correction_gradient(xb[:, 0], xb[:, 1], obs.params[k])
+                    J[rows, :, q] = grad[:, :, par - PARAM_INDEX["x0"]] * (self.unit[q] / c)
+                else:  # ideal = xb + dx with dx linear in k1, k2
+                    if part is None:
+                        part = cm.correction_partials(xb[:, 0], xb[:, 1])
+                    J[rows, :, q] = -part[:, :, par - PARAM_INDEX["k1"]] * (self.unit[q] / c)
         return J
 
 

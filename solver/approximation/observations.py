@@ -132,12 +132,28 @@ class Observations:
         self._of_photo = [order[bounds[i]:bounds[i + 1]] for i in range(P.n_photos)]
         #: all marks grouped by point (stably: by mark within a point)
         self.point_order = np.argsort(np.where(self.valid, self.point, -1), kind="stable")
+        #: where each point's valid marks begin in point_order (n_points + 1 bounds)
+        self.point_bounds = np.searchsorted(np.where(self.valid, self.point, -1)[self.point_order],
+                                            np.arange(P.n_points + 1))
+        # the valid marks of each camera, and their image coordinates (mm), which no parameter changes
+        self._of_camera = [np.flatnonzero(self.valid & (self.cam == k)) for k in range(len(P.cameras))]
+        self.mm = np.full((len(self.photo), 2), np.nan)
+        for k, cam in enumerate(P.cameras):
+            self.mm[self._of_camera[k]] = cm.pixel_to_image(self.xy[self._of_camera[k]], cam)
         self.set_params(params)
 
     def on(self, i: int, mask: np.ndarray | None = None) -> np.ndarray:
         """Indices of the (valid) marks of photo i, optionally where mask (per mark) holds."""
         idx = self._of_photo[i]
         return idx if mask is None else idx[mask[idx]]
+
+    def of_points(self, points: np.ndarray) -> np.ndarray:
+        """Indices of the valid marks of ``points`` (ascending, no repeats), grouped by
+        point as in point_order: the marks of a few points without a scan of all marks."""
+        lo, hi = self.point_bounds[points], self.point_bounds[np.asarray(points) + 1]
+        count = hi - lo
+        first = np.cumsum(count) - count
+        return self.point_order[np.repeat(lo - first, count) + np.arange(int(count.sum()))]
 
     def set_params(self, params: np.ndarray, only: np.ndarray | None = None) -> None:
         """Reduced image vectors through the camera parameters (ncam, 10), of all
@@ -151,17 +167,19 @@ class Observations:
             self.ideal = np.full((n, 2), np.nan)
             self.xb = np.full((n, 2), np.nan)
             self.px_to_red = np.zeros(n)
-            sub = self.valid
+            sels = self._of_camera
         else:
-            sub = np.zeros(n, bool)
-            sub[only] = True
-            sub &= self.valid
+            # the valid marks of ``only``, per camera (no mask over all marks: the polish calls this per step)
+            sub = np.asarray(only)
+            sub = sub[self.valid[sub]]
+            ncam = len(self.P.cameras)
+            sels = [sub] if ncam == 1 else [sub[self.cam[sub] == k] for k in range(ncam)]
         for k, cam in enumerate(self.P.cameras):
-            sel = np.flatnonzero(sub & (self.cam == k))
+            sel = sels[k]
             if not len(sel):
                 continue
             p = self.params[k]
-            mm = cm.pixel_to_image(self.xy[sel], cam)
+            mm = self.mm[sel]
             self.xb[sel] = mm - p[1:3]
             ideal = cm.undistort(mm, p)
             self.ideal[sel] = ideal

@@ -190,7 +190,9 @@ class Layout:
 
     def __init__(self, ci: np.ndarray, pj: np.ndarray, mc: int, npt: int):
         self.order = np.argsort(ci, kind="stable")  # the marks by photo: a photo's marks are one slice
-        self.ci, self.pj = ci[self.order], pj[self.order]
+        #: the marks come by photo already (a project that lists its marks photo by photo): no reordering
+        self.identity = bool(np.all(self.order == np.arange(len(ci))))
+        self.ci, self.pj = (ci, pj) if self.identity else (ci[self.order], pj[self.order])
         self.by_photo, self.by_point = Grouping(self.ci, mc), Grouping(self.pj, npt)
         # one product over the photo x point incidence, or per photo pair (point_pairs)
         rays = np.bincount(pj, minlength=npt)
@@ -223,14 +225,15 @@ class ReducedCameraSystem:
                  layout: "Layout | None" = None):
         lay = layout if layout is not None else Layout(ci, pj, mc, npt)
         o = lay.order
-        Jc, Jx, wt, r = Jc[o], Jx[o], wt[o], r[o]
+        if not lay.identity:
+            Jc, Jx, wt, r = Jc[o], Jx[o], wt[o], r[o]
         self.mc, self.npt, self.pj, self.ci = mc, npt, lay.pj, lay.ci
         self.by_photo, self.by_point, self.pairs = lay.by_photo, lay.by_point, lay.pairs
         self.product = lay.product
         Wc = Jc * wt[:, None, None]
         Wx = Jx * wt[:, None, None]
         self.Q = Q = 0 if Ji is None else Ji.shape[2]
-        if Q:
+        if Q and not lay.identity:
             Ji = Ji[o]
         # per photo, one product: [U | U_pi | g_c] = Wc^T [Jc | Ji | r]
         G = self.by_photo.gram(Wc, np.concatenate([Jc] + ([Ji] if Q else []) + [r[:, :, None]], axis=2))

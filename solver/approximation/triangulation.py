@@ -25,12 +25,12 @@ def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
     dropping the worst ray of a point while it exceeds the threshold (each
     pass re-intersects only the points that lost a ray).  Updates net in place."""
     n_points = obs.P.n_points
-    sel = use & net.oriented[obs.photo]
-    if points is not None:
-        want = np.zeros(n_points, bool)
-        want[points] = True
-        sel &= want[obs.point]
-    idx = obs.point_order[sel[obs.point_order]]  # grouped by point
+    if points is None:
+        sel = use & net.oriented[obs.photo]
+        idx = obs.point_order[sel[obs.point_order]]  # grouped by point
+    else:  # the marks of the points alone (a growth step adds a few photos' points)
+        idx = obs.of_points(np.unique(points))
+        idx = idx[use[idx] & net.oriented[obs.photo[idx]]]
     if len(idx) == 0:
         return
     Rk = net.R[obs.photo[idx]]

@@ -410,18 +410,20 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
     th = np.asarray(th, float)
     photo = np.asarray(photo)
     order = np.argsort(photo, kind="stable")  # a photo's marks are one run
-    ph_all, X_all, d_all = photo[order], X[order], d[order]
+    # the marks of the photos still iterating (ph, Xs, ds): cut down only when a photo stops
+    ph, Xs, ds = photo[order], X[order], d[order, :2]
     live = np.ones(m, bool)
     for it in range(iterations):
         if not live.any():
             break
-        sel = np.flatnonzero(live[ph_all])
-        ph = ph_all[sel]
+        keep = live[ph]
+        if not keep.all():
+            ph, Xs, ds = ph[keep], Xs[keep], ds[keep]
         Rm = R[ph]
-        p = np.einsum("nij,nj->ni", Rm, X_all[sel] - X0[ph])
+        p = np.einsum("nij,nj->ni", Rm, Xs - X0[ph])
         w = p[:, 2]
         w = np.where(np.abs(w) < 1e-12, -1e-12, w)
-        r = d_all[sel, :2] + p[:, :2] / w[:, None]
+        r = ds + p[:, :2] / w[:, None]
         rn = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2)
         wt = huber_weights(rn, th[ph])
         wt[w >= 0] = 0.0
