@@ -22,6 +22,8 @@ from ..geometry import rotation
 
 #: the iteration stops when no element changes by more than this (rad)
 STEP_TOL = 1e-9
+#: [e_k]x of the three axes (3, 3, 3): the generators of the small rotations
+_AXES_X = rotation.skew(np.eye(3))
 
 
 def _essential(M, N, B):
@@ -51,7 +53,7 @@ def _sampson_jacobian(M, N, B, d1, d2):
     gradient of e) then by ``(de - r dden) / den``."""
     Bx = rotation.skew(B)
     E = M.T @ Bx @ N
-    ex = rotation.skew(np.eye(3))  # (3, 3, 3): [e_k]x
+    ex = _AXES_X
     dE = np.concatenate([-(M.T @ ex[1:] @ Bx @ N), M.T @ Bx @ ex @ N])  # (5, 3, 3)
     g1 = d2 @ E.T  # (n, 3) d e / d x1
     g2 = d1 @ E  # d e / d x2
