@@ -54,19 +54,26 @@ def residuals(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarr
     return v, uvw
 
 
-def jacobians(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarray, X: np.ndarray,
-              known: tuple[np.ndarray, np.ndarray] | None = None):
-    """Residuals and their Jacobians.
+#: columns of the stacked Jacobian of :func:`jacobian_rows`: photo (rotation increment, centre),
+#: camera (PARAM_NAMES order), point
+PHOTO_COLS, CAMERA_COLS, POINT_COLS = slice(0, 6), slice(6, 6 + len(PARAM_NAMES)), slice(6 + len(PARAM_NAMES), 9 + len(PARAM_NAMES))
+N_COLS = 9 + len(PARAM_NAMES)
 
-    Returns ``v (n,2)``, ``uvw (n,3)``, ``J_photo (n,2,6)`` (rotation increment,
-    then centre), ``J_point (n,2,3)`` and ``J_camera (n,2,10)`` (PARAM_NAMES order).
 
-    With q = c/w, the image coordinates' partials d(v)/d(uvw) are the rows
-    q (1, 0, -u/w) and q (0, 1, -v/w); times R they give d/dX (= -d/dX0), and
-    with d(uvw)/dd = -[uvw]x the rotation partials are
-    q (-uv/w, w + u^2/w, -v) and q (-(w + v^2/w), uv/w, u).
-    ``known``: (v, uvw) of these arguments if already computed.
-    """
+def jacobian_rows(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarray, X: np.ndarray,
+                  known: tuple[np.ndarray, np.ndarray] | None = None):
+    """Residuals v (n, 2), uvw (n, 3) and every partial as a row: J (2, N_COLS, n),
+    ``J[k, i]`` the partials of all marks' residual component k by unknown i
+    (photo, camera, point: PHOTO_COLS, CAMERA_COLS, POINT_COLS).
+
+    Each of the ~40 partials is one pass over contiguous vectors (in this
+    layout, not written with a stride across an (n, 2, N_COLS) array, which
+    would stream the whole array through memory once per partial).  With q = c/w,
+    the image coordinates' partials d(v)/d(uvw) are the rows q (1, 0, -u/w) and
+    q (0, 1, -v/w); times R they give d/dX (= -d/dX0), and with
+    d(uvw)/dd = -[uvw]x the rotation partials are q (-uv/w, w + u^2/w, -v) and
+    q (-(w + v^2/w), uv/w, u).  ``known``: (v, uvw) of these arguments if
+    already computed."""
     v, uvw = residuals(xy_mm, params, R, X0, X) if known is None else known
     n = v.shape[0]
     c = params[:, cm.C]
@@ -75,25 +82,44 @@ def jacobians(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarr
         iw = 1.0 / w
     q = c * iw
     uw, vw = u * iw, vv * iw
-    J_point = np.empty((n, 2, 3))
-    J_point[:, 0] = q[:, None] * (R[:, 0] - uw[:, None] * R[:, 2])
-    J_point[:, 1] = q[:, None] * (R[:, 1] - vw[:, None] * R[:, 2])
-    J_photo = np.empty((n, 2, 6))
-    J_photo[:, 0, 0] = -q * u * vw
-    J_photo[:, 0, 1] = q * (w + u * uw)
-    J_photo[:, 0, 2] = -q * vv
-    J_photo[:, 1, 0] = -q * (w + vv * vw)
-    J_photo[:, 1, 1] = q * u * vw
-    J_photo[:, 1, 2] = q * u
-    np.negative(J_point, out=J_photo[:, :, 3:])
+    J = np.empty((2, N_COLS, n))
+    Jm = J.transpose(2, 0, 1)  # (n, 2, N_COLS): a mark's Jacobian (a view)
+    qu = q * u
+    J[0, 0] = -qu * vw
+    J[0, 1] = q * (w + u * uw)
+    J[0, 2] = -q * vv
+    J[1, 0] = -q * (w + vv * vw)
+    J[1, 1] = qu * vw
+    J[1, 2] = qu
+    Rt = R.reshape(n, 9).T  # (9, n): R[:, i, j] is Rt[3 i + j]
+    pt = POINT_COLS.start
+    for j in range(3):
+        r2 = Rt[6 + j]
+        J[0, pt + j] = q * (Rt[j] - uw * r2)
+        J[1, pt + j] = q * (Rt[3 + j] - vw * r2)
+    np.negative(J[:, pt:pt + 3], out=J[:, 3:6])
     xb = xy_mm[:, 0] - params[:, cm.X0]
     yb = xy_mm[:, 1] - params[:, cm.Y0]
-    J_cam = np.empty((n, 2, len(PARAM_NAMES)))
-    J_cam[:, 0, cm.C] = uw
-    J_cam[:, 1, cm.C] = vw
-    cm.correction_gradient(xb, yb, params, out=J_cam[:, :, cm.X0:cm.Y0 + 1], negate=True)
-    cm.correction_partials(xb, yb, out=J_cam[:, :, cm.K1:])
-    return v, uvw, J_photo, J_point, J_cam
+    c0 = CAMERA_COLS.start
+    J[0, c0 + cm.C] = uw
+    J[1, c0 + cm.C] = vw
+    cm.correction_gradient(xb, yb, params, out=Jm[:, :, c0 + cm.X0:c0 + cm.Y0 + 1], negate=True)
+    cm.correction_partials(xb, yb, out=Jm[:, :, c0 + cm.K1:CAMERA_COLS.stop])
+    return v, uvw, J
+
+
+def jacobians(xy_mm: np.ndarray, params: np.ndarray, R: np.ndarray, X0: np.ndarray, X: np.ndarray,
+              known: tuple[np.ndarray, np.ndarray] | None = None):
+    """Residuals and their Jacobians.
+
+    Returns ``v (n,2)``, ``uvw (n,3)``, ``J_photo (n,2,6)`` (rotation increment,
+    then centre), ``J_point (n,2,3)`` and ``J_camera (n,2,10)`` (PARAM_NAMES
+    order): views of :func:`jacobian_rows`' rows.  ``known``: (v, uvw) of these
+    arguments if already computed.
+    """
+    v, uvw, J = jacobian_rows(xy_mm, params, R, X0, X, known)
+    Jm = J.transpose(2, 0, 1)
+    return v, uvw, Jm[:, :, PHOTO_COLS], Jm[:, :, POINT_COLS], Jm[:, :, CAMERA_COLS]
 
 
 def residuals_px(v_mm: np.ndarray, pixel_mm) -> np.ndarray:

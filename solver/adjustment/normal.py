@@ -122,17 +122,21 @@ class GroupedProducts:
             g = g1
         self._summers = None
 
-    def add(self, T, Xt, Yt, scale=1.0):
-        """Xt (Lr, nX, k), Yt (Lc, nY, k): the blocks, first axis the rows of a block."""
+    def add(self, T, XT, YT, scale=1.0):
+        """XT (nX, k, Lr), YT (nY, k, Lc): the blocks X and Y transposed, C-contiguous.
+        A pair's blocks are then contiguous rows, gathered with one ``take`` along
+        the first axis, and a group's gathered ``(m, k, Lr)`` is a (m k, Lr) matrix
+        whose transpose times the (m k, Lc) of Y is the group's sum (no copy:
+        BLAS reads the transposed operand in place)."""
         Tf = T.reshape(-1)
         Lr, Lc = self.Lr, self.Lc
         for g0, g1, p0, p1, se in self.chunks:
-            Xs = np.take(Xt, self.ia[p0:p1], axis=1)
-            Ys = np.take(Yt, self.ib[p0:p1], axis=1)
+            Xs = np.take(XT, self.ia[p0:p1], axis=0)
+            Ys = np.take(YT, self.ib[p0:p1], axis=0)
             out = np.empty((g1 - g0, Lr, Lc))
             mm = np.matmul
             for g, (s, e) in enumerate(se):
-                mm(Xs[:, s:e].reshape(Lr, -1), Ys[:, s:e].reshape(Lc, -1).T, out=out[g])
+                mm(Xs[s:e].reshape(-1, Lr).T, Ys[s:e].reshape(-1, Lc), out=out[g])
             if scale != 1.0:
                 out *= scale
             Tf[self.flat[g0:g1].ravel()] += out.ravel()
@@ -163,11 +167,6 @@ class GroupedProducts:
                 np.matmul(Ys[s:e].reshape(-1, Lc), Qb[g].T, out=Z[s:e].reshape(-1, Lr))
             out += summer @ Z.reshape(p1 - p0, -1)
         return out.reshape(n_out, k, Lr)
-
-
-def rows_first(X):
-    """(n, L, k) -> (L, n, k) contiguous, the layout GroupedProducts gathers from."""
-    return np.ascontiguousarray(X.transpose(1, 0, 2))
 
 
 class SegmentSum:
@@ -433,15 +432,18 @@ class Linearisation:
         self.g_red, gp = self.gradient(e, pt_prior_g)
         # point part: [A C B]^T B of the eliminated marks in one batched product
         na = A.shape[2]
+        # (W^T: the layout of the pair products and the back substitution; Wp, Wc are its views)
         if ne:
-            JB = _tdot(ACB[:ne], B[:ne])  # (ne, 6+K+3, 3)
-            U = seg_sum(st.sum_pt, JB[:, L:])
-            self.Wp = JB[:, :na]  # (ne, 6, 3)
-            self.Wc = seg_sum(st.sum_unit, JB[:, na:L])  # camera units (nu, K, 3)
+            BJ = _tdot(B[:ne], ACB[:ne])  # (ne, 3, 6+K+3)
+            U = seg_sum(st.sum_pt, BJ[:, :, L:])
+            self.WpT = np.ascontiguousarray(BJ[:, :, :na])  # (ne, 3, 6)
+            self.WcT = seg_sum(st.sum_unit, BJ[:, :, na:L])  # camera units (nu, 3, K)
         else:
             U = np.zeros((0, 3, 3))
-            self.Wp = np.zeros((0, na, 3))
-            self.Wc = np.zeros((0, st.K, 3))
+            self.WpT = np.zeros((0, 3, na))
+            self.WcT = np.zeros((0, 3, st.K))
+        self.Wp = self.WpT.transpose(0, 2, 1)  # (ne, 6, 3)
+        self.Wc = self.WcT.transpose(0, 2, 1)  # (nu, K, 3)
         di = np.arange(3)
         if pt_prior_w is not None:
             U[:, di, di] += pt_prior_w
@@ -449,8 +451,6 @@ class Linearisation:
             U[:, di, di] += self._pt_fixed
         self.U, self.g_pt = U, gp
         self.U_diag = U[:, di, di].copy()
-        self._Wt = None  # W in the layout of the pair products (built on first use)
-        self._WpT = self._WcT = None  # W transposed, for back substitutions of many right-hand sides
         self._Wd = None  # dense W of the dense elimination (built on first use)
 
     def gradient(self, e: np.ndarray, pt_prior_g: Optional[np.ndarray] = None, ACB: Optional[np.ndarray] = None):
@@ -497,26 +497,27 @@ class Linearisation:
             U = U.copy()
             U[:, di, di] += lam * np.maximum(self.U_diag, DAMPING_DIAG_FLOOR)
         Uinv = np.linalg.inv(U) if len(U) else U
-        Yp = self.Wp @ np.take(Uinv, st.mk_lp, 0) if len(U) else self.Wp
-        Yc = self.Wc @ np.take(Uinv, st.unit_lp, 0) if len(U) else self.Wc
+        # Y = W U^-1, formed transposed (Y^T = U^-T W^T: the layout of W^T), Yp and Yc its views
+        if len(U):
+            YpT = np.matmul(np.take(Uinv, st.mk_lp, 0).transpose(0, 2, 1), self.WpT)
+            YcT = np.matmul(np.take(Uinv, st.unit_lp, 0).transpose(0, 2, 1), self.WcT)
+        else:
+            YpT, YcT = self.WpT, self.WcT
+        Yp, Yc = YpT.transpose(0, 2, 1), YcT.transpose(0, 2, 1)
         T = self.T_direct.copy()
-        Wp, Wc = self.Wp, self.Wc
         if st.dense_schur and len(U):
             if self._Wd is None:
-                self._Wd = st.dense_points(Wp, Wc)
+                self._Wd = st.dense_points(self.Wp, self.Wc)
             Yd = st.dense_points(Yp, Yc)
             T -= 0.5 * (self._Wd @ Yd.T)
         elif len(U):
             s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            Ypt, Yct = rows_first(Yp), rows_first(Yc)
-            if self._Wt is None:
-                self._Wt = (rows_first(Wp), rows_first(Wc))
-            Wpt, Wct = self._Wt
-            s_ppeq.add(T, Ypt, Wpt, -0.5)
-            s_pplt.add(T, Ypt, Wpt, -1.0)
-            s_pc.add(T, Ypt, Wct, -1.0)
-            s_cceq.add(T, Yct, Wct, -0.5)
-            s_cclt.add(T, Yct, Wct, -1.0)
+            WpT, WcT = self.WpT, self.WcT
+            s_ppeq.add(T, YpT, WpT, -0.5)
+            s_pplt.add(T, YpT, WpT, -1.0)
+            s_pc.add(T, YpT, WcT, -1.0)
+            s_cceq.add(T, YcT, WcT, -0.5)
+            s_cclt.add(T, YcT, WcT, -1.0)
         n = st.n_red
         S = symmetrise_in_place(T, n)
         g = self.reduced_rhs(self.g_red, self.g_pt, Yp, Yc)[:n]
@@ -543,24 +544,21 @@ class Linearisation:
         if many:  # photo by photo and camera by camera: one BLAS product each
             k = d_red.shape[1]
             ne = st.n_e
-            if self._WpT is None:
-                self._WpT = np.ascontiguousarray(self.Wp.transpose(0, 2, 1)).reshape(-1, 6)  # (3 ne, 6)
-                self._WcT = np.ascontiguousarray(self.Wc.transpose(0, 2, 1))  # (nu, 3, K)
             t = np.empty((ne, 3, k))
             for i0, i1, cols in st.photo_runs:
                 a = st.by_photo[i0:i1]
                 a = a[a < ne]
-                t[a] = (self._WpT.reshape(ne, 3, 6)[a].reshape(-1, 6) @ dr[cols[:6]]).reshape(-1, 3, k)
+                t[a] = (self.WpT[a].reshape(-1, 6) @ dr[cols[:6]]).reshape(-1, 3, k)
             s = seg_sum(st.sum_pt, t)
             tu = np.empty((len(st.unit_cam), 3, k))
             for q in np.unique(st.unit_cam):
                 u = np.flatnonzero(st.unit_cam == q)
-                tu[u] = (self._WcT[u].reshape(-1, st.K) @ dr[st.cam_cols[q]]).reshape(-1, 3, k)
+                tu[u] = (self.WcT[u].reshape(-1, st.K) @ dr[st.cam_cols[q]]).reshape(-1, 3, k)
             s += seg_sum(st.sum_pu, tu)
             return np.matmul(Uinv, g_pt - s)
-        t = _tvec(self.Wp, dr[st.pidx[: st.n_e]])
+        t = _mvec(self.WpT, dr[st.pidx[: st.n_e]])
         s = seg_sum(st.sum_pt, t)
-        tu = _tvec(self.Wc, dr[st.uidx])
+        tu = _mvec(self.WcT, dr[st.uidx])
         s += seg_sum(st.sum_pu, tu)
         return _mvec(Uinv, g_pt - s)
 

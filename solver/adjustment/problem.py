@@ -353,7 +353,7 @@ class Problem:
         key = (cam_params, R, X0, xyz)
         last = self._jac
         if last is not None and all(a is b for a, b in zip(last[0], key)):
-            v, uvw, Jp, Jx, Jc = last[1]  # the same state again (reweighting): same Jacobians
+            v, uvw, J = last[1]  # the same state again (reweighting): same Jacobians
         else:
             res = self._res
             if res is not None and all(a is b for a, b in zip(res[0], key)):
@@ -362,26 +362,33 @@ class Problem:
                 pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
                 known = None
             self._res = None
-            v, uvw, Jp, Jx, Jc = col.jacobians(self.obs_mm, pp, Rm, X0m, Xm, known)
-            if self._fixed_any:
-                Jx *= ~self.fixed_mark[:, None, :]
+            v, uvw, Jall = col.jacobian_rows(self.obs_mm, pp, Rm, X0m, Xm, known)
+            # the rows of the unknowns (photo, estimated camera parameters, point), unweighted
+            c0 = col.CAMERA_COLS.start
+            photo, point = np.arange(PHOTO_UNKNOWNS), np.arange(col.POINT_COLS.start, col.POINT_COLS.stop)
             if self._one_sel is not None:  # every mark's camera estimates the same parameters
-                Jc = Jc[:, :, self._one_sel]
+                J = np.take(Jall, np.r_[photo, c0 + self._one_sel, point], axis=1)
             else:
-                Jc = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2)
-                Jc *= st.cam_valid[:, None, :]
-            self._jac = (key, (v, uvw, Jp, Jx, Jc))
+                na, nc = PHOTO_UNKNOWNS, st.K
+                J = np.empty((2, na + nc + POINT_UNKNOWNS, Jall.shape[2]))
+                J[:, :na] = Jall[:, :na]
+                J[:, na:na + nc] = np.take_along_axis(Jall[:, c0:col.CAMERA_COLS.stop], st.cam_sel[st.mk_cam].T[None],
+                                                      axis=1)
+                J[:, na:na + nc] *= st.cam_valid.T
+                J[:, na + nc:] = Jall[:, point]
+            del Jall
+            if self._fixed_any:
+                J[:, -POINT_UNKNOWNS:] *= ~self.fixed_mark.T
+            self._jac = (key, (v, uvw, J))
         w = (self.wt if wt is None else wt)[:, None]
         e = v * w
-        w3 = w[:, :, None]
         # photo, camera and point columns side by side (one array, views A, C and B): the
-        # per-mark products of the normal equations are then one batched product each
-        na, nc, nb = Jp.shape[2], Jc.shape[2], Jx.shape[2]
-        ACB = np.empty(Jp.shape[:2] + (na + nc + nb,))
-        np.multiply(Jp, w3, out=ACB[:, :, :na])
-        np.multiply(Jc, w3, out=ACB[:, :, na:na + nc])
-        np.multiply(Jx, w3, out=ACB[:, :, na + nc:])
-        return v, uvw, e, ACB[:, :, :na], ACB[:, :, na + nc:], ACB[:, :, na:na + nc], ACB
+        # per-mark products of the normal equations are then one batched product each; the
+        # weighting is the one pass from the rows to the marks' layout
+        ACB = np.empty((J.shape[2], 2, J.shape[1]))  # C order (a ufunc's output would copy J's row layout)
+        np.multiply(J.transpose(2, 0, 1), w[:, :, None], out=ACB)
+        na, nb = PHOTO_UNKNOWNS, POINT_UNKNOWNS
+        return v, uvw, e, ACB[:, :, :na], ACB[:, :, -nb:], ACB[:, :, na:-nb], ACB
 
     def linearise(self, state: State) -> Linearised:
         cam_params, R, X0, xyz = state
