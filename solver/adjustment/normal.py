@@ -266,6 +266,7 @@ class Structure:
         self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
         self.mk_unit = np.repeat(np.arange(len(ubrk)), self.unit_len)
         self.sum_unit = segment_sum_matrix(self.mk_unit, len(ubrk))
+        self.units_are_points = len(ubrk) == len(brk)  # every point observed by one camera only
         pu = np.flatnonzero(np.r_[True, self.unit_lp[1:] != self.unit_lp[:-1]]) if len(ubrk) else np.zeros(0, int)
         self.pu_start = pu
         self.pu_len = np.diff(np.r_[pu, len(ubrk)]).astype(np.int64)
@@ -414,7 +415,8 @@ class Linearisation:
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
-        Jr = np.take(ACB[:, :, :L], st.by_photo, 0).reshape(-1, L)
+        # (the whole rows gathered: ``take`` would first copy a column slice to a contiguous array)
+        Jr = np.take(ACB, st.by_photo, 0).reshape(-1, ACB.shape[2])[:, :L]
         if st.photo_runs:
             grams = np.stack([Jr[2 * i0:2 * i1].T @ Jr[2 * i0:2 * i1] for i0, i1, _ in st.photo_runs])
             np.add.at(T.reshape(-1), st.photo_gram_flat, 0.5 * grams.reshape(-1))
@@ -435,9 +437,14 @@ class Linearisation:
         # (W^T: the layout of the pair products and the back substitution; Wp, Wc are its views)
         if ne:
             BJ = _tdot(B[:ne], ACB[:ne])  # (ne, 3, 6+K+3)
-            U = seg_sum(st.sum_pt, BJ[:, :, L:])
             self.WpT = np.ascontiguousarray(BJ[:, :, :na])  # (ne, 3, 6)
-            self.WcT = seg_sum(st.sum_unit, BJ[:, :, na:L])  # camera units (nu, 3, K)
+            if st.units_are_points:  # one camera per point: the camera units' and the points' sums are one
+                UW = seg_sum(st.sum_pt, BJ[:, :, na:])
+                self.WcT = np.ascontiguousarray(UW[:, :, :L - na])  # camera units (nu, 3, K)
+                U = np.ascontiguousarray(UW[:, :, L - na:])
+            else:
+                U = seg_sum(st.sum_pt, BJ[:, :, L:])
+                self.WcT = seg_sum(st.sum_unit, BJ[:, :, na:L])  # camera units (nu, 3, K)
         else:
             U = np.zeros((0, 3, 3))
             self.WpT = np.zeros((0, 3, na))
@@ -630,7 +637,7 @@ class Factor:
                     raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
                 self.min_pivot = float(np.min(np.abs(dU))) if n else 1.0
                 return
-        self.cf = sla.cho_factor(Ss, lower=False, check_finite=False)
+        self.cf = sla.cho_factor(Ss, lower=False, overwrite_a=True, check_finite=False)  # Ss is ours
         dg = np.diag(self.cf[0])
         self.min_pivot = float(np.min(dg) ** 2) if n else 1.0
 
