@@ -369,6 +369,38 @@ class Structure:
         return len(self.seg_start)
 
 
+def inverse_spd3(U: np.ndarray) -> np.ndarray:
+    """Inverses of symmetric positive definite 3x3 blocks U (n, 3, 3), from their
+    upper triangles: the Cholesky factor U = L L^T written out, its triangular
+    inverse M = L^-1, and U^-1 = M^T M (exactly symmetric); backward stable like
+    LAPACK's, in a few dozen vector operations instead of an LU per block (~20x
+    faster on 10^4 points).  Blocks that are not positive definite by these
+    numbers (a pivot not above zero) fall back to ``np.linalg.inv`` for all (its
+    behaviour, its LinAlgError for a singular one)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l00 = np.sqrt(U[:, 0, 0])
+        l10, l20 = U[:, 0, 1] / l00, U[:, 0, 2] / l00
+        l11 = np.sqrt(U[:, 1, 1] - l10 * l10)
+        l21 = (U[:, 1, 2] - l20 * l10) / l11
+        l22 = np.sqrt(U[:, 2, 2] - l20 * l20 - l21 * l21)
+        ok = bool(np.all(l00 > 0) and np.all(l11 > 0) and np.all(l22 > 0) and np.all(np.isfinite(l21))
+                  and np.all(np.isfinite(l22)))
+    if not ok:
+        return np.linalg.inv(U)
+    m00, m11, m22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
+    m10 = -l10 * m00 * m11
+    m21 = -l21 * m11 * m22
+    m20 = -(l20 * m00 + l21 * m10) * m22
+    out = np.empty((len(l00), 3, 3))
+    out[:, 0, 0] = m00 * m00 + m10 * m10 + m20 * m20
+    out[:, 1, 1] = m11 * m11 + m21 * m21
+    out[:, 2, 2] = m22 * m22
+    out[:, 0, 1] = out[:, 1, 0] = m10 * m11 + m20 * m21
+    out[:, 0, 2] = out[:, 2, 0] = m20 * m22
+    out[:, 1, 2] = out[:, 2, 1] = m21 * m22
+    return out
+
+
 def _tdot(X, Y):
     """X^T Y for stacks: (n,k,i),(n,k,j) -> (n,i,j)."""
     return np.matmul(X.transpose(0, 2, 1), Y)
@@ -503,11 +535,12 @@ class Linearisation:
         if lam > 0:
             U = U.copy()
             U[:, di, di] += lam * np.maximum(self.U_diag, DAMPING_DIAG_FLOOR)
-        Uinv = np.linalg.inv(U) if len(U) else U
+        Uinv = inverse_spd3(U) if len(U) else U
         # Y = W U^-1, formed transposed (Y^T = U^-T W^T: the layout of W^T), Yp and Yc its views
         if len(U):
-            YpT = np.matmul(np.take(Uinv, st.mk_lp, 0).transpose(0, 2, 1), self.WpT)
-            YcT = np.matmul(np.take(Uinv, st.unit_lp, 0).transpose(0, 2, 1), self.WcT)
+            UinvT = np.ascontiguousarray(Uinv.transpose(0, 2, 1))  # (matmul is 2x slower on a transposed view)
+            YpT = np.matmul(np.take(UinvT, st.mk_lp, 0), self.WpT)
+            YcT = np.matmul(np.take(UinvT, st.unit_lp, 0), self.WcT)
         else:
             YpT, YcT = self.WpT, self.WcT
         Yp, Yc = YpT.transpose(0, 2, 1), YcT.transpose(0, 2, 1)
