@@ -322,6 +322,22 @@ class Structure:
             self.z_flat_c = (uidx[:, :, None] * m3 + 3 * self.unit_lp[:, None, None] + three).ravel()
         self._pair_scatters = None
         self._qy_products = None
+        self._photo_order = None
+
+    def photo_order(self):
+        """The eliminated marks in photo order (stable), the runs of each photo in it
+        (start, end, the photo's 6 columns) and the summation by point of rows in
+        that order (built on first use): the back substitution of many right-hand
+        sides then multiplies contiguous slices, with no gather or scatter per photo."""
+        if self._photo_order is None:
+            ne = self.n_e
+            order = self.by_photo[self.by_photo < ne]
+            ph = self.mk_photo[order]
+            b = np.flatnonzero(np.r_[True, ph[1:] != ph[:-1]]) if ne else np.zeros(0, int)
+            e = np.r_[b[1:], ne]
+            runs = [(int(i0), int(i1), self.pidx[order[i0]]) for i0, i1 in zip(b, e)]
+            self._photo_order = (order, runs, segment_sum_matrix(self.mk_lp[order], len(self.seg_start)))
+        return self._photo_order
 
     def pair_scatters(self):
         """The Scatters of the pair-by-pair elimination (built on first use)."""
@@ -585,12 +601,13 @@ class Linearisation:
         if many:  # photo by photo and camera by camera: one BLAS product each
             k = d_red.shape[1]
             ne = st.n_e
-            t = np.empty((ne, 3, k))
-            for i0, i1, cols in st.photo_runs:
-                a = st.by_photo[i0:i1]
-                a = a[a < ne]
-                t[a] = (self.WpT[a].reshape(-1, 6) @ dr[cols[:6]]).reshape(-1, 3, k)
-            s = seg_sum(st.sum_pt, t)
+            order, runs, sum_pt = st.photo_order()
+            W = np.take(self.WpT, order, 0).reshape(-1, 6)  # (3 ne, 6), the marks in photo order
+            t = np.empty((3 * ne, k))
+            for i0, i1, cols in runs:
+                np.matmul(W[3 * i0:3 * i1], dr[cols], out=t[3 * i0:3 * i1])
+            del W
+            s = seg_sum(sum_pt, t.reshape(ne, 3, k))
             tu = np.empty((len(st.unit_cam), 3, k))
             for q in np.unique(st.unit_cam):
                 u = np.flatnonzero(st.unit_cam == q)
