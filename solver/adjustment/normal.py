@@ -122,17 +122,21 @@ class GroupedProducts:
             g = g1
         self._summers = None
 
-    def add(self, T, Xt, Yt, scale=1.0):
-        """Xt (Lr, nX, k), Yt (Lc, nY, k): the blocks, first axis the rows of a block."""
+    def add(self, T, XT, YT, scale=1.0):
+        """XT (nX, k, Lr), YT (nY, k, Lc): the blocks X and Y transposed, C-contiguous.
+        A pair's blocks are then contiguous rows, gathered with one ``take`` along
+        the first axis, and a group's gathered ``(m, k, Lr)`` is a (m k, Lr) matrix
+        whose transpose times the (m k, Lc) of Y is the group's sum (no copy:
+        BLAS reads the transposed operand in place)."""
         Tf = T.reshape(-1)
         Lr, Lc = self.Lr, self.Lc
         for g0, g1, p0, p1, se in self.chunks:
-            Xs = np.take(Xt, self.ia[p0:p1], axis=1)
-            Ys = np.take(Yt, self.ib[p0:p1], axis=1)
+            Xs = np.take(XT, self.ia[p0:p1], axis=0)
+            Ys = np.take(YT, self.ib[p0:p1], axis=0)
             out = np.empty((g1 - g0, Lr, Lc))
             mm = np.matmul
             for g, (s, e) in enumerate(se):
-                mm(Xs[:, s:e].reshape(Lr, -1), Ys[:, s:e].reshape(Lc, -1).T, out=out[g])
+                mm(Xs[s:e].reshape(-1, Lr).T, Ys[s:e].reshape(-1, Lc), out=out[g])
             if scale != 1.0:
                 out *= scale
             Tf[self.flat[g0:g1].ravel()] += out.ravel()
@@ -163,11 +167,6 @@ class GroupedProducts:
                 np.matmul(Ys[s:e].reshape(-1, Lc), Qb[g].T, out=Z[s:e].reshape(-1, Lr))
             out += summer @ Z.reshape(p1 - p0, -1)
         return out.reshape(n_out, k, Lr)
-
-
-def rows_first(X):
-    """(n, L, k) -> (L, n, k) contiguous, the layout GroupedProducts gathers from."""
-    return np.ascontiguousarray(X.transpose(1, 0, 2))
 
 
 class SegmentSum:
@@ -267,6 +266,7 @@ class Structure:
         self.unit_cam = ce[ubrk] if ne else np.zeros(0, int)
         self.mk_unit = np.repeat(np.arange(len(ubrk)), self.unit_len)
         self.sum_unit = segment_sum_matrix(self.mk_unit, len(ubrk))
+        self.units_are_points = len(ubrk) == len(brk)  # every point observed by one camera only
         pu = np.flatnonzero(np.r_[True, self.unit_lp[1:] != self.unit_lp[:-1]]) if len(ubrk) else np.zeros(0, int)
         self.pu_start = pu
         self.pu_len = np.diff(np.r_[pu, len(ubrk)]).astype(np.int64)
@@ -322,6 +322,22 @@ class Structure:
             self.z_flat_c = (uidx[:, :, None] * m3 + 3 * self.unit_lp[:, None, None] + three).ravel()
         self._pair_scatters = None
         self._qy_products = None
+        self._photo_order = None
+
+    def photo_order(self):
+        """The eliminated marks in photo order (stable), the runs of each photo in it
+        (start, end, the photo's 6 columns) and the summation by point of rows in
+        that order (built on first use): the back substitution of many right-hand
+        sides then multiplies contiguous slices, with no gather or scatter per photo."""
+        if self._photo_order is None:
+            ne = self.n_e
+            order = self.by_photo[self.by_photo < ne]
+            ph = self.mk_photo[order]
+            b = np.flatnonzero(np.r_[True, ph[1:] != ph[:-1]]) if ne else np.zeros(0, int)
+            e = np.r_[b[1:], ne]
+            runs = [(int(i0), int(i1), self.pidx[order[i0]]) for i0, i1 in zip(b, e)]
+            self._photo_order = (order, runs, segment_sum_matrix(self.mk_lp[order], len(self.seg_start)))
+        return self._photo_order
 
     def pair_scatters(self):
         """The Scatters of the pair-by-pair elimination (built on first use)."""
@@ -369,19 +385,52 @@ class Structure:
         return len(self.seg_start)
 
 
+def inverse_spd3(U: np.ndarray) -> np.ndarray:
+    """Inverses of symmetric positive definite 3x3 blocks U (n, 3, 3), from their
+    upper triangles: the Cholesky factor U = L L^T written out, its triangular
+    inverse M = L^-1, and U^-1 = M^T M (exactly symmetric); backward stable like
+    LAPACK's, in a few dozen vector operations instead of an LU per block (~20x
+    faster on 10^4 points).  Blocks that are not positive definite by these
+    numbers (a pivot not above zero) fall back to ``np.linalg.inv`` for all (its
+    behaviour, its LinAlgError for a singular one)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l00 = np.sqrt(U[:, 0, 0])
+        l10, l20 = U[:, 0, 1] / l00, U[:, 0, 2] / l00
+        l11 = np.sqrt(U[:, 1, 1] - l10 * l10)
+        l21 = (U[:, 1, 2] - l20 * l10) / l11
+        l22 = np.sqrt(U[:, 2, 2] - l20 * l20 - l21 * l21)
+        ok = bool(np.all(l00 > 0) and np.all(l11 > 0) and np.all(l22 > 0) and np.all(np.isfinite(l21))
+                  and np.all(np.isfinite(l22)))
+    if not ok:
+        return np.linalg.inv(U)
+    m00, m11, m22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
+    m10 = -l10 * m00 * m11
+    m21 = -l21 * m11 * m22
+    m20 = -(l20 * m00 + l21 * m10) * m22
+    out = np.empty((len(l00), 3, 3))
+    out[:, 0, 0] = m00 * m00 + m10 * m10 + m20 * m20
+    out[:, 1, 1] = m11 * m11 + m21 * m21
+    out[:, 2, 2] = m22 * m22
+    out[:, 0, 1] = out[:, 1, 0] = m10 * m11 + m20 * m21
+    out[:, 0, 2] = out[:, 2, 0] = m20 * m22
+    out[:, 1, 2] = out[:, 2, 1] = m21 * m22
+    return out
+
+
 def _tdot(X, Y):
     """X^T Y for stacks: (n,k,i),(n,k,j) -> (n,i,j)."""
     return np.matmul(X.transpose(0, 2, 1), Y)
 
 
 def _tvec(X, y):
-    """X^T y for stacks: (n,k,i),(n,k) -> (n,i)."""
-    return np.matmul(X.transpose(0, 2, 1), y[:, :, None])[:, :, 0]
+    """X^T y for stacks: (n,k,i),(n,k) -> (n,i) (einsum: ~1.5-2x faster than matmul's
+    stacked matrix-vector products)."""
+    return np.einsum("nki,nk->ni", X, y)
 
 
 def _mvec(X, y):
-    """X y for stacks: (n,i,k),(n,k) -> (n,i)."""
-    return np.matmul(X, y[:, :, None])[:, :, 0]
+    """X y for stacks: (n,i,k),(n,k) -> (n,i) (einsum, as :func:`_tvec`)."""
+    return np.einsum("nik,nk->ni", X, y)
 
 
 class Reduced(NamedTuple):
@@ -415,7 +464,8 @@ class Linearisation:
         # direct part
         T = np.zeros((n1, n1))
         # photo by photo: [A C]^T [A C] of its marks with one BLAS product (photo and camera blocks)
-        Jr = np.take(ACB[:, :, :L], st.by_photo, 0).reshape(-1, L)
+        # (the whole rows gathered: ``take`` would first copy a column slice to a contiguous array)
+        Jr = np.take(ACB, st.by_photo, 0).reshape(-1, ACB.shape[2])[:, :L]
         if st.photo_runs:
             grams = np.stack([Jr[2 * i0:2 * i1].T @ Jr[2 * i0:2 * i1] for i0, i1, _ in st.photo_runs])
             np.add.at(T.reshape(-1), st.photo_gram_flat, 0.5 * grams.reshape(-1))
@@ -433,15 +483,23 @@ class Linearisation:
         self.g_red, gp = self.gradient(e, pt_prior_g)
         # point part: [A C B]^T B of the eliminated marks in one batched product
         na = A.shape[2]
+        # (W^T: the layout of the pair products and the back substitution; Wp, Wc are its views)
         if ne:
-            JB = _tdot(ACB[:ne], B[:ne])  # (ne, 6+K+3, 3)
-            U = seg_sum(st.sum_pt, JB[:, L:])
-            self.Wp = JB[:, :na]  # (ne, 6, 3)
-            self.Wc = seg_sum(st.sum_unit, JB[:, na:L])  # camera units (nu, K, 3)
+            BJ = _tdot(B[:ne], ACB[:ne])  # (ne, 3, 6+K+3)
+            self.WpT = np.ascontiguousarray(BJ[:, :, :na])  # (ne, 3, 6)
+            if st.units_are_points:  # one camera per point: the camera units' and the points' sums are one
+                UW = seg_sum(st.sum_pt, BJ[:, :, na:])
+                self.WcT = np.ascontiguousarray(UW[:, :, :L - na])  # camera units (nu, 3, K)
+                U = np.ascontiguousarray(UW[:, :, L - na:])
+            else:
+                U = seg_sum(st.sum_pt, BJ[:, :, L:])
+                self.WcT = seg_sum(st.sum_unit, BJ[:, :, na:L])  # camera units (nu, 3, K)
         else:
             U = np.zeros((0, 3, 3))
-            self.Wp = np.zeros((0, na, 3))
-            self.Wc = np.zeros((0, st.K, 3))
+            self.WpT = np.zeros((0, 3, na))
+            self.WcT = np.zeros((0, 3, st.K))
+        self.Wp = self.WpT.transpose(0, 2, 1)  # (ne, 6, 3)
+        self.Wc = self.WcT.transpose(0, 2, 1)  # (nu, K, 3)
         di = np.arange(3)
         if pt_prior_w is not None:
             U[:, di, di] += pt_prior_w
@@ -449,8 +507,6 @@ class Linearisation:
             U[:, di, di] += self._pt_fixed
         self.U, self.g_pt = U, gp
         self.U_diag = U[:, di, di].copy()
-        self._Wt = None  # W in the layout of the pair products (built on first use)
-        self._WpT = self._WcT = None  # W transposed, for back substitutions of many right-hand sides
         self._Wd = None  # dense W of the dense elimination (built on first use)
 
     def gradient(self, e: np.ndarray, pt_prior_g: Optional[np.ndarray] = None, ACB: Optional[np.ndarray] = None):
@@ -496,27 +552,29 @@ class Linearisation:
         if lam > 0:
             U = U.copy()
             U[:, di, di] += lam * np.maximum(self.U_diag, DAMPING_DIAG_FLOOR)
-        Uinv = np.linalg.inv(U) if len(U) else U
-        Yp = self.Wp @ np.take(Uinv, st.mk_lp, 0) if len(U) else self.Wp
-        Yc = self.Wc @ np.take(Uinv, st.unit_lp, 0) if len(U) else self.Wc
+        Uinv = inverse_spd3(U) if len(U) else U
+        # Y = W U^-1, formed transposed (Y^T = U^-T W^T: the layout of W^T), Yp and Yc its views
+        if len(U):
+            UinvT = np.ascontiguousarray(Uinv.transpose(0, 2, 1))  # (matmul is 2x slower on a transposed view)
+            YpT = np.matmul(np.take(UinvT, st.mk_lp, 0), self.WpT)
+            YcT = np.matmul(np.take(UinvT, st.unit_lp, 0), self.WcT)
+        else:
+            YpT, YcT = self.WpT, self.WcT
+        Yp, Yc = YpT.transpose(0, 2, 1), YcT.transpose(0, 2, 1)
         T = self.T_direct.copy()
-        Wp, Wc = self.Wp, self.Wc
         if st.dense_schur and len(U):
             if self._Wd is None:
-                self._Wd = st.dense_points(Wp, Wc)
+                self._Wd = st.dense_points(self.Wp, self.Wc)
             Yd = st.dense_points(Yp, Yc)
             T -= 0.5 * (self._Wd @ Yd.T)
         elif len(U):
             s_ppeq, s_pplt, s_pc, s_cceq, s_cclt = st.pair_scatters()
-            Ypt, Yct = rows_first(Yp), rows_first(Yc)
-            if self._Wt is None:
-                self._Wt = (rows_first(Wp), rows_first(Wc))
-            Wpt, Wct = self._Wt
-            s_ppeq.add(T, Ypt, Wpt, -0.5)
-            s_pplt.add(T, Ypt, Wpt, -1.0)
-            s_pc.add(T, Ypt, Wct, -1.0)
-            s_cceq.add(T, Yct, Wct, -0.5)
-            s_cclt.add(T, Yct, Wct, -1.0)
+            WpT, WcT = self.WpT, self.WcT
+            s_ppeq.add(T, YpT, WpT, -0.5)
+            s_pplt.add(T, YpT, WpT, -1.0)
+            s_pc.add(T, YpT, WcT, -1.0)
+            s_cceq.add(T, YcT, WcT, -0.5)
+            s_cclt.add(T, YcT, WcT, -1.0)
         n = st.n_red
         S = symmetrise_in_place(T, n)
         g = self.reduced_rhs(self.g_red, self.g_pt, Yp, Yc)[:n]
@@ -543,24 +601,22 @@ class Linearisation:
         if many:  # photo by photo and camera by camera: one BLAS product each
             k = d_red.shape[1]
             ne = st.n_e
-            if self._WpT is None:
-                self._WpT = np.ascontiguousarray(self.Wp.transpose(0, 2, 1)).reshape(-1, 6)  # (3 ne, 6)
-                self._WcT = np.ascontiguousarray(self.Wc.transpose(0, 2, 1))  # (nu, 3, K)
-            t = np.empty((ne, 3, k))
-            for i0, i1, cols in st.photo_runs:
-                a = st.by_photo[i0:i1]
-                a = a[a < ne]
-                t[a] = (self._WpT.reshape(ne, 3, 6)[a].reshape(-1, 6) @ dr[cols[:6]]).reshape(-1, 3, k)
-            s = seg_sum(st.sum_pt, t)
+            order, runs, sum_pt = st.photo_order()
+            W = np.take(self.WpT, order, 0).reshape(-1, 6)  # (3 ne, 6), the marks in photo order
+            t = np.empty((3 * ne, k))
+            for i0, i1, cols in runs:
+                np.matmul(W[3 * i0:3 * i1], dr[cols], out=t[3 * i0:3 * i1])
+            del W
+            s = seg_sum(sum_pt, t.reshape(ne, 3, k))
             tu = np.empty((len(st.unit_cam), 3, k))
             for q in np.unique(st.unit_cam):
                 u = np.flatnonzero(st.unit_cam == q)
-                tu[u] = (self._WcT[u].reshape(-1, st.K) @ dr[st.cam_cols[q]]).reshape(-1, 3, k)
+                tu[u] = (self.WcT[u].reshape(-1, st.K) @ dr[st.cam_cols[q]]).reshape(-1, 3, k)
             s += seg_sum(st.sum_pu, tu)
             return np.matmul(Uinv, g_pt - s)
-        t = _tvec(self.Wp, dr[st.pidx[: st.n_e]])
+        t = _mvec(self.WpT, dr[st.pidx[: st.n_e]])
         s = seg_sum(st.sum_pt, t)
-        tu = _tvec(self.Wc, dr[st.uidx])
+        tu = _mvec(self.WcT, dr[st.uidx])
         s += seg_sum(st.sum_pu, tu)
         return _mvec(Uinv, g_pt - s)
 
@@ -632,7 +688,7 @@ class Factor:
                     raise np.linalg.LinAlgError("reduced normal matrix is not positive definite")
                 self.min_pivot = float(np.min(np.abs(dU))) if n else 1.0
                 return
-        self.cf = sla.cho_factor(Ss, lower=False, check_finite=False)
+        self.cf = sla.cho_factor(Ss, lower=False, overwrite_a=True, check_finite=False)  # Ss is ours
         dg = np.diag(self.cf[0])
         self.min_pivot = float(np.min(dg) ** 2) if n else 1.0
 
