@@ -42,8 +42,11 @@ def full_jacobian(prob, state):
     for k in range(6):
         J[t, :, st.pidx[:, k]] += Jp[:, :, k] * w
     Jsel = np.take_along_axis(Jc, st.cam_sel[st.mk_cam][:, None, :], axis=2)
+    # a camera's unused slots point at the structure's sink (column n_red, here the first
+    # eliminated point's): send them to this matrix's own sink, the last column
+    ccol = np.where(st.cidx == st.n_red, J.shape[2] - 1, st.cidx)
     for k in range(st.K):
-        J[t, :, st.cidx[:, k]] += Jsel[:, :, k] * w
+        J[t, :, ccol[:, k]] += Jsel[:, :, k] * w
     pcol = np.where(prob.red_pt[st.mk_point], st.rpt_col[st.mk_point], -1)
     pos = np.full(prob.project.n_points, -1)
     pos[prob.e_points] = np.arange(npts)

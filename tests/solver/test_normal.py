@@ -15,8 +15,14 @@ from solver.project import replace
 from adjustment_support import full_normal, truth_start
 
 
-def _network(scalebar=False, control=False, prior=False):
+def _network(scalebar=False, control=False, prior=False, two_cameras=False):
     P, T = simulate.ring_network(8, 40, sigma_px=0.3, rng=3, estimate=("c", "x0", "y0", "k1", "k2"))
+    if two_cameras:  # every other photo by a second body estimating fewer parameters (padded slots)
+        cam = P.cameras[0]
+        second = replace(cam, id="second", estimate=("c", "k1"))
+        photos = [replace(ph, camera=k % 2) for k, ph in enumerate(P.photos)]
+        P = replace(P, cameras=[cam, second], photos=photos)
+        T = dict(T, camera_params=np.vstack([T["camera_params"][0]] * 2))
     if scalebar:  # its ends become reduced unknowns, the bar a term of the reduced matrix
         P = replace(P, scalebars=type(P.scalebars)(np.array([2]), np.array([30]),
                                                    np.array([np.linalg.norm(T["xyz"][2] - T["xyz"][30])]),
@@ -37,7 +43,8 @@ def _network(scalebar=False, control=False, prior=False):
 CASES = {"free network, minimal datum": dict(datum="minimal"),
          "free network, inner constraints": dict(datum="inner"),
          "scale bar (reduced points)": dict(kind={"scalebar": True}, datum="inner"),
-         "weighted and fixed control, camera prior": dict(kind={"control": True, "prior": True})}
+         "weighted and fixed control, camera prior": dict(kind={"control": True, "prior": True}),
+         "two cameras estimating different parameters": dict(kind={"two_cameras": True}, datum="minimal")}
 
 
 @pytest.mark.parametrize("case", list(CASES))
