@@ -26,6 +26,10 @@ from .triangulation import triangulate
 MIN_RESECT = 5
 #: polish the whole network whenever the number of oriented photos has grown by this factor
 POLISH_GROWTH = 2.0
+#: Levenberg-Marquardt steps of a polish while growing: the first removes the drift, a second
+#: moved the network by a thousandth of the first's cost decrease (grid-200, roma, jaicov) and
+#: the polish of the whole network at the end iterates to convergence anyway
+GROWTH_POLISH_STEPS = 1
 #: the fewest oriented photos worth a polish while growing
 MIN_POLISH_PHOTOS = 4
 #: share of a photo's marks of positioned points that must agree with its resection,
@@ -90,7 +94,7 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
                 min_share = LAST_MAJORITY
                 net.fail = {}
                 if with_polish:
-                    polish(net, obs, use, th_red, iterations=2)
+                    polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS)
                     th_red = adaptive_threshold(net, obs, use, th_max)
                 continue
             break
@@ -120,7 +124,7 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
             # (not when the batch oriented the last photos: the caller's polish follows at once)
             if with_polish and n_or >= MIN_POLISH_PHOTOS and n_or >= POLISH_GROWTH * net.polished \
                     and not net.oriented.all():
-                polish(net, obs, use, th_red, iterations=2)
+                polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS)
                 net.polished = n_or
                 th_red = adaptive_threshold(net, obs, use, th_max)
                 net.fail = {}  # what failed may work in the polished network

@@ -49,7 +49,7 @@ def choose_datum(obs: Observations, use: np.ndarray, th_red: np.ndarray, C: sp.c
     best = None
     report: dict = {}
     tried = 0
-    for i, j, n in pairs:
+    for k, (i, j, n) in enumerate(pairs):
         if best is not None and n < WEAK_PAIR_SHARE * best[0] and tried >= MIN_TRIED:
             break
         common, ma, mb, *_ = pair_vectors(obs, use, i, j)
@@ -65,8 +65,11 @@ def choose_datum(obs: Observations, use: np.ndarray, th_red: np.ndarray, C: sp.c
         score = pair_score(int(sol.inliers.sum()), sol.angle)
         if best is None or score > best[0]:
             best = (score, i, j, rep)
-        # a wide, well-filled pair ends the search early
-        if tried >= MAX_TRIED or (best[0] >= STOP_SHARE * n and tried >= STOP_EARLY_AFTER):
+        # a wide, well-filled pair ends the search early; and no later pair can score more than
+        # its common points (pair_score: the agreeing points times at most 1), so a best score
+        # that reaches the next pair's count cannot be beaten (the choice is the same)
+        if tried >= MAX_TRIED or (best[0] >= STOP_SHARE * n and tried >= STOP_EARLY_AFTER) \
+                or (k + 1 < len(pairs) and best[0] >= pairs[k + 1][2]):
             break
     return best, report
 

@@ -20,8 +20,13 @@ import numpy as np
 from ..geometry import rotation
 
 
-#: the iteration stops when no element changes by more than this (rad)
+#: the iteration stops when no element changes by more than this (rad), or when no element's
+#: Gauss-Newton step exceeds PRECISION_SHARE of its standard deviation: the datum model is
+#: polished with the network after it (the weights follow the moving robust scale, so the
+#: iteration converges only linearly: roma's pairs took 8-13 steps to 1e-9 rad, all but the
+#: first three or four far below a tenth of a sigma)
 STEP_TOL = 1e-9
+PRECISION_SHARE = 0.1
 #: [e_k]x of the three axes (3, 3, 3): the generators of the small rotations
 _AXES_X = rotation.skew(np.eye(3))
 
@@ -71,11 +76,27 @@ def _apply(M, N, x):
     return rotation.exp_so3(np.array([0.0, x[0], x[1]])) @ M, rotation.exp_so3(x[2:5]) @ N
 
 
-def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15):
+def below_precision(dx: np.ndarray, A: np.ndarray, wrr: float, n_weighted: float, share: float) -> bool:
+    """Whether every element of the step dx (5,) is below ``share`` times its
+    standard deviation ``s0 sqrt((A^-1)_kk)``, A the weighted normal matrix and
+    ``s0^2 = sum w r^2 / (n - 5)`` from the weighted squared residuals wrr of
+    n_weighted (sum of the weights) marks."""
+    try:
+        cof = np.diag(np.linalg.inv(A))
+    except np.linalg.LinAlgError:
+        return False
+    s0 = np.sqrt(wrr / max(n_weighted - 5.0, 1.0))
+    return bool(np.all(np.abs(dx) < share * s0 * np.sqrt(np.maximum(cof, 0.0))))
+
+
+def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15,
+                                precision: float = PRECISION_SHARE):
     """Refine (M, N) of a pair with base B from the reduced image vectors d1, d2.
 
     th: residual (reduced units, mm / c) beyond which a point is left out;
         the Huber constant follows the robust scale of the residuals.
+    precision: stop once no element of the Gauss-Newton step exceeds this share
+        of its standard deviation (0: only at STEP_TOL).
     Returns (M, N, B, ok)."""
     d1 = np.asarray(d1, float)
     d2 = np.asarray(d2, float)
@@ -96,6 +117,7 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
             return M, N, B, False
         if not np.all(np.isfinite(dx)):
             return M, N, B, False
+        settled = precision > 0 and below_precision(dx, A, float(np.sum(w * r * r)), float(np.sum(w)), precision)
         # step halving if the robust cost goes up
         cost0 = np.sum(w * r * r)
         for _ in range(6):
@@ -105,6 +127,6 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
                 break
             dx = dx / 2
         M, N = M1, N1
-        if np.max(np.abs(dx)) < STEP_TOL:
+        if settled or np.max(np.abs(dx)) < STEP_TOL:
             break
     return rotation.orthonormalise(M), rotation.orthonormalise(N), B, True

@@ -34,9 +34,13 @@ SCORE_POINTS = 128
 PREEMPT_POINTS = 24
 PREEMPT_KEEP = 8
 #: the best hypotheses are refined on at most this many marks of the photo (a random choice),
-#: until a step turns the photo by less than REFINE_TOL (rad): the growth polishes after it
+#: until a step turns the photo by less than REFINE_TOL (rad), or until no element of the
+#: step exceeds REFINE_PRECISION of its standard deviation: the growth polishes after it (with
+#: unmodelled distortion Gauss-Newton converges only linearly, by some 0.3 per step: camcal's
+#: photos took all 10 steps to 1e-8 rad, their last seven below a hundredth of a sigma)
 REFINE_POINTS = 200
 REFINE_TOL = 1e-8
+REFINE_PRECISION = 0.1
 #: runs of at least this many marks get their normal matrix by one BLAS product (run_grams)
 BLAS_RUN = 8
 #: hypotheses x scoring points evaluated at once (bounds the memory)
@@ -337,7 +341,8 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
             Rf = np.full((len(act), 3, 3), np.nan)
             X0f = np.full((len(act), 3), np.nan)
             Rf[k_], X0f[k_], _ = refine_many(Rs[cand[k_]], X0s[cand[k_]], np.searchsorted(k_, local[on]),
-                                             X[sel[on]], d[sel[on]], th[act[k_]], tol=REFINE_TOL)
+                                             X[sel[on]], d[sel[on]], th[act[k_]], tol=REFINE_TOL,
+                                             precision=REFINE_PRECISION)
             # judged on all marks of the photo
             p = np.einsum("nij,nj->ni", Rf[local], X[sel] - X0f[local])
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -398,12 +403,31 @@ def run_grams(A: np.ndarray, B: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     return out
 
 
-def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e-10):
+def _below_precision(dx: np.ndarray, A: np.ndarray, wrr: np.ndarray, n_marks: np.ndarray,
+                     share: float) -> np.ndarray:
+    """Per photo: whether every element of its step dx (k, 6) is below ``share``
+    times its standard deviation, ``s0 sqrt((A^-1)_ii)`` with A (k, 6, 6) the
+    weighted normal matrix and ``s0^2 = sum w r^2 / (2 n - 6)`` from the weighted
+    squared residuals wrr (k,) of its n_marks (k,) weighted marks."""
+    dof = np.maximum(2 * n_marks - 6, 1)
+    s0 = np.sqrt(wrr / dof)
+    try:
+        cof = np.einsum("kii->ki", np.linalg.inv(A))
+    except np.linalg.LinAlgError:
+        return np.zeros(len(dx), bool)
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(dx) < share * s0[:, None] * np.sqrt(np.maximum(cof, 0.0)), axis=1)
+
+
+def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e-10, precision: float = 0.0):
     """``refine`` for many photos at once: R (m,3,3), X0 (m,3) start poses,
     marks of photo[k] with object points X (n,3), image vectors d (n,3) and
     thresholds th (m,) per photo.  Each photo iterates, and stops, as it would
     alone: when its step turns it by less than tol (rad) and moves it by less
-    than tol times its distance from the origin.  Returns (R, X0, wt (n,))."""
+    than tol times its distance from the origin, or (``precision`` > 0) when
+    no element of its step exceeds ``precision`` times that element's
+    standard deviation (from the weighted residuals and the normal matrix).
+    Returns (R, X0, wt (n,))."""
     R = np.array(R, float)
     X0 = np.array(X0, float)
     m = len(R)
@@ -439,9 +463,11 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
         act = np.flatnonzero(live)
         A = Nm[act] + (1e-12 * np.trace(Nm[act], axis1=1, axis2=2))[:, None, None] * np.eye(6)
         dx = np.zeros((m, 6))
+        solved = act
         try:
             dx[act] = np.linalg.solve(A, g[act][:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
+            solved = act[:0]
             for k, a_ in enumerate(act):
                 try:
                     dx[a_] = np.linalg.solve(A[k], g[a_])
@@ -452,6 +478,9 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
         X0[act] = X0[act] + dx[act, 3:]
         conv = (np.linalg.norm(dx[:, :3], axis=1) < tol) & \
             (np.linalg.norm(dx[:, 3:], axis=1) < tol * (1 + np.linalg.norm(X0, axis=1)))
+        if precision > 0 and len(solved):
+            conv[solved] |= _below_precision(dx[solved], A, np.bincount(ph, wt * (rn * rn), minlength=m)[solved],
+                                             np.bincount(ph, wt > 0, minlength=m)[solved], precision)
         live &= ~conv
     R = rotation.orthonormalise(R)
     p = np.einsum("nij,nj->ni", R[photo], X - X0[photo])
