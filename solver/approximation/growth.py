@@ -30,6 +30,8 @@ POLISH_GROWTH = 2.0
 #: moved the network by a thousandth of the first's cost decrease (grid-200, roma, jaicov) and
 #: the polish of the whole network at the end iterates to convergence anyway
 GROWTH_POLISH_STEPS = 1
+#: points per photo of a polish while growing (polish.thin; the final polish works on POLISH_POINTS)
+GROWTH_POLISH_POINTS = 60
 #: the fewest oriented photos worth a polish while growing
 MIN_POLISH_PHOTOS = 4
 #: share of a photo's marks of positioned points that must agree with its resection,
@@ -94,7 +96,7 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
                 min_share = LAST_MAJORITY
                 net.fail = {}
                 if with_polish:
-                    polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS)
+                    polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS, per_photo=GROWTH_POLISH_POINTS)
                     th_red = adaptive_threshold(net, obs, use, th_max)
                 continue
             break
@@ -124,7 +126,7 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
             # (not when the batch oriented the last photos: the caller's polish follows at once)
             if with_polish and n_or >= MIN_POLISH_PHOTOS and n_or >= POLISH_GROWTH * net.polished \
                     and not net.oriented.all():
-                polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS)
+                polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS, per_photo=GROWTH_POLISH_POINTS)
                 net.polished = n_or
                 th_red = adaptive_threshold(net, obs, use, th_max)
                 net.fail = {}  # what failed may work in the polished network

@@ -381,13 +381,13 @@ class ReducedCameraSystem:
 
 
 def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 3,
-           with_interior: bool = True) -> bool:
+           with_interior: bool = True, per_photo: int = POLISH_POINTS) -> bool:
     """A few Levenberg-Marquardt steps on all oriented photos and known points
     at once (Huber weights): removes the drift a long chain of resections
     leaves in large blocks.  With ``with_interior`` the principal distance
     and the leading radial terms of the cameras that estimate them and have
     enough oriented photos are estimated too (lens.py; obs is reduced again
-    through them).  Updates net (and obs) in place; the damping
+    through them).  ``per_photo``: the points per photo it works on (thin).  Updates net (and obs) in place; the damping
     ``net.lam`` carries over to the next polish.  Returns whether it converged:
     its last accepted step lowered the robust cost by less than MIN_DECREASE."""
     cams = np.flatnonzero(net.oriented)
@@ -395,7 +395,7 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
         return False
     lam = net.lam
     full_use = use
-    use = thin(net, obs, use)
+    use = thin(net, obs, use, per_photo)
     thinned = int(use.sum()) < int(full_use.sum())
     interior = interior_unknowns(net, obs, use) if with_interior else None
     judge = None  # the key of the judgement of the interior terms still to be made

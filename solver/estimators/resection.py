@@ -27,6 +27,13 @@ HUBER_PER_THRESHOLD = 3.0
 CUT_THRESHOLDS = 3
 #: minimal sets (of three points) drawn per photo
 SAMPLES = 40
+#: adaptive RANSAC: the first FIRST_SAMPLES of them are solved and scored first; a photo whose
+#: best hypothesis then shows an inlier share that makes an all-inlier triple among them
+#: nearly sure (a miss less likely than MISS_CHANCE) needs no more, the others get the rest.
+#: The share is bounded from below by the MSAC score (every outlier scores th^2).  40 samples
+#: find an all-inlier triple at a share of 0.5 with the same confidence (0.995)
+FIRST_SAMPLES = 12
+MISS_CHANCE = 0.005
 #: the hypotheses of a photo are scored on at most this many of its marks (a random choice)
 SCORE_POINTS = 128
 #: preemptive scoring: every hypothesis on this many of the scoring marks first, then the
@@ -282,15 +289,7 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         nact = count[act]
         loc = sample_triples(nact, samples, g)
         loc[nact == 3] = np.arange(3)  # three points: the one triple
-        idx = order[bounds[act][:, None, None] + loc].reshape(-1, 3)
-        Rs, X0s, s_idx = p3p_grunert(X[idx], d[idx])
-        hyp = s_idx // samples  # index into act
-        if starts is not None:
-            extra = [(k, s_) for k, s_ in enumerate(starts[i] for i in act) if s_ is not None]
-            if extra:
-                Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
-                X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
-                hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
+        idx = order[bounds[act][:, None, None] + loc]  # (photos, samples, 3)
         # scoring points of each photo, in a random order: all of them, or SCORE_POINTS
         K = int(min(nact.max(), SCORE_POINTS))
         nmax = int(nact.max())
@@ -298,16 +297,38 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         valid = pick < nact[:, None]
         gi = order[np.minimum(bounds[act][:, None] + pick, len(order) - 1)] if len(order) else pick
         Xg, dg = X[gi], d[gi]
-        # preemptive MSAC: every hypothesis on the first PREEMPT_POINTS scoring points, the best
-        # PREEMPT_KEEP of each photo on all of them
-        score = _msac_scores(Rs, X0s, hyp, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS],
-                             valid[:, :PREEMPT_POINTS], th[act])
-        if K > PREEMPT_POINTS:
-            o = np.lexsort((score, hyp))
-            rank = np.arange(len(o)) - np.searchsorted(hyp[o], hyp[o])
-            top = o[rank < PREEMPT_KEEP]
-            score[:] = np.inf
-            score[top] = _msac_scores(Rs[top], X0s[top], hyp[top], Xg, dg, valid, th[act])
+        # the first samples of every photo (and the given starts), scored on all scoring points
+        n1 = min(samples, FIRST_SAMPLES)
+        Rs, X0s, s_idx = p3p_grunert(X[idx[:, :n1].reshape(-1, 3)], d[idx[:, :n1].reshape(-1, 3)])
+        hyp = s_idx // n1  # index into act
+        if starts is not None:
+            extra = [(k, s_) for k, s_ in enumerate(starts[i] for i in act) if s_ is not None]
+            if extra:
+                Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
+                X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
+                hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
+        score = _msac_scores(Rs, X0s, hyp, Xg, dg, valid, th[act])
+        # the photos not yet sure of an all-inlier triple: the rest of their samples, by preemptive
+        # MSAC (every hypothesis on the first PREEMPT_POINTS scoring points, the best PREEMPT_KEEP
+        # of each photo on all of them)
+        best_score = np.full(len(act), np.inf)
+        np.minimum.at(best_score, hyp, score)
+        share = np.clip(1.0 - best_score / (th[act] ** 2 * valid.sum(1)), 0.0, 1.0)
+        more = np.flatnonzero((1.0 - share ** 3) ** n1 > MISS_CHANCE)
+        if n1 < samples and len(more):
+            rest = idx[more, n1:].reshape(-1, 3)
+            R2, X02, s2 = p3p_grunert(X[rest], d[rest])
+            h2 = more[s2 // (samples - n1)]
+            sc2 = _msac_scores(R2, X02, h2, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS],
+                               valid[:, :PREEMPT_POINTS], th[act])
+            if K > PREEMPT_POINTS:
+                o = np.lexsort((sc2, h2))
+                rank = np.arange(len(o)) - np.searchsorted(h2[o], h2[o])
+                top = o[rank < PREEMPT_KEEP]
+                sc2[:] = np.inf
+                sc2[top] = _msac_scores(R2[top], X02[top], h2[top], Xg, dg, valid, th[act])
+            Rs, X0s = np.concatenate([Rs, R2]), np.concatenate([X0s, X02])
+            hyp, score = np.concatenate([hyp, h2]), np.concatenate([score, sc2])
         # per photo the best hypothesis, and the next of the two after it that is not the same
         o = np.lexsort((score, hyp))
         hs = hyp[o]
