@@ -7,7 +7,8 @@ points, robust to wrong marks, for 3-D and planar point sets alike.
    similarity of the two point triples).  All samples are solved at once
    (the quartics as batched companion-matrix eigenvalues).
 2. Every solution is scored on all points; the one with most marks within
-   the threshold wins (RANSAC).
+   the threshold wins (RANSAC; adaptive: a photo whose first few minimal
+   sets already make an all-inlier one nearly sure draws no more).
 3. Gauss-Newton on the collinearity equations with robust (Huber) weights
    refines it; marks beyond the threshold are reported as outliers.
 
@@ -48,6 +49,11 @@ PREEMPT_KEEP = 8
 REFINE_POINTS = 200
 REFINE_TOL = 1e-8
 REFINE_PRECISION = 0.1
+#: the next best hypothesis (another minimum, e.g. the mirror solution of a flat point set) is
+#: refined too only for photos whose best one leaves more than this share of their marks beyond
+#: the threshold: where it leaves fewer, the second converged to the same pose (camcal, roma,
+#: grid-200, ring36: the refined costs of the two agreed to 0.1 % wherever the second won)
+SECOND_BEYOND = 0.1
 #: runs of at least this many marks get their normal matrix by one BLAS product (run_grams)
 BLAS_RUN = 8
 #: hypotheses x scoring points evaluated at once (bounds the memory)
@@ -268,9 +274,10 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
     (n,3); th (m,) the inlier threshold of each photo (reduced units);
     starts: optional list of m (R, X0) or None, tried besides the minimal sets.
     Returns a Resection per photo (module docstring: minimal sets of three by
-    Grunert's solution, all of all photos solved at once, scored on up to
-    SCORE_POINTS marks of the photo (MSAC), the best one or two refined by
-    robust Gauss-Newton, all photos at once)."""
+    Grunert's solution, all of all photos solved at once, FIRST_SAMPLES of
+    them first and the rest only where needed, scored on up to SCORE_POINTS
+    marks of the photo (MSAC), the best one (and the next where the best
+    leaves many marks out) refined by robust Gauss-Newton, all photos at once)."""
     X = np.asarray(X, float)
     d = np.asarray(d, float)
     photo = np.asarray(photo, np.int64)
@@ -355,6 +362,9 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         costs, poses = [], []
         for cand in (best, second):
             ok_ = cand >= 0
+            if poses:  # the second only where the best one's pose leaves many marks beyond the threshold
+                beyond = np.bincount(local, poses[0][2] >= th[act][local], minlength=len(act))
+                ok_ &= beyond > SECOND_BEYOND * nact
             if not ok_.any():
                 continue
             on = ok_[local] & sub
