@@ -49,8 +49,10 @@ MIN_REFINE = 3
 REFINE_POINTS = 300
 REFINE_SEED = 11
 #: Gauss-Newton iterations of refine_poses: from a polished network its poses change by less
-#: than 1e-7 (rad, and relative) after the third (grid-200, camcal; roma converges in three)
+#: than 1e-7 (rad, and relative) after the third (grid-200, camcal; roma converges in three);
+#: a photo stops earlier once its step is below REFINE_PRECISION of its standard deviation
 REFINE_ITERATIONS = 3
+REFINE_PRECISION = 0.1
 
 
 def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.ndarray, th_red: np.ndarray,
@@ -155,7 +157,7 @@ def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.nd
         sub = rank < REFINE_POINTS
         idx, loc = idx[sub], loc[sub]
         R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, net.xyz[obs.point[idx]], obs.d[idx], th,
-                                iterations=iterations)
+                                iterations=iterations, precision=REFINE_PRECISION)
         ok = (np.bincount(loc, wt > 0, minlength=len(photos)) >= MIN_REFINE) & np.all(np.isfinite(R), (1, 2)) \
             & np.all(np.isfinite(X0), 1)
         net.R[photos[ok]], net.X0[photos[ok]] = R[ok], X0[ok]

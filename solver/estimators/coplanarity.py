@@ -406,6 +406,9 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
             top.append(t)
     sols = []
     for _, M, N, B, ev, src in top:
+        # a start that is already a refined solution (to 1e-2) would only converge to it again
+        if strict and any(_same_pose(M, N, B, s_.M, s_.N, s_.B) for s_ in sols):
+            continue
         if strict:
             M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
             if not ok:
