@@ -253,9 +253,10 @@ class ReducedCameraSystem:
         if Q:
             Wi = Ji * wt[:, None, None]  # (n,2,Q)
             self.Upi = G[:, :, 6:6 + Q]  # (mc,6,Q)
-            self.Uii = np.einsum("naq,nap->qp", Wi, Ji)
+            Wi2 = Wi.reshape(-1, Q)  # (2n, Q): the interior sums as BLAS products over all mark rows
+            self.Uii = Wi2.T @ Ji.reshape(-1, Q)
             self.Wi = P_[:, :, 4:].transpose(0, 2, 1)  # (npt,Q,3)
-            self.gi = np.einsum("naq,na->q", Wi, r) - prior_w * prior_off
+            self.gi = Wi2.T @ r.reshape(-1) - prior_w * prior_off
             self.prior_w = prior_w
             self.dUi = np.diag(self.Uii).copy()
             # per mark [Wi_j^T] beside W^T, for the reduced system's border
@@ -301,8 +302,8 @@ class ReducedCameraSystem:
             # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
             Spi = self.Upi - YWi
             Zi = self.Wi @ Vinv  # (npt, Q, 3)
-            Sii = Ui - np.einsum("jqa,jpa->qp", Zi, self.Wi)
-            rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
+            Sii = Ui - np.tensordot(Zi, self.Wi, axes=([0, 2], [0, 2]))
+            rhs_i = self.gi - np.tensordot(Zi, self.gx, axes=([0, 2], [0, 1]))
         b_all = np.concatenate([rhs.ravel(), rhs_i]) if Q else rhs.ravel()
         if self.dense:
             if not self.product:
