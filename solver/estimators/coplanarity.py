@@ -183,36 +183,44 @@ def rotations_from_a(a: np.ndarray) -> list:
     (equations 9-12) and the rank-one factorisation for m2 and n3.
 
     Returns up to four (M, N) pairs (both signs of a, both signs of m2, n3)."""
-    out = []
-    for sign in (1.0, -1.0):
-        A = sign * np.asarray(a, float).reshape(3, 3)
-        p, q, r = A
-        m33 = np.linalg.norm(r)
-        if m33 < 1e-6:  # photo 1 looks along the base: the form M = Ry Rz is singular
-            continue
-        n2 = -r / m33  # (11)
-        m31 = -float(p @ n2)  # (12-1)
-        m32 = -float(q @ n2)  # (12-2)
-        m3 = np.array([m31, m32, m33])
-        m3 /= np.linalg.norm(m3)
-        # A + m3 n2^T = m2 n3^T (rank one); m2 = (-sin k1, cos k1, 0) is orthogonal to m3
-        U, s, Vt = np.linalg.svd(A + np.outer(m3, n2))
-        for s2 in (1.0, -1.0):
-            m2 = s2 * U[:, 0]
-            n3 = s2 * Vt[0]
-            m2 = m2 - (m2 @ m3) * m3
-            n3 = n3 - (n3 @ n2) * n2
-            if np.linalg.norm(m2) < 1e-9 or np.linalg.norm(n3) < 1e-9:
-                continue
-            m2 /= np.linalg.norm(m2)
-            n3 /= np.linalg.norm(n3)
-            M = rotation.orthonormalise(np.array([np.cross(m2, m3), m2, m3]))
-            N = rotation.orthonormalise(np.array([np.cross(n2, n3), n2, n3]))
-            # the unique decomposition: M = Ry(phi1) Rz(kappa1) exactly
-            phi1, kappa1 = decompose_m(M)
-            M = rotation.ry(phi1) @ rotation.rz(kappa1)
-            out.append((M, N))
-    return out
+    M, N, _ = decompositions(np.asarray(a, float)[None])
+    return list(zip(M, N))
+
+
+def decompositions(a: np.ndarray):
+    """rotations_from_a for many coplanarity vectors a (k, 9) at once:
+    (M (K, 3, 3), N (K, 3, 3), the index into a of each), in the order of
+    a, then the sign of a, then the signs of m2 and n3."""
+    A = (np.asarray(a, float).reshape(-1, 1, 3, 3) * np.array([1.0, -1.0])[None, :, None, None]).reshape(-1, 3, 3)
+    src = np.repeat(np.arange(len(a)), 2)
+    p, q, r = A[:, 0], A[:, 1], A[:, 2]
+    m33 = np.linalg.norm(r, axis=1)
+    ok = m33 >= 1e-6  # else photo 1 looks along the base: the form M = Ry Rz is singular
+    A, src, p, q, r, m33 = A[ok], src[ok], p[ok], q[ok], r[ok], m33[ok]
+    n2 = -r / m33[:, None]  # (11)
+    m3 = np.stack([-np.sum(p * n2, 1), -np.sum(q * n2, 1), m33], 1)  # (12-1), (12-2)
+    m3 /= np.linalg.norm(m3, axis=1, keepdims=True)
+    # A + m3 n2^T = m2 n3^T (rank one); m2 = (-sin k1, cos k1, 0) is orthogonal to m3
+    U, _, Vt = np.linalg.svd(A + m3[:, :, None] * n2[:, None, :])
+    s2 = np.array([1.0, -1.0])[None, :, None]
+    m2 = (s2 * U[:, None, :, 0]).reshape(-1, 3)
+    n3 = (s2 * Vt[:, None, 0, :]).reshape(-1, 3)
+    m3, n2, src = np.repeat(m3, 2, 0), np.repeat(n2, 2, 0), np.repeat(src, 2)
+    m2 = m2 - np.sum(m2 * m3, 1, keepdims=True) * m3
+    n3 = n3 - np.sum(n3 * n2, 1, keepdims=True) * n2
+    l2, l3 = np.linalg.norm(m2, axis=1), np.linalg.norm(n3, axis=1)
+    ok = (l2 >= 1e-9) & (l3 >= 1e-9)
+    m2, n3, m3, n2, src = m2[ok] / l2[ok, None], n3[ok] / l3[ok, None], m3[ok], n2[ok], src[ok]
+    M = rotation.orthonormalise(np.stack([np.cross(m2, m3), m2, m3], 1))
+    N = rotation.orthonormalise(np.stack([np.cross(n2, n3), n2, n3], 1))
+    # the unique decomposition: M = Ry(phi1) Rz(kappa1) exactly (rows as in decompose_m)
+    phi1 = np.arctan2(-M[:, 0, 2], M[:, 2, 2])
+    kappa1 = np.arctan2(-M[:, 1, 0], M[:, 1, 1])
+    c1, s1, ck, sk = np.cos(phi1), np.sin(phi1), np.cos(kappa1), np.sin(kappa1)
+    zero = np.zeros_like(c1)
+    M = np.stack([np.stack([c1 * ck, c1 * sk, -s1], 1), np.stack([-sk, ck, zero], 1),
+                  np.stack([s1 * ck, s1 * sk, c1], 1)], 1)
+    return M, N, src
 
 
 def decompose_m(M: np.ndarray):
@@ -290,6 +298,34 @@ def choose_base_sign(M, N, d1, d2):
     pos = np.mean((l1 > 0) & (l2 > 0))
     neg = np.mean((l1 < 0) & (l2 < 0))  # flipping B flips both depths
     return (1.0, float(pos)) if pos >= neg else (-1.0, float(neg))
+
+
+def base_signs(Ms, Ns, d1, d2):
+    """choose_base_sign for K candidates (Ms, Ns (K, 3, 3)) at once: the signs
+    (K,) and the shares of points then in front of both photos (K,)."""
+    r1 = np.einsum("nj,kij->kni", d1, Ms)
+    r2 = np.einsum("nj,kij->kni", d2, Ns)
+    a11 = np.sum(r1 * r1, 2)
+    a22 = np.sum(r2 * r2, 2)
+    a12 = -np.sum(r1 * r2, 2)
+    b1 = r1 @ BASE
+    b2 = -(r2 @ BASE)
+    det = a11 * a22 - a12 * a12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = (a22 * b1 - a12 * b2) / det
+        l2 = (a11 * b2 - a12 * b1) / det
+    pos = np.mean((l1 > 0) & (l2 > 0), 1)
+    neg = np.mean((l1 < 0) & (l2 < 0), 1)  # flipping B flips both depths
+    return np.where(pos >= neg, 1.0, -1.0), np.maximum(pos, neg)
+
+
+def sampson_many(E, d1, d2):
+    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3) (as sampson_residuals)."""
+    g1 = d2 @ E.transpose(0, 2, 1)  # d/d(x1)
+    g2 = d1 @ E  # d/d(x2)
+    e = np.sum(g1 * d1, 2)
+    den = np.sqrt(g1[..., 0] ** 2 + g1[..., 1] ** 2 + g2[..., 0] ** 2 + g2[..., 1] ** 2)
+    return e / np.maximum(den, 1e-15)
 
 
 def sampson_residuals(M, N, B, d1, d2) -> np.ndarray:
@@ -386,17 +422,18 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
         for a in null_space_search(V, k):
             candidates.append((a, np.nan, f"null-space search ({k} small eigenvalues)"))
 
-    # every decomposition of every candidate, judged first by its linear residuals
+    # every decomposition of every candidate, judged first by its linear residuals (all at once)
+    Ms, Ns, which = decompositions(np.array([a for a, _, _ in candidates]))
+    signs, fronts = base_signs(Ms, Ns, d1, d2)
+    on = np.flatnonzero(fronts >= 0.5)
     lin = []
-    for a, ev, src in candidates:
-        for M, N in rotations_from_a(a):
-            sign, front = choose_base_sign(M, N, d1, d2)
-            if front < 0.5:
-                continue
-            B = sign * BASE
-            res = sampson_residuals(M, N, B, d1, d2)
-            rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
-            lin.append((rms / front, M, N, B, ev, src))
+    if len(on):
+        Bs = signs[on, None] * BASE
+        Es = np.einsum("kji,kjl,klm->kim", Ms[on], rotation.skew(Bs), Ns[on])  # M^T [B]x N
+        rms = np.sqrt(np.median(sampson_many(Es, d1, d2) ** 2, axis=1)) * 1.4826
+        for k, o in enumerate(on):
+            _, ev, src = candidates[which[o]]
+            lin.append((float(rms[k]) / fronts[o], Ms[o], Ns[o], Bs[k], ev, src))
     lin.sort(key=lambda t: t[0])
     # the model turned by 180 degrees about its base is the same relative orientation
     # (the same E, the same residuals): refined once
