@@ -267,6 +267,21 @@ def _msac_scores(Rs, X0s, hyp_photo, Xp, dp, valid, th):
     return score
 
 
+def _preemptive_msac(Rs, X0s, hyp, Xg, dg, valid, th):
+    """Preemptive MSAC (_msac_scores): every hypothesis on the first PREEMPT_POINTS
+    scoring points, the best PREEMPT_KEEP of each photo on all of them (the
+    others score inf)."""
+    if Xg.shape[1] <= PREEMPT_POINTS:
+        return _msac_scores(Rs, X0s, hyp, Xg, dg, valid, th)
+    score = _msac_scores(Rs, X0s, hyp, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS], valid[:, :PREEMPT_POINTS], th)
+    o = np.lexsort((score, hyp))
+    rank = np.arange(len(o)) - np.searchsorted(hyp[o], hyp[o])
+    top = o[rank < PREEMPT_KEEP]
+    score[:] = np.inf
+    score[top] = _msac_scores(Rs[top], X0s[top], hyp[top], Xg, dg, valid, th)
+    return score
+
+
 def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray, *, rng=0,
                 samples: int = SAMPLES, min_points: int = 4, starts=None) -> list:
     """Robust space resection of m photos at once: the marks k of photo[k]
@@ -314,10 +329,8 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
                 Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
                 X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
                 hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
-        score = _msac_scores(Rs, X0s, hyp, Xg, dg, valid, th[act])
-        # the photos not yet sure of an all-inlier triple: the rest of their samples, by preemptive
-        # MSAC (every hypothesis on the first PREEMPT_POINTS scoring points, the best PREEMPT_KEEP
-        # of each photo on all of them)
+        score = _preemptive_msac(Rs, X0s, hyp, Xg, dg, valid, th[act])
+        # the photos not yet sure of an all-inlier triple: the rest of their samples
         best_score = np.full(len(act), np.inf)
         np.minimum.at(best_score, hyp, score)
         share = np.clip(1.0 - best_score / (th[act] ** 2 * valid.sum(1)), 0.0, 1.0)
@@ -326,14 +339,7 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
             rest = idx[more, n1:].reshape(-1, 3)
             R2, X02, s2 = p3p_grunert(X[rest], d[rest])
             h2 = more[s2 // (samples - n1)]
-            sc2 = _msac_scores(R2, X02, h2, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS],
-                               valid[:, :PREEMPT_POINTS], th[act])
-            if K > PREEMPT_POINTS:
-                o = np.lexsort((sc2, h2))
-                rank = np.arange(len(o)) - np.searchsorted(h2[o], h2[o])
-                top = o[rank < PREEMPT_KEEP]
-                sc2[:] = np.inf
-                sc2[top] = _msac_scores(R2[top], X02[top], h2[top], Xg, dg, valid, th[act])
+            sc2 = _preemptive_msac(R2, X02, h2, Xg, dg, valid, th[act])
             Rs, X0s = np.concatenate([Rs, R2]), np.concatenate([X0s, X02])
             hyp, score = np.concatenate([hyp, h2]), np.concatenate([score, sc2])
         # per photo the best hypothesis, and the next of the two after it that is not the same
