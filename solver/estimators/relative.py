@@ -93,6 +93,7 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
     d1 = np.asarray(d1, float)
     d2 = np.asarray(d2, float)
     B = np.asarray(B, float)
+    share = 1.0  # of the Gauss-Newton step tried first
     for it in range(iterations):
         r, J = _sampson_jacobian(M, N, B, d1, d2)
         a = np.abs(r)
@@ -110,15 +111,18 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
         if not np.all(np.isfinite(dx)):
             return M, N, B, False
         settled = precision > 0 and below_precision(dx, A, float(np.sum(w * r * r)), float(np.sum(w)), precision)
-        # step halving if the robust cost goes up
+        # step halving if the robust cost goes up, from twice the share of the step that went last
+        # (far from the solution the Gauss-Newton step overshoots by a similar factor each time)
         cost0 = np.sum(w * r * r)
+        step = share * dx
         for _ in range(6):
-            M1, N1 = _apply(M, N, dx)
+            M1, N1 = _apply(M, N, step)
             r1 = sampson_many(_essential(M1, N1, B)[None], d1, d2)[0]
             if np.sum(w * r1 * r1) <= cost0 * (1 + 1e-12):
                 break
-            dx = dx / 2
+            step = step / 2
         M, N = M1, N1
-        if settled or np.max(np.abs(dx)) < STEP_TOL:
+        share = min(1.0, 2.0 * float(np.max(np.abs(step)) / max(np.max(np.abs(dx)), 1e-300)))
+        if settled or np.max(np.abs(step)) < STEP_TOL:
             break
     return rotation.orthonormalise(M), rotation.orthonormalise(N), B, True
