@@ -152,7 +152,8 @@ def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.nd
         loc = np.repeat(np.arange(len(photos)), [len(s_) for s_ in sels])
         # up to REFINE_POINTS marks of each photo (a repeatable random choice) determine its pose
         rank = np.empty(len(idx), np.int64)
-        o = np.lexsort((np.random.default_rng(REFINE_SEED).random(len(idx)), loc))
+        # (by photo, then at random: one float key, loc + a number in [0, 1), sorts as the two would)
+        o = np.argsort(loc + np.random.default_rng(REFINE_SEED).random(len(idx)), kind="stable")
         rank[o] = np.arange(len(idx)) - np.searchsorted(loc, loc[o])
         sub = rank < REFINE_POINTS
         idx, loc = idx[sub], loc[sub]

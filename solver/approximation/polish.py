@@ -110,7 +110,8 @@ def thin(net: Network, obs: Observations, use: np.ndarray, per_photo: int = POLI
     g = np.random.default_rng(THIN_SEED)
     prio = rays + g.random(obs.P.n_points)
     ph = obs.photo[live]
-    order = np.lexsort((-prio[obs.point[live]], ph))
+    # by photo, then most rays first (one float key: prio < rays + 1 <= its bound)
+    order = np.argsort(ph * (float(rays.max()) + 2.0) - prio[obs.point[live]], kind="stable")
     phs = ph[order]
     first = np.searchsorted(phs, phs, side="left")
     rank = np.arange(len(order)) - first
@@ -122,7 +123,7 @@ def thin(net: Network, obs: Observations, use: np.ndarray, per_photo: int = POLI
     many = np.flatnonzero(keep & (rays[obs.point] > POLISH_RAYS))
     if len(many):
         pr = g.random(len(many))
-        o2 = np.lexsort((pr, obs.point[many]))
+        o2 = np.argsort(obs.point[many] + pr, kind="stable")  # by point, then at random
         pts = obs.point[many][o2]
         first2 = np.searchsorted(pts, pts, side="left")
         keep[many[o2[(np.arange(len(o2)) - first2) >= POLISH_RAYS]]] = False

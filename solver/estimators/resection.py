@@ -362,7 +362,7 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         # the refinement works on up to REFINE_POINTS marks of each photo (a random choice)
         rank = np.empty(len(sel), np.int64)
         first_m = np.repeat(np.r_[0, np.cumsum(nact)[:-1]], nact)
-        o2 = np.lexsort((g.random(len(sel)), local))
+        o2 = np.argsort(local + g.random(len(sel)), kind="stable")  # by photo, then at random
         rank[o2] = np.arange(len(sel)) - first_m
         sub = rank < REFINE_POINTS
         costs, poses = [], []
