@@ -122,7 +122,8 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
             new.append(int(i))
         if new:
             added += len(new)
-            pts = np.unique(obs.point[use & np.isin(obs.photo, new)])
+            marks = np.concatenate([obs.on(i, use) for i in new])  # (the new photos' marks alone)
+            pts = np.unique(obs.point[marks])
             triangulate(net, obs, use, th_red, points=pts)
             n_or = int(net.oriented.sum())
             # (not when the batch oriented the last photos: the caller's polish follows at once)

@@ -119,16 +119,25 @@ def p3p_grunert(X: np.ndarray, d: np.ndarray):
     depth = np.stack([s1, u * s1, v * s1], 1)  # (K, 3)
     Pc = j[s_idx] * depth[:, :, None]  # points in the camera frame
     Xo = X[s_idx]
-    # camera = R (object - X0): fit the rigid motion object -> camera (Arun, batched)
-    mo = Xo.mean(1, keepdims=True)
-    mc = Pc.mean(1, keepdims=True)
-    H = np.einsum("kni,knj->kij", Xo - mo, Pc - mc)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.sign(np.linalg.det(np.einsum("kji,klj->kil", Vt, U)))
-    Vt[:, 2, :] *= D[:, None]
-    R = np.einsum("kji,klj->kil", Vt, U)  # V U^T
-    X0 = mo[:, 0] - np.einsum("kji,kj->ki", R, mc[:, 0])  # X0 = mo - R^T mc
+    # camera = R (object - X0): the rigid motion object -> camera.  The two triangles are
+    # congruent (the depths solve the distances exactly), so the rotation is that of their
+    # frames (first side, normal, their cross product), R = Fc^T Fo (no SVD)
+    Fo, Fc = _triangle_frame(Xo), _triangle_frame(Pc)
+    R = np.einsum("kji,kjl->kil", Fc, Fo)
+    mo = Xo.mean(1)
+    X0 = mo - np.einsum("kji,kj->ki", R, Pc.mean(1))  # X0 = mo - R^T mc
     return R, X0, s_idx
+
+
+def _triangle_frame(P: np.ndarray) -> np.ndarray:
+    """Orthonormal frames (k, 3, 3) of triangles P (k, 3, 3) (rows: the unit first
+    side, the unit normal's cross product with it, the unit normal)."""
+    e1 = P[:, 1] - P[:, 0]
+    e3 = np.cross(e1, P[:, 2] - P[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e1 = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
+        e3 = e3 / np.linalg.norm(e3, axis=1, keepdims=True)
+    return np.stack([e1, np.cross(e3, e1), e3], 1)
 
 
 def reprojection(R, X0, X, d):
