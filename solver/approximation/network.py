@@ -143,9 +143,11 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         grow(net, obs, use, th_grow)
         settled = False
     th_fin = final_threshold(net, obs, use, th_grow)
-    triangulate(net, obs, use, th_fin)
     if not settled:  # (a polish that converged, with the same interior and photos, would only repeat itself)
+        triangulate(net, obs, use, th_fin)
         polish(net, obs, use, th_fin, iterations=2)
+    # (else the resections of refine_poses, robust at th_fin, start from the points at th_work;
+    # it intersects them all again at th_fin)
     refine_poses(net, obs, use, th_fin)
     far = far_marks(net, obs, use, th_fin)
     screened.update(far)
