@@ -21,7 +21,8 @@ PRIOR_PRINCIPAL_POINT, PRIOR_RADIAL) steadies the rest.
 
 :func:`fit_radial` is the older, simpler step: k1, k2 fitted to the residuals
 of the finished network (linear least squares in the image frame, mm,
-relative to the principal point), for cameras the polish did not reach.
+relative to the principal point), for cameras the polish did not reach
+(:func:`radial_unfitted`).
 """
 from __future__ import annotations
 
@@ -181,15 +182,29 @@ def interior_unknowns(net: Network, obs: Observations, use: np.ndarray) -> Inter
     return InteriorUnknowns(a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2], a[:, 3], a[:, 4], a[:, 5])
 
 
-def fit_radial(net: Network, obs: Observations, inl: np.ndarray) -> tuple[np.ndarray, bool]:
-    """First values of k1, k2 for cameras that estimate them, from the
-    residuals of the marks ``inl`` of the oriented network (linear least
-    squares).  Returns (new params, whether any changed)."""
+def radial_unfitted(net: Network, obs: Observations) -> list:
+    """The cameras that estimate k1 or k2 but whose k1 the polish did not
+    estimate (net.interior_judged): those fit_radial is for.  (Where the
+    polish estimated k1, a fit to the residuals of its converged network
+    finds nothing: on camcal, roma, jaicov, grid-200, ring36 and the
+    fingerprint and lens-table networks it never changed a value.)"""
+    done = set()
+    if net.interior_judged is not None:
+        (_, terms), keep = net.interior_judged
+        done = {cam for (cam, par), k in zip(terms, keep) if k and par == PARAM_INDEX["k1"]}
+    return [k for k, cam in enumerate(obs.P.cameras)
+            if k not in done and any(nm in cam.estimate for nm in ("k1", "k2"))]
+
+
+def fit_radial(net: Network, obs: Observations, inl: np.ndarray, cameras=None) -> tuple[np.ndarray, bool]:
+    """First values of k1, k2 for cameras that estimate them (of ``cameras``,
+    default all), from the residuals of the marks ``inl`` of the oriented
+    network (linear least squares).  Returns (new params, whether any changed)."""
     params = obs.params.copy()
     changed = False
     for k, cam in enumerate(obs.P.cameras):
         names = [nm for nm in ("k1", "k2") if nm in cam.estimate]
-        if not names:
+        if not names or (cameras is not None and k not in cameras):
             continue
         sel = np.flatnonzero(inl & (obs.cam == k) & net.oriented[obs.photo] & net.known[obs.point])
         if len(sel) < MIN_FIT_MARKS:

@@ -31,8 +31,8 @@ procedure, step by step.  Each step lives in its own module of this package.
    system, on a thinned set of points) remove the drift a chain of
    resections leaves in large blocks (polish.py); the working threshold
    follows the network's residuals (screening.py).  The radial distortion of
-   cameras that estimate k1 gets a first value from the residuals
-   (lens.py); marks whose residuals stay far beyond the rest are screened
+   cameras that estimate k1 but that the polish did not reach gets a first
+   value from the residuals (lens.py); marks whose residuals stay far beyond the rest are screened
    out and reported, as are both marks of a two-ray point whose rays miss
    each other (screening.py).
 5. The frame: control, else the user frame, else a stated arbitrary frame
@@ -51,7 +51,7 @@ from ..result import Result, empty_result
 from . import feasibility, frame
 from .control import control_start, orient_leftovers
 from .growth import grow, refine_poses
-from .lens import fit_radial
+from .lens import fit_radial, radial_unfitted
 from .models import common_counts, connect_by_models, covisibility
 from .observations import Observations
 from .polish import polish
@@ -132,7 +132,9 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     settled = polish(net, obs, use, th_work, iterations=6)
     th_work = adaptive_threshold(net, obs, use, th_grow)
     triangulate(net, obs, use, th_work)
-    new_params, changed = fit_radial(net, obs, inliers(net, obs, use, th_work))
+    unfitted = radial_unfitted(net, obs)
+    new_params, changed = fit_radial(net, obs, inliers(net, obs, use, th_work), unfitted) if unfitted \
+        else (obs.params, False)
     if changed:
         obs.set_params(new_params)
         th_grow = obs.growth_threshold(GROW_FRACTION)
