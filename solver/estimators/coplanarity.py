@@ -319,15 +319,6 @@ def base_signs(Ms, Ns, d1, d2):
     return np.where(pos >= neg, 1.0, -1.0), np.maximum(pos, neg)
 
 
-def sampson_many(E, d1, d2):
-    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3) (as sampson_residuals)."""
-    g1 = d2 @ E.transpose(0, 2, 1)  # d/d(x1)
-    g2 = d1 @ E  # d/d(x2)
-    e = np.sum(g1 * d1, 2)
-    den = np.sqrt(g1[..., 0] ** 2 + g1[..., 1] ** 2 + g2[..., 0] ** 2 + g2[..., 1] ** 2)
-    return e / np.maximum(den, 1e-15)
-
-
 def sampson_residuals(M, N, B, d1, d2) -> np.ndarray:
     """Coplanarity residuals as image distances (units of the reduced
     coordinates, i.e. mm / c): the first-order (Sampson) distance of the two
@@ -392,7 +383,7 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
     relative orientation (when ``strict``), best first; empty when the pair
     gives no model (``message`` says why).
     """
-    from .relative import strict_relative_orientation
+    from .relative import sampson_many, strict_relative_orientation
 
     d1 = np.asarray(d1, float)
     d2 = np.asarray(d2, float)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import rotation
-from .coplanarity import sampson_many
 
 
 #: the iteration stops when no element changes by more than this (rad), or when no element's
@@ -37,6 +36,15 @@ def _essential(M, N, B):
     b = B
     Bx = np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
     return M.T @ Bx @ N
+
+
+def sampson_many(E, d1, d2):
+    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3) (as coplanarity.sampson_residuals)."""
+    g1 = d2 @ E.transpose(0, 2, 1)  # d/d(x1)
+    g2 = d1 @ E  # d/d(x2)
+    e = np.sum(g1 * d1, 2)
+    den = np.sqrt(g1[..., 0] ** 2 + g1[..., 1] ** 2 + g2[..., 0] ** 2 + g2[..., 1] ** 2)
+    return e / np.maximum(den, 1e-15)
 
 
 def _sampson_jacobian(M, N, B, d1, d2):
