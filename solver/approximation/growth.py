@@ -26,6 +26,12 @@ from .triangulation import triangulate
 MIN_RESECT = 5
 #: polish the whole network whenever the number of oriented photos has grown by this factor
 POLISH_GROWTH = 2.0
+#: Levenberg-Marquardt steps of a polish while growing: the first removes the drift, a second
+#: moved the network by a thousandth of the first's cost decrease (grid-200, roma, jaicov) and
+#: the polish of the whole network at the end iterates to convergence anyway
+GROWTH_POLISH_STEPS = 1
+#: points per photo of a polish while growing (polish.thin; the final polish works on POLISH_POINTS)
+GROWTH_POLISH_POINTS = 60
 #: the fewest oriented photos worth a polish while growing
 MIN_POLISH_PHOTOS = 4
 #: share of a photo's marks of positioned points that must agree with its resection,
@@ -43,8 +49,10 @@ MIN_REFINE = 3
 REFINE_POINTS = 300
 REFINE_SEED = 11
 #: Gauss-Newton iterations of refine_poses: from a polished network its poses change by less
-#: than 1e-7 (rad, and relative) after the third (grid-200, camcal; roma converges in three)
+#: than 1e-7 (rad, and relative) after the third (grid-200, camcal; roma converges in three);
+#: a photo stops earlier once its step is below REFINE_PRECISION of its standard deviation
 REFINE_ITERATIONS = 3
+REFINE_PRECISION = 0.1
 
 
 def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.ndarray, th_red: np.ndarray,
@@ -90,7 +98,7 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
                 min_share = LAST_MAJORITY
                 net.fail = {}
                 if with_polish:
-                    polish(net, obs, use, th_red, iterations=2)
+                    polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS, per_photo=GROWTH_POLISH_POINTS)
                     th_red = adaptive_threshold(net, obs, use, th_max)
                 continue
             break
@@ -114,13 +122,14 @@ def grow(net: Network, obs: Observations, use: np.ndarray, th_max: np.ndarray, l
             new.append(int(i))
         if new:
             added += len(new)
-            pts = np.unique(obs.point[use & np.isin(obs.photo, new)])
+            marks = np.concatenate([obs.on(i, use) for i in new])  # (the new photos' marks alone)
+            pts = np.unique(obs.point[marks])
             triangulate(net, obs, use, th_red, points=pts)
             n_or = int(net.oriented.sum())
             # (not when the batch oriented the last photos: the caller's polish follows at once)
             if with_polish and n_or >= MIN_POLISH_PHOTOS and n_or >= POLISH_GROWTH * net.polished \
                     and not net.oriented.all():
-                polish(net, obs, use, th_red, iterations=2)
+                polish(net, obs, use, th_red, iterations=GROWTH_POLISH_STEPS, per_photo=GROWTH_POLISH_POINTS)
                 net.polished = n_or
                 th_red = adaptive_threshold(net, obs, use, th_max)
                 net.fail = {}  # what failed may work in the polished network
@@ -144,12 +153,13 @@ def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.nd
         loc = np.repeat(np.arange(len(photos)), [len(s_) for s_ in sels])
         # up to REFINE_POINTS marks of each photo (a repeatable random choice) determine its pose
         rank = np.empty(len(idx), np.int64)
-        o = np.lexsort((np.random.default_rng(REFINE_SEED).random(len(idx)), loc))
+        # (by photo, then at random: one float key, loc + a number in [0, 1), sorts as the two would)
+        o = np.argsort(loc + np.random.default_rng(REFINE_SEED).random(len(idx)), kind="stable")
         rank[o] = np.arange(len(idx)) - np.searchsorted(loc, loc[o])
         sub = rank < REFINE_POINTS
         idx, loc = idx[sub], loc[sub]
         R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, net.xyz[obs.point[idx]], obs.d[idx], th,
-                                iterations=iterations)
+                                iterations=iterations, precision=REFINE_PRECISION)
         ok = (np.bincount(loc, wt > 0, minlength=len(photos)) >= MIN_REFINE) & np.all(np.isfinite(R), (1, 2)) \
             & np.all(np.isfinite(X0), 1)
         net.R[photos[ok]], net.X0[photos[ok]] = R[ok], X0[ok]

@@ -110,7 +110,8 @@ def thin(net: Network, obs: Observations, use: np.ndarray, per_photo: int = POLI
     g = np.random.default_rng(THIN_SEED)
     prio = rays + g.random(obs.P.n_points)
     ph = obs.photo[live]
-    order = np.lexsort((-prio[obs.point[live]], ph))
+    # by photo, then most rays first (one float key: prio < rays + 1 <= its bound)
+    order = np.argsort(ph * (float(rays.max()) + 2.0) - prio[obs.point[live]], kind="stable")
     phs = ph[order]
     first = np.searchsorted(phs, phs, side="left")
     rank = np.arange(len(order)) - first
@@ -122,7 +123,7 @@ def thin(net: Network, obs: Observations, use: np.ndarray, per_photo: int = POLI
     many = np.flatnonzero(keep & (rays[obs.point] > POLISH_RAYS))
     if len(many):
         pr = g.random(len(many))
-        o2 = np.lexsort((pr, obs.point[many]))
+        o2 = np.argsort(obs.point[many] + pr, kind="stable")  # by point, then at random
         pts = obs.point[many][o2]
         first2 = np.searchsorted(pts, pts, side="left")
         keep[many[o2[(np.arange(len(o2)) - first2) >= POLISH_RAYS]]] = False
@@ -253,9 +254,10 @@ class ReducedCameraSystem:
         if Q:
             Wi = Ji * wt[:, None, None]  # (n,2,Q)
             self.Upi = G[:, :, 6:6 + Q]  # (mc,6,Q)
-            self.Uii = np.einsum("naq,nap->qp", Wi, Ji)
+            Wi2 = Wi.reshape(-1, Q)  # (2n, Q): the interior sums as BLAS products over all mark rows
+            self.Uii = Wi2.T @ Ji.reshape(-1, Q)
             self.Wi = P_[:, :, 4:].transpose(0, 2, 1)  # (npt,Q,3)
-            self.gi = np.einsum("naq,na->q", Wi, r) - prior_w * prior_off
+            self.gi = Wi2.T @ r.reshape(-1) - prior_w * prior_off
             self.prior_w = prior_w
             self.dUi = np.diag(self.Uii).copy()
             # per mark [Wi_j^T] beside W^T, for the reduced system's border
@@ -301,8 +303,8 @@ class ReducedCameraSystem:
             # S_pi = U_pi - sum over marks Y_k Wi_j^T;  S_ii = U_ii - sum over points Wi_j V_j^-1 Wi_j^T
             Spi = self.Upi - YWi
             Zi = self.Wi @ Vinv  # (npt, Q, 3)
-            Sii = Ui - np.einsum("jqa,jpa->qp", Zi, self.Wi)
-            rhs_i = self.gi - np.einsum("jqa,ja->q", Zi, self.gx)
+            Sii = Ui - np.tensordot(Zi, self.Wi, axes=([0, 2], [0, 2]))
+            rhs_i = self.gi - np.tensordot(Zi, self.gx, axes=([0, 2], [0, 1]))
         b_all = np.concatenate([rhs.ravel(), rhs_i]) if Q else rhs.ravel()
         if self.dense:
             if not self.product:
@@ -381,13 +383,13 @@ class ReducedCameraSystem:
 
 
 def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray, iterations: int = 3,
-           with_interior: bool = True) -> bool:
+           with_interior: bool = True, per_photo: int = POLISH_POINTS) -> bool:
     """A few Levenberg-Marquardt steps on all oriented photos and known points
     at once (Huber weights): removes the drift a long chain of resections
     leaves in large blocks.  With ``with_interior`` the principal distance
     and the leading radial terms of the cameras that estimate them and have
     enough oriented photos are estimated too (lens.py; obs is reduced again
-    through them).  Updates net (and obs) in place; the damping
+    through them).  ``per_photo``: the points per photo it works on (thin).  Updates net (and obs) in place; the damping
     ``net.lam`` carries over to the next polish.  Returns whether it converged:
     its last accepted step lowered the robust cost by less than MIN_DECREASE."""
     cams = np.flatnonzero(net.oriented)
@@ -395,7 +397,7 @@ def polish(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
         return False
     lam = net.lam
     full_use = use
-    use = thin(net, obs, use)
+    use = thin(net, obs, use, per_photo)
     thinned = int(use.sum()) < int(full_use.sum())
     interior = interior_unknowns(net, obs, use) if with_interior else None
     judge = None  # the key of the judgement of the interior terms still to be made

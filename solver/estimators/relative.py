@@ -20,8 +20,13 @@ import numpy as np
 from ..geometry import rotation
 
 
-#: the iteration stops when no element changes by more than this (rad)
+#: the iteration stops when no element changes by more than this (rad), or when no element's
+#: Gauss-Newton step exceeds PRECISION_SHARE of its standard deviation: the datum model is
+#: polished with the network after it (the weights follow the moving robust scale, so the
+#: iteration converges only linearly: roma's pairs took 8-13 steps to 1e-9 rad, all but the
+#: first three or four far below a tenth of a sigma)
 STEP_TOL = 1e-9
+PRECISION_SHARE = 0.1
 #: [e_k]x of the three axes (3, 3, 3): the generators of the small rotations
 _AXES_X = rotation.skew(np.eye(3))
 
@@ -33,8 +38,8 @@ def _essential(M, N, B):
     return M.T @ Bx @ N
 
 
-def _sampson_many(E, d1, d2):
-    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3)."""
+def sampson_many(E, d1, d2):
+    """Sampson residuals (k, n) of the pairs for k matrices E (k, 3, 3) (as coplanarity.sampson_residuals)."""
     g1 = d2 @ E.transpose(0, 2, 1)  # d/d(x1)
     g2 = d1 @ E  # d/d(x2)
     e = np.sum(g1 * d1, 2)
@@ -71,15 +76,32 @@ def _apply(M, N, x):
     return rotation.exp_so3(np.array([0.0, x[0], x[1]])) @ M, rotation.exp_so3(x[2:5]) @ N
 
 
-def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15):
+def below_precision(dx: np.ndarray, A: np.ndarray, wrr: float, n_weighted: float, share: float) -> bool:
+    """Whether every element of the step dx (5,) is below ``share`` times its
+    standard deviation ``s0 sqrt((A^-1)_kk)``, A the weighted normal matrix and
+    ``s0^2 = sum w r^2 / (n - 5)`` from the weighted squared residuals wrr of
+    n_weighted (sum of the weights) marks."""
+    try:
+        cof = np.diag(np.linalg.inv(A))
+    except np.linalg.LinAlgError:
+        return False
+    s0 = np.sqrt(wrr / max(n_weighted - 5.0, 1.0))
+    return bool(np.all(np.abs(dx) < share * s0 * np.sqrt(np.maximum(cof, 0.0))))
+
+
+def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations: int = 15,
+                                precision: float = PRECISION_SHARE):
     """Refine (M, N) of a pair with base B from the reduced image vectors d1, d2.
 
     th: residual (reduced units, mm / c) beyond which a point is left out;
         the Huber constant follows the robust scale of the residuals.
+    precision: stop once no element of the Gauss-Newton step exceeds this share
+        of its standard deviation (0: only at STEP_TOL).
     Returns (M, N, B, ok)."""
     d1 = np.asarray(d1, float)
     d2 = np.asarray(d2, float)
     B = np.asarray(B, float)
+    share = 1.0  # of the Gauss-Newton step tried first
     for it in range(iterations):
         r, J = _sampson_jacobian(M, N, B, d1, d2)
         a = np.abs(r)
@@ -96,15 +118,19 @@ def strict_relative_orientation(M, N, B, d1, d2, *, th: float = 0.01, iterations
             return M, N, B, False
         if not np.all(np.isfinite(dx)):
             return M, N, B, False
-        # step halving if the robust cost goes up
+        settled = precision > 0 and below_precision(dx, A, float(np.sum(w * r * r)), float(np.sum(w)), precision)
+        # step halving if the robust cost goes up, from twice the share of the step that went last
+        # (far from the solution the Gauss-Newton step overshoots by a similar factor each time)
         cost0 = np.sum(w * r * r)
+        step = share * dx
         for _ in range(6):
-            M1, N1 = _apply(M, N, dx)
-            r1 = _sampson_many(_essential(M1, N1, B)[None], d1, d2)[0]
+            M1, N1 = _apply(M, N, step)
+            r1 = sampson_many(_essential(M1, N1, B)[None], d1, d2)[0]
             if np.sum(w * r1 * r1) <= cost0 * (1 + 1e-12):
                 break
-            dx = dx / 2
+            step = step / 2
         M, N = M1, N1
-        if np.max(np.abs(dx)) < STEP_TOL:
+        share = min(1.0, 2.0 * float(np.max(np.abs(step)) / max(np.max(np.abs(dx)), 1e-300)))
+        if settled or np.max(np.abs(step)) < STEP_TOL:
             break
     return rotation.orthonormalise(M), rotation.orthonormalise(N), B, True

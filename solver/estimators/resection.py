@@ -7,7 +7,8 @@ points, robust to wrong marks, for 3-D and planar point sets alike.
    similarity of the two point triples).  All samples are solved at once
    (the quartics as batched companion-matrix eigenvalues).
 2. Every solution is scored on all points; the one with most marks within
-   the threshold wins (RANSAC).
+   the threshold wins (RANSAC; adaptive: a photo whose first few minimal
+   sets already make an all-inlier one nearly sure draws no more).
 3. Gauss-Newton on the collinearity equations with robust (Huber) weights
    refines it; marks beyond the threshold are reported as outliers.
 
@@ -27,6 +28,13 @@ HUBER_PER_THRESHOLD = 3.0
 CUT_THRESHOLDS = 3
 #: minimal sets (of three points) drawn per photo
 SAMPLES = 40
+#: adaptive RANSAC: the first FIRST_SAMPLES of them are solved and scored first; a photo whose
+#: best hypothesis then shows an inlier share that makes an all-inlier triple among them
+#: nearly sure (a miss less likely than MISS_CHANCE) needs no more, the others get the rest.
+#: The share is bounded from below by the MSAC score (every outlier scores th^2).  40 samples
+#: find an all-inlier triple at a share of 0.5 with the same confidence (0.995)
+FIRST_SAMPLES = 12
+MISS_CHANCE = 0.005
 #: the hypotheses of a photo are scored on at most this many of its marks (a random choice)
 SCORE_POINTS = 128
 #: preemptive scoring: every hypothesis on this many of the scoring marks first, then the
@@ -34,9 +42,18 @@ SCORE_POINTS = 128
 PREEMPT_POINTS = 24
 PREEMPT_KEEP = 8
 #: the best hypotheses are refined on at most this many marks of the photo (a random choice),
-#: until a step turns the photo by less than REFINE_TOL (rad): the growth polishes after it
+#: until a step turns the photo by less than REFINE_TOL (rad), or until no element of the
+#: step exceeds REFINE_PRECISION of its standard deviation: the growth polishes after it (with
+#: unmodelled distortion Gauss-Newton converges only linearly, by some 0.3 per step: camcal's
+#: photos took all 10 steps to 1e-8 rad, their last seven below a hundredth of a sigma)
 REFINE_POINTS = 200
 REFINE_TOL = 1e-8
+REFINE_PRECISION = 0.1
+#: the next best hypothesis (another minimum, e.g. the mirror solution of a flat point set) is
+#: refined too only for photos whose best one leaves more than this share of their marks beyond
+#: the threshold: where it leaves fewer, the second converged to the same pose (camcal, roma,
+#: grid-200, ring36: the refined costs of the two agreed to 0.1 % wherever the second won)
+SECOND_BEYOND = 0.1
 #: runs of at least this many marks get their normal matrix by one BLAS product (run_grams)
 BLAS_RUN = 8
 #: hypotheses x scoring points evaluated at once (bounds the memory)
@@ -102,16 +119,25 @@ def p3p_grunert(X: np.ndarray, d: np.ndarray):
     depth = np.stack([s1, u * s1, v * s1], 1)  # (K, 3)
     Pc = j[s_idx] * depth[:, :, None]  # points in the camera frame
     Xo = X[s_idx]
-    # camera = R (object - X0): fit the rigid motion object -> camera (Arun, batched)
-    mo = Xo.mean(1, keepdims=True)
-    mc = Pc.mean(1, keepdims=True)
-    H = np.einsum("kni,knj->kij", Xo - mo, Pc - mc)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.sign(np.linalg.det(np.einsum("kji,klj->kil", Vt, U)))
-    Vt[:, 2, :] *= D[:, None]
-    R = np.einsum("kji,klj->kil", Vt, U)  # V U^T
-    X0 = mo[:, 0] - np.einsum("kji,kj->ki", R, mc[:, 0])  # X0 = mo - R^T mc
+    # camera = R (object - X0): the rigid motion object -> camera.  The two triangles are
+    # congruent (the depths solve the distances exactly), so the rotation is that of their
+    # frames (first side, normal, their cross product), R = Fc^T Fo (no SVD)
+    Fo, Fc = _triangle_frame(Xo), _triangle_frame(Pc)
+    R = np.einsum("kji,kjl->kil", Fc, Fo)
+    mo = Xo.mean(1)
+    X0 = mo - np.einsum("kji,kj->ki", R, Pc.mean(1))  # X0 = mo - R^T mc
     return R, X0, s_idx
+
+
+def _triangle_frame(P: np.ndarray) -> np.ndarray:
+    """Orthonormal frames (k, 3, 3) of triangles P (k, 3, 3) (rows: the unit first
+    side, the unit normal's cross product with it, the unit normal)."""
+    e1 = P[:, 1] - P[:, 0]
+    e3 = np.cross(e1, P[:, 2] - P[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e1 = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
+        e3 = e3 / np.linalg.norm(e3, axis=1, keepdims=True)
+    return np.stack([e1, np.cross(e3, e1), e3], 1)
 
 
 def reprojection(R, X0, X, d):
@@ -250,6 +276,21 @@ def _msac_scores(Rs, X0s, hyp_photo, Xp, dp, valid, th):
     return score
 
 
+def _preemptive_msac(Rs, X0s, hyp, Xg, dg, valid, th):
+    """Preemptive MSAC (_msac_scores): every hypothesis on the first PREEMPT_POINTS
+    scoring points, the best PREEMPT_KEEP of each photo on all of them (the
+    others score inf)."""
+    if Xg.shape[1] <= PREEMPT_POINTS:
+        return _msac_scores(Rs, X0s, hyp, Xg, dg, valid, th)
+    score = _msac_scores(Rs, X0s, hyp, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS], valid[:, :PREEMPT_POINTS], th)
+    o = np.lexsort((score, hyp))
+    rank = np.arange(len(o)) - np.searchsorted(hyp[o], hyp[o])
+    top = o[rank < PREEMPT_KEEP]
+    score[:] = np.inf
+    score[top] = _msac_scores(Rs[top], X0s[top], hyp[top], Xg, dg, valid, th)
+    return score
+
+
 def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray, *, rng=0,
                 samples: int = SAMPLES, min_points: int = 4, starts=None) -> list:
     """Robust space resection of m photos at once: the marks k of photo[k]
@@ -257,9 +298,10 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
     (n,3); th (m,) the inlier threshold of each photo (reduced units);
     starts: optional list of m (R, X0) or None, tried besides the minimal sets.
     Returns a Resection per photo (module docstring: minimal sets of three by
-    Grunert's solution, all of all photos solved at once, scored on up to
-    SCORE_POINTS marks of the photo (MSAC), the best one or two refined by
-    robust Gauss-Newton, all photos at once)."""
+    Grunert's solution, all of all photos solved at once, FIRST_SAMPLES of
+    them first and the rest only where needed, scored on up to SCORE_POINTS
+    marks of the photo (MSAC), the best one (and the next where the best
+    leaves many marks out) refined by robust Gauss-Newton, all photos at once)."""
     X = np.asarray(X, float)
     d = np.asarray(d, float)
     photo = np.asarray(photo, np.int64)
@@ -278,15 +320,7 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         nact = count[act]
         loc = sample_triples(nact, samples, g)
         loc[nact == 3] = np.arange(3)  # three points: the one triple
-        idx = order[bounds[act][:, None, None] + loc].reshape(-1, 3)
-        Rs, X0s, s_idx = p3p_grunert(X[idx], d[idx])
-        hyp = s_idx // samples  # index into act
-        if starts is not None:
-            extra = [(k, s_) for k, s_ in enumerate(starts[i] for i in act) if s_ is not None]
-            if extra:
-                Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
-                X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
-                hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
+        idx = order[bounds[act][:, None, None] + loc]  # (photos, samples, 3)
         # scoring points of each photo, in a random order: all of them, or SCORE_POINTS
         K = int(min(nact.max(), SCORE_POINTS))
         nmax = int(nact.max())
@@ -294,16 +328,29 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         valid = pick < nact[:, None]
         gi = order[np.minimum(bounds[act][:, None] + pick, len(order) - 1)] if len(order) else pick
         Xg, dg = X[gi], d[gi]
-        # preemptive MSAC: every hypothesis on the first PREEMPT_POINTS scoring points, the best
-        # PREEMPT_KEEP of each photo on all of them
-        score = _msac_scores(Rs, X0s, hyp, Xg[:, :PREEMPT_POINTS], dg[:, :PREEMPT_POINTS],
-                             valid[:, :PREEMPT_POINTS], th[act])
-        if K > PREEMPT_POINTS:
-            o = np.lexsort((score, hyp))
-            rank = np.arange(len(o)) - np.searchsorted(hyp[o], hyp[o])
-            top = o[rank < PREEMPT_KEEP]
-            score[:] = np.inf
-            score[top] = _msac_scores(Rs[top], X0s[top], hyp[top], Xg, dg, valid, th[act])
+        # the first samples of every photo (and the given starts), scored on all scoring points
+        n1 = min(samples, FIRST_SAMPLES)
+        Rs, X0s, s_idx = p3p_grunert(X[idx[:, :n1].reshape(-1, 3)], d[idx[:, :n1].reshape(-1, 3)])
+        hyp = s_idx // n1  # index into act
+        if starts is not None:
+            extra = [(k, s_) for k, s_ in enumerate(starts[i] for i in act) if s_ is not None]
+            if extra:
+                Rs = np.concatenate([Rs, np.array([np.asarray(s_[0], float) for _, s_ in extra])])
+                X0s = np.concatenate([X0s, np.array([np.asarray(s_[1], float) for _, s_ in extra])])
+                hyp = np.concatenate([hyp, np.array([k for k, _ in extra], np.int64)])
+        score = _preemptive_msac(Rs, X0s, hyp, Xg, dg, valid, th[act])
+        # the photos not yet sure of an all-inlier triple: the rest of their samples
+        best_score = np.full(len(act), np.inf)
+        np.minimum.at(best_score, hyp, score)
+        share = np.clip(1.0 - best_score / (th[act] ** 2 * valid.sum(1)), 0.0, 1.0)
+        more = np.flatnonzero((1.0 - share ** 3) ** n1 > MISS_CHANCE)
+        if n1 < samples and len(more):
+            rest = idx[more, n1:].reshape(-1, 3)
+            R2, X02, s2 = p3p_grunert(X[rest], d[rest])
+            h2 = more[s2 // (samples - n1)]
+            sc2 = _preemptive_msac(R2, X02, h2, Xg, dg, valid, th[act])
+            Rs, X0s = np.concatenate([Rs, R2]), np.concatenate([X0s, X02])
+            hyp, score = np.concatenate([hyp, h2]), np.concatenate([score, sc2])
         # per photo the best hypothesis, and the next of the two after it that is not the same
         o = np.lexsort((score, hyp))
         hs = hyp[o]
@@ -324,12 +371,15 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
         # the refinement works on up to REFINE_POINTS marks of each photo (a random choice)
         rank = np.empty(len(sel), np.int64)
         first_m = np.repeat(np.r_[0, np.cumsum(nact)[:-1]], nact)
-        o2 = np.lexsort((g.random(len(sel)), local))
+        o2 = np.argsort(local + g.random(len(sel)), kind="stable")  # by photo, then at random
         rank[o2] = np.arange(len(sel)) - first_m
         sub = rank < REFINE_POINTS
         costs, poses = [], []
         for cand in (best, second):
             ok_ = cand >= 0
+            if poses:  # the second only where the best one's pose leaves many marks beyond the threshold
+                beyond = np.bincount(local, poses[0][2] >= th[act][local], minlength=len(act))
+                ok_ &= beyond > SECOND_BEYOND * nact
             if not ok_.any():
                 continue
             on = ok_[local] & sub
@@ -337,7 +387,8 @@ def resect_many(X: np.ndarray, d: np.ndarray, photo: np.ndarray, th: np.ndarray,
             Rf = np.full((len(act), 3, 3), np.nan)
             X0f = np.full((len(act), 3), np.nan)
             Rf[k_], X0f[k_], _ = refine_many(Rs[cand[k_]], X0s[cand[k_]], np.searchsorted(k_, local[on]),
-                                             X[sel[on]], d[sel[on]], th[act[k_]], tol=REFINE_TOL)
+                                             X[sel[on]], d[sel[on]], th[act[k_]], tol=REFINE_TOL,
+                                             precision=REFINE_PRECISION)
             # judged on all marks of the photo
             p = np.einsum("nij,nj->ni", Rf[local], X[sel] - X0f[local])
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -398,12 +449,31 @@ def run_grams(A: np.ndarray, B: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     return out
 
 
-def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e-10):
+def _below_precision(dx: np.ndarray, A: np.ndarray, wrr: np.ndarray, n_marks: np.ndarray,
+                     share: float) -> np.ndarray:
+    """Per photo: whether every element of its step dx (k, 6) is below ``share``
+    times its standard deviation, ``s0 sqrt((A^-1)_ii)`` with A (k, 6, 6) the
+    weighted normal matrix and ``s0^2 = sum w r^2 / (2 n - 6)`` from the weighted
+    squared residuals wrr (k,) of its n_marks (k,) weighted marks."""
+    dof = np.maximum(2 * n_marks - 6, 1)
+    s0 = np.sqrt(wrr / dof)
+    try:
+        cof = np.einsum("kii->ki", np.linalg.inv(A))
+    except np.linalg.LinAlgError:
+        return np.zeros(len(dx), bool)
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(dx) < share * s0[:, None] * np.sqrt(np.maximum(cof, 0.0)), axis=1)
+
+
+def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e-10, precision: float = 0.0):
     """``refine`` for many photos at once: R (m,3,3), X0 (m,3) start poses,
     marks of photo[k] with object points X (n,3), image vectors d (n,3) and
     thresholds th (m,) per photo.  Each photo iterates, and stops, as it would
     alone: when its step turns it by less than tol (rad) and moves it by less
-    than tol times its distance from the origin.  Returns (R, X0, wt (n,))."""
+    than tol times its distance from the origin, or (``precision`` > 0) when
+    no element of its step exceeds ``precision`` times that element's
+    standard deviation (from the weighted residuals and the normal matrix).
+    Returns (R, X0, wt (n,))."""
     R = np.array(R, float)
     X0 = np.array(X0, float)
     m = len(R)
@@ -439,9 +509,11 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
         act = np.flatnonzero(live)
         A = Nm[act] + (1e-12 * np.trace(Nm[act], axis1=1, axis2=2))[:, None, None] * np.eye(6)
         dx = np.zeros((m, 6))
+        solved = act
         try:
             dx[act] = np.linalg.solve(A, g[act][:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
+            solved = act[:0]
             for k, a_ in enumerate(act):
                 try:
                     dx[a_] = np.linalg.solve(A[k], g[a_])
@@ -452,6 +524,9 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
         X0[act] = X0[act] + dx[act, 3:]
         conv = (np.linalg.norm(dx[:, :3], axis=1) < tol) & \
             (np.linalg.norm(dx[:, 3:], axis=1) < tol * (1 + np.linalg.norm(X0, axis=1)))
+        if precision > 0 and len(solved):
+            conv[solved] |= _below_precision(dx[solved], A, np.bincount(ph, wt * (rn * rn), minlength=m)[solved],
+                                             np.bincount(ph, wt > 0, minlength=m)[solved], precision)
         live &= ~conv
     R = rotation.orthonormalise(R)
     p = np.einsum("nij,nj->ni", R[photo], X - X0[photo])
