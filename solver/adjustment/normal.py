@@ -45,6 +45,8 @@ import numpy as np
 # here: a small adjustment (a calibration, a ring of photos) runs on numpy alone
 
 CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
+ROW_CHUNK = 8192  # pairs per chunk of the row sums (their temporaries stay in the cache: 1.5x faster)
+RADIX_MAX = 2 ** 16  # keys below this are sorted by 16-bit radix sorts
 DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elimination
 DENSE_FLOP_RATIO = 30.0  # BLAS flops worth one flop of the pair-by-pair products
 DAMPING_DIAG_FLOOR = 1e-12  # Marquardt's damping scales the diagonal, at least this (an unobserved unknown)
@@ -90,37 +92,65 @@ class Scatter:
             Tf[flat] += scale * red.reshape(-1)
 
 
+def lex_order(major: np.ndarray, minor: np.ndarray, n: int) -> np.ndarray:
+    """The stable order of items sorted by (major, minor), both in [0, n): two
+    stable radix sorts of 16-bit keys (minor, then major) when n fits 16 bits
+    (2x faster than one merge sort of a combined 64-bit key), else that."""
+    if n <= RADIX_MAX:
+        o = np.argsort(minor.astype(np.uint16), kind="stable")
+        return o[np.argsort(major.astype(np.uint16)[o], kind="stable")]
+    return np.argsort(major.astype(np.int64) * n + minor, kind="stable")
+
+
 class GroupedProducts:
     """Adds ``scale * sum_p X[ia[p]] Y[ib[p]]^T`` into a dense matrix, the pair p's
-    block landing at rows ``rows[p]`` x cols ``cols[p]``.  The pairs are sorted by
-    their target once; then every target block is ONE matrix product of the
+    block landing at rows ``ra[ia[p]]`` x cols ``cb[ib[p]]``.  The pairs are sorted
+    by their target once; then every target block is ONE matrix product of the
     gathered blocks side by side, ``[X_a1 X_a2 ...] [Y_b1 Y_b2 ...]^T`` (the sum over
     the pairs happens inside BLAS), and the blocks are added with one fancy-index
-    add per chunk of pairs.  ``rows (P, Lr)``, ``cols (P, Lc)`` index an
-    ``n1 x n1`` matrix (the last index a sink for padded columns)."""
+    add per chunk of pairs.  ``ra (nA, Lr)``, ``cb (nB, Lc)``: the rows of the items
+    a and the columns of the items b in an ``n1 x n1`` matrix (the last index a
+    sink for padded columns); a block's target is named by its first row and
+    column."""
 
-    def __init__(self, ia, ib, rows, cols, n1, chunk=CHUNK):
+    def __init__(self, ia, ib, ra, cb, n1, chunk=CHUNK):
         P = int(len(ia))
         self.P = P
-        key = rows[:, 0].astype(np.int64) * n1 + cols[:, 0] if P else np.zeros(0, np.int64)
-        order = np.argsort(key, kind="stable")
-        k = key[order]
-        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]]) if P else np.zeros(0, np.int64)
-        ends = np.r_[starts[1:], P].astype(np.int64)
-        first = order[starts]
-        self.flat = (rows[first][:, :, None].astype(np.int64) * n1 + cols[first][:, None, :])
-        self.ia, self.ib = ia[order], ib[order]
-        self.Lr, self.Lc = rows.shape[1], cols.shape[1]
-        # chunks of whole groups with at most ``chunk`` pairs (or one larger group)
-        self.chunks = []
+        self.n_a = len(ra)
+        r0, c0 = ra[:, 0][ia], cb[:, 0][ib]
+        order = lex_order(r0, c0, n1) if P else np.zeros(0, np.int64)
+        ia, ib, r0, c0 = ia[order], ib[order], r0[order], c0[order]
+        starts = np.flatnonzero(np.r_[True, (r0[1:] != r0[:-1]) | (c0[1:] != c0[:-1])]) if P \
+            else np.zeros(0, np.int64)
+        self.starts = starts
+        self.ends = np.r_[starts[1:], P].astype(np.int64)
+        self.flat = (ra[ia[starts]][:, :, None].astype(np.int64) * n1 + cb[ib[starts]][:, None, :])
+        self.ia, self.ib = ia, ib
+        self.r0 = r0  # the first row of every pair's block (the key of its target)
+        self.ra = ra
+        self.Lr, self.Lc = ra.shape[1], cb.shape[1]
+        self.chunks = self._chunks(chunk)
+        self._rows = None
+
+    def _chunks(self, chunk, cuts=None):
+        """Chunks of whole groups with at most ``chunk`` pairs (or one larger group),
+        ending at one of the group positions ``cuts`` (sorted, from 0) when given and
+        one is in reach: (first group, end group,
+        first pair, end pair, the groups' (start, end) in the chunk)."""
+        starts, ends = self.starts, self.ends
+        out = []
         g = 0
         while g < len(starts):
             p0 = starts[g]
             g1 = max(g + 1, int(np.searchsorted(ends, p0 + chunk, side="right")))
-            self.chunks.append((g, g1, int(p0), int(ends[g1 - 1]),
-                                list(zip((starts[g:g1] - p0).tolist(), (ends[g:g1] - p0).tolist()))))
+            if cuts is not None:  # end at the last cut within, if there is one
+                c = cuts[np.searchsorted(cuts, g1, side="right") - 1]
+                if c > g:
+                    g1 = int(c)
+            out.append((g, g1, int(p0), int(ends[g1 - 1]),
+                        list(zip((starts[g:g1] - p0).tolist(), (ends[g:g1] - p0).tolist()))))
             g = g1
-        self._summers = None
+        return out
 
     def add(self, T, XT, YT, scale=1.0):
         """XT (nX, k, Lr), YT (nY, k, Lc): the blocks X and Y transposed, C-contiguous.
@@ -141,32 +171,59 @@ class GroupedProducts:
                 out *= scale
             Tf[self.flat[g0:g1].ravel()] += out.ravel()
 
+    def _row_plan(self):
+        """For :meth:`row_sums` (built on first use): the items a in the order of their
+        key (stable), so that the items of one key are a contiguous range, and small
+        chunks of whole keys where a key's pairs allow (the temporaries stay in the
+        cache), each with the sparse summation of its pairs into its range of items
+        (laid out directly from the pairs ordered by item with a 16-bit radix sort:
+        scipy's construction from coordinates costs 6x more)."""
+        import scipy.sparse as sp  # large networks only (the pair-by-pair elimination)
+
+        key = self.ra[:, 0]
+        order = np.argsort(key.astype(np.uint16) if self.n_a and key.max() < RADIX_MAX else key, kind="stable")
+        rank = np.empty(self.n_a, np.int64)
+        rank[order] = np.arange(self.n_a)
+        ks = key[order]
+        rows = rank[self.ia]
+        gk = self.r0[self.starts]  # the key of every group; the groups where a key begins
+        cuts = np.r_[np.flatnonzero(np.r_[True, gk[1:] != gk[:-1]]), len(gk)]
+        plan = []
+        for g0, g1, p0, p1, se in self._chunks(ROW_CHUNK, cuts):
+            t0, t1 = int(np.searchsorted(ks, gk[g0])), int(np.searchsorted(ks, gk[g1 - 1], side="right"))
+            loc = rows[p0:p1] - t0  # the chunk's items: a range of the key order
+            perm = np.argsort(loc.astype(np.uint16) if t1 - t0 <= RADIX_MAX else loc, kind="stable")
+            ptr = np.r_[0, np.cumsum(np.bincount(loc, minlength=t1 - t0))]
+            summ = sp.csr_matrix((np.ones(p1 - p0), perm.astype(np.int32), ptr.astype(np.int32)),
+                                 shape=(t1 - t0, p1 - p0))
+            plan.append((g0, g1, p0, p1, se, t0, t1, summ))
+        return rank, plan
 
     def row_sums(self, Q: np.ndarray, YT: np.ndarray, n_out: int) -> np.ndarray:
         """For every pair p: ``(Q[rows_p, cols_p] Y_b)^T`` (k x Lr, b = ib[p]),
-        summed into ``ia[p]``: an (n_out, k, Lr) array.  ``YT`` (nY, k, Lc): the
-        blocks Y transposed.  Q's block is fetched once per group and applied to
-        all the group's Y blocks with one product; the sums over the pairs of a
-        target are one sparse summation per chunk."""
-        import scipy.sparse as sp  # large networks only (the pair-by-pair elimination)
-
+        summed into ``ia[p]``: an (n_out, k, Lr) array (n_out the number of items
+        a).  ``YT`` (nY, k, Lc): the blocks Y transposed.  Q's block is fetched once
+        per group and applied to all the group's Y blocks with one product; the
+        sums over the pairs of an item are one sparse summation per chunk, added to
+        the chunk's items, a contiguous range in key order (put in item order at
+        the end)."""
         k = YT.shape[1]
         Lr, Lc = self.Lr, self.Lc
-        out = np.zeros((n_out, k * Lr))
         if not self.P:
-            return out.reshape(n_out, k, Lr)
+            return np.zeros((n_out, k, Lr))
+        if self._rows is None:
+            self._rows = self._row_plan()
+        rank, plan = self._rows
+        out = np.zeros((self.n_a, k * Lr))
         Qf = Q.reshape(-1)
-        if self._summers is None or self._summers[0] != n_out:
-            self._summers = (n_out, [sp.csr_matrix((np.ones(p1 - p0), (self.ia[p0:p1], np.arange(p1 - p0))),
-                                                   shape=(n_out, p1 - p0)) for _, _, p0, p1, _ in self.chunks])
-        for (g0, g1, p0, p1, se), summer in zip(self.chunks, self._summers[1]):
+        for g0, g1, p0, p1, se, t0, t1, summ in plan:
             Ys = np.take(YT, self.ib[p0:p1], axis=0)  # (m, k, Lc)
             Qb = Qf[self.flat[g0:g1].reshape(g1 - g0, -1)].reshape(g1 - g0, Lr, Lc)
             Z = np.empty((p1 - p0, k, Lr))
             for g, (s, e) in enumerate(se):
                 np.matmul(Ys[s:e].reshape(-1, Lc), Qb[g].T, out=Z[s:e].reshape(-1, Lr))
-            out += summer @ Z.reshape(p1 - p0, -1)
-        return out.reshape(n_out, k, Lr)
+            out[t0:t1] += summ @ Z.reshape(p1 - p0, -1)
+        return np.take(out, rank, 0).reshape(n_out, k, Lr)
 
 
 class SegmentSum:
@@ -344,11 +401,12 @@ class Structure:
         if self._pair_scatters is None:
             n1, uidx = self.n1, self.uidx
             G, pidx = GroupedProducts, self.pidx
-            self._pair_scatters = (G(self.pp_eq, self.pp_eq, pidx[self.pp_eq], pidx[self.pp_eq], n1),
-                                   G(self.pp_a, self.pp_b, pidx[self.pp_a], pidx[self.pp_b], n1),
-                                   G(self.pc_a, self.pc_u, pidx[self.pc_a], uidx[self.pc_u], n1),
-                                   G(self.cc_eq, self.cc_eq, uidx[self.cc_eq], uidx[self.cc_eq], n1),
-                                   G(self.cc_a, self.cc_b, uidx[self.cc_a], uidx[self.cc_b], n1))
+            pe = pidx[: self.n_e]
+            self._pair_scatters = (G(self.pp_eq, self.pp_eq, pe, pe, n1),
+                                   G(self.pp_a, self.pp_b, pe, pe, n1),
+                                   G(self.pc_a, self.pc_u, pe, uidx, n1),
+                                   G(self.cc_eq, self.cc_eq, uidx, uidx, n1),
+                                   G(self.cc_a, self.cc_b, uidx, uidx, n1))
         return self._pair_scatters
 
     def qy_products(self):
@@ -364,10 +422,10 @@ class Structure:
             b = np.concatenate([self.pp_eq, self.pp_b, self.pp_a])
             ua = np.concatenate([self.cc_eq, self.cc_a, self.cc_b])
             ub = np.concatenate([self.cc_eq, self.cc_b, self.cc_a])
-            self._qy_products = (G(a, b, pe[a], pe[b], n1),
-                                 G(self.pc_a, self.pc_u, pe[self.pc_a], u[self.pc_u], n1),
-                                 G(self.pc_u, self.pc_a, u[self.pc_u], pe[self.pc_a], n1),
-                                 G(ua, ub, u[ua], u[ub], n1))
+            self._qy_products = (G(a, b, pe, pe, n1),
+                                 G(self.pc_a, self.pc_u, pe, u, n1),
+                                 G(self.pc_u, self.pc_a, u, pe, n1),
+                                 G(ua, ub, u, u, n1))
         return self._qy_products
 
     def dense_points(self, Xp, Xc):
