@@ -36,8 +36,6 @@ from .problem import Linearised, Problem, State
 
 #: the columns Z (2 per left-out mark) are formed only up to this many numbers
 MAX_ELEMS = 2 ** 23
-#: marks per chunk of the cofactor corrections (bounds the temporary memory with the columns)
-CHUNK_ELEMS = 2 ** 21
 #: M's inverse larger than this over M's largest element: the problem wanted is (nearly) singular
 MIN_PIVOT = 1e-10
 
@@ -190,40 +188,51 @@ class Deletion:
         it, a left-out mark's predicted residual has the cofactor 1 plus it).  The
         corrections K M^-1 K^T in photo order (the base's Jacobian rows put in that
         order once): one product for the photo and camera columns of every photo's
-        marks, batched products for their points."""
+        marks, one sparse product (the point columns of every row, 3 nonzeros) for
+        their points (no gather of the points' columns per mark)."""
         st = self.st
         q = q_base.copy()
         c = self.Zr.shape[1]
         if not c:
             return q
         L = self.L
-        Jbp, elim, lp, red, rr = self._photo_order()
-        n = len(Jbp)
-        K = np.empty((n, 2, c))
+        Jr, elim, Bsp, red, Jred, rr = self._photo_order()
+        n = len(Jr) // 2
+        Zp = np.ascontiguousarray(self.Zp).reshape(-1, c)  # (the sparse product copies a strided one)
+        if len(elim) == n:  # no reduced points: the eliminated marks are all, in order
+            K = (Bsp @ Zp).reshape(n, 2, c)
+        else:
+            K = np.zeros((n, 2, c))
+            if len(elim):
+                K[elim] = (Bsp @ Zp).reshape(len(elim), 2, c)
         for i0, i1, cols in st.photo_runs:
-            K[i0:i1] = (Jbp[i0:i1, :, :L].reshape(-1, L) @ self.Zr[cols]).reshape(i1 - i0, 2, c)
-        step = max(1, CHUNK_ELEMS // (2 * c))
-        every = len(elim) == n  # no reduced points: the eliminated marks are all, in order
-        for t0 in range(0, len(elim), step):
-            t1 = min(len(elim), t0 + step)
-            sel = slice(t0, t1) if every else elim[t0:t1]
-            K[sel] += np.matmul(Jbp[sel, :, L:], self.Zp[lp[t0:t1]])
+            K[i0:i1] += (Jr[2 * i0:2 * i1] @ self.Zr[cols]).reshape(i1 - i0, 2, c)
         if len(red):
-            K[red] += np.matmul(Jbp[red, :, L:], self.Zr[rr])
+            K[red] += np.matmul(Jred, self.Zr[rr])
         q[st.by_photo] += np.einsum("nrc,nrc->nr", (K.reshape(-1, c) @ self.Minv).reshape(n, 2, c), K)
         return q
 
     def _photo_order(self):
-        """The base's Jacobian rows of every mark in photo order (``st.by_photo``), the
-        positions of the marks of eliminated points in that order and their points,
-        those of the reduced points' marks and their columns (formed once)."""
+        """The base's Jacobian rows of every mark in photo order (``st.by_photo``): their
+        photo and camera columns (2 n, 6+K), the positions of the marks of eliminated
+        points in that order and their rows' point columns as a sparse (2 of them,
+        3 n_points) matrix (3 nonzeros a row), the positions of the reduced points'
+        marks, their point columns (k, 2, 3) and their reduced columns (formed once)."""
         if self._by_photo is None:
+            import scipy.sparse as sp  # the blunder detection of a network with eliminated points
+
             st = self.st
             bp = st.by_photo
             Jbp = np.take(self.J0, bp, 0)
             is_e = bp < st.n_e
             elim, red = np.flatnonzero(is_e), np.flatnonzero(~is_e)
-            self._by_photo = (Jbp, elim, st.mk_lp[bp[elim]], red, st.ridx[bp[red] - st.n_e])
+            lp = st.mk_lp[bp[elim]]
+            ke = len(elim)
+            cols = np.broadcast_to((3 * lp)[:, None, None] + np.arange(3), (ke, 2, 3)).reshape(-1)
+            Bsp = sp.csr_matrix((Jbp[elim, :, self.L:].reshape(-1), cols, np.arange(0, 6 * ke + 1, 3)),
+                                shape=(2 * ke, 3 * st.n_e_points))
+            Jr = np.ascontiguousarray(Jbp[:, :, :self.L]).reshape(-1, self.L)
+            self._by_photo = (Jr, elim, Bsp, red, Jbp[red, :, self.L:], st.ridx[bp[red] - st.n_e])
         return self._by_photo
 
     def solve(self, g_red: np.ndarray, g_pt: np.ndarray):
