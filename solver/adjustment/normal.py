@@ -92,14 +92,27 @@ class Scatter:
             Tf[flat] += scale * red.reshape(-1)
 
 
-def lex_order(major: np.ndarray, minor: np.ndarray, n: int) -> np.ndarray:
-    """The stable order of items sorted by (major, minor), both in [0, n): two
-    stable radix sorts of 16-bit keys (minor, then major) when n fits 16 bits
-    (2x faster than one merge sort of a combined 64-bit key), else that."""
-    if n <= RADIX_MAX:
-        o = np.argsort(minor.astype(np.uint16), kind="stable")
-        return o[np.argsort(major.astype(np.uint16)[o], kind="stable")]
-    return np.argsort(major.astype(np.int64) * n + minor, kind="stable")
+def dense_rank(values: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+    """The rank of every value (in [0, n)) among the distinct values, and their number."""
+    present = np.zeros(n, bool)
+    present[values] = True
+    return (np.cumsum(present) - 1)[values], int(np.count_nonzero(present))
+
+
+def pair_order(ka: np.ndarray, kb: np.ndarray, na: int, nb: int) -> tuple[np.ndarray, np.ndarray]:
+    """The stable order of pairs sorted by (ka, kb) (ka in [0, na), kb in [0, nb)), and
+    the combined keys in that order: ONE 16-bit radix sort of the combined key when
+    na nb fits 16 bits (a few hundred photos: 5x faster than a merge sort of a
+    64-bit key), else two (minor, then major) when both fit, else the merge sort."""
+    key = ka.astype(np.int64) * nb + kb
+    if na * nb <= RADIX_MAX:
+        order = np.argsort(key.astype(np.uint16), kind="stable")
+    elif max(na, nb) <= RADIX_MAX:
+        o = np.argsort(kb.astype(np.uint16), kind="stable")
+        order = o[np.argsort(ka.astype(np.uint16)[o], kind="stable")]
+    else:
+        order = np.argsort(key, kind="stable")
+    return order, key[order]
 
 
 class GroupedProducts:
@@ -117,16 +130,20 @@ class GroupedProducts:
         P = int(len(ia))
         self.P = P
         self.n_a = len(ra)
-        r0, c0 = ra[:, 0][ia], cb[:, 0][ib]
-        order = lex_order(r0, c0, n1) if P else np.zeros(0, np.int64)
-        ia, ib, r0, c0 = ia[order], ib[order], r0[order], c0[order]
-        starts = np.flatnonzero(np.r_[True, (r0[1:] != r0[:-1]) | (c0[1:] != c0[:-1])]) if P \
-            else np.zeros(0, np.int64)
+        # the pairs sorted by their block's first row and column, in ranks among those there are
+        ka, na = dense_rank(ra[:, 0], n1)
+        kb, nb = dense_rank(cb[:, 0], n1)
+        if P:
+            order, key = pair_order(ka[ia], kb[ib], na, nb)
+        else:
+            order, key = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        ia, ib = ia[order], ib[order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if P else np.zeros(0, np.int64)
         self.starts = starts
         self.ends = np.r_[starts[1:], P].astype(np.int64)
         self.flat = (ra[ia[starts]][:, :, None].astype(np.int64) * n1 + cb[ib[starts]][:, None, :])
         self.ia, self.ib = ia, ib
-        self.r0 = r0  # the first row of every pair's block (the key of its target)
+        self.gk = ra[ia[starts], 0]  # the first row of every group's block (the key of its targets)
         self.ra = ra
         self.Lr, self.Lc = ra.shape[1], cb.shape[1]
         self.chunks = self._chunks(chunk)
@@ -186,7 +203,7 @@ class GroupedProducts:
         rank[order] = np.arange(self.n_a)
         ks = key[order]
         rows = rank[self.ia]
-        gk = self.r0[self.starts]  # the key of every group; the groups where a key begins
+        gk = self.gk  # the key of every group (ascending); the groups where a key begins
         cuts = np.r_[np.flatnonzero(np.r_[True, gk[1:] != gk[:-1]]), len(gk)]
         plan = []
         for g0, g1, p0, p1, se in self._chunks(ROW_CHUNK, cuts):
