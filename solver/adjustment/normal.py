@@ -45,7 +45,8 @@ import numpy as np
 # here: a small adjustment (a calibration, a ring of photos) runs on numpy alone
 
 CHUNK = 131072  # pairs per vectorised chunk (bounds the temporary memory)
-ROW_CHUNK = 8192  # pairs per chunk of the row sums (their temporaries stay in the cache: 1.5x faster)
+PAIR_CHUNK = 8192  # pairs per chunk of the pair products: the gathered blocks stay in the cache (than 131072:
+#                    the Schur complement 5-8 %, the covariance's row sums 1.5x faster; the same sums)
 RADIX_MAX = 2 ** 16  # keys below this are sorted by 16-bit radix sorts
 DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elimination
 DENSE_FLOP_RATIO = 30.0  # BLAS flops worth one flop of the pair-by-pair products
@@ -126,7 +127,7 @@ class GroupedProducts:
     sink for padded columns); a block's target is named by its first row and
     column."""
 
-    def __init__(self, ia, ib, ra, cb, n1, chunk=CHUNK):
+    def __init__(self, ia, ib, ra, cb, n1, chunk=PAIR_CHUNK):
         P = int(len(ia))
         self.P = P
         self.n_a = len(ra)
@@ -146,6 +147,7 @@ class GroupedProducts:
         self.gk = ra[ia[starts], 0]  # the first row of every group's block (the key of its targets)
         self.ra = ra
         self.Lr, self.Lc = ra.shape[1], cb.shape[1]
+        self.chunk = chunk
         self.chunks = self._chunks(chunk)
         self._rows = None
 
@@ -206,7 +208,7 @@ class GroupedProducts:
         gk = self.gk  # the key of every group (ascending); the groups where a key begins
         cuts = np.r_[np.flatnonzero(np.r_[True, gk[1:] != gk[:-1]]), len(gk)]
         plan = []
-        for g0, g1, p0, p1, se in self._chunks(ROW_CHUNK, cuts):
+        for g0, g1, p0, p1, se in self._chunks(self.chunk, cuts):
             t0, t1 = int(np.searchsorted(ks, gk[g0])), int(np.searchsorted(ks, gk[g1 - 1], side="right"))
             loc = rows[p0:p1] - t0  # the chunk's items: a range of the key order
             perm = np.argsort(loc.astype(np.uint16) if t1 - t0 <= RADIX_MAX else loc, kind="stable")
