@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from ..numerics import lm
-from .normal import Factor, Reduced
+from .normal import SPARSE_SEGMENTS_ABOVE, Factor, Reduced
 from .problem import Linearised, Problem, State
 
 #: the columns Z (2 per left-out mark) are formed only up to this many numbers
@@ -189,22 +189,26 @@ class Deletion:
         corrections K M^-1 K^T in photo order (the base's Jacobian rows put in that
         order once): one product for the photo and camera columns of every photo's
         marks, one sparse product (the point columns of every row, 3 nonzeros) for
-        their points (no gather of the points' columns per mark)."""
+        their points (no gather of the points' columns per mark: 2x faster on 1e5
+        marks; a small network gathers them, with numpy alone)."""
         st = self.st
         q = q_base.copy()
         c = self.Zr.shape[1]
         if not c:
             return q
         L = self.L
-        Jr, elim, Bsp, red, Jred, rr = self._photo_order()
+        Jr, elim, Bsp, Jpt, lp, red, Jred, rr = self._photo_order()
         n = len(Jr) // 2
-        Zp = np.ascontiguousarray(self.Zp).reshape(-1, c)  # (the sparse product copies a strided one)
+        if Bsp is not None:
+            Zp = np.ascontiguousarray(self.Zp).reshape(-1, c)  # (the sparse product copies a strided one)
+            Kp = (Bsp @ Zp).reshape(len(elim), 2, c)
+        else:  # a small network (numpy alone): Z's point rows gathered per mark
+            Kp = np.matmul(Jpt, self.Zp[lp])
         if len(elim) == n:  # no reduced points: the eliminated marks are all, in order
-            K = (Bsp @ Zp).reshape(n, 2, c)
+            K = Kp
         else:
             K = np.zeros((n, 2, c))
-            if len(elim):
-                K[elim] = (Bsp @ Zp).reshape(len(elim), 2, c)
+            K[elim] = Kp
         for i0, i1, cols in st.photo_runs:
             K[i0:i1] += (Jr[2 * i0:2 * i1] @ self.Zr[cols]).reshape(i1 - i0, 2, c)
         if len(red):
@@ -216,11 +220,10 @@ class Deletion:
         """The base's Jacobian rows of every mark in photo order (``st.by_photo``): their
         photo and camera columns (2 n, 6+K), the positions of the marks of eliminated
         points in that order and their rows' point columns as a sparse (2 of them,
-        3 n_points) matrix (3 nonzeros a row), the positions of the reduced points'
-        marks, their point columns (k, 2, 3) and their reduced columns (formed once)."""
+        3 n_points) matrix (3 nonzeros a row) when they are many, else as (k, 2, 3)
+        with their points, the positions of the reduced points' marks, their point
+        columns (k, 2, 3) and their reduced columns (formed once)."""
         if self._by_photo is None:
-            import scipy.sparse as sp  # the blunder detection of a network with eliminated points
-
             st = self.st
             bp = st.by_photo
             Jbp = np.take(self.J0, bp, 0)
@@ -228,11 +231,17 @@ class Deletion:
             elim, red = np.flatnonzero(is_e), np.flatnonzero(~is_e)
             lp = st.mk_lp[bp[elim]]
             ke = len(elim)
-            cols = np.broadcast_to((3 * lp)[:, None, None] + np.arange(3), (ke, 2, 3)).reshape(-1)
-            Bsp = sp.csr_matrix((Jbp[elim, :, self.L:].reshape(-1), cols, np.arange(0, 6 * ke + 1, 3)),
-                                shape=(2 * ke, 3 * st.n_e_points))
+            Jpt = Jbp[elim, :, self.L:]
+            Bsp = None
+            if ke > SPARSE_SEGMENTS_ABOVE:  # a large network (scipy is there)
+                import scipy.sparse as sp
+
+                cols = np.broadcast_to((3 * lp)[:, None, None] + np.arange(3), (ke, 2, 3)).reshape(-1)
+                Bsp = sp.csr_matrix((Jpt.reshape(-1), cols, np.arange(0, 6 * ke + 1, 3)),
+                                    shape=(2 * ke, 3 * st.n_e_points))
+                Jpt = lp = None
             Jr = np.ascontiguousarray(Jbp[:, :, :self.L]).reshape(-1, self.L)
-            self._by_photo = (Jr, elim, Bsp, red, Jbp[red, :, self.L:], st.ridx[bp[red] - st.n_e])
+            self._by_photo = (Jr, elim, Bsp, Jpt, lp, red, Jbp[red, :, self.L:], st.ridx[bp[red] - st.n_e])
         return self._by_photo
 
     def solve(self, g_red: np.ndarray, g_pt: np.ndarray):

@@ -52,6 +52,7 @@ DENSE_MAX_ELEMS = 2 ** 23  # largest dense W (n1 x 3 n_points) of the dense elim
 DENSE_FLOP_RATIO = 30.0  # BLAS flops worth one flop of the pair-by-pair products
 DAMPING_DIAG_FLOOR = 1e-12  # Marquardt's damping scales the diagonal, at least this (an unobserved unknown)
 BLOCK = 512  # rows and columns of the cache-sized blocks of the symmetrisations
+UPPER_BLOCK = 128  # ... of the transposed copy of an upper triangle (in the L2 cache: 3x faster than 512)
 SPARSE_ABOVE = 3000  # reduced systems larger than this are factored sparse when sparse enough
 SPARSE_DENSITY = 0.08  # ... i.e. with at most this share of nonzeros
 SPARSE_PIVOT_RTOL = 1e-13  # a sparse factor's pivot below this times the largest: not positive definite
@@ -698,7 +699,7 @@ class Linearisation:
         return _mvec(Uinv, g_pt - s)
 
 
-def symmetric_from_upper(X, block=BLOCK):
+def symmetric_from_upper(X, block=UPPER_BLOCK):
     """X with its strict lower triangle replaced by the upper one's transpose
     (in place, by cache-sized blocks)."""
     n = X.shape[0]
