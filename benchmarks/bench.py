@@ -231,9 +231,13 @@ def peak_mb():
 def work_approx(name):
     from solver.approximation import approximate
     P, T = load(name)
-    t = time.perf_counter()
-    a = approximate(P)
-    dt = time.perf_counter() - t
+
+    def once():
+        t = time.perf_counter()
+        a = approximate(P)
+        return time.perf_counter() - t, a
+
+    dt, a = best_of(once)  # (the runs are the same: a short one repeated, as the other stages)
     _save_start(name, a)
     return {"time": dt, "mb": peak_mb(), "ok": int(a.photo_ok.sum()), "n": P.n_photos}
 
