@@ -36,6 +36,10 @@ from .problem import Linearised, Problem, State
 
 #: the columns Z (2 per left-out mark) are formed only up to this many numbers
 MAX_ELEMS = 2 ** 23
+#: a small network (numpy alone) forms the point part of the cofactor corrections point by point
+#: (one matrix product each) when its eliminated points have at least this many rays on average
+#: (fewer, longer products than one per mark; camcal's 21 rays: 5 -> 1.5 ms per call)
+POINT_PRODUCTS_RAYS = 4
 #: M's inverse larger than this over M's largest element: the problem wanted is (nearly) singular
 MIN_PIVOT = 1e-10
 
@@ -190,7 +194,8 @@ class Deletion:
         order once): one product for the photo and camera columns of every photo's
         marks, one sparse product (the point columns of every row, 3 nonzeros) for
         their points (no gather of the points' columns per mark: 2x faster on 1e5
-        marks; a small network gathers them, with numpy alone)."""
+        marks; a small network forms them point by point, or per mark when its
+        tracks are short, with numpy alone)."""
         st = self.st
         q = q_base.copy()
         c = self.Zr.shape[1]
@@ -202,7 +207,14 @@ class Deletion:
         if Bsp is not None:
             Zp = np.ascontiguousarray(self.Zp).reshape(-1, c)  # (the sparse product copies a strided one)
             Kp = (Bsp @ Zp).reshape(len(elim), 2, c)
-        else:  # a small network (numpy alone): Z's point rows gathered per mark
+        elif isinstance(Jpt, tuple):  # a small network with long tracks: one product per point
+            Js, seg, order = Jpt
+            Ks = np.empty((len(Js), 2, c))
+            Zp = self.Zp
+            for j, (s, e) in enumerate(seg):
+                np.matmul(Js[2 * s:2 * e], Zp[j], out=Ks[s:e].reshape(2 * (e - s), c))
+            Kp = Ks[order]
+        else:  # a small network with short tracks: Z's point rows gathered per mark
             Kp = np.matmul(Jpt, self.Zp[lp])
         if len(elim) == n:  # no reduced points: the eliminated marks are all, in order
             K = Kp
@@ -240,6 +252,12 @@ class Deletion:
                 Bsp = sp.csr_matrix((Jpt.reshape(-1), cols, np.arange(0, 6 * ke + 1, 3)),
                                     shape=(2 * ke, 3 * st.n_e_points))
                 Jpt = lp = None
+            elif ke >= POINT_PRODUCTS_RAYS * st.n_e_points:
+                # the point rows in structure order (sorted by point: a point's marks contiguous),
+                # each point's rows times its Z rows in one product, then put in photo order
+                Js = np.ascontiguousarray(self.J0[: st.n_e, :, self.L:]).reshape(-1, 3)
+                seg = list(zip(st.seg_start.tolist(), (st.seg_start + st.seg_len).tolist()))
+                Jpt, lp = (Js, seg, bp[elim]), None
             Jr = np.ascontiguousarray(Jbp[:, :, :self.L]).reshape(-1, self.L)
             self._by_photo = (Jr, elim, Bsp, Jpt, lp, red, Jbp[red, :, self.L:], st.ridx[bp[red] - st.n_e])
         return self._by_photo

@@ -745,9 +745,11 @@ class Factor:
         self.sparse = False
         self._Ss = None
         self._numpy = n <= NUMPY_FACTOR_MAX
-        if self._numpy:  # a small system: numpy's Cholesky (the check and the pivots), LU to solve
+        if self._numpy:  # a small system: numpy's Cholesky (the check, the pivots and the solves)
             L = np.linalg.cholesky(Ss)
             self._Ss = Ss
+            self._L = L
+            self._Linv = None  # L^-1, formed at the first solve
             self.min_pivot = float(np.min(np.diag(L)) ** 2) if n else 1.0
             return
         import scipy.linalg as sla
@@ -773,7 +775,11 @@ class Factor:
     def solve(self, b):
         bs = b * (self.scale if b.ndim == 1 else self.scale[:, None])
         if self._numpy:
-            x = np.linalg.solve(self._Ss, bs) if len(bs) else bs
+            # numpy has no triangular solve: L^-1 once (the cost of one LU), then every solve
+            # (a step, its chord steps, the columns of the blunder detection) two products
+            if self._Linv is None:
+                self._Linv = np.linalg.inv(self._L) if len(bs) else self._L
+            x = self._Linv.T @ (self._Linv @ bs) if len(bs) else bs
         elif self.sparse:
             x = self.lu.solve(bs)
         else:
