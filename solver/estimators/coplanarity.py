@@ -261,17 +261,13 @@ def pair_from_angles(phi1, kappa1, omega2, phi2, kappa2):
 
 
 # -- geometry of a candidate ---------------------------------------------------------
-def ray_depths(M, N, B, d1, d2):
-    """Intersect the rays of a pair in the model: returns (l1, l2, angle) with
-    the model points ``l1 M d1 = B + l2 N d2`` (least squares), the depths l1,
-    l2 (positive: in front of the photo) and the angle of intersection (rad)."""
-    r1 = d1 @ M.T
-    r2 = d2 @ N.T
-    b = np.asarray(B, float)
-    # minimise |l1 r1 - l2 r2 - b|^2 for each point: 2x2 normal equations
-    a11 = np.sum(r1 * r1, 1)
-    a22 = np.sum(r2 * r2, 1)
-    a12 = -np.sum(r1 * r2, 1)
+def _depths(r1, r2, b):
+    """The depths (l1, l2) minimising |l1 r1 - l2 r2 - b|^2 for rays r1, r2 (..., 3)
+    (any leading axes: points, or candidates and points) and the cosine of their
+    angle: per point the 2x2 normal equations, solved in closed form."""
+    a11 = np.sum(r1 * r1, -1)
+    a22 = np.sum(r2 * r2, -1)
+    a12 = -np.sum(r1 * r2, -1)
     b1 = r1 @ b
     b2 = -(r2 @ b)
     det = a11 * a22 - a12 * a12
@@ -279,6 +275,14 @@ def ray_depths(M, N, B, d1, d2):
         l1 = (a22 * b1 - a12 * b2) / det
         l2 = (a11 * b2 - a12 * b1) / det
         cosang = -a12 / np.sqrt(a11 * a22)
+    return l1, l2, cosang
+
+
+def ray_depths(M, N, B, d1, d2):
+    """Intersect the rays of a pair in the model: returns (l1, l2, angle) with
+    the model points ``l1 M d1 = B + l2 N d2`` (least squares), the depths l1,
+    l2 (positive: in front of the photo) and the angle of intersection (rad)."""
+    l1, l2, cosang = _depths(d1 @ M.T, d2 @ N.T, np.asarray(B, float))
     return l1, l2, np.arccos(np.clip(cosang, -1, 1))
 
 
@@ -303,17 +307,7 @@ def choose_base_sign(M, N, d1, d2):
 def base_signs(Ms, Ns, d1, d2):
     """choose_base_sign for K candidates (Ms, Ns (K, 3, 3)) at once: the signs
     (K,) and the shares of points then in front of both photos (K,)."""
-    r1 = np.einsum("nj,kij->kni", d1, Ms)
-    r2 = np.einsum("nj,kij->kni", d2, Ns)
-    a11 = np.sum(r1 * r1, 2)
-    a22 = np.sum(r2 * r2, 2)
-    a12 = -np.sum(r1 * r2, 2)
-    b1 = r1 @ BASE
-    b2 = -(r2 @ BASE)
-    det = a11 * a22 - a12 * a12
-    with np.errstate(divide="ignore", invalid="ignore"):
-        l1 = (a22 * b1 - a12 * b2) / det
-        l2 = (a11 * b2 - a12 * b1) / det
+    l1, l2, _ = _depths(np.einsum("nj,kij->kni", d1, Ms), np.einsum("nj,kij->kni", d2, Ns), BASE)
     pos = np.mean((l1 > 0) & (l2 > 0), 1)
     neg = np.mean((l1 < 0) & (l2 < 0), 1)  # flipping B flips both depths
     return np.where(pos >= neg, 1.0, -1.0), np.maximum(pos, neg)
