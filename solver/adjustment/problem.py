@@ -363,22 +363,8 @@ class Problem:
                 known = None
             self._res = None
             v, uvw, Jall = col.jacobian_rows(self.obs_mm, pp, Rm, X0m, Xm, known)
-            # the rows of the unknowns (photo, estimated camera parameters, point), unweighted
-            c0 = col.CAMERA_COLS.start
-            photo, point = np.arange(PHOTO_UNKNOWNS), np.arange(col.POINT_COLS.start, col.POINT_COLS.stop)
-            if self._one_sel is not None:  # every mark's camera estimates the same parameters
-                J = np.take(Jall, np.r_[photo, c0 + self._one_sel, point], axis=1)
-            else:
-                na, nc = PHOTO_UNKNOWNS, st.K
-                J = np.empty((2, na + nc + POINT_UNKNOWNS, Jall.shape[2]))
-                J[:, :na] = Jall[:, :na]
-                J[:, na:na + nc] = np.take_along_axis(Jall[:, c0:col.CAMERA_COLS.stop], st.cam_sel[st.mk_cam].T[None],
-                                                      axis=1)
-                J[:, na:na + nc] *= st.cam_valid.T
-                J[:, na + nc:] = Jall[:, point]
+            J = self._unknown_rows(Jall)
             del Jall
-            if self._fixed_any:
-                J[:, -POINT_UNKNOWNS:] *= ~self.fixed_mark.T
             self._jac = (key, (v, uvw, J))
         w = (self.wt if wt is None else wt)[:, None]
         e = v * w
@@ -390,6 +376,29 @@ class Problem:
         na, nb = PHOTO_UNKNOWNS, POINT_UNKNOWNS
         return v, uvw, e, ACB[:, :, :na], ACB[:, :, -nb:], ACB[:, :, na:-nb], ACB
 
+    def _unknown_rows(self, Jall: np.ndarray, marks: Optional[np.ndarray] = None) -> np.ndarray:
+        """The rows of the unknowns (2, 6+K+3, m), unweighted: photo, the estimated
+        camera parameters (a camera's unused slots zero), point (fixed coordinates
+        zero), from ``col.jacobian_rows``' J (2, N_COLS, m) of every mark (``marks``
+        None) or of the marks ``marks`` (structure order)."""
+        st = self.st
+        every = slice(None) if marks is None else marks
+        c0 = col.CAMERA_COLS.start
+        photo, point = np.arange(PHOTO_UNKNOWNS), np.arange(col.POINT_COLS.start, col.POINT_COLS.stop)
+        if self._one_sel is not None:  # every mark's camera estimates the same parameters
+            J = np.take(Jall, np.r_[photo, c0 + self._one_sel, point], axis=1)
+        else:
+            na, nc = PHOTO_UNKNOWNS, st.K
+            J = np.empty((2, na + nc + POINT_UNKNOWNS, Jall.shape[2]))
+            J[:, :na] = Jall[:, :na]
+            J[:, na:na + nc] = np.take_along_axis(Jall[:, c0:col.CAMERA_COLS.stop],
+                                                  st.cam_sel[st.mk_cam[every]].T[None], axis=1)
+            J[:, na:na + nc] *= st.cam_valid[every].T
+            J[:, na + nc:] = Jall[:, point]
+        if self._fixed_any:
+            J[:, -POINT_UNKNOWNS:] *= ~self.fixed_mark[every].T
+        return J
+
     def jacobian_rows(self, state: State, marks: np.ndarray, wt: np.ndarray) -> np.ndarray:
         """The Jacobian rows (len(marks), 2, 6+K+3: photo, camera and point columns,
         as ``weighted_jacobians``' ACB) of the marks ``marks`` (structure order) at
@@ -397,15 +406,10 @@ class Problem:
         forming everyone's."""
         cam_params, R, X0, xyz = state
         st = self.st
-        ph, cam = st.mk_photo[marks], st.mk_cam[marks]
-        _, _, Jp, Jx, Jc = col.jacobians(self.obs_mm[marks], cam_params[cam], R[ph], X0[ph], xyz[st.mk_point[marks]])
-        if self._fixed_any:
-            Jx *= ~self.fixed_mark[marks][:, None, :]
-        if self._one_sel is not None:
-            Jc = Jc[:, :, self._one_sel]
-        else:
-            Jc = np.take_along_axis(Jc, st.cam_sel[cam][:, None, :], axis=2) * st.cam_valid[marks][:, None, :]
-        return np.concatenate([Jp, Jc, Jx], axis=2) * wt[marks][:, None, None]
+        ph = st.mk_photo[marks]
+        _, _, Jall = col.jacobian_rows(self.obs_mm[marks], cam_params[st.mk_cam[marks]], R[ph], X0[ph],
+                                       xyz[st.mk_point[marks]])
+        return self._unknown_rows(Jall, marks).transpose(2, 0, 1) * wt[marks][:, None, None]
 
     def linearise(self, state: State) -> Linearised:
         cam_params, R, X0, xyz = state

@@ -113,3 +113,17 @@ def test_factor_solves_and_inverts_dense_and_sparse():
     assert np.allclose(normal.Factor(A[:600, :600]).inverse(), np.linalg.inv(A[:600, :600]), atol=1e-12)
     with pytest.raises(np.linalg.LinAlgError):
         normal.Factor(np.array([[1.0, 2.0], [2.0, 1.0]]))
+
+
+@pytest.mark.parametrize("kind", [{"two_cameras": True}, {"control": True}])
+def test_a_few_marks_jacobian_rows_are_those_of_every_mark(kind):
+    # Problem.jacobian_rows (the left-out marks' rows in the blunder detection) forms the same
+    # rows as weighted_jacobians: unused camera slots and fixed coordinates zero, weighted
+    P, T = _network(**kind)
+    st = truth_start(P, T, rng=5)
+    prob = Problem(P, st, datum=None if kind.get("control") else "minimal")
+    state = (st.camera_params.copy(), st.R.copy(), st.X0.copy(), prob.xyz0.copy())
+    wt = np.random.default_rng(0).uniform(0.5, 2.0, len(prob.wt))
+    ACB = prob.weighted_jacobians(*state, wt=wt)[-1]
+    marks = np.arange(0, len(wt), 7)
+    assert np.array_equal(prob.jacobian_rows(state, marks, wt), ACB[marks])
