@@ -301,10 +301,10 @@ def step(prob: Problem, dl: Deletion, state: State, base_jacobians: bool = False
     cam_params, R, X0, xyz = state
     N = dl.lin.normal
     if base_jacobians:
-        e, ACB = prob.residuals(state).e, dl.J0
+        e = prob.residuals(state).e
+        g_red, g_pt = N.gradient(e, prob._point_prior_gradient(xyz), dl.J0)
     else:
-        v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(cam_params, R, X0, xyz)
-    g_red, g_pt = N.gradient(e, prob._point_prior_gradient(xyz), ACB)
+        e, g_red, g_pt = prob.gradient(N, state)
     cost_x, _, gx = prob.extra_terms(cam_params, xyz)
     gf = g_red[: prob.n_red] + gx
     if len(prob.red_fixed):

@@ -400,6 +400,15 @@ class Structure:
         self._pair_scatters = None
         self._qy_products = None
         self._photo_order = None
+        self._row_cols = None
+
+    def row_columns(self) -> np.ndarray:
+        """The reduced column of every photo and camera partial in the row layout of
+        the Jacobian (Problem._unknown_rows: (6+K, n), flat; built on first use): one
+        bincount sums those rows' products with the residuals into the gradient."""
+        if self._row_cols is None:
+            self._row_cols = np.concatenate([self.pidx.T, self.cidx.T]).ravel()
+        return self._row_cols
 
     def photo_order(self):
         """The eliminated marks in photo order (stable), the runs of each photo in it
@@ -603,6 +612,28 @@ class Linearisation:
         if len(rp):
             rhs += np.bincount(st.ridx.ravel(), Je[rp, L:].ravel(), minlength=n1)
         gp = seg_sum(st.sum_pt, Je[: st.n_e, L:]) if st.n_e else np.zeros((0, 3))
+        if pt_prior_g is not None:
+            gp += pt_prior_g
+        if self._pt_fixed is not None:
+            gp[self._pt_fixed] = 0.0
+        return rhs, gp
+
+    def gradient_rows(self, J: np.ndarray, we: np.ndarray, pt_prior_g: Optional[np.ndarray] = None):
+        """:meth:`gradient` from the unweighted Jacobian rows ``J`` (2, 6+K+3, n) of a
+        state (Problem._unknown_rows' layout) and its weighted residuals times their
+        weights ``we`` (n, 2): J^T (w e) is (w J)^T e, so the weighted rows are not
+        formed in the marks' layout (a chord or deletion step needs only the gradient)."""
+        st = self.st
+        n1, ne = st.n1, st.n_e
+        L = self.A.shape[2] + self.C.shape[2]
+        nwe = -we
+        Je = J[0] * nwe[:, 0]  # (6+K+3, n): every mark's -J^T e, one contiguous row per unknown
+        Je += J[1] * nwe[:, 1]
+        rhs = np.bincount(st.row_columns(), Je[:L].ravel(), minlength=n1)
+        rp = st.rp_marks
+        if len(rp):
+            rhs += np.bincount(st.ridx.T.ravel(), Je[L:, rp].ravel(), minlength=n1)
+        gp = seg_sum(st.sum_pt, np.ascontiguousarray(Je[L:, :ne].T)) if ne else np.zeros((0, 3))
         if pt_prior_g is not None:
             gp += pt_prior_g
         if self._pt_fixed is not None:

@@ -349,23 +349,7 @@ class Problem:
         """Residuals v (mm), uvw, and with the weights ``wt`` (default self.wt) the
         weighted residuals e and Jacobians A (photo), B (point), C (camera), and
         A, C and B side by side in one array ACB (A, C and B are views of it)."""
-        st = self.st
-        key = (cam_params, R, X0, xyz)
-        last = self._jac
-        if last is not None and all(a is b for a, b in zip(last[0], key)):
-            v, uvw, J = last[1]  # the same state again (reweighting): same Jacobians
-        else:
-            res = self._res
-            if res is not None and all(a is b for a, b in zip(res[0], key)):
-                (pp, Rm, X0m, Xm), known = res[2], res[1]
-            else:
-                pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
-                known = None
-            self._res = None
-            v, uvw, Jall = col.jacobian_rows(self.obs_mm, pp, Rm, X0m, Xm, known)
-            J = self._unknown_rows(Jall)
-            del Jall
-            self._jac = (key, (v, uvw, J))
+        v, uvw, J = self._rows((cam_params, R, X0, xyz))
         w = (self.wt if wt is None else wt)[:, None]
         e = v * w
         # photo, camera and point columns side by side (one array, views A, C and B): the
@@ -375,6 +359,38 @@ class Problem:
         np.multiply(J.transpose(2, 0, 1), w[:, :, None], out=ACB)
         na, nb = PHOTO_UNKNOWNS, POINT_UNKNOWNS
         return v, uvw, e, ACB[:, :, :na], ACB[:, :, -nb:], ACB[:, :, na:-nb], ACB
+
+    def gradient(self, N: Linearisation, state: State):
+        """The weighted residuals e of ``state`` and its gradient ``-J^T e`` (the
+        reduced unknowns' part and the eliminated points', ``N.gradient``'s), from
+        the Jacobian rows of ``state`` without forming the weighted ones."""
+        v, uvw, J = self._rows(state)
+        w = self.wt[:, None]
+        e = v * w
+        g_red, g_pt = N.gradient_rows(J, e * w, self._point_prior_gradient(state[3]))
+        return e, g_red, g_pt
+
+    def _rows(self, state: State):
+        """v, uvw and the unknowns' unweighted Jacobian rows (2, 6+K+3, n) of ``state``
+        (:meth:`_unknown_rows`); the same state again forms none (reweighting, or a
+        linearisation after a chord step), and the residuals of the state
+        :meth:`evaluate` saw last are not formed again."""
+        key = tuple(state)
+        last = self._jac
+        if last is not None and all(a is b for a, b in zip(last[0], key)):
+            return last[1]
+        res = self._res
+        if res is not None and all(a is b for a, b in zip(res[0], key)):
+            (pp, Rm, X0m, Xm), known = res[2], res[1]
+        else:
+            pp, Rm, X0m, Xm = self.per_mark(*key)
+            known = None
+        self._res = None
+        v, uvw, Jall = col.jacobian_rows(self.obs_mm, pp, Rm, X0m, Xm, known)
+        J = self._unknown_rows(Jall)
+        del Jall
+        self._jac = (key, (v, uvw, J))
+        return v, uvw, J
 
     def _unknown_rows(self, Jall: np.ndarray, marks: Optional[np.ndarray] = None) -> np.ndarray:
         """The rows of the unknowns (2, 6+K+3, m), unweighted: photo, the estimated
@@ -475,11 +491,10 @@ class Problem:
         _, _, red, f = c
         cam_params, R, X0, xyz = state
         cost = self._res[3] if self._res is not None and self._res[0] is state else None
-        v, uvw, e, A, B, C, ACB = self.weighted_jacobians(cam_params, R, X0, xyz)
+        N = lin.normal
+        e, g_red, g_pt = self.gradient(N, state)
         if cost is None:
             cost = float(np.sum(e * e)) + self.extra_terms(cam_params, xyz)[0]
-        N = lin.normal
-        g_red, g_pt = N.gradient(e, self._point_prior_gradient(xyz), ACB)
         cost_x, _, gx = self.extra_terms(cam_params, xyz)
         gf = g_red[: self.n_red] + gx
         if len(self.red_fixed):

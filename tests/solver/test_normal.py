@@ -127,3 +127,26 @@ def test_a_few_marks_jacobian_rows_are_those_of_every_mark(kind):
     ACB = prob.weighted_jacobians(*state, wt=wt)[-1]
     marks = np.arange(0, len(wt), 7)
     assert np.array_equal(prob.jacobian_rows(state, marks, wt), ACB[marks])
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_gradient_from_the_jacobian_rows_is_that_of_the_weighted_jacobians(case):
+    # chord and deletion steps form the gradient from the unweighted rows (Problem.gradient,
+    # Linearisation.gradient_rows): the same -J^T e as from the weighted Jacobians, at a
+    # state other than the linearisation's, with the weights of a reweighting
+    spec = CASES[case]
+    P, T = _network(**spec.get("kind", {}))
+    st = truth_start(P, T, rng=4)
+    prob = Problem(P, st, datum=spec.get("datum"))
+    state = (st.camera_params.copy(), st.R.copy(), st.X0.copy(), prob.xyz0.copy())
+    N = prob.linearise(state).normal
+    moved = (state[0] * 1.001, state[1], state[2] + 0.01, state[3] + 0.005)
+    prob.wt = prob.wt * np.random.default_rng(1).uniform(0.5, 2.0, len(prob.wt))
+    v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*moved)
+    g_red, g_pt = N.gradient(e, prob._point_prior_gradient(moved[3]), ACB)
+    e2, g2_red, g2_pt = prob.gradient(N, moved)
+    assert np.array_equal(e2, e)
+    scale = np.abs(g_red).max()
+    assert scale > 0 and np.abs(g2_red - g_red).max() < 1e-12 * scale
+    assert np.abs(g2_pt - g_pt).max() < 1e-12 * max(np.abs(g_pt).max(), 1.0)
+    assert np.abs(g_pt).max() > 0
