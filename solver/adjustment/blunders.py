@@ -462,6 +462,7 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     # converged with this set: Newton steps of the update to the tolerance, then the iteration
     # from there (a linearisation and a solve: the precision's factor)
     state = (deletion.converge(prob, dl, state, lm_opt["tolerance"], FINAL_STEPS, verified=True) or (state,))[0]
+    dl = None  # (its columns and row copies are not alive beside the new linearisation and covariance)
     try:
         cl = iterate(prob, state, **lm_opt, gauss_newton=True)
         if not cl.converged:

@@ -556,6 +556,7 @@ class Linearisation:
         if st.photo_runs:
             grams = np.stack([Jr[2 * i0:2 * i1].T @ Jr[2 * i0:2 * i1] for i0, i1, _ in st.photo_runs])
             np.add.at(T.reshape(-1), st.photo_gram_flat, 0.5 * grams.reshape(-1))
+        del Jr  # (a copy of every row: not alive beside the point products)
         rp = st.rp_marks
         if len(rp):
             Ar, Cr, Br = A[rp], C[rp], B[rp]

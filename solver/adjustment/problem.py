@@ -429,6 +429,7 @@ class Problem:
 
     def linearise(self, state: State) -> Linearised:
         cam_params, R, X0, xyz = state
+        self._solved = None  # (the last solve's linearisation is not kept alive beside the new one)
         v, uvw, e, A, B, C, ACB = self.weighted_jacobians(cam_params, R, X0, xyz)
         pg = self._point_prior_gradient(xyz)
         lin = Linearisation(self.st, e, A, C, B, self.pt_prior_w_e if pg is not None else None, pg, self.pt_fixed_e,

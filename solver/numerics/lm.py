@@ -172,16 +172,23 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
     if resolve is not None and reweight is not None:
         resolve = None
 
-    def finish(lin):
+    def relinearise():
+        """A new linearisation of ``state`` in ``lin``, the old one released first (on a
+        large network the two side by side would add a linearisation to the peak memory)."""
+        nonlocal lin, n_lin, fresh
+        lin = None
+        lin = linearise(state)
+        n_lin += 1
+        fresh = True
+
+    def finish():
         """The linearisation returned for ``state``: lin itself if fresh, else lin with
         the residuals of state (refresh) or a new one."""
-        nonlocal n_lin
-        if fresh:
-            return lin
-        if refresh is not None:
-            return refresh(lin, state)
-        n_lin += 1
-        return linearise(state)
+        if not fresh:
+            if refresh is not None:
+                return refresh(lin, state)
+            relinearise()
+        return lin
 
     while True:
         if it >= maxit:
@@ -190,11 +197,11 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                 step = solve(lin, 0.0 if gauss_newton else lam)
                 if step is not None and (step.size < tol or step.predicted < COST_RTOL * cost):
                     status = Termination.CONVERGED
-            lin = finish(lin)
+            lin = finish()
             break
         if should_stop is not None and should_stop():
             status = Termination.CANCELLED
-            lin = finish(lin)
+            lin = finish()
             break
         accepted = converged = False
         while True:
@@ -202,9 +209,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                 step = resolve(lin, state)
                 if step is None or (not near and step.size > CHORD_CONTRACTION * prev_size):
                     chord = False  # not shrinking fast enough: linearise anew
-                    lin = linearise(state)
-                    n_lin += 1
-                    fresh = True
+                    relinearise()
                     continue
                 if near and step.size > CHORD_CONTRACTION * prev_size:
                     converged = True  # polishing does not help: the state stands
@@ -216,9 +221,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                 small = step.size < tol
                 if small and chord and not near:  # verified on a fresh linearisation
                     chord = False
-                    lin = linearise(state)
-                    n_lin += 1
-                    fresh = True
+                    relinearise()
                     continue
                 if not small and fresh and step.predicted < COST_RTOL * cost:
                     near = True
@@ -239,9 +242,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                 break
             if chord:  # a chord step that fails: linearise anew
                 chord = False
-                lin = linearise(state)
-                n_lin += 1
-                fresh = True
+                relinearise()
                 continue
             if gauss_newton:  # the undamped step failed: back to the damping
                 gauss_newton = False
@@ -252,13 +253,12 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
                 break
         if converged:
             status = Termination.CONVERGED
-            lin = finish(lin)
+            lin = finish()
             break
         if not accepted:
             status = Termination.NO_DESCENT
             if not fresh:
-                lin = linearise(state)
-                n_lin += 1
+                relinearise()
             break
         it += 1
         was_gn, was_chord = gauss_newton, chord
@@ -271,7 +271,7 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
             # converged: the step below the tolerance taken without a new linearisation (its
             # normal equations would differ by a negligible amount)
             status = Termination.CONVERGED
-            lin = finish(lin)
+            lin = finish()
             break
         if near:
             chord = True
@@ -294,8 +294,6 @@ def levenberg_marquardt(state, linearise: Callable, solve: Callable, update: Cal
             lin = last(state)
             fresh = True
             break
-        lin = linearise(state)
-        n_lin += 1
-        fresh = True
+        relinearise()
         cost = lin.cost  # the weights may have changed (reweight)
     return LMRun(state, lin, it, status, lam, first_cost, n_lin)
