@@ -400,15 +400,28 @@ class Structure:
         self._pair_scatters = None
         self._qy_products = None
         self._photo_order = None
-        self._row_cols = None
+        self._unit_cols = None
 
-    def row_columns(self) -> np.ndarray:
-        """The reduced column of every photo and camera partial in the row layout of
-        the Jacobian (Problem._unknown_rows: (6+K, n), flat; built on first use): one
-        bincount sums those rows' products with the residuals into the gradient."""
-        if self._row_cols is None:
-            self._row_cols = np.concatenate([self.pidx.T, self.cidx.T]).ravel()
-        return self._row_cols
+    def row_sums_by_unit(self, Je: np.ndarray) -> np.ndarray:
+        """The photo and camera rows (6+K, n) of every mark's products (the
+        Jacobian's row layout, Problem._unknown_rows) summed into the reduced
+        columns (n1,): one bincount per row over the marks' photos (a few bins,
+        in cache; one bincount of every element into the columns is 2x slower, one
+        over the marks' cameras a chain of adds into one bin), the camera rows'
+        photo sums then summed by camera (a photo has one camera)."""
+        if self._unit_cols is None:
+            m = len(self.photo_col)
+            ph = np.flatnonzero(np.bincount(self.mk_photo, minlength=m) > 0)
+            cam_of = np.zeros(m, np.int64)
+            cam_of[self.mk_photo] = self.mk_cam
+            # the camera columns of each photo's camera rows (unused slots: the sink column)
+            self._unit_cols = (ph, self.photo_col[ph][:, None] + np.arange(6), self.cam_cols[cam_of[ph]], m)
+        ph, pcols, ccols, m = self._unit_cols
+        sums = np.stack([np.bincount(self.mk_photo, row, minlength=m) for row in Je])[:, ph]  # (6+K, photos)
+        out = np.zeros(self.n1)
+        out[pcols] = sums[:6].T
+        out += np.bincount(ccols.ravel(), sums[6:].T.ravel(), minlength=self.n1)
+        return out
 
     def photo_order(self):
         """The eliminated marks in photo order (stable), the runs of each photo in it
@@ -627,10 +640,10 @@ class Linearisation:
         st = self.st
         n1, ne = st.n1, st.n_e
         L = self.A.shape[2] + self.C.shape[2]
-        nwe = -we
-        Je = J[0] * nwe[:, 0]  # (6+K+3, n): every mark's -J^T e, one contiguous row per unknown
-        Je += J[1] * nwe[:, 1]
-        rhs = np.bincount(st.row_columns(), Je[:L].ravel(), minlength=n1)
+        nwe = -we.T  # (2, n), contiguous
+        Je = J[0] * nwe[0]  # (6+K+3, n): every mark's -J^T e, one contiguous row per unknown
+        Je += J[1] * nwe[1]
+        rhs = st.row_sums_by_unit(Je[:L])
         rp = st.rp_marks
         if len(rp):
             rhs += np.bincount(st.ridx.T.ravel(), Je[L:, rp].ravel(), minlength=n1)
