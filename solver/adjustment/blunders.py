@@ -219,11 +219,21 @@ def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray
     formed, at ``state``."""
     if lin is not None:
         v, ACB = lin.v_mm, lin.normal.ACB
+        e = v * wt[:, None]
         differ = np.flatnonzero(prob.wt != wt)
+        if len(differ) and not jacobians:
+            # those rows swapped into the linearisation's for the product and back (a copy of
+            # every row for a few marks would add the rows to the peak memory)
+            kept = ACB[differ].copy()
+            ACB[differ] = prob.jacobian_rows(state, differ, wt)
+            try:
+                q = mark_cofactors(prob, ACB, cov)
+            finally:
+                ACB[differ] = kept
+            return v, e, q
         if len(differ):
             ACB = ACB.copy()
             ACB[differ] = prob.jacobian_rows(state, differ, wt)
-        e = v * wt[:, None]
     else:
         v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
     q = mark_cofactors(prob, ACB, cov)
@@ -287,6 +297,11 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     if not cand.any():
         out.warnings += _two_ray_notes(prob, testable, none)
         return out
+    if not opt.keep_flagged:
+        # the clean solution's covariance is the one returned: the least-squares one has served
+        # its tests and is not kept beside the clean passes' (should no clean solution be
+        # reached, the precision forms it again: bundle.adjust)
+        out.covariance = out.covariance_ls = cov = None
     state = run.state
     # warm starts: the clean passes start from the damping the adjustment ended with
     lm_opt = dict(opt.lm(), lambda0=min(opt.lambda0, max(run.lam, WARM_LAMBDA_FLOOR)))

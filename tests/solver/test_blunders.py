@@ -178,6 +178,28 @@ def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     assert kept.flagged[0]["w"] == pytest.approx(clean.flagged[0]["w"], rel=1e-6)
 
 
+
+def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision(sample_project, monkeypatch):
+    # when the clean passes reach no converged solution the flags are kept in the least-squares
+    # solution, with that solution's covariance (formed again: the detection does not keep it
+    # beside the clean passes)
+    from solver.adjustment import blunders
+
+    P = sample_project
+    xy = P.marks.xy_px.copy()
+    xy[17, 0] += 600
+    Q = _with_xy(P, xy)
+    kept = solve(Q, keep_flagged=True)
+    monkeypatch.setattr(blunders, "_clean_passes", lambda *a, **k: None)
+    r = solve(Q)
+    assert any("did not converge: they are kept" in w for w in r.warnings)
+    # (the candidates of the robust solution, the blunder among them, all kept in the solution)
+    assert 17 in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
+    assert r.used_marks.sum() == kept.used_marks.sum() and r.sigma0 == kept.sigma0
+    assert r.xyz_std is not None and np.isfinite(r.xyz_std[r.point_ok]).all()
+    assert np.array_equal(r.xyz_std, kept.xyz_std) and np.array_equal(r.camera_std, kept.camera_std, equal_nan=True)
+    assert kept.xyz_std is not None
+
 # -- synthetic networks -----------------------------------------------------------------------
 def test_ring_blunders_flagged_and_the_solution_is_the_clean_one():
     P, T = simulate.ring_network(20, 150, sigma_px=0.3, rng=0, blunder_fraction=0.02)
