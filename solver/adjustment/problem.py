@@ -330,8 +330,12 @@ class Problem:
     def evaluate(self, state: State) -> tuple[float, int]:
         """The cost of a state and how many marks have their point behind the camera."""
         cam_params, R, X0, xyz = state
-        pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
-        v, uvw = col.residuals(self.obs_mm, pp, Rm, X0m, Xm)
+        res = self._res
+        if res is not None and res[0] is state:  # the same state again (with other weights): its residuals
+            (v, uvw), (pp, Rm, X0m, Xm) = res[1], res[2]
+        else:
+            pp, Rm, X0m, Xm = self.per_mark(cam_params, R, X0, xyz)
+            v, uvw = col.residuals(self.obs_mm, pp, Rm, X0m, Xm)
         e = v * self.wt[:, None]
         c = float(np.sum(e * e))
         behind = int(np.sum(~(uvw[:, 2] < 0)))
