@@ -278,7 +278,10 @@ def segment_sum_matrix(group, n_groups) -> SegmentSum:
 
 
 def seg_sum(M, X):
-    """Sum of the rows of X (n, a, b...) by the groups of summation matrix M."""
+    """Sum of the rows of X (n, a, b...) by the groups of summation matrix M (numpy's
+    reduceat takes X in any layout: a strided X is not copied to rows first)."""
+    if isinstance(M, SegmentSum) and M._csr is None:
+        return M @ X
     return (M @ X.reshape(X.shape[0], -1)).reshape((M.shape[0],) + X.shape[1:])
 
 
