@@ -52,6 +52,7 @@ import numpy as np
 
 from ..estimators.resection import resect
 from ..numerics.lm import LMRun
+from ..numerics.rows import row_any, row_max, row_sum
 from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col
@@ -248,7 +249,7 @@ def test_statistics(e: np.ndarray, q: np.ndarray, out_s: np.ndarray, s0: float) 
     r = np.where(out_s[:, None], 1.0 + q, 1.0 - q)
     ok = r >= MIN_TESTABLE_REDUNDANCY
     w = np.where(ok, np.abs(e) / np.sqrt(np.where(ok, r, 1.0)), 0.0)
-    return np.max(w, axis=1) / s0
+    return row_max(w) / s0
 
 
 def _testable(prob: Problem, out_s: np.ndarray) -> np.ndarray:
@@ -258,7 +259,7 @@ def _testable(prob: Problem, out_s: np.ndarray) -> np.ndarray:
     st = prob.st
     live = ~prob.out
     rays = np.bincount(st.mk_point[live], minlength=prob.project.n_points)
-    controlled = np.any(prob.datum.fixed | (prob.datum.prior_w > 0), axis=1)
+    controlled = row_any(prob.datum.fixed | (prob.datum.prior_w > 0))
     two = (rays <= 2) & ~controlled
     ok = ~two[st.mk_point] & ~prob.frozen_point[st.mk_point] & ~prob.frozen_photo[st.mk_photo]
     # a left-out mark of a point that keeps exactly two rays is tested by its prediction
@@ -310,7 +311,7 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         sq_r = np.sqrt(np.maximum(r0, MIN_TESTABLE_REDUNDANCY))
         state = _robust(prob, run.state, opt.lm(), tau, sq_r, testable, crit)  # new weights: cold damping
         wc = np.abs(_residuals(prob, state)[1]) / sq_r
-        cand = testable & (np.max(wc, axis=1) / robust_sigma(wc[testable], crit) > crit)
+        cand = testable & (row_max(wc) / robust_sigma(wc[testable], crit) > crit)
     base = None
     if state is run.state and adj.reduced is not None and adj.factor is not None:
         base = _Base(run.lin, adj.reduced, adj.factor, q)
@@ -694,7 +695,7 @@ def _robust(prob: Problem, state: State, lm_opt: dict, tau: np.ndarray, sq_r: np
     def reweight(st_: State) -> bool:
         v = prob._res[1][0]  # the residuals of the accepted state (prob.evaluate saw it last)
         wc = np.abs(v * wt0[:, None]) / sq_r  # per coordinate
-        t_ = np.max(wc, axis=1) / robust_sigma(wc[testable], crit)
+        t_ = row_max(wc) / robust_sigma(wc[testable], crit)
         new = np.minimum(1.0, (ROBUST_C / np.maximum(t_, 1e-12)) ** 2)
         fl = testable & (t_ > crit)
         changed = int(np.count_nonzero(fl != flagged[0]))
@@ -720,7 +721,7 @@ def _two_ray_notes(prob: Problem, testable: np.ndarray, out_s: np.ndarray) -> li
     st = prob.st
     live = ~prob.out
     rays = np.bincount(st.mk_point[live], minlength=prob.project.n_points)
-    controlled = np.any(prob.datum.fixed | (prob.datum.prior_w > 0), axis=1)
+    controlled = row_any(prob.datum.fixed | (prob.datum.prior_w > 0))
     two = np.flatnonzero((rays == 2) & ~controlled & prob.adj_pt & ~prob.frozen_point)
     if not len(two):
         return []
@@ -850,7 +851,8 @@ def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:
     P = prob.project
     used = np.zeros(len(P.marks), bool)
     used[prob.mark_idx[~prob.out]] = True
-    r2 = np.where(used, np.nansum(res.residual_px ** 2, axis=1), 0.0)
+    sq = res.residual_px ** 2
+    r2 = np.where(used, row_sum(np.where(np.isnan(sq), 0.0, sq)), 0.0)
     n = np.bincount(P.marks.photo[used], minlength=P.n_photos)
     s = np.bincount(P.marks.photo, r2, minlength=P.n_photos)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..geometry.rotation import exp_so3
 from ..numerics import lm
+from ..numerics.rows import row_all, row_any
 from ..project import Project
 from ..result import Result
 from ..sensor import camera as cm
@@ -81,11 +82,11 @@ class Problem:
         m, n, ncam = P.n_photos, P.n_points, len(P.cameras)
         self.warnings: list[str] = []
         used = np.ones(len(mk), bool) if mark_mask is None else np.asarray(mark_mask, bool).copy()
-        used &= np.all(np.isfinite(mk.xy_px), axis=1) & (mk.sigma_px > 0)
+        used &= row_all(np.isfinite(mk.xy_px)) & (mk.sigma_px > 0)
         if len(P.cameras):  # a mark outside its photo cannot be right
             used &= cm.marks_inside(P.cameras, P.photo_camera()[mk.photo], mk.xy_px)
         photo_ok = start.photo_ok & np.all(np.isfinite(start.X0), axis=1) & np.all(np.isfinite(start.R), axis=(1, 2))
-        point_ok = start.point_ok & np.all(np.isfinite(start.xyz), axis=1)
+        point_ok = start.point_ok & row_all(np.isfinite(start.xyz))
         xyz = start.xyz.copy()
         use_control = datum not in ("inner", "minimal")
         if not use_control and len(P.control):
@@ -254,7 +255,7 @@ class Problem:
         out = np.asarray(out, bool)
         drop = out.copy()
         fixed = self.datum.fixed | (self.datum.prior_w > 0)
-        full = np.all(fixed, axis=1)
+        full = row_all(fixed)
         for _ in range(PRUNE_ROUNDS):
             keep = ~drop
             rays = np.bincount(st.mk_point[keep], minlength=P.n_points)
@@ -292,7 +293,7 @@ class Problem:
         ci, cw, cv = self.cam_prior
         D = self.datum
         has = D.prior_w > 0
-        any_x = bool(len(ci)) or bool(len(D.sb_a)) or bool((self.red_pt & has.any(axis=1)).any())
+        any_x = bool(len(ci)) or bool(len(D.sb_a)) or bool((self.red_pt & row_any(has)).any())
         S = np.zeros((n, n)) if any_x else None  # None: nothing enters the reduced matrix
         g = np.zeros(n)
         cost = 0.0
@@ -307,7 +308,7 @@ class Problem:
             dd = np.where(has, xyz - np.nan_to_num(D.prior_xyz), 0.0)
             cost += float(np.sum(pw * dd * dd))
             # reduced points' priors enter S here; eliminated ones enter U
-            for j in np.flatnonzero(self.red_pt & has.any(axis=1)):
+            for j in np.flatnonzero(self.red_pt & row_any(has)):
                 c0 = self.st.rpt_col[j]
                 for k in range(3):
                     if has[j, k]:
