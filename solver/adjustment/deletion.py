@@ -204,28 +204,34 @@ class Deletion:
         L = self.L
         Jr, elim, Bsp, Jpt, lp, red, Jred, rr = self._photo_order()
         n = len(Jr) // 2
+        # with M^-1 = V diag(lam) V^T, K M^-1 K^T = (J Z V) diag(lam) (J Z V)^T: Z turned by V
+        # first (its rows are few beside the marks' 2 n), no (2 n, c) x (c, c) product (JAICOV's
+        # 40-50 columns: 10 -> 7 ms a call)
+        lam, V = np.linalg.eigh(self.Minv)
+        Zr = self.Zr @ V
         if Bsp is not None:
-            Zp = np.ascontiguousarray(self.Zp).reshape(-1, c)  # (the sparse product copies a strided one)
+            Zp = np.ascontiguousarray(self.Zp).reshape(-1, c) @ V  # (the sparse product needs it contiguous)
             Kp = (Bsp @ Zp).reshape(len(elim), 2, c)
         elif isinstance(Jpt, tuple):  # a small network with long tracks: one product per point
             Js, seg, order = Jpt
             Ks = np.empty((len(Js), 2, c))
-            Zp = self.Zp
+            Zp = self.Zp @ V
             for j, (s, e) in enumerate(seg):
                 np.matmul(Js[2 * s:2 * e], Zp[j], out=Ks[s:e].reshape(2 * (e - s), c))
             Kp = Ks[order]
         else:  # a small network with short tracks: Z's point rows gathered per mark
-            Kp = np.matmul(Jpt, self.Zp[lp])
+            Kp = np.matmul(Jpt, (self.Zp @ V)[lp])
         if len(elim) == n:  # no reduced points: the eliminated marks are all, in order
             K = Kp
         else:
             K = np.zeros((n, 2, c))
             K[elim] = Kp
         for i0, i1, cols in st.photo_runs:
-            K[i0:i1] += (Jr[2 * i0:2 * i1] @ self.Zr[cols]).reshape(i1 - i0, 2, c)
+            K[i0:i1] += (Jr[2 * i0:2 * i1] @ Zr[cols]).reshape(i1 - i0, 2, c)
         if len(red):
-            K[red] += np.matmul(Jred, self.Zr[rr])
-        q[st.by_photo] += np.einsum("nrc,nrc->nr", (K.reshape(-1, c) @ self.Minv).reshape(n, 2, c), K)
+            K[red] += np.matmul(Jred, Zr[rr])
+        np.square(K, out=K)
+        q[st.by_photo] += (K.reshape(-1, c) @ lam).reshape(n, 2)
         return q
 
     def _photo_order(self):
