@@ -662,8 +662,8 @@ class Linearisation:
         st = self.st
         g = g_red.copy()
         if len(g_pt):
-            g -= np.bincount(st.pidx[: st.n_e].ravel(), _mvec(Yp, g_pt[st.mk_lp]).ravel(), minlength=st.n1)
-            g -= np.bincount(st.uidx.ravel(), _mvec(Yc, g_pt[st.unit_lp]).ravel(), minlength=st.n1)
+            g -= np.bincount(st.pidx[: st.n_e].ravel(), _mvec(Yp, np.take(g_pt, st.mk_lp, 0)).ravel(), minlength=st.n1)
+            g -= np.bincount(st.uidx.ravel(), _mvec(Yc, np.take(g_pt, st.unit_lp, 0)).ravel(), minlength=st.n1)
         return g
 
     # -- the reduced system for a damping lam ---------------------------------------

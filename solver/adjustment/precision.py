@@ -250,7 +250,7 @@ def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[R
             nu = len(st.unit_lp)
             Rp = g_mm.row_sums(Q1, YpT, ne) + g_mc.row_sums(Q1, YcT, ne)  # photo rows of each mark
             Rc = g_cm.row_sums(Q1, YpT, nu) + g_cc.row_sums(Q1, YcT, nu)  # camera rows of each unit
-            Rq = np.concatenate([Rp, Rc[st.mk_unit]], axis=2)  # (ne, 3, 6+K)
+            Rq = np.concatenate([Rp, np.take(Rc, st.mk_unit, 0)], axis=2)  # (ne, 3, 6+K)
             extra = seg_sum(st.sum_pt, np.matmul(Rp, Yp))
             extra += seg_sum(st.sum_pu, np.matmul(Rc, Yc))
             extra = 0.5 * (extra + extra.transpose(0, 2, 1))  # Y_j^T Q Y_j, symmetric
@@ -293,9 +293,9 @@ def _inner_transform(prob: Problem, lin: Linearised, state: State, cov: Covarian
         if len(rp):
             hr[(st.rpt_col[rp][:, None] + np.arange(3)).ravel()] = T[pos[rp], :, k].ravel()
         rhs = hr.copy()
-        rhs -= np.bincount(st.pidx[: st.n_e].ravel(), np.matmul(cov.Yp, h[st.mk_lp][:, :, None])[:, :, 0].ravel(),
+        rhs -= np.bincount(st.pidx[: st.n_e].ravel(), np.matmul(cov.Yp, np.take(h, st.mk_lp, 0)[:, :, None])[:, :, 0].ravel(),
                            minlength=n1)
-        rhs -= np.bincount(st.uidx.ravel(), np.matmul(cov.Yc, h[st.unit_lp][:, :, None])[:, :, 0].ravel(),
+        rhs -= np.bincount(st.uidx.ravel(), np.matmul(cov.Yc, np.take(h, st.unit_lp, 0)[:, :, None])[:, :, 0].ravel(),
                            minlength=n1)
         rhs = rhs[: st.n_red]
         if len(prob.red_fixed):

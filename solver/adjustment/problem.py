@@ -282,9 +282,11 @@ class Problem:
         st = self.st
         n = len(st.mk_cam)
         # one camera: its parameters broadcast (a view), not copied to every mark
+        # (np.take gathers rows 4x faster than fancy indexing does rows of 3 or 3x3)
         pp = (np.broadcast_to(cam_params[self._one_cam], (n, cam_params.shape[1])) if self._one_cam is not None
-              else cam_params[st.mk_cam])
-        return (pp, R[st.mk_photo], X0[st.mk_photo], xyz[st.mk_point])
+              else np.take(cam_params, st.mk_cam, axis=0))
+        return (pp, np.take(R, st.mk_photo, axis=0), np.take(X0, st.mk_photo, axis=0),
+                np.take(xyz, st.mk_point, axis=0))
 
     def extra_terms(self, cam_params, xyz):
         """Weighted residuals of camera priors, point priors of reduced and
