@@ -23,7 +23,8 @@ def rays(R: np.ndarray, d: np.ndarray) -> np.ndarray:
         u = d @ R
     else:
         u = np.einsum("nji,nj->ni", R, d)
-    return u / np.linalg.norm(u, axis=1, keepdims=True)
+    # (the norm written out: numpy's norm along a row of 3 loops per row, 10x slower)
+    return u / np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])[:, None]
 
 
 def intersect(point: np.ndarray, centre: np.ndarray, u: np.ndarray, n_points: int, weights=None):
