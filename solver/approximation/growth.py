@@ -64,7 +64,8 @@ def resect_photos(net: Network, obs: Observations, use: np.ndarray, photos: np.n
     idx = np.concatenate(sels) if sels else np.zeros(0, int)
     loc = np.repeat(np.arange(len(sels)), [len(s_) for s_ in sels])
     th = np.array([float(np.median(th_red[s_])) if len(s_) else np.nan for s_ in sels])
-    res = resect_many(net.xyz[obs.point[idx]], obs.d[idx], loc, th, rng=rng, min_points=MIN_RESECT)
+    res = resect_many(np.take(net.xyz, obs.point[idx], 0), np.take(obs.d, idx, 0), loc, th, rng=rng,
+                      min_points=MIN_RESECT)
     out = []
     for r, sel in zip(res, sels):
         if len(sel) < MIN_RESECT:
@@ -158,7 +159,8 @@ def refine_poses(net: Network, obs: Observations, use: np.ndarray, th_red: np.nd
         rank[o] = np.arange(len(idx)) - np.searchsorted(loc, loc[o])
         sub = rank < REFINE_POINTS
         idx, loc = idx[sub], loc[sub]
-        R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, net.xyz[obs.point[idx]], obs.d[idx], th,
+        R, X0, wt = refine_many(net.R[photos], net.X0[photos], loc, np.take(net.xyz, obs.point[idx], 0),
+                                np.take(obs.d, idx, 0), th,
                                 iterations=iterations, precision=REFINE_PRECISION)
         ok = (np.bincount(loc, wt > 0, minlength=len(photos)) >= MIN_REFINE) & np.all(np.isfinite(R), (1, 2)) \
             & np.all(np.isfinite(X0), 1)

@@ -211,8 +211,9 @@ def fit_radial(net: Network, obs: Observations, inl: np.ndarray, cameras=None) -
             continue
         p = params[k]
         c = p[0]
-        Rm = net.R[obs.photo[sel]]
-        q = np.einsum("nij,nj->ni", Rm, net.xyz[obs.point[sel]] - net.X0[obs.photo[sel]])
+        ph = obs.photo[sel]
+        Rm = np.take(net.R, ph, 0)
+        q = np.einsum("nij,nj->ni", Rm, np.take(net.xyz, obs.point[sel], 0) - np.take(net.X0, ph, 0))
         pred = -c * q[:, :2] / q[:, 2:3]  # ideal (mm)
         meas = cm.pixel_to_image(obs.xy[sel], cam)
         xb = meas[:, 0] - p[PARAM_INDEX["x0"]]

@@ -95,8 +95,9 @@ def disagreeing_pairs(net: Network, obs: Observations, use: np.ndarray, th: np.n
     if len(idx) == 0:
         return {}
     idx = idx[np.argsort(obs.point[idx], kind="stable")]  # the two marks of a point side by side
-    u = rays(net.R[obs.photo[idx]], obs.d[idx])
-    xyz, nr, ang = intersect(obs.point[idx], net.X0[obs.photo[idx]], u, obs.P.n_points)
+    ph = obs.photo[idx]
+    u = rays(np.take(net.R, ph, 0), np.take(obs.d, idx, 0))
+    xyz, nr, ang = intersect(obs.point[idx], np.take(net.X0, ph, 0), u, obs.P.n_points)
     r, front = net.residuals(obs, idx, xyz=xyz)
     e = np.linalg.norm(r, axis=1) / th[idx]
     e = np.where(front & np.isfinite(e), e, np.inf)
