@@ -239,7 +239,7 @@ def work_approx(name):
 
     dt, a = best_of(once)  # (the runs are the same: a short one repeated, as the other stages)
     _save_start(name, a)
-    return {"time": dt, "mb": peak_mb(), "ok": int(a.photo_ok.sum()), "n": P.n_photos}
+    return {"time": dt, "mb": FIRST_PEAK_MB[0], "ok": int(a.photo_ok.sum()), "n": P.n_photos}
 
 
 def _datum(name):
@@ -259,7 +259,7 @@ def work_complete(name):
 
     _, r = best_of(once)
     return {"time": r.timing["total"], "timing": r.timing, "converged": bool(r.converged),
-            "flagged": len(r.flagged), "sigma0": r.sigma0, "mb": peak_mb()}
+            "flagged": len(r.flagged), "sigma0": r.sigma0, "mb": FIRST_PEAK_MB[0]}
 
 
 def work_ours(name):
@@ -274,7 +274,7 @@ def work_ours(name):
 
     _, r = best_of(once)
     return {"time": r.timing["adjustment"], "precision": r.timing.get("precision", float("nan")),
-            "mb": peak_mb(), "converged": bool(r.converged), "iterations": r.iterations, "sigma0": r.sigma0,
+            "mb": FIRST_PEAK_MB[0], "converged": bool(r.converged), "iterations": r.iterations, "sigma0": r.sigma0,
             "c": float(r.camera_params[0, 0]), "marks": int(r.used_marks.sum()), "photos": P.n_photos,
             "points": int(r.point_ok.sum())}
 
@@ -293,7 +293,7 @@ def work_blunders(name):
 
     _, r = best_of(once)
     return {"time": r.timing.get("blunders", 0.0), "adjustment": r.timing.get("adjustment"),
-            "precision": r.timing.get("precision"), "flagged": len(r.flagged), "mb": peak_mb()}
+            "precision": r.timing.get("precision"), "flagged": len(r.flagged), "mb": FIRST_PEAK_MB[0]}
 
 
 def _lsq_problem(name):
@@ -364,8 +364,13 @@ def work_lsq(name, max_nfev):
 
     dt, r = best_of(once)
     s0 = float(np.sqrt(2 * r.cost / prob.redundancy))
-    return {"time": dt, "mb": peak_mb(), "nfev": int(r.nfev), "status": int(r.status), "sigma0": s0,
+    return {"time": dt, "mb": FIRST_PEAK_MB[0], "nfev": int(r.nfev), "status": int(r.status), "sigma0": s0,
             "converged": bool(r.status > 0)}
+
+
+#: the peak memory (MB) of the worker's process after the first run of best_of (later runs
+#: overlap the result kept of an earlier one: their peak is not one solve's)
+FIRST_PEAK_MB = [float("nan")]
 
 
 def best_of(run, repeat=5, budget=2.0):
@@ -376,6 +381,8 @@ def best_of(run, repeat=5, budget=2.0):
     best = None
     for k in range(repeat):
         dt, extra = run()
+        if k == 0:
+            FIRST_PEAK_MB[0] = peak_mb()
         if best is None or dt < best[0]:
             best = (dt, extra)
         if time.perf_counter() - t_all + dt > budget:
@@ -387,7 +394,7 @@ def work_ceres(name):
     """Runs inside the venv with pycolmap (numpy 2): the same network and start."""
     P, st = start_for(name)
     dt, (e0, e1) = best_of(lambda: _ceres_once(P, st))
-    return {"time": dt, "mb": peak_mb(), "err0_px": float(e0), "err_px": float(e1)}
+    return {"time": dt, "mb": FIRST_PEAK_MB[0], "err0_px": float(e0), "err_px": float(e1)}
 
 
 def _ceres_once(P, st):
