@@ -52,7 +52,7 @@ import numpy as np
 
 from ..estimators.resection import resect
 from ..numerics.lm import LMRun
-from ..numerics.rows import row_any, row_max, row_sum
+from ..numerics.rows import put_rows, row_any, row_max, row_sum
 from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col
@@ -157,7 +157,7 @@ def mark_cofactors(prob: Problem, ACB: np.ndarray, cov: Covariance) -> np.ndarra
         Js = Js_all[2 * i0:2 * i1]
         part[2 * i0:2 * i1] = np.einsum("rl,rl->r", Js @ Q1[np.ix_(cols, cols)], Js)
     out = np.empty((n, 2))
-    out[st.by_photo] = part.reshape(n, 2)
+    put_rows(out, st.by_photo, part.reshape(n, 2))
     if ne:
         if cov.R is None:  # the sparse coupling product: the rows of Q M_j at the mark's columns
             if cov.M is None:
@@ -672,10 +672,10 @@ def _screening(prob: Problem, v, e, q, out_s, ok, s0, cov, run, n_marks) -> Scre
     w = np.full(n_marks, np.nan)
     w[prob.mark_idx] = np.where(ok, tau, np.nan)
     res_px = np.full((n_marks, 2), np.nan)
-    res_px[prob.mark_idx] = col.residuals_px(v, prob.pixel_mm)
+    put_rows(res_px, prob.mark_idx, col.residuals_px(v, prob.pixel_mm))
     red = np.full((n_marks, 2), np.nan)
     used = ~prob.out
-    red[prob.mark_idx[used]] = np.clip(1.0 - q[used], 0.0, 1.0)
+    put_rows(red, prob.mark_idx[used], np.clip(1.0 - q[used], 0.0, 1.0))
     flagged = np.zeros(n_marks, bool)
     flagged[prob.mark_idx] = out_s
     return Screening(flagged, w, res_px, red, {}, run, cov)
@@ -750,9 +750,10 @@ def _reasons(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray,
     rms = _photo_rms(prob, res)
     pts = np.flatnonzero(pos_ok)
     jobs, marks = [], []
+    n_on_photo = np.bincount(mk.photo[prob.mark_idx], minlength=P.n_photos)
     for i in photos:
         ks = idx[mk.photo[idx] == i]
-        n_on = int(np.count_nonzero(mk.photo[prob.mark_idx] == i))
+        n_on = int(n_on_photo[i])
         if len(ks) >= max(3, SWAP_TEST_SHARE * n_on):
             why = _xy_swapped(prob, state, i, s0)
             if why:

@@ -51,6 +51,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..numerics.lm import LMRun, Termination
+from ..numerics.rows import put_rows
 from ..project import Project
 from ..result import Result
 from . import blunders
@@ -203,7 +204,7 @@ def _make_result(project: Project, start: Result, prob: Problem, run: LMRun, msg
     lin = run.lin
     live = ~prob.out
     resid = np.full((len(P.marks), 2), np.nan)
-    resid[prob.mark_idx[live]] = col.residuals_px(lin.v_mm[live], prob.pixel_mm[live])
+    put_rows(resid, prob.mark_idx[live], col.residuals_px(lin.v_mm[live], prob.pixel_mm[live]))
     used = np.zeros(len(P.marks), bool)
     used[prob.mark_idx[live]] = True
     red = max(prob.redundancy, 0)

@@ -231,7 +231,9 @@ class Deletion:
         if len(red):
             K[red] += np.matmul(Jred, Zr[rr])
         np.square(K, out=K)
-        q[st.by_photo] += (K.reshape(-1, c) @ lam).reshape(n, 2)
+        corr = (K.reshape(-1, c) @ lam).reshape(n, 2)
+        for j in range(2):  # (by_photo is a permutation; column by column: 3x faster than rows of 2)
+            q[st.by_photo, j] += corr[:, j]
         return q
 
     def _photo_order(self):

@@ -1,5 +1,5 @@
-"""Reductions across the few columns of tall arrays: (n, 2) residuals, (n, 3)
-coordinates or their masks.
+"""Reductions across the few columns of tall arrays, (n, 2) residuals, (n, 3)
+coordinates or their masks, and assignments to their rows.
 
 numpy reduces along a short last axis row by row, an inner loop of two or three
 elements per row: ``np.max(a, axis=1)`` takes 3 ms on (90000, 2), the same
@@ -37,3 +37,10 @@ def row_any(a: np.ndarray) -> np.ndarray:
 def row_all(a: np.ndarray) -> np.ndarray:
     """Whether every element of every row of the mask ``a`` (n, k), k >= 1, is set."""
     return _by_columns(np.logical_and, a)
+
+
+def put_rows(out: np.ndarray, idx: np.ndarray, rows: np.ndarray) -> None:
+    """``out[idx] = rows`` for (n, k) arrays, column by column (numpy's fancy
+    assignment of rows of 2 or 3 is 3x slower than that of single elements)."""
+    for j in range(out.shape[1]):
+        out[idx, j] = rows[:, j]

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solver.numerics.rows import row_all, row_any, row_max, row_sum
+from solver.numerics.rows import put_rows, row_all, row_any, row_max, row_sum
 
 
 @pytest.mark.parametrize("k", [1, 2, 3, 5])
@@ -20,3 +20,13 @@ def test_row_reductions_are_numpys(k):
     strided = a[:, ::-1]  # any layout
     assert np.array_equal(row_max(strided), np.max(strided, axis=1), equal_nan=True)
     assert row_max(a).base is None or not np.shares_memory(row_max(a), a)  # a new array, the input kept
+
+
+def test_put_rows_is_fancy_assignment():
+    g = np.random.default_rng(3)
+    idx = g.permutation(50)[:30]
+    rows = g.normal(size=(30, 2))
+    a, b = np.full((50, 2), np.nan), np.full((50, 2), np.nan)
+    a[idx] = rows
+    put_rows(b, idx, rows)
+    assert np.array_equal(a, b, equal_nan=True)
