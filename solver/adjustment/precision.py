@@ -293,10 +293,9 @@ def _inner_transform(prob: Problem, lin: Linearised, state: State, cov: Covarian
         if len(rp):
             hr[(st.rpt_col[rp][:, None] + np.arange(3)).ravel()] = T[pos[rp], :, k].ravel()
         rhs = hr.copy()
-        rhs -= np.bincount(st.pidx[: st.n_e].ravel(), np.matmul(cov.Yp, np.take(h, st.mk_lp, 0)[:, :, None])[:, :, 0].ravel(),
-                           minlength=n1)
-        rhs -= np.bincount(st.uidx.ravel(), np.matmul(cov.Yc, np.take(h, st.unit_lp, 0)[:, :, None])[:, :, 0].ravel(),
-                           minlength=n1)
+        hp, hu = np.take(h, st.mk_lp, 0), np.take(h, st.unit_lp, 0)
+        rhs -= np.bincount(st.pidx[: st.n_e].ravel(), np.matmul(cov.Yp, hp[:, :, None])[:, :, 0].ravel(), minlength=n1)
+        rhs -= np.bincount(st.uidx.ravel(), np.matmul(cov.Yc, hu[:, :, None])[:, :, 0].ravel(), minlength=n1)
         rhs = rhs[: st.n_red]
         if len(prob.red_fixed):
             rhs[prob.red_fixed] = 0.0
