@@ -139,8 +139,9 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
             progress("blunders", 0.96)
         scr = blunders.detect(adj, opt)
         exclude = scr.run is not None and not opt.keep_flagged
-        if exclude:  # the clean solution is the result
+        if exclude:  # the clean solution is the result (its reduced system and factor with it)
             adj.run = scr.run
+            adj.reduced, adj.factor = prob.undamped(scr.run.lin) or (None, None)
             result = _make_result(project, start, prob, scr.run, msg, iterations=run.iterations)
             cov, t_cov = scr.covariance, scr.seconds_covariance
         else:

@@ -200,6 +200,22 @@ def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision
     assert np.array_equal(r.xyz_std, kept.xyz_std) and np.array_equal(r.camera_std, kept.camera_std, equal_nan=True)
     assert kept.xyz_std is not None
 
+
+def test_the_clean_solution_keeps_its_own_reduced_system(sample_project):
+    # the state a solve leaves (result.adjustment) is the clean solution's throughout: its
+    # reduced system and factor give its covariance, not the least-squares solution's
+    from solver.adjustment import precision
+
+    P = sample_project
+    xy = P.marks.xy_px.copy()
+    xy[17, 0] += 600
+    r = solve(_with_xy(P, xy))
+    adj = r.adjustment
+    assert [f["mark"] for f in r.flagged] == [17] and adj.reduced is not None
+    cov = precision.covariance(adj.problem, adj.run.lin, adj.run.state, adj.reduced, adj.factor)
+    assert np.allclose(cov.Q, adj.covariance.Q, rtol=1e-9, atol=1e-15)
+    assert np.allclose(cov.Qp, adj.covariance.Qp, rtol=1e-9, atol=1e-15)
+
 # -- synthetic networks -----------------------------------------------------------------------
 def test_ring_blunders_flagged_and_the_solution_is_the_clean_one():
     P, T = simulate.ring_network(20, 150, sigma_px=0.3, rng=0, blunder_fraction=0.02)
