@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
@@ -285,6 +285,7 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     # the least-squares solution's own linearisation (every mark in it, the weights wt0)
     own = run.lin if not prob.out.any() and np.array_equal(prob.wt, wt0) else None
     v, e, q = mark_statistics(prob, run.state, cov, wt0, lin=own)
+    own = None
     testable = _testable(prob, none)
     r0 = np.clip(1.0 - q, 0.0, 1.0)
     s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0)[testable],
@@ -315,7 +316,17 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     base = None
     if state is run.state and adj.reduced is not None and adj.factor is not None:
         base = _Base(run.lin, adj.reduced, adj.factor, q)
-    passes = _clean_passes(prob, state, lm_opt, cand, crit, base)
+
+    def release():
+        # the clean solution will be linearised: the least-squares linearisation, reduced system
+        # and factor are not kept beside it (bundle.adjust forms them again should the
+        # least-squares solution be returned after all)
+        nonlocal base
+        base = None
+        run.lin = None
+        adj.reduced = adj.factor = None
+
+    passes = _clean_passes(prob, state, lm_opt, cand, crit, base, None if opt.keep_flagged else release)
     if passes is None:  # no clean solution: the candidates on the least-squares solution
         prob.leave_out(none)
         out.flagged[prob.mark_idx] = cand
@@ -394,7 +405,7 @@ class _Base(NamedTuple):
 
 
 def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
-                  base: Optional[_Base] = None):
+                  base: Optional[_Base] = None, release: Optional[Callable[[], None]] = None):
     """The clean passes (module docstring, 3): leave the candidates out, adjust,
     test every mark again, until the set stays.  The first pass changes the
     least-squares solution's factor (``base``, when the candidates come straight
@@ -411,7 +422,9 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     more marks near the critical value); a mark taken back goes out again only
     beyond RETURN_FACTOR times the critical value (no cycles).  A set that
     freezes photos or points (or an update that is singular) continues with
-    :func:`_refit_passes`.  None when no converged clean solution was reached."""
+    :func:`_refit_passes`.  ``release()``: called before the converged set's own
+    linearisation (the base is not needed from there on).  None when no converged
+    clean solution was reached."""
     wt0 = prob.wt0
     back = np.zeros_like(cand)
     dl = None
@@ -478,7 +491,9 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     # converged with this set: Newton steps of the update to the tolerance, then the iteration
     # from there (a linearisation and a solve: the precision's factor)
     state = (deletion.converge(prob, dl, state, lm_opt["tolerance"], FINAL_STEPS, verified=True) or (state,))[0]
-    dl = None  # (its columns and row copies are not alive beside the new linearisation and covariance)
+    dl = base = None  # (its columns and row copies are not alive beside the new linearisation and covariance)
+    if release is not None:
+        release()
     try:
         cl = iterate(prob, state, **lm_opt, gauss_newton=True)
         if not cl.converged:

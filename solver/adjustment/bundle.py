@@ -147,6 +147,8 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
         else:
             prob.leave_out(np.zeros(len(prob.mark_idx), bool))
             cov, t_cov = scr.covariance_ls, scr.seconds_covariance_ls
+            if adj.run.lin is None:  # released by the detection: linearised again for the precision
+                adj.run.lin = prob.linearise(adj.run.state)
         result.flagged = blunders.flag_entries(project, scr, excluded=exclude)
         result.redundancy_numbers = scr.redundancy if exclude else scr.redundancy_ls
         result.warnings += scr.warnings

@@ -201,6 +201,42 @@ def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision
     assert kept.xyz_std is not None
 
 
+
+def test_no_clean_solution_after_the_least_squares_linearisation_was_released(sample_project, monkeypatch):
+    # the detection releases the least-squares linearisation before it linearises the clean
+    # solution; should that solution then fail (here: its covariance), the least-squares
+    # solution is returned with its precision from a new linearisation at its state
+    from solver.adjustment import blunders
+
+    P = sample_project
+    xy = P.marks.xy_px.copy()
+    xy[17, 0] += 600
+    Q = _with_xy(P, xy)
+    kept = solve(Q, keep_flagged=True)
+    real_cov, real_passes = blunders.covariance, blunders._clean_passes
+    released = []
+
+    def passes(*args):  # the detection's release, noted
+        *rest, release = args
+        assert release is not None
+        return real_passes(*rest, lambda: (release(), released.append(1)))
+
+    def failing(*a, **k):  # the clean solution's covariance fails once the release is done
+        if released:
+            raise np.linalg.LinAlgError("test")
+        return real_cov(*a, **k)
+
+    monkeypatch.setattr(blunders, "_clean_passes", passes)
+    monkeypatch.setattr(blunders, "covariance", failing)
+    r = solve(Q)
+    assert released
+    assert any("did not converge: they are kept" in w for w in r.warnings)
+    assert r.adjustment.run.lin is not None and r.sigma0 == kept.sigma0
+    assert 17 in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
+    ok = r.point_ok
+    assert np.allclose(r.xyz_std[ok], kept.xyz_std[ok], rtol=1e-6, atol=0)
+
+
 def test_the_clean_solution_keeps_its_own_reduced_system(sample_project):
     # the state a solve leaves (result.adjustment) is the clean solution's throughout: its
     # reduced system and factor give its covariance, not the least-squares solution's
