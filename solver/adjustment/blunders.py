@@ -218,26 +218,25 @@ def mark_statistics(prob: Problem, state: State, cov: Covariance, wt: np.ndarray
     matrix ``cov`` inverts (the redundancy numbers consistent with it); only the
     rows of the marks whose weight in ``wt`` differs (the marks left out) are
     formed, at ``state``."""
-    if lin is not None:
-        v, ACB = lin.v_mm, lin.normal.ACB
-        e = v * wt[:, None]
-        differ = np.flatnonzero(prob.wt != wt)
-        if len(differ) and not jacobians:
-            # those rows swapped into the linearisation's for the product and back (a copy of
-            # every row for a few marks would add the rows to the peak memory)
-            kept = ACB[differ].copy()
-            ACB[differ] = prob.jacobian_rows(state, differ, wt)
-            try:
-                q = mark_cofactors(prob, ACB, cov)
-            finally:
-                ACB[differ] = kept
-            return v, e, q
-        if len(differ):
-            ACB = ACB.copy()
-            ACB[differ] = prob.jacobian_rows(state, differ, wt)
-    else:
+    if lin is None:
         v, uvw, e, A, B, C, ACB = prob.weighted_jacobians(*state, wt=wt)
-    q = mark_cofactors(prob, ACB, cov)
+        q = mark_cofactors(prob, ACB, cov)
+        return (v, e, q, ACB) if jacobians else (v, e, q)
+    v, ACB = lin.v_mm, lin.normal.ACB
+    e = v * wt[:, None]
+    differ = np.flatnonzero(prob.wt != wt)
+    if jacobians:
+        ACB = ACB.copy()  # (the rows returned are the caller's)
+    kept = ACB[differ].copy()
+    if len(differ):
+        # those rows swapped into the linearisation's for the product and back (a copy of
+        # every row for a few marks would add the rows to the peak memory)
+        ACB[differ] = prob.jacobian_rows(state, differ, wt)
+    try:
+        q = mark_cofactors(prob, ACB, cov)
+    finally:
+        if not jacobians:
+            ACB[differ] = kept
     return (v, e, q, ACB) if jacobians else (v, e, q)
 
 

@@ -629,11 +629,16 @@ class Linearisation:
         if len(rp):
             rhs += np.bincount(st.ridx.ravel(), Je[rp, L:].ravel(), minlength=n1)
         gp = seg_sum(st.sum_pt, Je[: st.n_e, L:]) if st.n_e else np.zeros((0, 3))
+        return rhs, self._point_gradient(gp, pt_prior_g)
+
+    def _point_gradient(self, gp: np.ndarray, pt_prior_g: Optional[np.ndarray]) -> np.ndarray:
+        """The eliminated points' gradient ``gp`` (n_points, 3) with the point priors'
+        added and the fixed coordinates' zero (in place)."""
         if pt_prior_g is not None:
             gp += pt_prior_g
         if self._pt_fixed is not None:
             gp[self._pt_fixed] = 0.0
-        return rhs, gp
+        return gp
 
     def gradient_rows(self, J: np.ndarray, we: np.ndarray, pt_prior_g: Optional[np.ndarray] = None):
         """:meth:`gradient` from the unweighted Jacobian rows ``J`` (2, 6+K+3, n) of a
@@ -651,11 +656,7 @@ class Linearisation:
         if len(rp):
             rhs += np.bincount(st.ridx.T.ravel(), Je[L:, rp].ravel(), minlength=n1)
         gp = seg_sum(st.sum_pt, np.ascontiguousarray(Je[L:, :ne].T)) if ne else np.zeros((0, 3))
-        if pt_prior_g is not None:
-            gp += pt_prior_g
-        if self._pt_fixed is not None:
-            gp[self._pt_fixed] = 0.0
-        return rhs, gp
+        return rhs, self._point_gradient(gp, pt_prior_g)
 
     def reduced_rhs(self, g_red: np.ndarray, g_pt: np.ndarray, Yp: np.ndarray, Yc: np.ndarray) -> np.ndarray:
         """``g_red - W U^-1 g_pt`` (n1,) with Y = W U^-1 of some damping."""

@@ -56,12 +56,20 @@ def _with_xy(P, xy):
     return P.with_marks(replace(P.marks, xy_px=xy))
 
 
+#: the sample's mark moved by 600 px in x (a gross blunder)
+BAD_MARK = 17
+
+
+def _one_mark_600_px_off(P):
+    xy = P.marks.xy_px.copy()
+    xy[BAD_MARK, 0] += 600
+    return _with_xy(P, xy)
+
+
 def test_one_mark_600_px_off(sample_project, sample_truth):
     P = sample_project
-    xy = P.marks.xy_px.copy()
-    k = 17
-    xy[k, 0] += 600
-    r = solve(_with_xy(P, xy))
+    k = BAD_MARK
+    r = solve(_one_mark_600_px_off(P))
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -165,18 +173,14 @@ def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth):
 
 
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
-    P = sample_project
-    xy = P.marks.xy_px.copy()
-    xy[17, 0] += 600
-    Q = _with_xy(P, xy)
+    Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
     clean = solve(Q)
     assert kept.used_marks.sum() == clean.used_marks.sum() + 1
-    assert [f["mark"] for f in kept.flagged] == [17] and kept.flagged[0]["excluded"] is False
+    assert [f["mark"] for f in kept.flagged] == [BAD_MARK] and kept.flagged[0]["excluded"] is False
     assert kept.sigma0 > 50 * clean.sigma0  # the blunder is in it
     # the flag is the same: residual and w from the clean solution
     assert kept.flagged[0]["w"] == pytest.approx(clean.flagged[0]["w"], rel=1e-6)
-
 
 
 def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision(sample_project, monkeypatch):
@@ -185,21 +189,16 @@ def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision
     # beside the clean passes)
     from solver.adjustment import blunders
 
-    P = sample_project
-    xy = P.marks.xy_px.copy()
-    xy[17, 0] += 600
-    Q = _with_xy(P, xy)
+    Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
     monkeypatch.setattr(blunders, "_clean_passes", lambda *a, **k: None)
     r = solve(Q)
     assert any("did not converge: they are kept" in w for w in r.warnings)
     # (the candidates of the robust solution, the blunder among them, all kept in the solution)
-    assert 17 in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
+    assert BAD_MARK in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
     assert r.used_marks.sum() == kept.used_marks.sum() and r.sigma0 == kept.sigma0
     assert r.xyz_std is not None and np.isfinite(r.xyz_std[r.point_ok]).all()
     assert np.array_equal(r.xyz_std, kept.xyz_std) and np.array_equal(r.camera_std, kept.camera_std, equal_nan=True)
-    assert kept.xyz_std is not None
-
 
 
 def test_no_clean_solution_after_the_least_squares_linearisation_was_released(sample_project, monkeypatch):
@@ -208,10 +207,7 @@ def test_no_clean_solution_after_the_least_squares_linearisation_was_released(sa
     # solution is returned with its precision from a new linearisation at its state
     from solver.adjustment import blunders
 
-    P = sample_project
-    xy = P.marks.xy_px.copy()
-    xy[17, 0] += 600
-    Q = _with_xy(P, xy)
+    Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
     real_cov, real_passes = blunders.covariance, blunders._clean_passes
     released = []
@@ -232,7 +228,7 @@ def test_no_clean_solution_after_the_least_squares_linearisation_was_released(sa
     assert released
     assert any("did not converge: they are kept" in w for w in r.warnings)
     assert r.adjustment.run.lin is not None and r.sigma0 == kept.sigma0
-    assert 17 in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
+    assert BAD_MARK in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
     ok = r.point_ok
     assert np.allclose(r.xyz_std[ok], kept.xyz_std[ok], rtol=1e-6, atol=0)
 
@@ -242,15 +238,13 @@ def test_the_clean_solution_keeps_its_own_reduced_system(sample_project):
     # reduced system and factor give its covariance, not the least-squares solution's
     from solver.adjustment import precision
 
-    P = sample_project
-    xy = P.marks.xy_px.copy()
-    xy[17, 0] += 600
-    r = solve(_with_xy(P, xy))
+    r = solve(_one_mark_600_px_off(sample_project))
     adj = r.adjustment
-    assert [f["mark"] for f in r.flagged] == [17] and adj.reduced is not None
+    assert [f["mark"] for f in r.flagged] == [BAD_MARK] and adj.reduced is not None
     cov = precision.covariance(adj.problem, adj.run.lin, adj.run.state, adj.reduced, adj.factor)
     assert np.allclose(cov.Q, adj.covariance.Q, rtol=1e-9, atol=1e-15)
     assert np.allclose(cov.Qp, adj.covariance.Qp, rtol=1e-9, atol=1e-15)
+
 
 # -- synthetic networks -----------------------------------------------------------------------
 def test_ring_blunders_flagged_and_the_solution_is_the_clean_one():
