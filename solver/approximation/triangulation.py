@@ -3,7 +3,11 @@
 Every point seen on two or more oriented photos is intersected from its rays
 (geometry.intersection, least squares in the network's frame); while a
 point's worst ray misses it by more than the threshold (reduced units, per
-mark), that ray is dropped and the point intersected again.  A point counts
+mark), rays are dropped and the point intersected again: of a point with a
+few rays (up to ``SHORT_MAX_RAYS``) those outside its best two-ray hypothesis
+(every pair of its rays intersected: the pair that most rays fit; a wrong ray
+pulls a short track's least-squares intersection so far that a good ray may
+miss it most), of a longer track its worst ray.  A point counts
 as positioned (``Network.known``) with two rays or more that cut at
 ``MIN_ANGLE_DEG`` or wider.
 """
@@ -17,6 +21,64 @@ from .state import MIN_ANGLE_DEG, Network
 
 #: passes of dropping the worst ray of each point
 PASSES = 3
+#: a point with 3 to this many rays left keeps the rays that fit its best two-ray hypothesis
+SHORT_MAX_RAYS = 8
+#: a ray the point lies behind ranks beyond every ray in front (this many thresholds and more)
+BEHIND_RANK = 1e12
+
+
+def _misses(Rk, C, dk, thk, X):
+    """How far each ray misses its point ``X`` (rows: per ray), in thresholds: its
+    residual (reduced units, as state.residuals computes it) over ``thk``; a ray the
+    point lies behind ranks beyond every ray in front, by the angle it misses by."""
+    d = X - C
+    p = np.einsum("nij,nj->ni", Rk, d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = dk[:, :2] + p[:, :2] / p[:, 2:3]
+        es = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2) / thk
+        behind = ~(p[:, 2] < 0) | ~np.isfinite(es)
+        if behind.any():
+            # the angle between the ray and the point's direction (-z of the camera frame is the view)
+            cosang = -p[behind, 2] / np.sqrt(np.einsum("ni,ni->n", p[behind], p[behind]))
+            es[behind] = BEHIND_RANK * (2.0 - np.where(np.isfinite(cosang), cosang, -1.0))
+    return es
+
+
+def _consensus(pt, Rk, C, u, dk, thk, w, bad, n_points):
+    """For the points ``bad`` (indices) with 3 to SHORT_MAX_RAYS live rays (``w`` > 0):
+    the rays (indices into the rays) outside the best two-ray hypothesis, every pair
+    of the point's rays intersected and the others tested against it: the pair that
+    most rays fit (within the threshold), of those the one they fit best."""
+    live = np.flatnonzero((w > 0) & np.isin(pt, bad))
+    if not len(live):
+        return np.zeros(0, int)
+    order = live[np.argsort(pt[live], kind="stable")]
+    p_ = pt[order]
+    starts = np.flatnonzero(np.r_[True, p_[1:] != p_[:-1]])
+    lens = np.diff(np.r_[starts, len(order)])
+    drop = []
+    for L in np.unique(lens):
+        g = starts[lens == L]  # the points with L rays (positions in ``order``)
+        ia, ib = np.triu_indices(L, 1)  # the pairs of a point's rays
+        npair = len(ia)
+        ra = order[g[:, None] + ia[None, :]].ravel()  # (points x pairs) first and second ray
+        rb = order[g[:, None] + ib[None, :]].ravel()
+        hyp = np.arange(len(ra))
+        X, nr, _ = intersect(np.r_[hyp, hyp], np.r_[C[ra], C[rb]], np.r_[u[ra], u[rb]], len(hyp))
+        rays_ = order[g[:, None] + np.arange(L)[None, :]]  # (points, L)
+        every = np.repeat(rays_, npair, axis=0)  # (hypotheses, L): the rays of its point
+        es = _misses(Rk[every.ravel()], C[every.ravel()], dk[every.ravel()], thk[every.ravel()],
+                     np.repeat(X, L, axis=0)).reshape(-1, L)
+        es[~np.isfinite(X[:, 0])] = np.inf
+        fit = es <= 1.0
+        count = fit.sum(axis=1)
+        cost = np.where(fit, es * es, 0.0).sum(axis=1)
+        # the best hypothesis of every point: most rays fitting, then the smallest cost
+        rank = (count * (4.0 * L) - np.minimum(cost, 4.0 * L - 1)).reshape(len(g), npair)
+        best = np.argmax(rank, axis=1) + npair * np.arange(len(g))
+        out = ~fit[best] & (count[best] >= 2)[:, None]
+        drop.append(rays_[out])
+    return np.concatenate(drop) if drop else np.zeros(0, int)
 
 
 def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,
@@ -45,12 +107,7 @@ def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
     xyz, nr, ang = intersect(pt, C, u, n_points, weights=w)
     sub = slice(None)  # the rays of the points to check in this pass: all in the first
     for it in range(passes):
-        # residuals (reduced units) as state.residuals computes them
-        p = np.einsum("nij,nj->ni", Rk[sub], np.take(xyz, pt[sub], 0) - C[sub])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = dk[sub, :2] + p[:, :2] / p[:, 2:3]
-            es = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2) / thk[sub]
-        es[~(p[:, 2] < 0) | ~np.isfinite(es)] = np.inf
+        es = _misses(Rk[sub], C[sub], dk[sub], thk[sub], np.take(xyz, pt[sub], 0))
         e = np.full(len(idx), -1.0)
         e[sub] = es
         e[w == 0] = -1
@@ -59,6 +116,13 @@ def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
         drop = (e == gmax) & (e > 1.0)
         if not drop.any():
             break
+        # a short track: the rays outside its best two-ray hypothesis instead of its worst
+        n_live = np.add.reduceat((w > 0).astype(np.int64), starts)
+        short = (worst > 1.0) & (n_live >= 3) & (n_live <= SHORT_MAX_RAYS)
+        if short.any():
+            bad = pt[starts[short]]
+            drop &= ~np.isin(pt, bad)
+            drop[_consensus(pt, Rk, C, u, dk, thk, w, bad, n_points)] = True
         w[drop] = 0.0
         hit = np.zeros(n_points, bool)
         hit[pt[drop]] = True

@@ -147,6 +147,26 @@ def test_swapped_point_ids_are_screened():
     assert {a, b} <= {s["mark"] for s in r.screened}
 
 
+def test_a_wrong_ray_of_a_three_ray_point_is_the_one_screened(sample_project, sample_truth):
+    # control points 1 and 29 of the sample are seen on three photos; their ids swapped on IMG_11
+    # give each two good rays and a wrong one, which pulls the least-squares intersection so far
+    # that a good ray misses it most: dropping the worst ray first left each point one wrong ray
+    # and one good one, and then nothing ("its rays intersect at 0.00 deg")
+    P = sample_project
+    mk = P.marks
+    a, b = 246, 220
+    ids = {P.point_ids[mk.point[a]], P.point_ids[mk.point[b]]}
+    assert ids == {"1", "29"} and P.photos[mk.photo[a]].id == "IMG_11"
+    pt = mk.point.copy()
+    pt[a], pt[b] = pt[b], pt[a]
+    r = approximate(replace(P, marks=replace(mk, point=pt)))
+    assert {a, b} <= {s["mark"] for s in r.screened}
+    for pid in ids:
+        j = P.point_ids.index(pid)
+        assert r.point_ok[j], r.unpositioned
+        assert np.linalg.norm(r.xyz[j] - sample_truth["points"][pid]["xyz"]) < 0.002
+
+
 def test_c_guess_15_percent_off():
     project, truth = simulate.ring_network(estimate=("c", "x0", "y0"))
     cam = project.cameras[0]
