@@ -183,7 +183,9 @@ def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: 
             R0, X00 = con.R, con.X0
             if len(sel) >= MIN_CHECK:
                 R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=th)
-                if np.count_nonzero(wt > 0) < PAIR_MAJORITY * len(sel):
+                # (the Huber weights are not zero within CUT_THRESHOLDS thresholds: the marks that
+                # agree are those within the threshold)
+                if np.count_nonzero((wt > 0) & (np.linalg.norm(r, axis=1) <= th)) < PAIR_MAJORITY * len(sel):
                     continue
             net.R[j], net.X0[j] = R0, X00
             net.oriented[j] = True
