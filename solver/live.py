@@ -130,10 +130,17 @@ def _cold(project, keep, *, progress=None, should_stop=None, first=None, **optio
         return _remap_marks(r, project, keep)
     adjust_opts = {k: v for k, v in options.items() if k not in ("no_control", "approx_only")}
     work = project.without_control() if options.get("no_control") else project
-    again = adjust(work, r, should_stop=should_stop, mark_mask=keep, **adjust_opts)
+    screened = _remap_screened(r.screened, keep)  # (the adjustment leaves them out from the start)
+    again = adjust(work, replace(r, screened=screened), should_stop=should_stop, mark_mask=keep, **adjust_opts)
     again.timing = {**r.timing, "total": r.timing.get("total", 0.0) + again.timing.get("adjustment", 0.0)}
-    again.screened = r.screened
+    again.screened = screened
     return again
+
+
+def _remap_screened(screened: list, keep) -> list:
+    """The screened marks of a project restricted to the marks in ``keep``, indexed in the whole project."""
+    idx = np.flatnonzero(keep)
+    return [{**s, "mark": int(idx[s["mark"]])} for s in screened]
 
 
 def _remap_marks(r: Result, project: Project, keep) -> Result:
@@ -149,7 +156,8 @@ def _remap_marks(r: Result, project: Project, keep) -> Result:
         used = np.zeros(n, bool)
         used[idx] = r.used_marks
     flagged = [{**fl, "mark": int(idx[fl["mark"]])} for fl in r.flagged]
-    return replace(r, project=project, residuals_px=res, used_marks=used, flagged=flagged)
+    return replace(r, project=project, residuals_px=res, used_marks=used, flagged=flagged,
+                   screened=_remap_screened(r.screened, keep))
 
 
 # -- the live re-solve -----------------------------------------------------------------------------

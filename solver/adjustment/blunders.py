@@ -52,7 +52,7 @@ import numpy as np
 
 from ..estimators.resection import resect
 from ..numerics.lm import LMRun
-from ..numerics.rows import put_rows, row_any, row_max, row_sum
+from ..numerics.rows import put_rows, row_all, row_any, row_max, row_sum
 from ..project import Project
 from ..sensor import camera as cm
 from . import collinearity as col
@@ -89,6 +89,8 @@ PASS_TOLERANCE = 1e-2
 #: the inlier threshold of a frozen photo's resection, in critical values (its orientation
 #: from the clean points alone is less precise than the adjustment's)
 REORIENT_SIGMAS = 2.0
+#: a frozen point is intersected anew from the pairs of its rays only up to this many rays
+REINTERSECT_MAX_RAYS = 12
 #: a mark taken back goes out again only beyond this times the critical value
 RETURN_FACTOR = 1.25
 #: the damping of the warm-started iterations is at least this
@@ -114,6 +116,11 @@ NEAR_CHUNK_ELEMS = 2 ** 20
 NEAR_ALL_POINTS = 2000
 #: a photo is tested for x and y swapped when at least this share of its marks is flagged
 SWAP_TEST_SHARE = 0.5
+#: the approximation's screened marks are left out of the least-squares solution from the start
+#: only where their point keeps at least this many rays (or is fully controlled), or two when
+#: the mark is off by more than this share of its image's diagonal (a gross error, swapped ids)
+PRESCREEN_MIN_RAYS = 3
+PRESCREEN_GROSS_SHARE = 0.05
 #: ... and named when the marks with x and y exchanged agree with one orientation (this share)
 SWAP_INLIER_SHARE = 0.8
 
@@ -276,27 +283,29 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     st = prob.st
     n_marks = len(P.marks)
     crit = float(opt.critical_value)
-    none = np.zeros(len(st.mk_photo), bool)
+    # the marks the least-squares solution left out (the approximation's screened ones: screened_start)
+    out0 = prob.out.copy()
     t = time.perf_counter()
     cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor)
     t_cov = time.perf_counter() - t
     wt0 = prob.wt0
-    # the least-squares solution's own linearisation (every mark in it, the weights wt0)
-    own = run.lin if not prob.out.any() and np.array_equal(prob.wt, wt0) else None
-    v, e, q = mark_statistics(prob, run.state, cov, wt0, lin=own)
-    own = None
-    testable = _testable(prob, none)
+    # the least-squares solution's own linearisation (the rows of the marks it left out formed at
+    # their weights wt0, and kept as the clean passes' base rows)
+    v, e, q, *J0 = mark_statistics(prob, run.state, cov, wt0, jacobians=bool(out0.any()), lin=run.lin)
+    J0 = J0[0] if J0 else None
+    testable = _testable(prob, out0)
+    used = testable & ~out0
     r0 = np.clip(1.0 - q, 0.0, 1.0)
-    s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0)[testable],
+    s_rob = robust_sigma(np.where(r0 >= MIN_TESTABLE_REDUNDANCY, e / np.sqrt(np.maximum(r0, 1e-300)), 0.0)[used],
                          crit)
-    tau = np.where(testable, test_statistics(e, q, none, 1.0) / s_rob, 0.0)
+    tau = np.where(testable, test_statistics(e, q, out0, 1.0) / s_rob, 0.0)
     s0_ls = _sigma0(prob, run.lin.cost)
-    out = _screening(prob, v, e, q, none, testable, s0_ls, cov, None, n_marks)
+    out = _screening(prob, v, e, q, out0, testable, s0_ls, cov, None, n_marks)
     out.seconds_covariance = out.seconds_covariance_ls = t_cov
     out.covariance_ls, out.redundancy_ls = cov, out.redundancy
-    cand = testable & (tau > crit)
-    if not cand.any():
-        out.warnings += _two_ray_notes(prob, testable, none)
+    cand = (testable & (tau > crit)) | (out0 & ~testable)
+    if not cand.any() and not out0.any():
+        out.warnings += _two_ray_notes(prob, testable, out0)
         return out
     if not opt.keep_flagged:
         # the clean solution's covariance is the one returned: the least-squares one has served
@@ -306,15 +315,17 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     state = run.state
     # warm starts: the clean passes start from the damping the adjustment ended with
     lm_opt = dict(opt.lm(), lambda0=min(opt.lambda0, max(run.lam, WARM_LAMBDA_FLOOR)))
-    if s0_ls > ROBUST_TRIGGER_SIGMA * s_rob or np.count_nonzero(cand) > ROBUST_TRIGGER_SHARE * np.count_nonzero(testable):
-        # robust reweighting from the least-squares solution (redundancy numbers of that solution)
-        sq_r = np.sqrt(np.maximum(r0, MIN_TESTABLE_REDUNDANCY))
-        state = _robust(prob, run.state, opt.lm(), tau, sq_r, testable, crit)  # new weights: cold damping
+    if s0_ls > ROBUST_TRIGGER_SIGMA * s_rob or np.count_nonzero(cand & ~out0) > ROBUST_TRIGGER_SHARE * np.count_nonzero(used):
+        # robust reweighting from the least-squares solution (redundancy numbers of that solution;
+        # the marks it left out stay out)
+        sq_r = np.sqrt(np.maximum(np.where(out0[:, None], 1.0 + q, r0), MIN_TESTABLE_REDUNDANCY))
+        state = _robust(prob, run.state, opt.lm(), tau, sq_r, testable, crit, out0)  # new weights: cold damping
         wc = np.abs(_residuals(prob, state)[1]) / sq_r
-        cand = testable & (row_max(wc) / robust_sigma(wc[testable], crit) > crit)
+        cand = (testable & (row_max(wc) / robust_sigma(wc[used], crit) > crit)) | (out0 & ~testable)
     base = None
     if state is run.state and adj.reduced is not None and adj.factor is not None:
-        base = _Base(run.lin, adj.reduced, adj.factor, q)
+        base = _Base(run.lin, adj.reduced, adj.factor, q, out0, J0)
+    J0 = None
 
     def release():
         # the clean solution will be linearised: the least-squares linearisation, reduced system
@@ -327,12 +338,14 @@ def detect(adj, opt: AdjustOptions) -> Screening:
 
     passes = _clean_passes(prob, state, lm_opt, cand, crit, base, None if opt.keep_flagged else release)
     if passes is None:  # no clean solution: the candidates on the least-squares solution
-        prob.leave_out(none)
-        out.flagged[prob.mark_idx] = cand
+        prob.leave_out(out0)
+        out.flagged[prob.mark_idx] = cand | out0
         out.warnings.append("the solution without the flagged marks did not converge: they are kept")
-        out.warnings += _two_ray_notes(prob, testable, none)
+        out.warnings += _two_ray_notes(prob, testable, out0)
         out.reasons = {int(prob.mark_idx[k]): "normalised residual above the critical value in the robust "
                        "solution" for k in np.flatnonzero(cand)}
+        out.reasons.update({int(prob.mark_idx[k]): "screened by the approximation, left out of the least-squares "
+                            "solution" for k in np.flatnonzero(out0 & ~cand)})
         return out
     cp = passes
     res = _screening(prob, cp.v, cp.e, cp.q, cp.out, cp.testable, cp.s0, cp.cov, cp.run, n_marks)
@@ -394,13 +407,16 @@ class _Pass(NamedTuple):
 
 class _Base(NamedTuple):
     """A factored least-squares solution the clean passes may start from: its
-    linearisation, undamped reduced system and factor, and its marks' cofactors
-    (the diagonal of J Q J^T, structure order)."""
+    linearisation, undamped reduced system and factor, its marks' cofactors
+    (the diagonal of J Q J^T, structure order), the marks it left out and every
+    mark's weighted Jacobian rows (None: the linearisation's, nothing left out)."""
 
     lin: Linearised
     reduced: Reduced
     factor: Factor
     q: np.ndarray
+    out: np.ndarray
+    J0: Optional[np.ndarray] = None
 
 
 def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
@@ -427,14 +443,14 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     wt0 = prob.wt0
     back = np.zeros_like(cand)
     dl = None
-    if base is not None:  # the least-squares solution's factor, every mark in it
-        dl = Deletion(prob, base.lin, base.reduced, base.factor)
+    if base is not None:  # the least-squares solution's factor
+        dl = Deletion(prob, base.lin, base.reduced, base.factor, base_out=base.out, J0=base.J0)
     prob.leave_out(cand)
     if prob.frozen_photo.any() or prob.frozen_point.any():
         return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
     if dl is not None:  # the first pass by the update of that factor
         got = None
-        if dl.fits(np.count_nonzero(cand)):
+        if dl.fits(np.count_nonzero(cand != base.out)):
             try:
                 dl.prepare(cand)
                 # its state is the base's: the base's Jacobians are that state's (no new ones formed)
@@ -528,7 +544,8 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     clean solution was reached."""
     wt0 = prob.wt0
     final = False
-    for k in range(k0, CLEAN_PASSES + 1):
+    last = max(CLEAN_PASSES, k0 + 1)  # the converging pass (at least one pass of this kind before it)
+    for k in range(k0, last + 1):
         prob.leave_out(cand)
         try:
             if final:  # converged: the solution returned
@@ -573,23 +590,76 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
             fits, state = _reintersect_frozen(prob, state, new, s0, crit)
             new &= ~fits
         back |= cand & ~new
-        final = np.array_equal(new, cand) or k == CLEAN_PASSES - 1  # then converge fully with this set
+        final = np.array_equal(new, cand) or k >= last - 1  # then converge fully with this set
         cand = new
     return None
 
 
-def flag_entries(project: Project, scr: Screening, excluded: bool) -> list:
+def screened_start(prob: Problem, screened: list, state: State) -> Optional[np.ndarray]:
+    """The marks (structure order) the least-squares solution leaves out from the
+    start: those the approximation screened out (``Result.screened``: a wrong
+    mark hundreds of pixels off, swapped point ids, bends a least-squares
+    solution so far that it may not converge, or not to a state the detection
+    can recover from).  The detection tests them by their predicted residuals
+    and puts back those that fit.  Left in are the screened marks of a photo
+    with most of its marks screened (x and y swapped: the detection names the
+    photo), and, the largest residuals at ``state`` first, those that would leave
+    a point that is not fully controlled with fewer than PRESCREEN_MIN_RAYS rays
+    (the approximation cannot tell which rays of a short track are wrong as well
+    as the adjustment can; a point needs three to be tested) unless they are off
+    by more than PRESCREEN_GROSS_SHARE of the image diagonal, or leave a photo or
+    point undetermined.  None: none."""
+    if not screened:
+        return None
+    P = prob.project
+    st = prob.st
+    pos = np.full(len(P.marks), -1)
+    pos[prob.mark_idx] = np.arange(len(prob.mark_idx))
+    k = pos[np.array([int(f["mark"]) for f in screened], int)]
+    k = k[k >= 0]
+    if not len(k):
+        return None
+    n_ph = np.bincount(st.mk_photo, minlength=P.n_photos)
+    many = np.bincount(st.mk_photo[k], minlength=P.n_photos) > SWAP_TEST_SHARE * n_ph
+    k = k[~many[st.mk_photo[k]]]
+    v = _residuals(prob, state)[0][k]
+    size = np.hypot(v[:, 0], v[:, 1]) / prob.pixel_mm[k]  # px
+    size = np.where(np.isfinite(size), size, np.inf)
+    order = np.argsort(-size, kind="stable")
+    k, size = k[order], size[order]
+    diag = np.array([np.hypot(c.width_px, c.height_px) for c in P.cameras])[st.mk_cam[k]]
+    rays = np.bincount(st.mk_point, minlength=P.n_points)
+    full = row_all(prob.datum.fixed | (prob.datum.prior_w > 0))
+    out = np.zeros(len(prob.mark_idx), bool)
+    for m, gross in zip(k, size > PRESCREEN_GROSS_SHARE * diag):  # (a few marks)
+        j = st.mk_point[m]
+        if full[j] or rays[j] > PRESCREEN_MIN_RAYS or (gross and rays[j] > 2):
+            out[m] = True
+            rays[j] -= 1
+    for _ in range(3):
+        if not out.any():
+            return None
+        prob.leave_out(out)
+        frozen = prob.frozen_photo[st.mk_photo] | prob.frozen_point[st.mk_point]
+        if not frozen.any():
+            return out
+        out &= ~frozen
+    prob.leave_out(np.zeros_like(out))
+    return None
+
+
+def flag_entries(project: Project, scr: Screening, used: np.ndarray) -> list:
     """The result's ``flagged`` list: per flagged mark its photo, point, mark index,
     residual (px, measured minus computed) and normalised residual w in the final
-    solution, the reason, and whether the returned solution leaves it out; the
-    largest w first."""
+    solution, the reason, and whether the returned solution leaves it out (not
+    in ``used``, the solution's marks); the largest w first."""
     P = project
     out = []
     for k in np.flatnonzero(scr.flagged):
         v = scr.residual_px[k]
         out.append({"photo": P.photos[P.marks.photo[k]].id, "point": P.point_ids[P.marks.point[k]], "mark": int(k),
                     "residual_px": [float(v[0]), float(v[1])], "w": float(scr.w[k]),
-                    "reason": scr.reasons.get(int(k), ""), "excluded": bool(excluded)})
+                    "reason": scr.reasons.get(int(k), ""), "excluded": not bool(used[k])})
     out.sort(key=lambda f: -f["w"] if np.isfinite(f["w"]) else 0.0)
     return out
 
@@ -625,33 +695,38 @@ def _reorient_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float, c
 
 
 def _reintersect_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float, crit: float):
-    """For every frozen point with candidate marks: the candidate whose ray, with
-    the point's other rays, gives an intersection that every one of them fits
-    (within REORIENT_SIGMAS critical values); returns those candidates (structure
-    order) and the state with the points at those intersections."""
+    """For every frozen point with candidate marks: the rays that agree on one
+    intersection, every pair of its rays (on photos not frozen) tried: the pair
+    whose intersection most of the point's rays fit (within REORIENT_SIGMAS
+    critical values), of those the one they fit best (every ray of a short track
+    may be a candidate after a robust reweighting that followed the wrong ray);
+    returns the candidates (structure order) that fit it, and the state with the
+    points at the intersections of the rays that fit."""
     P = prob.project
     st = prob.st
     cam_params, R, X0, xyz = state
     fits = np.zeros_like(cand)
     xyz = xyz.copy()
     ok_ph = ~prob.frozen_photo
+    pp, Rm, X0m, _ = prob.per_mark(cam_params, R, X0, xyz)
     for j in np.flatnonzero(prob.frozen_point):
         on = np.flatnonzero((st.mk_point == j) & ok_ph[st.mk_photo])
-        keep, cands = on[~cand[on]], on[cand[on]]
-        if not len(cands) or len(keep) + 1 < 2:
+        if not cand[on].any() or not 2 <= len(on) <= REINTERSECT_MAX_RAYS:
             continue
         best = None
-        for c in cands:
-            sel = np.r_[keep, c]
-            X = _intersect(prob, state, sel)
-            pp, Rm, X0m, Xm = prob.per_mark(cam_params, R, X0, xyz)
-            v, uvw = col.residuals(prob.obs_mm[sel], pp[sel], Rm[sel], X0m[sel], np.broadcast_to(X, (len(sel), 3)))
-            z = float(np.max(np.abs(v) * prob.wt0[sel][:, None])) / max(s0, 1e-12)
-            if np.all(uvw[:, 2] < 0) and (best is None or z < best[0]):
-                best = (z, c, X)
-        if best is not None and best[0] < REORIENT_SIGMAS * crit:
-            fits[best[1]] = True
-            xyz[j] = best[2]
+        for a, b in zip(*np.triu_indices(len(on), 1)):
+            X = _intersect(prob, state, on[[a, b]])
+            v, uvw = col.residuals(prob.obs_mm[on], pp[on], Rm[on], X0m[on], np.broadcast_to(X, (len(on), 3)))
+            z = row_max(np.abs(v) * prob.wt0[on][:, None]) / max(s0, 1e-12)
+            ok = (z < REORIENT_SIGMAS * crit) & (uvw[:, 2] < 0)
+            if ok[a] and ok[b]:
+                score = (int(np.count_nonzero(ok)), -float(np.sum(z[ok] ** 2)))
+                if best is None or score > best[0]:
+                    best = (score, ok)
+        if best is not None:
+            sel = on[best[1]]
+            fits[sel[cand[sel]]] = True
+            xyz[j] = _intersect(prob, state, sel)
     return fits, (cam_params, R, X0, xyz)
 
 
@@ -696,37 +771,40 @@ def _screening(prob: Problem, v, e, q, out_s, ok, s0, cov, run, n_marks) -> Scre
 
 
 def _robust(prob: Problem, state: State, lm_opt: dict, tau: np.ndarray, sq_r: np.ndarray,
-            testable: np.ndarray, crit: float) -> State:
+            testable: np.ndarray, crit: float, out: Optional[np.ndarray] = None) -> State:
     """Robust reweighting on the same problem, warm-started from the least-squares
     solution: weights min(1, (ROBUST_C / tau)^2), tau the normalised residuals
     (redundancy numbers of the least-squares solution) over a robust sigma0,
     renewed after every accepted step of one LM run, which converges once the
-    weights have settled.  Returns the state."""
+    weights have settled.  ``out``: marks left out (weight zero throughout).
+    Returns the state."""
     wt0 = prob.wt0
+    wt_in = prob.wt.copy()  # (the marks left out: zero)
+    live = testable if out is None else testable & ~out
     weights = np.minimum(1.0, (ROBUST_C / np.maximum(tau, 1e-12)) ** 2)
-    flagged = [testable & (tau > crit)]
+    flagged = [live & (tau > crit)]
 
     def reweight(st_: State) -> bool:
         v = prob._res[1][0]  # the residuals of the accepted state (prob.evaluate saw it last)
         wc = np.abs(v * wt0[:, None]) / sq_r  # per coordinate
-        t_ = row_max(wc) / robust_sigma(wc[testable], crit)
+        t_ = row_max(wc) / robust_sigma(wc[live], crit)
         new = np.minimum(1.0, (ROBUST_C / np.maximum(t_, 1e-12)) ** 2)
-        fl = testable & (t_ > crit)
+        fl = live & (t_ > crit)
         changed = int(np.count_nonzero(fl != flagged[0]))
         moving = changed > max(ROBUST_SETTLED_MIN, ROBUST_SETTLED_SHARE * np.count_nonzero(fl))
         weights[:] = new
         flagged[0] = fl
-        prob.wt = wt0 * np.sqrt(weights)
+        prob.wt = wt_in * np.sqrt(weights)
         return moving
 
-    prob.wt = wt0 * np.sqrt(weights)
+    prob.wt = wt_in * np.sqrt(weights)
     try:
         # only the state is used: no linearisation after the last step
         rr = iterate(prob, state, **dict(lm_opt, max_iterations=ROBUST_ITERATIONS,
                                          tolerance=max(lm_opt["tolerance"], PASS_TOLERANCE)), reweight=reweight,
                      residuals_only=True)
     finally:
-        prob.wt = wt0.copy()
+        prob.wt = wt_in
     return rr.state
 
 

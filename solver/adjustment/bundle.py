@@ -117,7 +117,10 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
     opt = AdjustOptions.from_kwargs(**options)
     t0 = time.perf_counter()
     prob = Problem(project, start, mark_mask, opt.datum, opt.datum_points, opt.mark_weights)
+    detecting = opt.blunders and opt.mark_weights is None
+    # the approximation's screened marks are left out from the start (the detection tests them)
     state0 = (start.camera_params.copy(), start.R.copy(), start.X0.copy(), prob.xyz0.copy())
+    pre = blunders.screened_start(prob, start.screened, state0) if detecting and not opt.keep_flagged else None
     run = iterate(prob, state0, **opt.lm(), progress=progress, should_stop=should_stop)
     adj = AdjustmentState(prob, run, opt)
     msg = message(run.status, run.iterations, opt.max_iterations, run.lam, run.lin.violations
@@ -133,7 +136,7 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
     timing = {"adjustment": t1 - t0}
     cov = None
     t_cov = 0.0
-    if result.converged and opt.blunders and opt.mark_weights is None:
+    if result.converged and detecting:
         t2 = time.perf_counter()
         if progress is not None:
             progress("blunders", 0.96)
@@ -145,15 +148,15 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
             result = _make_result(project, start, prob, scr.run, msg, iterations=run.iterations)
             cov, t_cov = scr.covariance, scr.seconds_covariance
         else:
-            prob.leave_out(np.zeros(len(prob.mark_idx), bool))
+            prob.leave_out(np.zeros(len(prob.mark_idx), bool) if pre is None else pre)
             cov, t_cov = scr.covariance_ls, scr.seconds_covariance_ls
             if adj.run.lin is None:  # released by the detection: linearised again for the precision
                 adj.run.lin = prob.linearise(adj.run.state)
-        result.flagged = blunders.flag_entries(project, scr, excluded=exclude)
+        result.flagged = blunders.flag_entries(project, scr, result.used_marks)
         result.redundancy_numbers = scr.redundancy if exclude else scr.redundancy_ls
         result.warnings += scr.warnings
         if result.flagged:
-            n_out = len(result.flagged) if exclude else 0
+            n_out = sum(f["excluded"] for f in result.flagged)
             result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above "
                                    f"{opt.critical_value:g})" + (f", {n_out} left out of the solution" if n_out
                                                                  else ", kept in the solution"))

@@ -66,10 +66,14 @@ def _one_mark_600_px_off(P):
     return _with_xy(P, xy)
 
 
-def test_one_mark_600_px_off(sample_project, sample_truth):
+@pytest.mark.parametrize("k", [BAD_MARK, 58, 173], ids=["mark-17", "three-ray-control-point", "three-ray-point"])
+def test_one_mark_600_px_off(sample_project, sample_truth, k):
+    # (mark 58: point 7, a control point seen on three photos; mark 173: point 35, seen on three:
+    # the least-squares solution with such a mark in it is bent beyond recovery, or converges slowly)
     P = sample_project
-    k = BAD_MARK
-    r = solve(_one_mark_600_px_off(P))
+    xy = P.marks.xy_px.copy()
+    xy[k, 0] += 600
+    r = solve(_with_xy(P, xy))
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -80,7 +84,7 @@ def test_one_mark_600_px_off(sample_project, sample_truth):
     _assert_flags_consistent(r)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, 2, 16, 19, 21])
 def test_ten_percent_blunders(sample_project, sample_truth, seed):
     P = sample_project
     g = np.random.default_rng(seed)
@@ -147,10 +151,12 @@ def test_a_wrong_point_id_is_named(sample_project, sample_truth, monkeypatch, se
     _assert_flags_consistent(r)
 
 
-def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth):
+@pytest.mark.parametrize("i", [3, 7], ids=["IMG_04", "IMG_08"])
+def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth, i):
+    # (IMG_08: a model connection with another photo fitted its mirrored image; the check of its
+    # pose counted every mark in front of it as agreeing)
     P = sample_project
     mk = P.marks
-    i = 3
     sel = np.flatnonzero(mk.photo == i)
     xy = mk.xy_px.copy()
     xy[sel] = xy[sel][:, ::-1]
@@ -179,8 +185,12 @@ def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     assert kept.used_marks.sum() == clean.used_marks.sum() + 1
     assert [f["mark"] for f in kept.flagged] == [BAD_MARK] and kept.flagged[0]["excluded"] is False
     assert kept.sigma0 > 50 * clean.sigma0  # the blunder is in it
-    # the flag is the same: residual and w from the clean solution
-    assert kept.flagged[0]["w"] == pytest.approx(clean.flagged[0]["w"], rel=1e-6)
+    # the flag is the same: residual and w from the clean solution (the default solve left the mark,
+    # screened by the approximation, out from the start; w's sigma0 is the first clean pass's, reached
+    # from the other start: the same to a pass's tolerance)
+    assert kept.flagged[0]["residual_px"] == pytest.approx(clean.flagged[0]["residual_px"], rel=1e-6)
+    assert kept.flagged[0]["w"] == pytest.approx(clean.flagged[0]["w"], rel=1e-2)
+    assert not clean.used_marks[BAD_MARK] and clean.flagged[0]["excluded"] is True
 
 
 def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision(sample_project, monkeypatch):
@@ -192,6 +202,7 @@ def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision
     Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
     monkeypatch.setattr(blunders, "_clean_passes", lambda *a, **k: None)
+    monkeypatch.setattr(blunders, "screened_start", lambda *a, **k: None)  # (every mark in the least squares)
     r = solve(Q)
     assert any("did not converge: they are kept" in w for w in r.warnings)
     # (the candidates of the robust solution, the blunder among them, all kept in the solution)
@@ -224,6 +235,7 @@ def test_no_clean_solution_after_the_least_squares_linearisation_was_released(sa
 
     monkeypatch.setattr(blunders, "_clean_passes", passes)
     monkeypatch.setattr(blunders, "covariance", failing)
+    monkeypatch.setattr(blunders, "screened_start", lambda *a, **k: None)  # (every mark in the least squares)
     r = solve(Q)
     assert released
     assert any("did not converge: they are kept" in w for w in r.warnings)
@@ -231,6 +243,48 @@ def test_no_clean_solution_after_the_least_squares_linearisation_was_released(sa
     assert BAD_MARK in [f["mark"] for f in r.flagged] and not any(f["excluded"] for f in r.flagged)
     ok = r.point_ok
     assert np.allclose(r.xyz_std[ok], kept.xyz_std[ok], rtol=1e-6, atol=0)
+
+
+def test_marks_the_approximation_screened_stay_out_of_the_least_squares_solution(sample_project, monkeypatch):
+    # the 600 px mark is screened by the approximation: the least-squares solution leaves it out from
+    # the start (a mark that far off can keep the least squares from converging); the detection
+    # tests it by its predicted residual and keeps it out.  Should no clean solution be reached,
+    # that least-squares solution is returned, the mark still left out
+    from solver.adjustment import blunders
+
+    Q = _one_mark_600_px_off(sample_project)
+    every = solve(Q, keep_flagged=True)
+    r = solve(Q)
+    assert [f["mark"] for f in r.flagged] == [BAD_MARK] and r.flagged[0]["excluded"] is True
+    assert r.adjustment.run.iterations <= 5 < every.iterations
+    monkeypatch.setattr(blunders, "_clean_passes", lambda *a, **k: None)
+    fb = solve(Q)
+    assert any("did not converge: they are kept" in w for w in fb.warnings)
+    assert fb.used_marks.sum() == every.used_marks.sum() - 1 and not fb.used_marks[BAD_MARK]
+    assert {f["mark"]: f["excluded"] for f in fb.flagged}[BAD_MARK] is True
+    assert not any(f["excluded"] for f in fb.flagged if f["mark"] != BAD_MARK)
+    assert fb.sigma0 == pytest.approx(r.sigma0, rel=0.05) and np.isfinite(fb.xyz_std[fb.point_ok]).all()
+
+
+@pytest.mark.parametrize("photo, marks", [(0, (0, 8)), (10, (246, 220)), (8, (189, 185))],
+                         ids=["far-apart", "three-ray-control", "three-ray-points"])
+def test_swapped_ids_far_apart_or_on_short_tracks(sample_project, sample_truth, photo, marks):
+    # two point ids swapped on a photo where the marks lie 1,000+ px apart, or on two control points of
+    # three rays each (a wrong ray pulls a three-ray intersection so far that a good ray misses it
+    # most): the approximation screens the two marks, and the default solve names the swap
+    P = sample_project
+    mk = P.marks
+    a, b = marks
+    assert mk.photo[a] == mk.photo[b] == photo
+    pt = mk.point.copy()
+    pt[a], pt[b] = pt[b], pt[a]
+    r = solve(P.with_marks(replace(mk, point=pt)))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    assert sorted(f["mark"] for f in r.flagged) == sorted([a, b])
+    assert all("swapped on photo" in f["reason"] for f in r.flagged)
+    _assert_flags_consistent(r)
 
 
 def test_the_clean_solution_keeps_its_own_reduced_system(sample_project):
