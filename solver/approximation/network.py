@@ -42,7 +42,7 @@ procedure, step by step.  Each step lives in its own module of this package.
 from __future__ import annotations
 
 import time
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
@@ -69,6 +69,11 @@ CLEAN_SCREENED_SHARE = 0.01
 GROW_FRACTION = 0.02
 #: rounds of growth by resection and model connection
 GROWTH_ROUNDS = 5
+#: a network grown from a datum model is grown again from the best model without either of its
+#: photos when more than this share of its marks had to be screened out ...
+RETRY_SCREENED_SHARE = 0.25
+#: ... or fewer than this share of the photos with marks could be oriented
+RETRY_ORIENTED_SHARE = 0.75
 
 
 def approximate(project: Project, *, progress: Optional[Callable[[str, float], None]] = None) -> Result:
@@ -89,18 +94,84 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     check_values(P)
     params = np.array([c.params for c in P.cameras], float).reshape(-1, 10)
     obs = Observations(P, params)
+    use = obs.valid.copy()
+    A = covisibility(obs.photo[use], obs.point[use], m, n)
+    C = common_counts(A)
+    # -- what can be oriented, before any geometry (ProjectError when nothing can) -----------------
+    feas = feasibility.check(P, obs, use, A, C)
+    warnings += feas.warnings
+    b = _build(P, params, C, feas.allowed, progress)
+    if b.datum is not None and _failed(b):
+        # the datum model may hold wrong marks that bent it (two ids swapped on one of its photos):
+        # the network grown from the best model without either of its photos, if one disagrees less
+        for i in b.datum[:2]:
+            allowed = feas.allowed.copy()
+            allowed[i] = False
+            try:
+                alt = _build(P, params, C, allowed, progress)
+            except ProjectError:
+                continue
+            if alt.datum is not None and _disagreement(alt) < _disagreement(b):
+                b = alt
+    net, obs, use, screened, offset, datum, th_fin = b.net, b.obs, b.use, b.screened, b.offset, b.datum, b.th_fin
+    in_object_frame = offset is not None
+    feasibility.check_agreement(obs, net.oriented, obs.valid, screened)
+    if progress:
+        progress("approximation", 0.9)
+
+    # -- frame, leftovers, result ---------------------------------------------------------------
+    refused = None
+    try:
+        res.datum = frame.place(P, net, in_object_frame, offset, datum, warnings)
+    except ProjectError as e:
+        if not in_object_frame:
+            raise
+        refused = e
+    if in_object_frame and (refused is not None or frame.fits_badly(P, net.xyz, net.known)):
+        # a start from control that fits badly may have bent the network to wrong control (a mirrored
+        # frame, wrong points): judge the control against the photos' own geometry, which raises
+        # ProjectError, saying what is wrong, when it cannot be this project's control
+        free = approximate(P.without_control())
+        # control points far off are refused only when the photos' own model is clean: marks the
+        # free approximation had to screen (blunders, a photo with x and y swapped) can bend it
+        # by a tenth of its extent, and the adjustment's blunder detection then finds them
+        clean = len(free.screened) <= CLEAN_SCREENED_SHARE * len(P.marks) and not free.unoriented
+        frame.from_control(P, free.xyz, free.point_ok, [], refuse_outliers=clean)
+        if refused is not None:
+            raise refused
+    if len(P.control) and not net.oriented.all():
+        orient_leftovers(net, obs, use, th_fin)
+    finish(res, net, obs, use, screened, C, warnings, t_start, feas.reasons)
+    if progress:
+        progress("approximation", 1.0)
+    return res
+
+
+class _Built(NamedTuple):
+    """A network grown from one start: its observations (the camera's first distortion
+    values in them), the marks used and screened, the control offset (None: a datum
+    model's frame), the datum model (i, j, report) it grew from and the final threshold."""
+
+    net: Network
+    obs: Observations
+    use: np.ndarray
+    screened: dict
+    offset: Optional[np.ndarray]
+    datum: Optional[tuple]
+    th_fin: np.ndarray  # the final screening threshold (reduced units, per mark)
+
+
+def _build(P: Project, params: np.ndarray, C, allowed: np.ndarray, progress) -> _Built:
+    """Steps 2-4 of the module docstring: a start (control, else the datum model
+    among the photos ``allowed``), growth, refinement and screening."""
+    m, n = P.n_photos, P.n_points
+    obs = Observations(P, params)
     screened = {k: why for k, why in obs.reason.items()}
     use = obs.valid.copy()
     # thresholds (reduced units): generous while growing
     th_grow = obs.growth_threshold(GROW_FRACTION)
 
     net = Network.empty(m, n)
-    A = covisibility(obs.photo[use], obs.point[use], m, n)
-    C = common_counts(A)
-    # -- what can be oriented, before any geometry (ProjectError when nothing can) -----------------
-    feas = feasibility.check(P, obs, use, A, C)
-    warnings += feas.warnings
-
     # -- start by control (DLT or resection from control points), else by a datum model ----------
     offset = control_start(net, obs, use, th_grow)
     in_object_frame = offset is not None
@@ -110,7 +181,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         progress("approximation", 0.1)
     datum = None
     if not in_object_frame:
-        net, datum, why = datum_model(net, obs, use, th_grow, C, feas.allowed)
+        net, datum, why = datum_model(net, obs, use, th_grow, C, allowed)
         if datum is None:
             raise ProjectError(why)
     if progress:
@@ -163,33 +234,21 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     for k, why in disagreeing_pairs(net, obs, use, th_fin).items():
         screened[k] = why
         use[k] = False
-    feasibility.check_agreement(obs, net.oriented, obs.valid, screened)
-    if progress:
-        progress("approximation", 0.9)
+    return _Built(net, obs, use, screened, offset, datum, th_fin)
 
-    # -- frame, leftovers, result ---------------------------------------------------------------
-    refused = None
-    try:
-        res.datum = frame.place(P, net, in_object_frame, offset, datum, warnings)
-    except ProjectError as e:
-        if not in_object_frame:
-            raise
-        refused = e
-    if in_object_frame and (refused is not None or frame.fits_badly(P, net.xyz, net.known)):
-        # a start from control that fits badly may have bent the network to wrong control (a mirrored
-        # frame, wrong points): judge the control against the photos' own geometry, which raises
-        # ProjectError, saying what is wrong, when it cannot be this project's control
-        free = approximate(P.without_control())
-        # control points far off are refused only when the photos' own model is clean: marks the
-        # free approximation had to screen (blunders, a photo with x and y swapped) can bend it
-        # by a tenth of its extent, and the adjustment's blunder detection then finds them
-        clean = len(free.screened) <= CLEAN_SCREENED_SHARE * len(P.marks) and not free.unoriented
-        frame.from_control(P, free.xyz, free.point_ok, [], refuse_outliers=clean)
-        if refused is not None:
-            raise refused
-    if len(P.control) and not net.oriented.all():
-        orient_leftovers(net, obs, use, th_fin)
-    finish(res, net, obs, use, screened, C, warnings, t_start, feas.reasons)
-    if progress:
-        progress("approximation", 1.0)
-    return res
+
+def _disagreement(b: _Built) -> tuple:
+    """How badly a network fits its marks: the share of the marks on its oriented
+    photos that were screened out, then fewer photos oriented."""
+    on = b.obs.valid & b.net.oriented[b.obs.photo]
+    scr = sum(1 for k in b.screened if 0 <= k < len(on) and on[k])
+    return (scr / max(int(on.sum()), 1), -int(b.net.oriented.sum()))
+
+
+def _failed(b: _Built) -> bool:
+    """A network that the datum model may have bent: more than RETRY_SCREENED_SHARE
+    of its marks screened out, or fewer than RETRY_ORIENTED_SHARE of the photos
+    that have marks oriented."""
+    with_marks = np.bincount(b.obs.photo[b.obs.valid], minlength=len(b.net.oriented)) > 0
+    return (_disagreement(b)[0] > RETRY_SCREENED_SHARE
+            or np.count_nonzero(b.net.oriented) < RETRY_ORIENTED_SHARE * np.count_nonzero(with_marks))

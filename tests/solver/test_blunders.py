@@ -266,12 +266,13 @@ def test_marks_the_approximation_screened_stay_out_of_the_least_squares_solution
     assert fb.sigma0 == pytest.approx(r.sigma0, rel=0.05) and np.isfinite(fb.xyz_std[fb.point_ok]).all()
 
 
-@pytest.mark.parametrize("photo, marks", [(0, (0, 8)), (10, (246, 220)), (8, (189, 185))],
-                         ids=["far-apart", "three-ray-control", "three-ray-points"])
+@pytest.mark.parametrize("photo, marks", [(0, (0, 8)), (10, (246, 220)), (8, (189, 185)), (10, (250, 254))],
+                         ids=["far-apart", "three-ray-control", "three-ray-points", "on-the-datum-model"])
 def test_swapped_ids_far_apart_or_on_short_tracks(sample_project, sample_truth, photo, marks):
     # two point ids swapped on a photo where the marks lie 1,000+ px apart, or on two control points of
     # three rays each (a wrong ray pulls a three-ray intersection so far that a good ray misses it
-    # most): the approximation screens the two marks, and the default solve names the swap
+    # most), or on the photo both best datum models share (IMG_11: the model bent, three photos
+    # oriented, a ProjectError): the approximation screens the two marks, the default solve names the swap
     P = sample_project
     mk = P.marks
     a, b = marks
