@@ -547,6 +547,8 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     last = max(CLEAN_PASSES, k0 + 1)  # the converging pass (at least one pass of this kind before it)
     for k in range(k0, last + 1):
         prob.leave_out(cand)
+        if np.count_nonzero(~prob.frozen_photo[prob.ph_adj]) < 2 or not np.any(prob.adj_pt & ~prob.frozen_point):
+            return None  # (the candidates leave no network)
         try:
             if final:  # converged: the solution returned
                 cl = iterate(prob, state, **lm_opt)
@@ -587,8 +589,8 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         if prob.frozen_point.any():
             # a point the candidates left with one ray: the candidate that agrees best with
             # its other rays goes back (a swamped good mark of a three-ray point)
-            fits, state = _reintersect_frozen(prob, state, new, s0, crit)
-            new &= ~fits
+            fits, misfits, state = _reintersect_frozen(prob, state, new, s0, crit)
+            new = (new & ~fits) | misfits
         back |= cand & ~new
         final = np.array_equal(new, cand) or k >= last - 1  # then converge fully with this set
         cand = new
@@ -700,12 +702,13 @@ def _reintersect_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float
     whose intersection most of the point's rays fit (within REORIENT_SIGMAS
     critical values), of those the one they fit best (every ray of a short track
     may be a candidate after a robust reweighting that followed the wrong ray);
-    returns the candidates (structure order) that fit it, and the state with the
-    points at the intersections of the rays that fit."""
+    returns the candidates (structure order) that fit it, the other marks that do
+    not, and the state with the points at the intersections of the rays that fit."""
     P = prob.project
     st = prob.st
     cam_params, R, X0, xyz = state
     fits = np.zeros_like(cand)
+    misfits = np.zeros_like(cand)
     xyz = xyz.copy()
     ok_ph = ~prob.frozen_photo
     pp, Rm, X0m, _ = prob.per_mark(cam_params, R, X0, xyz)
@@ -726,8 +729,9 @@ def _reintersect_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float
         if best is not None:
             sel = on[best[1]]
             fits[sel[cand[sel]]] = True
+            misfits[on[~best[1]]] = True  # (a ray outside the hypothesis goes out, if it was not)
             xyz[j] = _intersect(prob, state, sel)
-    return fits, (cam_params, R, X0, xyz)
+    return fits, misfits & ~cand, (cam_params, R, X0, xyz)
 
 
 def _intersect(prob: Problem, state: State, sel: np.ndarray) -> np.ndarray:

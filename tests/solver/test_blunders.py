@@ -107,6 +107,30 @@ def test_ten_percent_blunders(sample_project, sample_truth, seed):
     assert r.sigma0 == pytest.approx(clean.sigma0, rel=0.15)
 
 
+def test_ten_percent_blunders_free_network(sample_project, sample_truth):
+    # without control (seed 7): the robust reweighting followed a wrong ray of control point 23's three
+    # (its two good marks candidates, the wrong one not): the intersection from the good pair put
+    # them back beside the wrong one, whose 244-sigma residual then made every mark a candidate;
+    # the solve returned the least-squares solution with the blunders in it (sigma0 25)
+    P = sample_project
+    g = np.random.default_rng(7)
+    xy = P.marks.xy_px.copy()
+    n = int(round(0.1 * len(xy)))
+    idx = g.choice(len(xy), n, replace=False)
+    ang, mag = g.uniform(0, 2 * np.pi, n), g.uniform(5, 40, n)
+    xy[idx] += np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
+    injected = np.zeros(len(xy), bool)
+    injected[idx] = True
+    r = solve(_with_xy(P, xy), no_control=True)
+    assert r.converged, r.message
+    assert not any("did not converge" in w for w in r.warnings), r.warnings
+    assert abs(r.camera_params[0, 0] - sample_truth["camera"]["c_mm"]) < C_MM
+    hit, false = _flag_stats(r, injected)
+    assert hit >= 0.9 and false <= 0.005, (hit, false)
+    assert r.sigma0 == pytest.approx(solve(P, no_control=True).sigma0, rel=0.15)
+    _assert_flags_consistent(r)
+
+
 def test_swapped_point_ids_are_named(sample_project, sample_truth):
     P = sample_project
     mk = P.marks
