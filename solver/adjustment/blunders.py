@@ -989,6 +989,20 @@ def _xy_swapped(prob: Problem, state: State, i: int, s0: float) -> str:
     return ""
 
 
+def unoriented_swaps(prob: Problem, state: State, unoriented: dict, s0: float) -> dict:
+    """The photos left unoriented (``unoriented``: photo id -> why) whose marks fit
+    one orientation from the adjusted points with x and y exchanged: photo id -> that
+    reason, the reason before it (the approximation could not orient the photo, so
+    the detection never saw its marks)."""
+    out = {}
+    for i, ph in enumerate(prob.project.photos):
+        if ph.id in unoriented:
+            why = _xy_swapped(prob, state, i, s0)
+            if why:
+                out[ph.id] = f"{why}; {unoriented[ph.id]}"
+    return out
+
+
 def _suspect_points(prob: Problem, res: Screening, flagged_s: np.ndarray) -> None:
     """A point most of whose marks are flagged: its control coordinates (or identity) are suspect."""
     P = prob.project

@@ -155,6 +155,9 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
         result.flagged = blunders.flag_entries(project, scr, result.used_marks)
         result.redundancy_numbers = scr.redundancy if exclude else scr.redundancy_ls
         result.warnings += scr.warnings
+        # (a photo the approximation could not orient: the detection never saw its marks)
+        result.unoriented.update(blunders.unoriented_swaps(prob, adj.run.state, result.unoriented,
+                                                           result.sigma0 if np.isfinite(result.sigma0) else 1.0))
         if result.flagged:
             n_out = sum(f["excluded"] for f in result.flagged)
             result.warnings.append(f"{len(result.flagged)} marks flagged as blunders (normalised residual above "

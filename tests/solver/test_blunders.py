@@ -202,6 +202,25 @@ def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth, i):
     _assert_flags_consistent(r)
 
 
+def test_x_and_y_swapped_on_a_photo_the_approximation_could_not_orient_is_named(sample_project, sample_truth):
+    # IMG_07: with x and y swapped only 4 of its 14 marks agree with any orientation, so the photo
+    # never reaches the adjustment; its marks fit one with x and y exchanged, and the reason says so
+    P = sample_project
+    mk = P.marks
+    i = 6
+    sel = np.flatnonzero(mk.photo == i)
+    xy = mk.xy_px.copy()
+    xy[sel] = xy[sel][:, ::-1]
+    r = solve(_with_xy(P, xy))
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    photo = P.photos[i].id
+    assert not r.used_marks[sel].any()
+    assert r.unoriented[photo].startswith(f"x and y swapped on photo {photo}?"), r.unoriented[photo]
+    assert "agree with any orientation" in r.unoriented[photo]
+
+
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
