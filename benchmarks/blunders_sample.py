@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 from solver import read_project, solve  # noqa: E402
 from solver.geometry.similarity import similarity_transform  # noqa: E402
-from solver.project import ProjectError, replace  # noqa: E402
+from solver.project import replace  # noqa: E402
 
 CHECK_MM = 0.1
 C_MM = 0.01
@@ -129,8 +129,8 @@ def main(argv=None) -> int:
         for label, Q, injected, count in cases(P, fam, a.quick):
             try:
                 r = solve(Q, **opts)
-            except ProjectError as e:
-                failed.append(f"{fam}: {label}: {e}")
+            except Exception as e:  # (a ProjectError says what is wrong; anything else is a defect)
+                failed.append(f"{fam}: {label}: {type(e).__name__}: {e}")
                 res.append((False, np.nan, np.nan, 0.0, 0.0, count))
                 continue
             j = judge(P, truth, r, injected, count, a.free)

@@ -480,8 +480,8 @@ class Problem:
         """The Levenberg-Marquardt step for damping ``lam``: the reduced system
         solved, the points back-substituted; None when it cannot be solved."""
         self._solved = None
-        red = self.reduced_system(lin, lam)
-        try:
+        try:  # (a point block may be singular undamped: two rays that met nearly parallel)
+            red = self.reduced_system(lin, lam)
             f = Factor(red.S)
         except np.linalg.LinAlgError:
             return None

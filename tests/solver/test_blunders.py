@@ -236,6 +236,21 @@ def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     assert not clean.used_marks[BAD_MARK] and clean.flagged[0]["excluded"] is True
 
 
+def test_least_squares_of_every_mark_with_swapped_ids_ends_in_a_message(sample_project):
+    # ids swapped on IMG_02 (a three-ray point among them): with every mark in the least squares
+    # (keep_flagged) a Gauss-Newton step met a singular point block, and the LinAlgError escaped
+    P = sample_project
+    mk = P.marks
+    pt = mk.point.copy()
+    pt[36], pt[17] = pt[17], pt[36]
+    Q = P.with_marks(replace(mk, point=pt))
+    r = solve(Q, keep_flagged=True)
+    assert r.message and r.stage == "adjustment"
+    if not r.converged:
+        assert "rank deficient" in r.message or "converge" in r.message, r.message
+    assert sorted(f["mark"] for f in solve(Q).flagged) == [17, 36]  # (the default solve: clean)
+
+
 def test_no_clean_solution_returns_the_least_squares_solution_with_its_precision(sample_project, monkeypatch):
     # when the clean passes reach no converged solution the flags are kept in the least-squares
     # solution, with that solution's covariance (formed again: the detection does not keep it
