@@ -28,6 +28,7 @@ import scipy.sparse as sp
 from ..estimators.coplanarity import model_points, relative_orientation
 from ..estimators.resection import refine
 from .observations import Observations
+from .screening import adaptive_threshold
 from .state import Network
 from .triangulation import triangulate
 
@@ -153,6 +154,10 @@ def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: 
     the photos added."""
     added = []
     Cc = C.tocsr()
+    # the pose of a connected photo is checked as a resection is (growth.resect_photos): at the
+    # threshold that follows the network's residuals, not the generous one of the models (a
+    # photo with x and y swapped, which no resection accepts, fitted a mirrored model within it)
+    th_check = adaptive_threshold(net, obs, use, th_red)
     for j in np.flatnonzero(~net.oriented):
         row = Cc.getrow(j)
         partners = row.indices[(row.data >= MIN_PAIR) & net.oriented[row.indices] & (row.indices != j)]
@@ -182,10 +187,11 @@ def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: 
             sel = obs.on(j, use & net.known[obs.point])
             R0, X00 = con.R, con.X0
             if len(sel) >= MIN_CHECK:
-                R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=th)
+                tc = float(np.median(th_check[sel]))
+                R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=tc)
                 # (the Huber weights are not zero within CUT_THRESHOLDS thresholds: the marks that
                 # agree are those within the threshold)
-                if np.count_nonzero((wt > 0) & (np.linalg.norm(r, axis=1) <= th)) < PAIR_MAJORITY * len(sel):
+                if np.count_nonzero((wt > 0) & (np.linalg.norm(r, axis=1) <= tc)) < PAIR_MAJORITY * len(sel):
                     continue
             net.R[j], net.X0[j] = R0, X00
             net.oriented[j] = True

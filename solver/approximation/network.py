@@ -72,8 +72,11 @@ GROWTH_ROUNDS = 5
 #: a network grown from a datum model is grown again from the best model without either of its
 #: photos when more than this share of its marks had to be screened out ...
 RETRY_SCREENED_SHARE = 0.25
-#: ... or fewer than this share of the photos with marks could be oriented
+#: ... or fewer than this share of the photos with marks could be oriented, or the median residual
+#: of its marks exceeds this many times their stated sigma and this many pixels
 RETRY_ORIENTED_SHARE = 0.75
+RETRY_RESIDUAL_SIGMAS = 20.0
+RETRY_RESIDUAL_PX = 2.0
 
 
 def approximate(project: Project, *, progress: Optional[Callable[[str, float], None]] = None) -> Result:
@@ -111,7 +114,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
                 alt = _build(P, params, C, allowed, progress)
             except ProjectError:
                 continue
-            if alt.datum is not None and _disagreement(alt) < _disagreement(b):
+            if alt.datum is not None and _quality(alt) < _quality(b):
                 b = alt
     net, obs, use, screened, offset, datum, th_fin = b.net, b.obs, b.use, b.screened, b.offset, b.datum, b.th_fin
     in_object_frame = offset is not None
@@ -247,8 +250,25 @@ def _disagreement(b: _Built) -> tuple:
 
 def _failed(b: _Built) -> bool:
     """A network that the datum model may have bent: more than RETRY_SCREENED_SHARE
-    of its marks screened out, or fewer than RETRY_ORIENTED_SHARE of the photos
-    that have marks oriented."""
+    of its marks screened out, fewer than RETRY_ORIENTED_SHARE of the photos that
+    have marks oriented, or the median residual of its marks beyond
+    RETRY_RESIDUAL_SIGMAS times their stated sigma and RETRY_RESIDUAL_PX (a photo
+    with x and y swapped in the datum model: the network grew around its mirror
+    image, c 3.6 times too long, every residual 10-25 px at 0.3 px noise)."""
     with_marks = np.bincount(b.obs.photo[b.obs.valid], minlength=len(b.net.oriented)) > 0
-    return (_disagreement(b)[0] > RETRY_SCREENED_SHARE
-            or np.count_nonzero(b.net.oriented) < RETRY_ORIENTED_SHARE * np.count_nonzero(with_marks))
+    if (_disagreement(b)[0] > RETRY_SCREENED_SHARE
+            or np.count_nonzero(b.net.oriented) < RETRY_ORIENTED_SHARE * np.count_nonzero(with_marks)):
+        return True
+    live = np.flatnonzero(b.net.live(b.obs, b.use))
+    if not len(live):
+        return True
+    r, _ = b.net.residuals(b.obs, live)
+    e_px = np.linalg.norm(r, axis=1) / b.obs.px_to_red[live]
+    med = float(np.median(e_px))
+    return med > max(RETRY_RESIDUAL_SIGMAS * float(np.median(b.obs.P.marks.sigma_px[live])), RETRY_RESIDUAL_PX)
+
+
+def _quality(b: _Built) -> tuple:
+    """The order of networks grown from different datum models (smaller is better):
+    not failed first, then the least disagreement."""
+    return (_failed(b),) + _disagreement(b)

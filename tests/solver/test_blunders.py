@@ -14,6 +14,7 @@ import pytest
 
 from solver import simulate, solve
 from solver.adjustment.bundle import adjust
+from solver.geometry.similarity import similarity_transform
 from solver.project import replace
 from solver.result import to_json
 
@@ -175,10 +176,11 @@ def test_a_wrong_point_id_is_named(sample_project, sample_truth, monkeypatch, se
     _assert_flags_consistent(r)
 
 
-@pytest.mark.parametrize("i", [3, 7], ids=["IMG_04", "IMG_08"])
+@pytest.mark.parametrize("i", [2, 3, 7], ids=["IMG_03", "IMG_04", "IMG_08"])
 def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth, i):
-    # (IMG_08: a model connection with another photo fitted its mirrored image; the check of its
-    # pose counted every mark in front of it as agreeing)
+    # (IMG_03: oriented, its marks flagged by the adjustment; IMG_04 and IMG_08: no resection and
+    # no model connection accepts the photo; before, a model connection fitted IMG_08's mirrored
+    # image: the check of its pose counted every mark in front of it as agreeing)
     P = sample_project
     mk = P.marks
     sel = np.flatnonzero(mk.photo == i)
@@ -192,13 +194,16 @@ def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth, i):
     assert not r.used_marks[sel].any()
     photo = P.photos[i].id
     assert photo in r.unoriented
-    reasons = {f["reason"] for f in r.flagged}
-    assert reasons and all(f"x and y swapped on photo {photo}" in why for why in reasons), reasons
-    # every mark of the photo the adjustment had is flagged with that reason (the others are outside
-    # the image, or on points the approximation could not position)
     had = sel[r.adjustment.problem.used[sel]]
-    assert len(had) >= 0.5 * len(sel)
-    assert {f["mark"] for f in r.flagged} == set(had.tolist())
+    if len(had):
+        # the adjustment had the photo: every mark of it the adjustment had is flagged with that
+        # reason (the others are outside the image, or on points the approximation could not position)
+        reasons = {f["reason"] for f in r.flagged}
+        assert reasons and all(f"x and y swapped on photo {photo}" in why for why in reasons), reasons
+        assert {f["mark"] for f in r.flagged} == set(had.tolist())
+    else:  # the approximation could not orient it (no resection accepts it): its reason names the swap
+        assert not r.flagged
+        assert r.unoriented[photo].startswith(f"x and y swapped on photo {photo}?"), r.unoriented[photo]
     _assert_flags_consistent(r)
 
 
@@ -219,6 +224,31 @@ def test_x_and_y_swapped_on_a_photo_the_approximation_could_not_orient_is_named(
     assert not r.used_marks[sel].any()
     assert r.unoriented[photo].startswith(f"x and y swapped on photo {photo}?"), r.unoriented[photo]
     assert "agree with any orientation" in r.unoriented[photo]
+
+
+@pytest.mark.parametrize("seed, photo", [(2, 6), (0, 3), (3, 0)],
+                         ids=["model-connection", "eighteen-false-flags", "datum-model-photo"])
+def test_x_and_y_swapped_on_a_photo_of_a_ring(seed, photo):
+    # a 20-photo ring whose marks all stay inside the image with x and y swapped: the photo that no
+    # resection accepts was connected through a mirrored model (checked at the generous threshold
+    # of the models), or it was one of the datum model's pair and the network grew around its
+    # mirror image (c 3.6 times too long, every residual 10-25 px): 300-450 false flags, points
+    # 500-3,000 sigmas off, no convergence
+    P, T = simulate.ring_network(20, 150, sigma_px=0.3, rng=seed)
+    clean = solve(P)
+    mk = P.marks
+    sel = np.flatnonzero(mk.photo == photo)
+    xy = mk.xy_px.copy()
+    xy[sel] = xy[sel][:, ::-1]
+    r = solve(_with_xy(P, xy))
+    assert r.converged, r.message
+    flagged = {f["mark"] for f in r.flagged}
+    assert flagged <= set(sel.tolist()) and not r.used_marks[sel].any()
+    assert P.photos[photo].id in r.unoriented
+    ok = r.point_ok & clean.point_ok
+    s, R, t = similarity_transform(r.xyz[ok], clean.xyz[ok])
+    dev = np.linalg.norm(s * r.xyz[ok] @ R.T + t - clean.xyz[ok], axis=1) / np.nanmax(clean.xyz_std[ok], axis=1)
+    assert dev.max() < 3.0, dev.max()
 
 
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
