@@ -89,6 +89,8 @@ PASS_TOLERANCE = 1e-2
 #: the inlier threshold of a frozen photo's resection, in critical values (its orientation
 #: from the clean points alone is less precise than the adjustment's)
 REORIENT_SIGMAS = 2.0
+#: a photo whose own normal-matrix block has an eigenvalue below this times its largest is undetermined
+MIN_PHOTO_EIGENVALUE = 1e-10
 #: a frozen point is intersected anew from the pairs of its rays only up to this many rays
 REINTERSECT_MAX_RAYS = 12
 #: a mark taken back goes out again only beyond this times the critical value
@@ -545,7 +547,9 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
     wt0 = prob.wt0
     final = False
     last = max(CLEAN_PASSES, k0 + 1)  # the converging pass (at least one pass of this kind before it)
-    for k in range(k0, last + 1):
+    retried = False
+    k = k0
+    while k <= last:
         prob.leave_out(cand)
         if np.count_nonzero(~prob.frozen_photo[prob.ph_adj]) < 2 or not np.any(prob.adj_pt & ~prob.frozen_point):
             return None  # (the candidates leave no network)
@@ -564,7 +568,14 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                 lin = prob.linearise(state)
                 step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
                 if step is None:
-                    return None
+                    weak = _undetermined_photos(prob, lin) & ~prob.frozen_photo
+                    if not weak.any() or retried:
+                        return None
+                    # a photo the candidates left with too few marks to determine it (three on two-ray
+                    # points): frozen like one left with fewer than three, oriented anew below
+                    retried = True
+                    cand = cand | weak[prob.st.mk_photo]
+                    continue
                 cov = covariance(prob, lin, state, *(prob.undamped(lin) or ()))
                 _, _, q = mark_statistics(prob, state, cov, wt0)
                 new_state = prob.update(state, step)
@@ -594,7 +605,28 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         back |= cand & ~new
         final = np.array_equal(new, cand) or k >= last - 1  # then converge fully with this set
         cand = new
+        k += 1
     return None
+
+
+def _undetermined_photos(prob: Problem, lin: Linearised) -> np.ndarray:
+    """Photos (bool, n_photos) whose own block of the undamped reduced normal matrix
+    (the photo alone adjusted, everything else held, the points eliminated) is
+    singular (Jacobi-scaled, smallest eigenvalue below MIN_PHOTO_EIGENVALUE of the
+    largest): their marks left do not determine them."""
+    st = prob.st
+    out = np.zeros(prob.project.n_photos, bool)
+    try:
+        S = prob.reduced_system(lin, 0.0).S
+    except np.linalg.LinAlgError:
+        return out
+    ph = prob.ph_adj
+    cols = st.photo_col[ph][:, None] + np.arange(6)
+    B = S[cols[:, :, None], cols[:, None, :]]  # (m, 6, 6)
+    d = 1.0 / np.sqrt(np.maximum(np.einsum("nii->ni", B), 1e-300))
+    ev = np.linalg.eigvalsh(B * d[:, :, None] * d[:, None, :])
+    out[ph] = ev[:, 0] < MIN_PHOTO_EIGENVALUE * ev[:, -1]
+    return out
 
 
 def screened_start(prob: Problem, screened: list, state: State) -> Optional[np.ndarray]:
@@ -958,7 +990,8 @@ def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:
 
 def _xy_swapped(prob: Problem, state: State, i: int, s0: float) -> str:
     """A reason if the marks of photo i fit one orientation (a resection from the
-    adjusted points) with x and y exchanged much better than as given."""
+    adjusted points) with x and y exchanged much better than as given: at least
+    SWAP_INLIER_SHARE of them, and at most half as many outliers."""
     P = prob.project
     mk = P.marks
     cam_params, R, X0, xyz = state
@@ -983,7 +1016,8 @@ def _xy_swapped(prob: Problem, state: State, i: int, s0: float) -> str:
     swapped = fit(mk.xy_px[sel][:, ::-1])
     share_s = float(np.mean(swapped.inliers))
     share_g = float(np.mean(given.inliers))
-    if swapped.ok and share_s >= SWAP_INLIER_SHARE and share_s > 2 * share_g:
+    # (the outliers at least halved: a planar target's mirror image fits three quarters of the marks)
+    if swapped.ok and share_s >= SWAP_INLIER_SHARE and share_s > share_g and 1 - share_s <= 0.5 * (1 - share_g):
         return (f"x and y swapped on photo {P.photos[i].id}? its marks fit one orientation with x and y "
                 f"exchanged ({int(swapped.inliers.sum())} of {len(sel)}), as given only {int(given.inliers.sum())}")
     return ""

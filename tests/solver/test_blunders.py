@@ -226,15 +226,21 @@ def test_x_and_y_swapped_on_a_photo_the_approximation_could_not_orient_is_named(
     assert "agree with any orientation" in r.unoriented[photo]
 
 
-@pytest.mark.parametrize("seed, photo", [(2, 6), (0, 3), (3, 0)],
-                         ids=["model-connection", "eighteen-false-flags", "datum-model-photo"])
-def test_x_and_y_swapped_on_a_photo_of_a_ring(seed, photo):
+@pytest.mark.parametrize("network, seed, photo", [
+    ("ring", 2, 6), ("ring", 0, 3), ("ring", 3, 0),
+    # a flat target: the mirror image fits three quarters of the marks (named only once the outliers
+    # halve); an aerial block: the photo left with three marks on two-ray points, singular
+    ("planar-ring", 1, 2), ("aerial", 0, 20)],
+    ids=["model-connection", "eighteen-false-flags", "datum-model-photo", "planar", "aerial"])
+def test_x_and_y_swapped_on_a_photo_of_a_network(network, seed, photo):
     # a 20-photo ring whose marks all stay inside the image with x and y swapped: the photo that no
     # resection accepts was connected through a mirrored model (checked at the generous threshold
     # of the models), or it was one of the datum model's pair and the network grew around its
     # mirror image (c 3.6 times too long, every residual 10-25 px): 300-450 false flags, points
     # 500-3,000 sigmas off, no convergence
-    P, T = simulate.ring_network(20, 150, sigma_px=0.3, rng=seed)
+    P, T = {"ring": lambda: simulate.ring_network(20, 150, sigma_px=0.3, rng=seed),
+            "planar-ring": lambda: simulate.ring_network(20, 120, planar=True, rng=seed),
+            "aerial": lambda: simulate.aerial_block(rng=seed)}[network]()
     clean = solve(P)
     mk = P.marks
     sel = np.flatnonzero(mk.photo == photo)
@@ -243,8 +249,8 @@ def test_x_and_y_swapped_on_a_photo_of_a_ring(seed, photo):
     r = solve(_with_xy(P, xy))
     assert r.converged, r.message
     flagged = {f["mark"] for f in r.flagged}
-    assert flagged <= set(sel.tolist()) and not r.used_marks[sel].any()
-    assert P.photos[photo].id in r.unoriented
+    assert flagged <= set(sel.tolist()) | {f["mark"] for f in clean.flagged} and not r.used_marks[sel].any()
+    assert r.unoriented[P.photos[photo].id].startswith(f"x and y swapped on photo {P.photos[photo].id}?")
     ok = r.point_ok & clean.point_ok
     s, R, t = similarity_transform(r.xyz[ok], clean.xyz[ok])
     dev = np.linalg.norm(s * r.xyz[ok] @ R.T + t - clean.xyz[ok], axis=1) / np.nanmax(clean.xyz_std[ok], axis=1)
