@@ -1030,7 +1030,7 @@ def unoriented_swaps(prob: Problem, state: State, unoriented: dict, s0: float) -
     the detection never saw its marks)."""
     out = {}
     for i, ph in enumerate(prob.project.photos):
-        if ph.id in unoriented:
+        if ph.id in unoriented and not unoriented[ph.id].startswith("x and y swapped"):
             why = _xy_swapped(prob, state, i, s0)
             if why:
                 out[ph.id] = f"{why}; {unoriented[ph.id]}"

@@ -50,14 +50,15 @@ from ..project import Project, ProjectError
 from ..result import Result, empty_result
 from . import feasibility, frame
 from .control import control_start, orient_leftovers
-from .growth import grow, refine_poses
+from .growth import LAST_MAJORITY, grow, refine_poses
 from .lens import fit_radial, radial_unfitted
 from .models import common_counts, connect_by_models, covisibility
 from .observations import Observations
 from .polish import polish
 from .feasibility import check_cameras, check_values
 from .reasons import finish
-from .screening import adaptive_threshold, disagreeing_pairs, far_marks, final_threshold, inliers
+from .screening import adaptive_threshold, disagreeing_pairs, far_marks, final_threshold, inliers, \
+    xy_swapped_photos
 from .seed import datum_model
 from .state import Network
 from .triangulation import triangulate
@@ -237,7 +238,44 @@ def _build(P: Project, params: np.ndarray, C, allowed: np.ndarray, progress) -> 
     for k, why in disagreeing_pairs(net, obs, use, th_fin).items():
         screened[k] = why
         use[k] = False
+    _unorient_disagreeing(net, obs, use, screened, th_fin)
     return _Built(net, obs, use, screened, offset, datum, th_fin)
+
+
+def _unorient(net: Network, obs: Observations, use: np.ndarray, bad: np.ndarray, why: dict,
+              th_fin: np.ndarray) -> None:
+    """Photos ``bad`` are no longer oriented (``why``: photo -> the reason); the points
+    they saw are intersected again without them."""
+    on = obs.valid & net.known[obs.point] & bad[obs.photo]
+    for i in np.flatnonzero(bad):
+        net.oriented[i] = False
+        net.method[i] = ""
+        net.fail[int(i)] = (int(np.count_nonzero(on & (obs.photo == i))), why[int(i)])
+    triangulate(net, obs, use, th_fin, points=np.unique(obs.point[on]))
+
+
+def _unorient_disagreeing(net: Network, obs: Observations, use: np.ndarray, screened: dict,
+                          th_fin: np.ndarray) -> None:
+    """A photo most of whose marks of positioned points had to be screened out at the
+    end is no longer oriented: a resection would not have accepted it (growth.py:
+    a majority of its marks must agree), and its pose bends the points it shares;
+    nor is a photo whose marks fit one orientation with x and y exchanged
+    (screening.xy_swapped_photos); their points are intersected again without them."""
+    m = obs.P.n_photos
+    on = obs.valid & net.known[obs.point] & net.oriented[obs.photo]
+    n_on = np.bincount(obs.photo[on], minlength=m)
+    scr = np.array([k for k in screened if 0 <= k < len(on) and on[k]], int)
+    n_scr = np.bincount(obs.photo[scr], minlength=m)
+    bad = net.oriented & (n_on > 0) & (n_scr > (1.0 - LAST_MAJORITY) * n_on)
+    why = {int(i): f"only {n_on[i] - n_scr[i]} of its {n_on[i]} marks of positioned points agree with its "
+                   "orientation (the others screened out as wrong)" for i in np.flatnonzero(bad)}
+    # a photo with x and y swapped over a flat scene: resected with most of its marks inside the image
+    swapped = xy_swapped_photos(net, obs, screened, th_fin)
+    why.update(swapped)
+    bad[list(swapped)] = True
+    if not bad.any() or np.count_nonzero(net.oriented & ~bad) < 2:
+        return
+    _unorient(net, obs, use, bad, why, th_fin)
 
 
 def _disagreement(b: _Built) -> tuple:

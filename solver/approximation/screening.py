@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..estimators.coplanarity import reduced_vectors
+from ..estimators.resection import resect
 from ..geometry.intersection import intersect, rays
+from ..sensor import camera as cm
 from .observations import Observations
 from .state import MIN_ANGLE_DEG, Network
 
@@ -113,4 +116,52 @@ def disagreeing_pairs(net: Network, obs: Observations, use: np.ndarray, th: np.n
             out[int(k)] = (f"point {obs.P.point_ids[j]} is seen on two photos whose rays miss each other "
                            f"(about {miss:.0f} px): this mark or the one on photo "
                            f"{obs.P.photos[obs.photo[other]].id} is wrong")
+    return out
+
+
+#: an oriented photo is tried with x and y exchanged when this share of its marks was screened
+#: out (outside the image included) ...
+SWAP_SCREENED_SHARE = 0.2
+#: ... and named when this share of them fits one orientation so, with at most half the outliers
+SWAP_FIT_SHARE = 0.8
+#: marks of positioned points the test needs
+SWAP_MIN_MARKS = 6
+
+
+def xy_swapped_photos(net: Network, obs: Observations, screened: dict, th_red: np.ndarray) -> dict:
+    """Oriented photos whose marks (of positioned points, those outside the image
+    included) fit one orientation with x and y exchanged much better than as given
+    (a robust resection each way, at the photo's threshold ``th_red``): {photo:
+    reason}.  Tried only on photos with SWAP_SCREENED_SHARE of their marks screened
+    out: over a flat scene a mirrored photo is resected with a majority of its marks
+    and then bends every point it sees."""
+    P = obs.P
+    m = P.n_photos
+    n_all = np.bincount(obs.photo[(obs.photo >= 0) & (obs.photo < m)], minlength=m)
+    scr = np.array([k for k in screened if 0 <= k < len(obs.photo) and 0 <= obs.photo[k] < m], int)
+    n_scr = np.bincount(obs.photo[scr], minlength=m)
+    out = {}
+    for i in np.flatnonzero(net.oriented & (n_scr >= SWAP_SCREENED_SHARE * np.maximum(n_all, 1))):
+        pt = obs.point
+        sel = np.flatnonzero((obs.photo == i) & (pt >= 0) & (pt < P.n_points) & np.all(np.isfinite(obs.xy), axis=1))
+        sel = sel[net.known[pt[sel]]]
+        if len(sel) < SWAP_MIN_MARKS:
+            continue
+        q = int(obs.cam[sel[0]])
+        cam, p = P.cameras[q], obs.params[q]
+        X = net.xyz[pt[sel]]
+        Xc = X - X.mean(axis=0)
+        th = float(np.median(th_red[obs.on(int(i))])) if len(obs.on(int(i))) else float(np.median(th_red))
+
+        def fit(xy_px):
+            d = reduced_vectors(cm.undistort(cm.pixel_to_image(xy_px, cam), p), p[0])
+            return resect(Xc, d, th=th, rng=0)
+
+        given, swapped = fit(obs.xy[sel]), fit(obs.xy[sel][:, ::-1])
+        share_g = float(np.mean(given.inliers)) if given.ok else 0.0
+        share_s = float(np.mean(swapped.inliers)) if swapped.ok else 0.0
+        if share_s >= SWAP_FIT_SHARE and share_s > share_g and 1 - share_s <= 0.5 * (1 - share_g):
+            out[int(i)] = (f"x and y swapped on photo {P.photos[i].id}? its marks fit one orientation with x "
+                           f"and y exchanged ({int(swapped.inliers.sum())} of {len(sel)}), as given only "
+                           f"{int(round(share_g * len(sel)))}")
     return out

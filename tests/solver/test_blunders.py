@@ -229,9 +229,11 @@ def test_x_and_y_swapped_on_a_photo_the_approximation_could_not_orient_is_named(
 @pytest.mark.parametrize("network, seed, photo", [
     ("ring", 2, 6), ("ring", 0, 3), ("ring", 3, 0),
     # a flat target: the mirror image fits three quarters of the marks (named only once the outliers
-    # halve); an aerial block: the photo left with three marks on two-ray points, singular
-    ("planar-ring", 1, 2), ("aerial", 0, 20)],
-    ids=["model-connection", "eighteen-false-flags", "datum-model-photo", "planar", "aerial"])
+    # halve); an aerial block: the photo left with three marks on two-ray points, singular; another
+    # resected with 62 % of its marks inside the image agreeing, which bent its points 770 sigmas
+    ("planar-ring", 1, 2), ("aerial", 0, 20), ("aerial", 3, 2)],
+    ids=["model-connection", "eighteen-false-flags", "datum-model-photo", "planar", "aerial",
+         "aerial-resected"])
 def test_x_and_y_swapped_on_a_photo_of_a_network(network, seed, photo):
     # a 20-photo ring whose marks all stay inside the image with x and y swapped: the photo that no
     # resection accepts was connected through a mirrored model (checked at the generous threshold
