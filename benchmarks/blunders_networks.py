@@ -1,0 +1,125 @@
+"""The default solve of synthetic networks (solver.simulate) against the wrong marks
+of issue 10: two ids swapped on a photo, x and y swapped on a photo, one mark
+moved by 600 px (scaled to the image width: 600 px of a 1500 px image).
+
+    python benchmarks/blunders_networks.py [--seeds 0 5]
+
+Networks: Hattori & Myint's 10 convergent photos (c x0 y0 k1 estimated), a 20-photo
+planar ring, a 20-photo ring with relief, a 40-photo aerial block (flat terrain,
+many two-ray points) and a 28-photo facade; per seed 6 cases (2 of each kind, on
+seeded photos and marks), every solve from our own approximation.
+
+A case passes when the solve converges; the wrong marks are flagged or screened
+(or the photo with x and y swapped is left unoriented, or the point a wrong
+mark leaves unpositioned is named); no point of the solution lies more than 3
+of its standard deviations from the clean network's (after a similarity); and
+at most 0.5 % of the marks are flagged beyond the clean network's flags.
+Prints a table per network and the cases that did not pass.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from solver import simulate, solve  # noqa: E402
+from solver.geometry.similarity import similarity_transform  # noqa: E402
+from solver.project import replace  # noqa: E402
+
+NETWORKS = {
+    "hattori": lambda s: simulate.hattori_convergent(rng=s, estimate=("c", "x0", "y0", "k1")),
+    "planar ring": lambda s: simulate.ring_network(20, 120, planar=True, rng=s),
+    "ring": lambda s: simulate.ring_network(20, 150, sigma_px=0.3, rng=s),
+    "aerial": lambda s: simulate.aerial_block(rng=s),
+    "facade": lambda s: simulate.facade_network(rng=s),
+}
+MAX_SIGMAS = 3.0
+FALSE = 0.005
+
+
+def cases(P, seed):
+    mk = P.marks
+    g = np.random.default_rng(seed + 10)
+    for t in range(6):
+        i = int(g.integers(P.n_photos))
+        sel = np.flatnonzero(mk.photo == i)
+        if t % 3 == 2:
+            k = int(g.choice(sel))
+            xy = mk.xy_px.copy()
+            xy[k, 0] += 600 * P.cameras[0].width_px / 1500
+            yield "600 px", i, P.with_marks(replace(mk, xy_px=xy)), {k}
+        elif t % 3 == 1:
+            xy = mk.xy_px.copy()
+            xy[sel] = xy[sel][:, ::-1]
+            yield "x and y swapped", i, P.with_marks(replace(mk, xy_px=xy)), set(sel.tolist())
+        else:
+            a, b = g.choice(sel, 2, replace=False)
+            pt = mk.point.copy()
+            pt[a], pt[b] = pt[b], pt[a]
+            yield "ids swapped", i, P.with_marks(replace(mk, point=pt)), {int(a), int(b)}
+
+
+def judge(P, Q, clean, r, kind, photo, wrong):
+    """(passed, why not)."""
+    if not r.converged:
+        return False, r.message
+    fl = {f["mark"] for f in r.flagged}
+    scr = {s["mark"] for s in r.screened}
+    named_points = {j for j in range(P.n_points) if P.point_ids[j] in r.unpositioned}
+    found = all(k in fl or k in scr or Q.marks.point[k] in named_points for k in wrong)
+    if kind == "x and y swapped":
+        found = found or (P.photos[photo].id in r.unoriented and not r.used_marks[list(wrong)].any())
+    ok = r.point_ok & clean.point_ok
+    s, R, t = similarity_transform(r.xyz[ok], clean.xyz[ok])
+    dev = np.linalg.norm(s * r.xyz[ok] @ R.T + t - clean.xyz[ok], axis=1) / np.nanmax(clean.xyz_std[ok], axis=1)
+    extra = len(fl - wrong - {f["mark"] for f in clean.flagged}) / len(P.marks)
+    why = []
+    if not found:
+        why.append("a wrong mark is used")
+    if dev.max() >= MAX_SIGMAS:
+        why.append(f"a point {dev.max():.1f} sigmas off")
+    if extra > FALSE:
+        why.append(f"{100 * extra:.2f} % more flags")
+    return not why, ", ".join(why)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", nargs=2, type=int, default=[0, 5], metavar=("FIRST", "END"))
+    a = ap.parse_args(argv)
+    rows, failed = [], []
+    for name, make in NETWORKS.items():
+        t0 = time.perf_counter()
+        n = passed = 0
+        for seed in range(*a.seeds):
+            P, _ = make(seed)
+            clean = solve(P)
+            for kind, photo, Q, wrong in cases(P, seed):
+                n += 1
+                try:
+                    r = solve(Q)
+                    ok, why = judge(P, Q, clean, r, kind, photo, wrong)
+                except Exception as e:  # (a ProjectError says what is wrong; anything else is a defect)
+                    ok, why = False, f"{type(e).__name__}: {e}"
+                passed += ok
+                if not ok:
+                    failed.append(f"{name}, seed {seed}, {kind} on photo {P.photos[photo].id}: {why}")
+        rows.append((name, n, passed, time.perf_counter() - t0))
+    print("| network | cases | passed | s |")
+    print("| --- | --- | --- | --- |")
+    for name, n, passed, dt in rows:
+        print(f"| {name} | {n} | {passed} | {dt:.0f} |")
+    for f in failed:
+        print("not passed:", f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
