@@ -34,7 +34,13 @@ procedure, step by step.  Each step lives in its own module of this package.
    cameras that estimate k1 but that the polish did not reach gets a first
    value from the residuals (lens.py); marks whose residuals stay far beyond the rest are screened
    out and reported, as are both marks of a two-ray point whose rays miss
-   each other (screening.py).
+   each other (screening.py).  A photo most of whose marks were screened, or
+   whose marks fit one orientation with x and y exchanged, is left unoriented
+   with that reason.  A network grown from a datum model that its marks
+   disagree with (a quarter screened, a quarter of the photos not oriented, or
+   residuals twenty times their sigma: a wrong mark or a mirrored photo in the
+   pair) is grown again from the best model without either photo of the pair,
+   and the better one kept.
 5. The frame: control, else the user frame, else a stated arbitrary frame
    (frame.py); then the result with a reason for every photo and point left
    out (reasons.py).
