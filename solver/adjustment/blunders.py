@@ -17,10 +17,14 @@ A single least-squares pass spreads a gross error over its neighbours
 problem (the structure of the normal equations is never rebuilt; left-out
 marks are weights of zero, warm starts throughout):
 
+0. the least-squares solution itself leaves out the marks the approximation
+   screened (:func:`screened_start`: a mark hundreds of pixels off or swapped ids
+   can keep it from converging), where that leaves their points three rays;
 1. normalised residuals of the least-squares solution (its covariance: the
    precision's when nothing is found), over a robust sigma0 (1.4826 x median
-   |w|, then the RMS of those within the critical value); nothing more if none
-   exceeds the critical value;
+   |w|, then the RMS of those within the critical value), the marks it left out
+   by their standardised predicted residuals; nothing more if none exceeds the
+   critical value and none was left out;
 2. if the least-squares solution is visibly distorted (its sigma0 well above
    the robust one, or many marks beyond): robust reweighting (weights
    min(1, (ROBUST_C/|w|)^2)) by one Levenberg-Marquardt run that renews the
@@ -28,10 +32,11 @@ marks are weights of zero, warm starts throughout):
    hardly change (a loose tolerance: the clean passes finish the job);
 3. clean passes: the marks beyond the critical value left out (weight zero;
    points left with one ray and photos with fewer than three marks are frozen:
-   intersected or oriented anew from the clean network, the candidates that fit
-   go back), one Gauss-Newton step, every mark tested again in that solution:
-   used marks by their normalised residual, left-out ones by their standardised
-   predicted residual; until the set stays (at most CLEAN_PASSES), then the last
+   intersected anew from the best pair of their rays or oriented anew from the
+   clean network, the candidates that fit go back; photos the candidates leave
+   undetermined are frozen too), one Gauss-Newton step, every mark tested again
+   in that solution: used marks by their normalised residual, left-out ones by
+   their standardised predicted residual; until the set stays (at most CLEAN_PASSES), then the last
    pass converged: the solution returned.
 
 What cannot be tested is said so instead of flagged: a coordinate whose
