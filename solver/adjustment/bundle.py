@@ -34,8 +34,9 @@ least.
 * Options: :class:`solver.adjustment.options.AdjustOptions` (validated).
 * Blunders (blunders.py): the solution returned is the clean one, the flagged
   marks left out (weight zero) and reported with their residuals, normalised
-  residuals and reasons (``keep_flagged``: the least-squares solution of all
-  marks instead).
+  residuals and reasons; the marks the approximation screened start outside
+  the least-squares solution and are tested back in (``keep_flagged``: the
+  least-squares solution of all marks instead).
 * Datum: datum.py; statistics: precision.py; blunders: blunders.py (this
   module orchestrates them; they never call back into it).
 * Timing (``result.timing``): adjustment (setup, the least-squares iteration,
