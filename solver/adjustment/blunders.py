@@ -55,7 +55,8 @@ from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
-from ..estimators.resection import resect
+from ..estimators.coplanarity import reduced_vectors
+from ..estimators.resection import XY_SWAP_MIN_MARKS, resect, xy_swap_reason
 from ..numerics.lm import LMRun
 from ..numerics.rows import put_rows, row_all, row_any, row_max, row_sum
 from ..project import Project
@@ -121,15 +122,14 @@ NEAR_MARGIN = 3.0
 NEAR_CHUNK_ELEMS = 2 ** 20
 #: up to this many points, every point is projected (the selection costs more than it saves)
 NEAR_ALL_POINTS = 2000
-#: a photo is tested for x and y swapped when at least this share of its marks is flagged
+#: a photo is tested for x and y swapped (estimators.resection.xy_swap_reason) when at least this
+#: share of its marks is flagged
 SWAP_TEST_SHARE = 0.5
 #: the approximation's screened marks are left out of the least-squares solution from the start
 #: only where their point keeps at least this many rays (or is fully controlled), or two when
 #: the mark is off by more than this share of its image's diagonal (a gross error, swapped ids)
 PRESCREEN_MIN_RAYS = 3
 PRESCREEN_GROSS_SHARE = 0.05
-#: ... and named when the marks with x and y exchanged agree with one orientation (this share)
-SWAP_INLIER_SHARE = 0.8
 
 
 @dataclass
@@ -322,7 +322,8 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     state = run.state
     # warm starts: the clean passes start from the damping the adjustment ended with
     lm_opt = dict(opt.lm(), lambda0=min(opt.lambda0, max(run.lam, WARM_LAMBDA_FLOOR)))
-    if s0_ls > ROBUST_TRIGGER_SIGMA * s_rob or np.count_nonzero(cand & ~out0) > ROBUST_TRIGGER_SHARE * np.count_nonzero(used):
+    if (s0_ls > ROBUST_TRIGGER_SIGMA * s_rob
+            or np.count_nonzero(cand & ~out0) > ROBUST_TRIGGER_SHARE * np.count_nonzero(used)):
         # robust reweighting from the least-squares solution (redundancy numbers of that solution;
         # the marks it left out stay out)
         sq_r = np.sqrt(np.maximum(np.where(out0[:, None], 1.0 + q, r0), MIN_TESTABLE_REDUNDANCY))
@@ -995,8 +996,8 @@ def _photo_rms(prob: Problem, res: Screening) -> np.ndarray:
 
 def _xy_swapped(prob: Problem, state: State, i: int, s0: float) -> str:
     """A reason if the marks of photo i fit one orientation (a resection from the
-    adjusted points) with x and y exchanged much better than as given: at least
-    SWAP_INLIER_SHARE of them, and at most half as many outliers."""
+    adjusted points) with x and y exchanged much better than as given
+    (estimators.resection.xy_swap_reason)."""
     P = prob.project
     mk = P.marks
     cam_params, R, X0, xyz = state
@@ -1004,28 +1005,17 @@ def _xy_swapped(prob: Problem, state: State, i: int, s0: float) -> str:
     cam = P.cameras[q]
     pos_ok = prob.adj_pt & ~prob.frozen_point
     sel = np.flatnonzero((mk.photo == i) & pos_ok[mk.point] & np.all(np.isfinite(mk.xy_px), axis=1))
-    if len(sel) < 6:
+    if len(sel) < XY_SWAP_MIN_MARKS:
         return ""
-    X = xyz[mk.point[sel]]
     c = float(cam_params[q, cm.C])
     sigma = np.median(mk.sigma_px[sel]) * cam.pixel_mm * max(s0, 1.0)
     th = max(10.0 * sigma, 2.0 * cam.pixel_mm) / c
-    Xc = X - X.mean(axis=0)
 
-    def fit(xy_px):
-        ideal = cm.undistort(cm.pixel_to_image(xy_px, cam), cam_params[q])
-        d = np.column_stack([ideal / c, -np.ones(len(ideal))])
-        return resect(Xc, d, th=th, rng=0)
+    def vectors(xy_px):
+        return reduced_vectors(cm.undistort(cm.pixel_to_image(xy_px, cam), cam_params[q]), c)
 
-    given = fit(mk.xy_px[sel])
-    swapped = fit(mk.xy_px[sel][:, ::-1])
-    share_s = float(np.mean(swapped.inliers))
-    share_g = float(np.mean(given.inliers))
-    # (the outliers at least halved: a planar target's mirror image fits three quarters of the marks)
-    if swapped.ok and share_s >= SWAP_INLIER_SHARE and share_s > share_g and 1 - share_s <= 0.5 * (1 - share_g):
-        return (f"x and y swapped on photo {P.photos[i].id}? its marks fit one orientation with x and y "
-                f"exchanged ({int(swapped.inliers.sum())} of {len(sel)}), as given only {int(given.inliers.sum())}")
-    return ""
+    return xy_swap_reason(P.photos[i].id, xyz[mk.point[sel]], vectors(mk.xy_px[sel]), vectors(mk.xy_px[sel][:, ::-1]),
+                          th)
 
 
 def unoriented_swaps(prob: Problem, state: State, unoriented: dict, s0: float) -> dict:

@@ -380,19 +380,23 @@ def _blocks_sentence(blocks, chosen: Block, with_marks, ids, any_control: bool) 
     return "; ".join(parts)
 
 
+def screened_count(obs: Observations, oriented: np.ndarray, use_before: np.ndarray, screened: dict) -> tuple:
+    """(marks screened out, marks) among the marks ``use_before`` of the photos ``oriented``."""
+    on = use_before & oriented[obs.photo]
+    return sum(1 for k in screened if 0 <= k < len(on) and on[k]), int(on.sum())
+
+
 def check_agreement(obs: Observations, oriented: np.ndarray, use_before: np.ndarray, screened: dict) -> None:
     """Refuse an approximation whose marks mostly had to be screened out as
     wrong (ProjectError): random marks, or a camera of the wrong size."""
-    on = use_before & oriented[obs.photo]
-    total = int(on.sum())
+    n_scr, total = screened_count(obs, oriented, use_before, screened)
     if total == 0:
         return
-    scr = np.array([k for k in screened if 0 <= k < len(obs.photo) and on[k]], int)
-    if len(scr) > MAX_SCREENED_SHARE * total:
+    if n_scr > MAX_SCREENED_SHARE * total:
         ids = [ph.id for ph in obs.P.photos]
-        raise ProjectError(f"the marks do not fit one geometry: {len(scr)} of the {total} marks on the "
+        raise ProjectError(f"the marks do not fit one geometry: {n_scr} of the {total} marks on the "
                            f"{int(oriented.sum())} photos that could be oriented "
                            f"({names(np.array(ids)[oriented])}) disagree with every orientation "
-                           f"({100 * len(scr) / total:.0f} %, at most {100 * MAX_SCREENED_SHARE:.0f} % can be "
+                           f"({100 * n_scr / total:.0f} %, at most {100 * MAX_SCREENED_SHARE:.0f} % can be "
                            f"screened as wrong marks): are the point ids, the photos and the camera's image size "
                            f"right?")

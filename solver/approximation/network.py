@@ -287,9 +287,8 @@ def _unorient_disagreeing(net: Network, obs: Observations, use: np.ndarray, scre
 def _disagreement(b: _Built) -> tuple:
     """How badly a network fits its marks: the share of the marks on its oriented
     photos that were screened out, then fewer photos oriented."""
-    on = b.obs.valid & b.net.oriented[b.obs.photo]
-    scr = sum(1 for k in b.screened if 0 <= k < len(on) and on[k])
-    return (scr / max(int(on.sum()), 1), -int(b.net.oriented.sum()))
+    scr, total = feasibility.screened_count(b.obs, b.net.oriented, b.obs.valid, b.screened)
+    return (scr / max(total, 1), -int(b.net.oriented.sum()))
 
 
 def _failed(b: _Built) -> bool:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..estimators.coplanarity import reduced_vectors
-from ..estimators.resection import resect
+from ..estimators.resection import XY_SWAP_MIN_MARKS, xy_swap_reason
 from ..geometry.intersection import intersect, rays
 from ..sensor import camera as cm
 from .observations import Observations
@@ -120,21 +120,17 @@ def disagreeing_pairs(net: Network, obs: Observations, use: np.ndarray, th: np.n
 
 
 #: an oriented photo is tried with x and y exchanged when this share of its marks was screened
-#: out (outside the image included) ...
+#: out (outside the image included)
 SWAP_SCREENED_SHARE = 0.2
-#: ... and named when this share of them fits one orientation so, with at most half the outliers
-SWAP_FIT_SHARE = 0.8
-#: marks of positioned points the test needs
-SWAP_MIN_MARKS = 6
 
 
 def xy_swapped_photos(net: Network, obs: Observations, screened: dict, th_red: np.ndarray) -> dict:
     """Oriented photos whose marks (of positioned points, those outside the image
     included) fit one orientation with x and y exchanged much better than as given
-    (a robust resection each way, at the photo's threshold ``th_red``): {photo:
-    reason}.  Tried only on photos with SWAP_SCREENED_SHARE of their marks screened
-    out: over a flat scene a mirrored photo is resected with a majority of its marks
-    and then bends every point it sees."""
+    (estimators.resection.xy_swap_reason, at the photo's threshold ``th_red``):
+    {photo: reason}.  Tried only on photos with SWAP_SCREENED_SHARE of their marks
+    screened out: over a flat scene a mirrored photo is resected with a majority of
+    its marks and then bends every point it sees."""
     P = obs.P
     m = P.n_photos
     n_all = np.bincount(obs.photo[(obs.photo >= 0) & (obs.photo < m)], minlength=m)
@@ -145,23 +141,17 @@ def xy_swapped_photos(net: Network, obs: Observations, screened: dict, th_red: n
         pt = obs.point
         sel = np.flatnonzero((obs.photo == i) & (pt >= 0) & (pt < P.n_points) & np.all(np.isfinite(obs.xy), axis=1))
         sel = sel[net.known[pt[sel]]]
-        if len(sel) < SWAP_MIN_MARKS:
+        if len(sel) < XY_SWAP_MIN_MARKS:
             continue
         q = int(obs.cam[sel[0]])
         cam, p = P.cameras[q], obs.params[q]
-        X = net.xyz[pt[sel]]
-        Xc = X - X.mean(axis=0)
         th = float(np.median(th_red[obs.on(int(i))])) if len(obs.on(int(i))) else float(np.median(th_red))
 
-        def fit(xy_px):
-            d = reduced_vectors(cm.undistort(cm.pixel_to_image(xy_px, cam), p), p[0])
-            return resect(Xc, d, th=th, rng=0)
+        def vectors(xy_px):
+            return reduced_vectors(cm.undistort(cm.pixel_to_image(xy_px, cam), p), p[0])
 
-        given, swapped = fit(obs.xy[sel]), fit(obs.xy[sel][:, ::-1])
-        share_g = float(np.mean(given.inliers)) if given.ok else 0.0
-        share_s = float(np.mean(swapped.inliers)) if swapped.ok else 0.0
-        if share_s >= SWAP_FIT_SHARE and share_s > share_g and 1 - share_s <= 0.5 * (1 - share_g):
-            out[int(i)] = (f"x and y swapped on photo {P.photos[i].id}? its marks fit one orientation with x "
-                           f"and y exchanged ({int(swapped.inliers.sum())} of {len(sel)}), as given only "
-                           f"{int(round(share_g * len(sel)))}")
+        why = xy_swap_reason(P.photos[i].id, net.xyz[pt[sel]], vectors(obs.xy[sel]), vectors(obs.xy[sel][:, ::-1]),
+                             th)
+        if why:
+            out[int(i)] = why
     return out

@@ -28,6 +28,11 @@ HUBER_PER_THRESHOLD = 3.0
 CUT_THRESHOLDS = 3
 #: minimal sets (of three points) drawn per photo
 SAMPLES = 40
+#: a photo is said to have x and y swapped when at least this share of its marks (of at least
+#: XY_SWAP_MIN_MARKS) fits one orientation with x and y exchanged, with at most half the outliers
+#: of the marks as given (a flat target's mirror image fits three quarters of them)
+XY_SWAP_FIT_SHARE = 0.8
+XY_SWAP_MIN_MARKS = 6
 #: adaptive RANSAC: the first FIRST_SAMPLES of them are solved and scored first; a photo whose
 #: best hypothesis then shows an inlier share that makes an all-inlier triple among them
 #: nearly sure (a miss less likely than MISS_CHANCE) needs no more, the others get the rest.
@@ -537,3 +542,22 @@ def refine_many(R, X0, photo, X, d, th, *, iterations: int = 10, tol: float = 1e
     wt = huber_weights(rn, th[photo])
     wt[(w >= 0) | ~np.isfinite(rn)] = 0
     return R, X0, wt
+
+
+def xy_swap_reason(photo_id: str, X: np.ndarray, d_given: np.ndarray, d_swapped: np.ndarray, th: float) -> str:
+    """Why photo ``photo_id`` looks like x and y swapped ("" when it does not): its
+    marks' reduced vectors as given (``d_given``) and with x and y exchanged
+    (``d_swapped``), of the object points ``X``, each resected robustly at the
+    threshold ``th``; named when the exchanged ones fit one orientation with at
+    least XY_SWAP_FIT_SHARE of the marks and at most half the outliers."""
+    if len(X) < XY_SWAP_MIN_MARKS:
+        return ""
+    Xc = X - X.mean(axis=0)
+    given = resect(Xc, d_given, th=th, rng=0)
+    swapped = resect(Xc, d_swapped, th=th, rng=0)
+    share_g = float(np.mean(given.inliers))
+    share_s = float(np.mean(swapped.inliers))
+    if swapped.ok and share_s >= XY_SWAP_FIT_SHARE and share_s > share_g and 1 - share_s <= 0.5 * (1 - share_g):
+        return (f"x and y swapped on photo {photo_id}? its marks fit one orientation with x and y exchanged "
+                f"({int(swapped.inliers.sum())} of {len(X)}), as given only {int(given.inliers.sum())}")
+    return ""
