@@ -31,7 +31,6 @@ import numpy as np  # noqa: E402
 
 from solver import simulate, solve  # noqa: E402
 from solver.geometry.similarity import similarity_transform  # noqa: E402
-from solver.project import replace  # noqa: E402
 
 NETWORKS = {
     "hattori": lambda s: simulate.hattori_convergent(rng=s, estimate=("c", "x0", "y0", "k1")),
@@ -52,18 +51,12 @@ def cases(P, seed):
         sel = np.flatnonzero(mk.photo == i)
         if t % 3 == 2:
             k = int(g.choice(sel))
-            xy = mk.xy_px.copy()
-            xy[k, 0] += 600 * P.cameras[0].width_px / 1500
-            yield "600 px", i, P.with_marks(replace(mk, xy_px=xy)), {k}
+            yield "600 px", i, simulate.with_marks_moved(P, [k], [600 * P.cameras[0].width_px / 1500, 0.0]), {k}
         elif t % 3 == 1:
-            xy = mk.xy_px.copy()
-            xy[sel] = xy[sel][:, ::-1]
-            yield "x and y swapped", i, P.with_marks(replace(mk, xy_px=xy)), set(sel.tolist())
+            yield "x and y swapped", i, simulate.with_xy_swapped(P, i)[0], set(sel.tolist())
         else:
             a, b = g.choice(sel, 2, replace=False)
-            pt = mk.point.copy()
-            pt[a], pt[b] = pt[b], pt[a]
-            yield "ids swapped", i, P.with_marks(replace(mk, point=pt)), {int(a), int(b)}
+            yield "ids swapped", i, simulate.with_ids_swapped(P, a, b), {int(a), int(b)}
 
 
 def judge(P, Q, clean, r, kind, photo, wrong):

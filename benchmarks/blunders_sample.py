@@ -36,9 +36,8 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from solver import read_project, solve  # noqa: E402
+from solver import read_project, simulate, solve  # noqa: E402
 from solver.geometry.similarity import similarity_transform  # noqa: E402
-from solver.project import replace  # noqa: E402
 
 CHECK_MM = 0.1
 C_MM = 0.01
@@ -55,35 +54,23 @@ def cases(P, family, quick):
     if family == "600":
         for k in range(0, n, step):
             for d in ((600.0, 0.0), (0.0, 600.0), (-424.0, 424.0)):
-                xy = mk.xy_px.copy()
-                xy[k] += d
-                yield f"mark {k} moved {d}", P.with_marks(replace(mk, xy_px=xy)), np.isin(np.arange(n), [k]), True
+                yield f"mark {k} moved {d}", simulate.with_marks_moved(P, [k], d), np.isin(np.arange(n), [k]), True
     elif family == "swap":
         for t in range(250):
             i = int(g.integers(P.n_photos))
             a, b = g.choice(np.flatnonzero(mk.photo == i), 2, replace=False)
             if t % step:
                 continue
-            pt = mk.point.copy()
-            pt[a], pt[b] = pt[b], pt[a]
-            yield (f"ids of marks {a} and {b} swapped on {P.photos[i].id}", P.with_marks(replace(mk, point=pt)),
+            yield (f"ids of marks {a} and {b} swapped on {P.photos[i].id}", simulate.with_ids_swapped(P, a, b),
                    np.isin(np.arange(n), [a, b]), True)
     elif family == "xy":
         for i in range(P.n_photos):
-            sel = np.flatnonzero(mk.photo == i)
-            xy = mk.xy_px.copy()
-            xy[sel] = xy[sel][:, ::-1]
-            yield f"x and y swapped on {P.photos[i].id}", P.with_marks(replace(mk, xy_px=xy)), \
-                np.isin(np.arange(n), sel), False
+            Q, sel = simulate.with_xy_swapped(P, i)
+            yield f"x and y swapped on {P.photos[i].id}", Q, np.isin(np.arange(n), sel), False
     elif family == "ten":
         for seed in range(0, 80, step):
-            gg = np.random.default_rng(seed)
-            m = int(round(0.1 * n))
-            idx = gg.choice(n, m, replace=False)
-            ang, mag = gg.uniform(0, 2 * np.pi, m), gg.uniform(5, 40, m)
-            xy = mk.xy_px.copy()
-            xy[idx] += np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
-            yield f"10 % blunders, seed {seed}", P.with_marks(replace(mk, xy_px=xy)), np.isin(np.arange(n), idx), True
+            Q, injected = simulate.with_random_blunders(P, 0.1, (5, 40), seed)
+            yield f"10 % blunders, seed {seed}", Q, injected, True
 
 
 def judge(P, truth, r, injected, count_flags, free):

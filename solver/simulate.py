@@ -5,6 +5,9 @@ Each generator returns ``(project, truth)``; ``truth`` is a dict with
 ``blunder`` (bool per mark).  Marks are the true projections through the full
 camera model plus Gaussian noise of ``sigma_px``; marks off the image or
 behind the camera are dropped.
+
+The ``with_*`` functions make a user's wrong marks in a project: ids swapped,
+x and y swapped on a photo, marks moved, random blunders.
 """
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ import numpy as np
 from .sensor import camera as cm
 from .geometry import rotation
 from .geometry.similarity import similarity_transform
-from .project import Camera, Photo, make_project
+from .project import Camera, Photo, Project, make_project, replace
 
 
 def look_at(center, target, up=(0.0, 0.0, 1.0), roll_deg=0.0) -> np.ndarray:
@@ -225,3 +228,38 @@ def facade_network(n_positions=14, n_points=600, *, sigma_px=0.5, rng=0, distanc
             R.append(look_at(pos, target, roll_deg=90.0 * tilt))
     return build([cam], [0] * len(X0), np.array(R), np.array(X0), xyz, sigma_px=sigma_px, rng=g,
                  blunder_fraction=blunder_fraction)
+
+
+# -- a user's wrong marks ----------------------------------------------------------------------------
+def with_ids_swapped(project: Project, a: int, b: int) -> Project:
+    """The project with the point ids of marks ``a`` and ``b`` swapped."""
+    pt = project.marks.point.copy()
+    pt[a], pt[b] = pt[b], pt[a]
+    return project.with_marks(replace(project.marks, point=pt))
+
+
+def with_xy_swapped(project: Project, photo: int) -> tuple[Project, np.ndarray]:
+    """The project with x and y swapped on every mark of photo index ``photo``, and those marks."""
+    sel = np.flatnonzero(project.marks.photo == photo)
+    xy = project.marks.xy_px.copy()
+    xy[sel] = xy[sel][:, ::-1]
+    return project.with_marks(replace(project.marks, xy_px=xy)), sel
+
+
+def with_marks_moved(project: Project, marks, d_px) -> Project:
+    """The project with the marks ``marks`` moved by ``d_px`` (px, (2,) or one row per mark)."""
+    xy = project.marks.xy_px.copy()
+    xy[marks] += d_px
+    return project.with_marks(replace(project.marks, xy_px=xy))
+
+
+def with_random_blunders(project: Project, share: float, px=(5.0, 40.0), rng=0) -> tuple[Project, np.ndarray]:
+    """The project with ``share`` of its marks (drawn by ``rng``) moved by ``px[0]``
+    to ``px[1]`` pixels in a random direction, and which (bool per mark)."""
+    g = np.random.default_rng(rng)
+    n = len(project.marks.xy_px)
+    m = int(round(share * n))
+    idx = g.choice(n, m, replace=False)
+    ang, mag = g.uniform(0, 2 * np.pi, m), g.uniform(px[0], px[1], m)
+    moved = with_marks_moved(project, idx, np.column_stack([mag * np.cos(ang), mag * np.sin(ang)]))
+    return moved, np.isin(np.arange(n), idx)

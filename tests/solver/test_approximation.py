@@ -137,12 +137,9 @@ def test_three_percent_wrong_marks_are_screened():
 
 def test_swapped_point_ids_are_screened():
     project, truth = simulate.hattori_convergent()
-    mk = project.marks
-    pt = mk.point.copy()
     # on photo 3 two points swap their ids (a classic marking mistake)
-    a, b = np.flatnonzero(mk.photo == 3)[[4, 20]]
-    pt[a], pt[b] = pt[b], pt[a]
-    r = approximate(replace(project, marks=replace(mk, point=pt)))
+    a, b = np.flatnonzero(project.marks.photo == 3)[[4, 20]]
+    r = approximate(simulate.with_ids_swapped(project, a, b))
     assert r.photo_ok.all()
     assert {a, b} <= {s["mark"] for s in r.screened}
 
@@ -157,9 +154,7 @@ def test_a_wrong_ray_of_a_three_ray_point_is_the_one_screened(sample_project, sa
     a, b = 246, 220
     ids = {P.point_ids[mk.point[a]], P.point_ids[mk.point[b]]}
     assert ids == {"1", "29"} and P.photos[mk.photo[a]].id == "IMG_11"
-    pt = mk.point.copy()
-    pt[a], pt[b] = pt[b], pt[a]
-    r = approximate(replace(P, marks=replace(mk, point=pt)))
+    r = approximate(simulate.with_ids_swapped(P, a, b))
     assert {a, b} <= {s["mark"] for s in r.screened}
     for pid in ids:
         j = P.point_ids.index(pid)

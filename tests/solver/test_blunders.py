@@ -61,10 +61,8 @@ def _with_xy(P, xy):
 BAD_MARK = 17
 
 
-def _one_mark_600_px_off(P):
-    xy = P.marks.xy_px.copy()
-    xy[BAD_MARK, 0] += 600
-    return _with_xy(P, xy)
+def _one_mark_600_px_off(P, k=BAD_MARK):
+    return simulate.with_marks_moved(P, [k], [600.0, 0.0])
 
 
 @pytest.mark.parametrize("k", [BAD_MARK, 58, 173], ids=["mark-17", "three-ray-control-point", "three-ray-point"])
@@ -72,9 +70,7 @@ def test_one_mark_600_px_off(sample_project, sample_truth, k):
     # (mark 58: point 7, a control point seen on three photos; mark 173: point 35, seen on three:
     # the least-squares solution with such a mark in it is bent beyond recovery, or converges slowly)
     P = sample_project
-    xy = P.marks.xy_px.copy()
-    xy[k, 0] += 600
-    r = solve(_with_xy(P, xy))
+    r = solve(_one_mark_600_px_off(P, k))
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -88,15 +84,8 @@ def test_one_mark_600_px_off(sample_project, sample_truth, k):
 @pytest.mark.parametrize("seed", [0, 1, 2, 16, 19, 21])
 def test_ten_percent_blunders(sample_project, sample_truth, seed):
     P = sample_project
-    g = np.random.default_rng(seed)
-    xy = P.marks.xy_px.copy()
-    n = int(round(0.1 * len(xy)))
-    idx = g.choice(len(xy), n, replace=False)
-    ang, mag = g.uniform(0, 2 * np.pi, n), g.uniform(5, 40, n)
-    xy[idx] += np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
-    injected = np.zeros(len(xy), bool)
-    injected[idx] = True
-    r = solve(_with_xy(P, xy))
+    Q, injected = simulate.with_random_blunders(P, 0.1, (5, 40), seed)
+    r = solve(Q)
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -114,15 +103,8 @@ def test_ten_percent_blunders_free_network(sample_project, sample_truth):
     # them back beside the wrong one, whose 244-sigma residual then made every mark a candidate;
     # the solve returned the least-squares solution with the blunders in it (sigma0 25)
     P = sample_project
-    g = np.random.default_rng(7)
-    xy = P.marks.xy_px.copy()
-    n = int(round(0.1 * len(xy)))
-    idx = g.choice(len(xy), n, replace=False)
-    ang, mag = g.uniform(0, 2 * np.pi, n), g.uniform(5, 40, n)
-    xy[idx] += np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
-    injected = np.zeros(len(xy), bool)
-    injected[idx] = True
-    r = solve(_with_xy(P, xy), no_control=True)
+    Q, injected = simulate.with_random_blunders(P, 0.1, (5, 40), 7)
+    r = solve(Q, no_control=True)
     assert r.converged, r.message
     assert not any("did not converge" in w for w in r.warnings), r.warnings
     assert abs(r.camera_params[0, 0] - sample_truth["camera"]["c_mm"]) < C_MM
@@ -137,9 +119,7 @@ def test_swapped_point_ids_are_named(sample_project, sample_truth):
     mk = P.marks
     sel = np.flatnonzero(mk.photo == 3)
     a, b = sel[2], sel[7]
-    pt = mk.point.copy()
-    pt[a], pt[b] = pt[b], pt[a]
-    r = solve(P.with_marks(replace(mk, point=pt)))
+    r = solve(simulate.with_ids_swapped(P, a, b))
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -182,11 +162,8 @@ def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth, i):
     # no model connection accepts the photo; before, a model connection fitted IMG_08's mirrored
     # image: the check of its pose counted every mark in front of it as agreeing)
     P = sample_project
-    mk = P.marks
-    sel = np.flatnonzero(mk.photo == i)
-    xy = mk.xy_px.copy()
-    xy[sel] = xy[sel][:, ::-1]
-    r = solve(_with_xy(P, xy))
+    Q, sel = simulate.with_xy_swapped(P, i)
+    r = solve(Q)
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -211,12 +188,9 @@ def test_x_and_y_swapped_on_a_photo_the_approximation_could_not_orient_is_named(
     # IMG_07: with x and y swapped only 4 of its 14 marks agree with any orientation, so the photo
     # never reaches the adjustment; its marks fit one with x and y exchanged, and the reason says so
     P = sample_project
-    mk = P.marks
     i = 6
-    sel = np.flatnonzero(mk.photo == i)
-    xy = mk.xy_px.copy()
-    xy[sel] = xy[sel][:, ::-1]
-    r = solve(_with_xy(P, xy))
+    Q, sel = simulate.with_xy_swapped(P, i)
+    r = solve(Q)
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -244,11 +218,8 @@ def test_x_and_y_swapped_on_a_photo_of_a_network(network, seed, photo):
             "planar-ring": lambda: simulate.ring_network(20, 120, planar=True, rng=seed),
             "aerial": lambda: simulate.aerial_block(rng=seed)}[network]()
     clean = solve(P)
-    mk = P.marks
-    sel = np.flatnonzero(mk.photo == photo)
-    xy = mk.xy_px.copy()
-    xy[sel] = xy[sel][:, ::-1]
-    r = solve(_with_xy(P, xy))
+    Q, sel = simulate.with_xy_swapped(P, photo)
+    r = solve(Q)
     assert r.converged, r.message
     flagged = {f["mark"] for f in r.flagged}
     assert flagged <= set(sel.tolist()) | {f["mark"] for f in clean.flagged} and not r.used_marks[sel].any()
@@ -277,11 +248,7 @@ def test_keep_flagged_returns_the_least_squares_solution(sample_project):
 def test_least_squares_of_every_mark_with_swapped_ids_ends_in_a_message(sample_project):
     # ids swapped on IMG_02 (a three-ray point among them): with every mark in the least squares
     # (keep_flagged) a Gauss-Newton step met a singular point block, and the LinAlgError escaped
-    P = sample_project
-    mk = P.marks
-    pt = mk.point.copy()
-    pt[36], pt[17] = pt[17], pt[36]
-    Q = P.with_marks(replace(mk, point=pt))
+    Q = simulate.with_ids_swapped(sample_project, 36, 17)
     r = solve(Q, keep_flagged=True)
     assert r.message and r.stage == "adjustment"
     if not r.converged:
@@ -373,9 +340,7 @@ def test_swapped_ids_far_apart_or_on_short_tracks(sample_project, sample_truth, 
     mk = P.marks
     a, b = marks
     assert mk.photo[a] == mk.photo[b] == photo
-    pt = mk.point.copy()
-    pt[a], pt[b] = pt[b], pt[a]
-    r = solve(P.with_marks(replace(mk, point=pt)))
+    r = solve(simulate.with_ids_swapped(P, a, b))
     assert r.converged, r.message
     ck, dc = _check(P, r, sample_truth)
     assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
@@ -437,10 +402,8 @@ def test_two_ray_points_are_said_to_have_no_redundancy():
         on = np.flatnonzero(mk.point == j)
         keep[on[2:]] = False
     Q = P.with_marks(mk.subset(keep))
-    xy = Q.marks.xy_px.copy()
     k = int(np.flatnonzero(Q.marks.point == 3)[0])
-    xy[k] += 30.0  # a blunder on a two-ray point: it cannot be told from its partner
-    Q = _with_xy(Q, xy)
+    Q = simulate.with_marks_moved(Q, [k], 30.0)  # a blunder on a two-ray point: it cannot be told from its partner
     st = truth_start(Q, T)
     r = adjust(Q, st, datum="inner")
     assert r.converged, r.message
