@@ -111,7 +111,8 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
     feas = feasibility.check(P, obs, use, A, C)
     warnings += feas.warnings
     b = _build(P, params, C, feas.allowed, progress)
-    if b.datum is not None and _failed(b):
+    quality = _quality(b) if b.datum is not None else None
+    if quality is not None and quality[0]:
         # the datum model may hold wrong marks that bent it (two ids swapped on one of its photos):
         # the network grown from the best model without either of its photos, if one disagrees less
         for i in b.datum[:2]:
@@ -121,8 +122,9 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
                 alt = _build(P, params, C, allowed, progress)
             except ProjectError:
                 continue
-            if alt.datum is not None and _quality(alt) < _quality(b):
-                b = alt
+            q_alt = _quality(alt) if alt.datum is not None else None
+            if q_alt is not None and q_alt < quality:
+                b, quality = alt, q_alt
     net, obs, use, screened, offset, datum, th_fin = b.net, b.obs, b.use, b.screened, b.offset, b.datum, b.th_fin
     in_object_frame = offset is not None
     feasibility.check_agreement(obs, net.oriented, obs.valid, screened)
@@ -291,15 +293,15 @@ def _disagreement(b: _Built) -> tuple:
     return (scr / max(total, 1), -int(b.net.oriented.sum()))
 
 
-def _failed(b: _Built) -> bool:
+def _failed(b: _Built, screened_share: float) -> bool:
     """A network that the datum model may have bent: more than RETRY_SCREENED_SHARE
-    of its marks screened out, fewer than RETRY_ORIENTED_SHARE of the photos that
-    have marks oriented, or the median residual of its marks beyond
-    RETRY_RESIDUAL_SIGMAS times their stated sigma and RETRY_RESIDUAL_PX (a photo
-    with x and y swapped in the datum model: the network grew around its mirror
-    image, c 3.6 times too long, every residual 10-25 px at 0.3 px noise)."""
+    of its marks screened out (``screened_share``), fewer than RETRY_ORIENTED_SHARE
+    of the photos that have marks oriented, or the median residual of its marks
+    beyond RETRY_RESIDUAL_SIGMAS times their stated sigma and RETRY_RESIDUAL_PX (a
+    photo with x and y swapped in the datum model: the network grew around its
+    mirror image, c 3.6 times too long, every residual 10-25 px at 0.3 px noise)."""
     with_marks = np.bincount(b.obs.photo[b.obs.valid], minlength=len(b.net.oriented)) > 0
-    if (_disagreement(b)[0] > RETRY_SCREENED_SHARE
+    if (screened_share > RETRY_SCREENED_SHARE
             or np.count_nonzero(b.net.oriented) < RETRY_ORIENTED_SHARE * np.count_nonzero(with_marks)):
         return True
     live = np.flatnonzero(b.net.live(b.obs, b.use))
@@ -313,5 +315,7 @@ def _failed(b: _Built) -> bool:
 
 def _quality(b: _Built) -> tuple:
     """The order of networks grown from different datum models (smaller is better):
-    not failed first, then the least disagreement."""
-    return (_failed(b),) + _disagreement(b)
+    not failed first (the first element: whether it failed), then the least
+    disagreement."""
+    d = _disagreement(b)
+    return (_failed(b, d[0]),) + d

@@ -44,7 +44,7 @@ def _misses(Rk, C, dk, thk, X):
     return es
 
 
-def _consensus(pt, Rk, C, u, dk, thk, w, bad, n_points):
+def _consensus(pt, Rk, C, u, dk, thk, w, bad):
     """For the points ``bad`` (indices) with 3 to SHORT_MAX_RAYS live rays (``w`` > 0):
     the rays (indices into the rays) outside the best two-ray hypothesis, every pair
     of the point's rays intersected and the others tested against it: the pair that
@@ -64,7 +64,7 @@ def _consensus(pt, Rk, C, u, dk, thk, w, bad, n_points):
         ra = order[g[:, None] + ia[None, :]].ravel()  # (points x pairs) first and second ray
         rb = order[g[:, None] + ib[None, :]].ravel()
         hyp = np.arange(len(ra))
-        X, nr, _ = intersect(np.r_[hyp, hyp], np.r_[C[ra], C[rb]], np.r_[u[ra], u[rb]], len(hyp))
+        X, _, _ = intersect(np.r_[hyp, hyp], np.r_[C[ra], C[rb]], np.r_[u[ra], u[rb]], len(hyp))
         rays_ = order[g[:, None] + np.arange(L)[None, :]]  # (points, L)
         every = np.repeat(rays_, npair, axis=0)  # (hypotheses, L): the rays of its point
         es = _misses(Rk[every.ravel()], C[every.ravel()], dk[every.ravel()], thk[every.ravel()],
@@ -73,8 +73,9 @@ def _consensus(pt, Rk, C, u, dk, thk, w, bad, n_points):
         fit = es <= 1.0
         count = fit.sum(axis=1)
         cost = np.where(fit, es * es, 0.0).sum(axis=1)
-        # the best hypothesis of every point: most rays fitting, then the smallest cost
-        rank = (count * (4.0 * L) - np.minimum(cost, 4.0 * L - 1)).reshape(len(g), npair)
+        # the best hypothesis of every point: most rays fitting, then the smallest cost (at most L:
+        # every ray that fits adds at most 1)
+        rank = (count * (L + 1.0) - cost).reshape(len(g), npair)
         best = np.argmax(rank, axis=1) + npair * np.arange(len(g))
         out = ~fit[best] & (count[best] >= 2)[:, None]
         drop.append(rays_[out])
@@ -122,7 +123,7 @@ def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.nda
         if short.any():
             bad = pt[starts[short]]
             drop &= ~np.isin(pt, bad)
-            drop[_consensus(pt, Rk, C, u, dk, thk, w, bad, n_points)] = True
+            drop[_consensus(pt, Rk, C, u, dk, thk, w, bad)] = True
         w[drop] = 0.0
         hit = np.zeros(n_points, bool)
         hit[pt[drop]] = True
