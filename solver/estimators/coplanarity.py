@@ -53,10 +53,16 @@ Where the paper stops
   (solver.relative) and judged by its robust residual; the best one wins, and
   candidates of nearly equal residual are returned too (the two-fold
   ambiguity of a planar scene), so that a third photo can decide.
+* Marks clicked on the wrong spot bend the linear solution, which sees every
+  point: when the best solution leaves more than a tenth of the points out,
+  starts fitted to samples of ten points (random sample consensus, the two
+  smallest eigenvectors of each) are refined too, and the one most points
+  agree with wins.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -66,6 +72,16 @@ from ..geometry import rotation
 ESSENTIAL_TOL = 0.03
 #: the model base for B = +1
 BASE = np.array([1.0, 0.0, 0.0])
+#: a pair whose best solution leaves more than this share of its points out (marks clicked on
+#: the wrong spot bend the linear solution, which sees every point) is tried again from starts
+#: fitted to samples of its points (random sample consensus), from at least twice SAMPLE_SIZE points
+SAMPLE_BELOW_SHARE = 0.9
+#: points of a sample; samples at most, and the confidence that one was free of wrong marks
+SAMPLE_SIZE = 10
+SAMPLE_TRIALS = 300
+SAMPLE_CONFIDENCE = 0.999
+#: distinct starts (the most points agreeing) refined by the strict relative orientation
+SAMPLE_STARTS = 3
 
 
 # -- image vectors ------------------------------------------------------------
@@ -427,32 +443,31 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
         if not any(_same_pose(t[1], t[2], t[3], u[1], u[2], u[3], tol=1e-9) for u in top):
             top.append(t)
     sols = []
-    for _, M, N, B, ev, src in top:
+
+    def add(M, N, B, ev, src):
         # a start that is already a refined solution (to 1e-2) would only converge to it again
         if strict and any(_same_pose(M, N, B, s_.M, s_.N, s_.B) for s_ in sols):
-            continue
-        if strict:
-            M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
-            if not ok:
-                continue
-            M, N = to_paper_form(M, N)
-            sign2, _ = choose_base_sign(M, N, d1, d2)
-            B = sign2 * BASE
-        res = sampson_residuals(M, N, B, d1, d2)
-        rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
-        l1, l2, ang = ray_depths(M, N, B, d1, d2)
-        infront = (l1 > 0) & (l2 > 0)
-        front = float(np.mean(infront))
-        inl = infront & (np.abs(res) < max(3 * rms, th_dy))
-        sol = PairSolution(M, N, B, decompose_m(M) + decompose_n(N), rms, front,
-                           float(np.median(ang[infront])) if infront.any() else 0.0, ev, src, inl)
-        if not any(_same(sol, s_) for s_ in sols):
+            return
+        sol = _solution(M, N, B, d1, d2, th_dy, strict, ev, src)
+        if sol is not None and not any(_same(sol, s_) for s_ in sols):
             sols.append(sol)
+
+    for _, M, N, B, ev, src in top:
+        add(M, N, B, ev, src)
+    # best: most points in front, then the smallest residual
+    sols.sort(key=lambda s: (-(s.front > 0.9), s.rms / max(s.front, 1e-3)))
+    agreeing = int(np.count_nonzero(sols[0].inliers)) if sols else 0
+    if strict and n >= 2 * SAMPLE_SIZE and agreeing < SAMPLE_BELOW_SHARE * n:
+        # wrong marks may have bent the linear solution: starts from samples of the points; one
+        # that more points agree with goes first (its wrong marks may lie behind the photos)
+        for M, N, B in sampled_starts(d1, d2, th_dy):
+            add(M, N, B, np.nan, f"sample consensus of {SAMPLE_SIZE} points")
+        counts = [np.count_nonzero(s_.inliers) for s_ in sols]
+        if counts and max(counts) > agreeing:
+            sols.insert(0, sols.pop(int(np.argmax(counts))))
     if not sols:
         return PairReport([], u, th, near_planar, False, "no decomposition of the coplanarity vector puts the "
                           "points in front of both photos")
-    # best: most points in front, then the smallest residual
-    sols.sort(key=lambda s: (-(s.front > 0.9), s.rms / max(s.front, 1e-3)))
     best = sols[0]
     kept = [best]
     for s in sols[1:]:
@@ -470,6 +485,74 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
                f"{rot_rms:.2g} (coplanarity {best.rms:.2g}), median intersection angle "
                f"{np.degrees(best.angle):.2f} deg")
     return PairReport(kept, u, th, near_planar, short, msg)
+
+
+def _solution(M, N, B, d1, d2, th_dy: float, strict: bool, ev: float, src: str) -> Optional[PairSolution]:
+    """The solution from the start (M, N, B): refined by the strict relative
+    orientation (when ``strict``; None when that fails), judged by its robust
+    residual, the points in front of both photos and those that agree (in front
+    and within three robust sigmas or ``th_dy``)."""
+    from .relative import strict_relative_orientation
+
+    if strict:
+        M, N, B, ok = strict_relative_orientation(M, N, B, d1, d2, th=th_dy)
+        if not ok:
+            return None
+        M, N = to_paper_form(M, N)
+        sign2, _ = choose_base_sign(M, N, d1, d2)
+        B = sign2 * BASE
+    res = sampson_residuals(M, N, B, d1, d2)
+    rms = float(np.sqrt(np.median(res ** 2)) * 1.4826)
+    l1, l2, ang = ray_depths(M, N, B, d1, d2)
+    infront = (l1 > 0) & (l2 > 0)
+    front = float(np.mean(infront))
+    inl = infront & (np.abs(res) < max(3 * rms, th_dy))
+    return PairSolution(M, N, B, decompose_m(M) + decompose_n(N), rms, front,
+                        float(np.median(ang[infront])) if infront.any() else 0.0, ev, src, inl)
+
+
+def sampled_starts(d1: np.ndarray, d2: np.ndarray, th: float, seed: int = 0) -> list:
+    """Starts (M, N, B) of a pair's relative orientation by random sample
+    consensus: the linear solution (the two smallest eigenvectors, for samples
+    of a near-planar object) of SAMPLE_SIZE points drawn at a time, judged by the
+    points of the pair in front of both photos within ``th`` (reduced units) of
+    their coplanarity; samples are drawn until one free of wrong marks was drawn
+    with SAMPLE_CONFIDENCE (from the share agreeing so far), at most
+    SAMPLE_TRIALS.  Returns up to SAMPLE_STARTS distinct starts, most agreeing
+    first (deterministic: ``seed``)."""
+    from .relative import sampson_many
+
+    n = len(d1)
+    g = np.random.default_rng(seed)
+    found = []  # (agreeing, M, N, B)
+    trials, t = SAMPLE_TRIALS, 0
+    while t < trials:
+        t += 1
+        sub = g.choice(n, SAMPLE_SIZE, replace=False)
+        _, V = eigen_solutions(d1[sub], d2[sub])
+        Ms, Ns, _ = decompositions(V[:, :2].T)
+        if not len(Ms):
+            continue
+        signs, _ = base_signs(Ms, Ns, d1[sub], d2[sub])
+        Bs = signs[:, None] * BASE
+        l1, l2, _ = _depths(np.einsum("nj,kij->kni", d1, Ms), np.einsum("nj,kij->kni", d2, Ns), BASE)
+        front = np.where(signs[:, None] > 0, (l1 > 0) & (l2 > 0), (l1 < 0) & (l2 < 0))
+        Es = np.einsum("kji,kjl,klm->kim", Ms, rotation.skew(Bs), Ns)
+        count = np.count_nonzero(front & (np.abs(sampson_many(Es, d1, d2)) < th), axis=1)
+        k = int(np.argmax(count))
+        c = int(count[k])
+        if c < SAMPLE_SIZE or any(_same_pose(Ms[k], Ns[k], Bs[k], f[1], f[2], f[3]) and c <= f[0] for f in found):
+            continue
+        found = [f for f in found if not _same_pose(Ms[k], Ns[k], Bs[k], f[1], f[2], f[3])]
+        found.append((c, Ms[k], Ns[k], Bs[k]))
+        found.sort(key=lambda f: -f[0])
+        found = found[:SAMPLE_STARTS]
+        share = found[0][0] / n
+        clean = share ** SAMPLE_SIZE
+        if clean >= 1.0:
+            break
+        trials = min(SAMPLE_TRIALS, int(np.ceil(np.log(1.0 - SAMPLE_CONFIDENCE) / np.log1p(-clean))))
+    return [(M, N, B) for _, M, N, B in found]
 
 
 def _same(s1: PairSolution, s2: PairSolution) -> bool:

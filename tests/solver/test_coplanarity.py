@@ -126,3 +126,28 @@ def test_pair_from_one_spot_is_recognised():
 def test_too_few_points():
     rep = relative_orientation(np.zeros((5, 3)) - [0, 0, 1], np.zeros((5, 3)) - [0, 0, 1])
     assert not rep.solutions and "8" in rep.message
+
+
+@pytest.mark.parametrize("pair", [(0, 1), (0, 2), (3, 5)])
+def test_a_quarter_of_the_marks_on_the_wrong_spot(pair, monkeypatch):
+    """A quarter of one photo's marks clicked anywhere in the image: the linear
+    solution, which sees every point, is bent (a wrong model, or none with the
+    points in front); starts from samples of the points find the pair."""
+    from solver.estimators import coplanarity as co
+
+    project, truth = simulate.ring_network()
+    d1, d2 = _pair_vectors(project, *pair)
+    g = np.random.default_rng(5)
+    bad = g.choice(len(d1), len(d1) // 4, replace=False)
+    d2 = d2.copy()
+    d2[bad, :2] = g.uniform(-0.4, 0.4, (len(bad), 2))
+    sol = relative_orientation(d1, d2).solutions[0]
+    drot, dbase = _errors(sol, truth, *pair)
+    assert drot < 0.5 and dbase < 0.5, (drot, dbase)
+    assert sol.source.startswith("sample consensus")
+    # (a wrong mark near its epipolar line cannot be told by the pair: a few agree)
+    assert np.count_nonzero(sol.inliers[bad]) <= 3 and np.count_nonzero(sol.inliers) >= 0.7 * len(d1)
+    # the linear solution alone fails here
+    monkeypatch.setattr(co, "SAMPLE_BELOW_SHARE", 0.0)
+    rep = relative_orientation(d1, d2)
+    assert not rep.solutions or max(_errors(rep.solutions[0], truth, *pair)) > 5
