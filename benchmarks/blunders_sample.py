@@ -1,7 +1,8 @@
 """The default solve of the bundled sample against the wrong marks a user makes,
 case by case, with the rules of issue 10: check points within CHECK_MM of
 sample/truth.json and c within C_MM, the injected blunders flagged (at least
-90 %, a mark outside the image counts: it is never used) with at most 0.5 %
+90 %, a mark outside the image counts: it is never used, and so do the marks of
+a point named unpositioned because its rays do not meet) with at most 0.5 %
 false alarms.
 
     python benchmarks/blunders_sample.py [--free] [--quick] [FAMILY ...]
@@ -90,8 +91,12 @@ def judge(P, truth, r, injected, count_flags, free):
     dc = abs(float(r.camera_params[0, 0]) - truth["camera"]["c_mm"])
     flagged = {f["mark"] for f in r.flagged}
     outside = {s["mark"] for s in r.screened if "outside" in s["reason"]}
+    # a point whose rays do not meet (two of three marks wrong) is named and not used, none of its
+    # marks flagged (which are wrong cannot be told)
+    apart = {P.point_index(p) for p, why in r.unpositioned.items() if "do not meet" in why}
+    apart = set(np.flatnonzero(np.isin(P.marks.point, list(apart))).tolist())
     inj = set(np.flatnonzero(injected).tolist())
-    hit = len((flagged | outside) & inj) / max(len(inj), 1)
+    hit = len((flagged | outside | apart) & inj) / max(len(inj), 1)
     false = len(flagged - inj) / (len(injected) - len(inj))
     # a check point the wrong photo leaves with one ray cannot be positioned: said, not counted
     unseen_ok = seen.all() or all(P.point_ids[j] in r.unpositioned for j in cps[~seen])

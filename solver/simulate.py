@@ -263,3 +263,18 @@ def with_random_blunders(project: Project, share: float, px=(5.0, 40.0), rng=0) 
     ang, mag = g.uniform(0, 2 * np.pi, m), g.uniform(px[0], px[1], m)
     moved = with_marks_moved(project, idx, np.column_stack([mag * np.cos(ang), mag * np.sin(ang)]))
     return moved, np.isin(np.arange(n), idx)
+
+
+def with_marks_anywhere(project: Project, share: float, rng=0) -> tuple[Project, np.ndarray]:
+    """The project with ``share`` of its marks (drawn by ``rng``) clicked anywhere in
+    their image (uniform over it: a mark on the wrong spot, which stays inside the
+    image), and which (bool per mark).  The same draws as the sweeps of issue 10."""
+    g = np.random.default_rng(rng)
+    mk = project.marks
+    n = len(mk.xy_px)
+    m = int(round(share * n))
+    idx = g.choice(n, m, replace=False)
+    cams = [project.cameras[project.photos[i].camera] for i in mk.photo[idx]]
+    size = np.array([(c.width_px, c.height_px) for c in cams], float).reshape(-1, 2)
+    u = np.column_stack([g.uniform(0, 1, m), g.uniform(0, 1, m)])
+    return with_marks_moved(project, idx, u * size - mk.xy_px[idx]), np.isin(np.arange(n), idx)

@@ -34,18 +34,26 @@ marks are weights of zero, warm starts throughout):
    points left with one ray and photos with fewer than three marks are frozen:
    intersected anew from the best pair of their rays or oriented anew from the
    clean network, the candidates that fit go back; photos the candidates leave
-   undetermined are frozen too), one Gauss-Newton step, every mark tested again
-   in that solution: used marks by their normalised residual, left-out ones by
-   their standardised predicted residual; until the set stays (at most CLEAN_PASSES), then the last
-   pass converged: the solution returned.
+   undetermined are frozen too, also where the marks left fix them so barely
+   that the left-out ones' predictions are void), one Gauss-Newton step, every
+   mark tested again in that solution: used marks by their normalised residual,
+   left-out ones by their standardised predicted residual; a pass bent by a
+   mark that came back (its sigma0 well above the test's) leaves out only the
+   marks beyond the critical value scaled by that ratio; until the set stays (at
+   most CLEAN_PASSES), then the last pass converged: the solution returned;
+   should marks still move then, the left-out ones that fit it (and the rays of
+   a frozen point that meet again) go back in one more converged pass.
 
 What cannot be tested is said so instead of flagged: a coordinate whose
 redundancy number is below MIN_TESTABLE_REDUNDANCY, and every mark of a
 point with only two rays (its two marks share one discrepancy: which of them
-is wrong cannot be told).  Flagged marks get a reason: a wrong point id (the
-mark fits another point's projection on that photo), two ids swapped on a
-photo, x and y swapped on a photo (its marks fit a resection with x and y
-exchanged), or a residual of so many pixels.
+is wrong cannot be told).  Such a pair is left out when its rays miss each
+other by more than REORIENT_SIGMAS critical values (one of them is wrong, and
+it would bend the photos); a point left with rays no two of which meet is then
+named (unpositioned, and why), none of its marks flagged.  Flagged marks get a
+reason: a wrong point id (the mark fits another point's projection on that
+photo), two ids swapped on a photo, x and y swapped on a photo (its marks fit a
+resection with x and y exchanged), or a residual of so many pixels.
 """
 from __future__ import annotations
 
@@ -95,6 +103,9 @@ PASS_TOLERANCE = 1e-2
 #: the inlier threshold of a frozen photo's resection, in critical values (its orientation
 #: from the clean points alone is less precise than the adjustment's)
 REORIENT_SIGMAS = 2.0
+#: a refit pass whose solution has a sigma0 above this times the test's is bent by a wrong mark:
+#: its test is scaled by that ratio (swamping), and no mark comes back in it
+REFIT_BENT_SIGMA = 2.0
 #: a photo whose own normal-matrix block has an eigenvalue below this times its largest is undetermined
 MIN_PHOTO_EIGENVALUE = 1e-10
 #: a frozen point is intersected anew from the pairs of its rays only up to this many rays
@@ -112,6 +123,10 @@ TRIM_STEPS = 3
 MIN_TESTABLE_REDUNDANCY = 1e-3
 #: a point with at least this many flagged marks, more than half of its marks, is named
 SUSPECT_POINT_FLAGS = 3
+#: a left-out mark whose predicted residual has a cofactor above this (in units of its own
+#: variance) cannot be tested by it: the marks left leave its photo (or point) undetermined, and
+#: the photo is oriented anew from the clean points (or the point intersected anew)
+MAX_PREDICTION_COFACTOR = 1e6
 #: a flagged mark "looks like" another point when that point's projection is this much
 #: closer than the labelled one's and within the critical value times the photo's RMS
 ID_RATIO = 10.0
@@ -149,6 +164,7 @@ class Screening:
     covariance_ls: Optional[Covariance] = None  # of the least-squares solution (all marks)
     redundancy_ls: Optional[np.ndarray] = None  # its redundancy numbers
     seconds_covariance_ls: float = 0.0
+    unpositioned: dict = field(default_factory=dict)  # point id -> why (its rays do not meet), its marks not used
 
 
 def mark_cofactors(prob: Problem, ACB: np.ndarray, cov: Covariance) -> np.ndarray:
@@ -310,7 +326,7 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     out = _screening(prob, v, e, q, out0, testable, s0_ls, cov, None, n_marks)
     out.seconds_covariance = out.seconds_covariance_ls = t_cov
     out.covariance_ls, out.redundancy_ls = cov, out.redundancy
-    cand = (testable & (tau > crit)) | (out0 & ~testable)
+    cand = (testable & (tau > crit)) | (out0 & ~testable) | _unmet_pairs(prob, e, out0, s_rob, crit)
     if not cand.any() and not out0.any():
         out.warnings += _two_ray_notes(prob, testable, out0)
         return out
@@ -356,6 +372,19 @@ def detect(adj, opt: AdjustOptions) -> Screening:
                             "solution" for k in np.flatnonzero(out0 & ~cand)})
         return out
     cp = passes
+    # marks left out that fit the converged clean solution go back, once: where the passes ran out
+    # while marks still moved, those whose standardised predicted residual is within the critical
+    # value; the rays of a point left out that meet again (a pair left out in a bent solution)
+    fit = np.zeros_like(cp.out)
+    if cp.unsettled:
+        fit = cp.out & cp.testable & (test_statistics(cp.e, cp.q, cp.out, cp.s0) < crit)
+    state = cp.run.state
+    if prob.frozen_point.any():
+        meet, _, state = _reintersect_frozen(prob, state, cp.out, cp.s0, crit)
+        fit |= meet
+    if fit.any():
+        cp = _converged_pass(prob, state, lm_opt, cp.out & ~fit, cp.s0, cp.passes, crit) or cp
+        prob.leave_out(cp.out)
     res = _screening(prob, cp.v, cp.e, cp.q, cp.out, cp.testable, cp.s0, cp.cov, cp.run, n_marks)
     res.passes, res.seconds_covariance = cp.passes, cp.seconds_covariance
     res.covariance_ls, res.redundancy_ls, res.seconds_covariance_ls = out.covariance, out.redundancy, \
@@ -367,8 +396,10 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     res.reasons = _reasons(prob, cp.run.state, res, cp.out, cp.s0, crit)
     extra = res.flagged[prob.mark_idx] & ~cp.out
     if extra.any():  # the reasons flag more (every mark of a photo with x and y swapped): leave them out too
-        cp2 = _converged_pass(prob, cp.run.state, lm_opt, cp.out | extra, cp.s0, cp.passes)
-        if cp2 is not None:
+        cp2 = _converged_pass(prob, cp.run.state, lm_opt, cp.out | extra, cp.s0, cp.passes, crit)
+        if cp2 is None:
+            prob.leave_out(cp.out)
+        else:
             reasons, warnings = res.reasons, res.warnings
             res = _screening(prob, cp2.v, cp2.e, cp2.q, cp2.out, cp2.testable, cp2.s0, cp2.cov, cp2.run, n_marks)
             res.passes, res.seconds_covariance = cp2.passes, cp2.seconds_covariance
@@ -376,13 +407,23 @@ def detect(adj, opt: AdjustOptions) -> Screening:
                 out.seconds_covariance
             res.reasons, res.warnings = reasons, warnings
             cp = cp2
-    _suspect_points(prob, res, cp.out)
+    unmet = _rays_apart(prob, cp.run.state, cp.s0, crit)
+    for j, why in unmet.items():
+        # (no mark of such a point can be told wrong: none is flagged, the point is said to be left out)
+        on = prob.mark_idx[prob.st.mk_point == j]
+        res.flagged[on] = False
+        for k in on:
+            res.reasons.pop(int(k), None)
+        res.unpositioned[P.point_ids[j]] = why
+    _suspect_points(prob, res, cp.out & ~np.isin(prob.st.mk_point, list(unmet)))
     return res
 
 
-def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, s0: float, passes: int):
+def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, s0: float, passes: int,
+                    crit: float):
     """The solution with the marks ``out`` (structure order) left out, converged, and
-    its statistics (a :class:`_Pass`; None when it does not converge)."""
+    its statistics (a :class:`_Pass`, with the marks its test would still move; None
+    when it does not converge: the problem then has ``out`` left out)."""
     prob.leave_out(out)
     try:
         cl = iterate(prob, state, **lm_opt)
@@ -394,7 +435,8 @@ def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, 
         v, e, q = mark_statistics(prob, cl.state, cov, prob.wt0, lin=cl.lin)
     except np.linalg.LinAlgError:
         return None
-    return _Pass(out, cl, cov, v, e, q, s0, _testable(prob, out), t_cov, passes + 1, 0)
+    moved = int(np.count_nonzero(_retest(prob, e, q, out, np.zeros_like(out), s0, crit) != out))
+    return _Pass(out, cl, cov, v, e, q, s0, _testable(prob, out), t_cov, passes + 1, moved)
 
 
 class _Pass(NamedTuple):
@@ -475,13 +517,13 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         try:  # the first pass, and the base of the updates
             lin = prob.linearise(state)
             step = prob.damped_step(lin, 0.0)  # its factor serves the covariance
-            if step is None:
-                return None
+            if step is None:  # (a photo the candidates leave undetermined: frozen there)
+                return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
             red, fac = prob.undamped(lin)
             cov = covariance(prob, lin, state, red, fac)
             _, _, q_base, J0 = mark_statistics(prob, state, cov, wt0, jacobians=True)
         except np.linalg.LinAlgError:
-            return None
+            return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
         dl = Deletion(prob, lin, red, fac, base_out=cand, J0=J0)
         new_state = prob.update(state, step)
         cost, behind = prob.evaluate(new_state)
@@ -535,10 +577,54 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
 def _retest(prob: Problem, e: np.ndarray, q: np.ndarray, cand: np.ndarray, back: np.ndarray, s0: float,
             crit: float) -> np.ndarray:
     """The marks beyond the critical value with ``cand`` left out (a mark taken back
-    goes out again only beyond RETURN_FACTOR times it); untestable candidates stay out."""
+    goes out again only beyond RETURN_FACTOR times it); untestable candidates stay out,
+    and so does every mark of a photo or point they leave undetermined
+    (:func:`_undetermined`)."""
     ok = _testable(prob, cand)
     tau = test_statistics(e, q, cand, s0)
-    return (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok)
+    return (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok) | \
+        _undetermined(prob, q, cand) | _unmet_pairs(prob, e, cand, s0, crit)
+
+
+def _unmet_pairs(prob: Problem, e: np.ndarray, cand: np.ndarray, s0: float, crit: float) -> np.ndarray:
+    """Both marks of every free point left with two rays (``cand`` left out) that
+    miss each other by more than REORIENT_SIGMAS critical values (a residual ``e``,
+    normalised by the a-priori sigma, over ``s0``): which of them is wrong cannot be
+    told, but one is, and it would bend the photos; the point is left unpositioned
+    (a frozen point is intersected anew only from rays that meet within that bound:
+    _reintersect_frozen).  Structure order."""
+    st = prob.st
+    live = ~cand
+    rays = np.bincount(st.mk_point[live], minlength=prob.project.n_points)
+    controlled = row_any(prob.datum.fixed | (prob.datum.prior_w > 0))
+    pair = (rays == 2) & ~controlled & ~prob.frozen_point
+    z = row_max(np.abs(e)) / max(s0, 1e-12)
+    bad = np.zeros(prob.project.n_points, bool)
+    bad[st.mk_point[live & pair[st.mk_point] & (z > REORIENT_SIGMAS * crit)]] = True
+    return live & bad[st.mk_point]
+
+
+def _undetermined(prob: Problem, q: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """Left-out marks (``cand``) whose predicted residual has a cofactor above
+    MAX_PREDICTION_COFACTOR, and the marks of the photos (or points) that leaves
+    undetermined: a photo whose marks left fix it barely (three on two-ray points)
+    predicts anything for the others, which would all come back.  The photo is
+    meant where the mark's point keeps two rays, else the point; all their marks
+    go out, so that they are frozen and oriented (intersected) anew from the clean
+    network (structure order)."""
+    st = prob.st
+    lost = cand & (row_max(q) > MAX_PREDICTION_COFACTOR)
+    if not lost.any():
+        return lost
+    P = prob.project
+    rays = np.bincount(st.mk_point[~cand], minlength=P.n_points)
+    i, j = st.mk_photo[lost], st.mk_point[lost]
+    by_photo = rays[j] >= 2
+    ph = np.zeros(P.n_photos, bool)
+    pt = np.zeros(P.n_points, bool)
+    ph[i[by_photo]] = True
+    pt[j[~by_photo]] = True
+    return lost | ph[st.mk_photo] | pt[st.mk_point]
 
 
 def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, crit: float,
@@ -595,7 +681,14 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         s0 = s0_test = _sigma0(prob, cost) if s0_test is None else s0_test
         ok = _testable(prob, cand)
         tau = test_statistics(e, q, cand, s0)
-        new = (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok)
+        new = (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok) | \
+            _undetermined(prob, q, cand) | _unmet_pairs(prob, e, cand, s0, crit)
+        bent = _sigma0(prob, cost) / s0
+        if not final and bent > REFIT_BENT_SIGMA:
+            # a mark put back (or a photo oriented anew) bent the solution: it swamps the others,
+            # so only the marks beyond the critical value scaled by the bent solution's sigma0 go
+            # out, and none comes back, until a pass is clean again
+            new = cand | (ok & ~cand & (tau > crit * bent))
         if final:
             return _Pass(cand, cl, cov, v, e, q, s0, ok, t_cov, k + 1, int(np.count_nonzero(new != cand)))
         if prob.frozen_photo.any():
@@ -648,7 +741,8 @@ def screened_start(prob: Problem, screened: list, state: State) -> Optional[np.n
     (the approximation cannot tell which rays of a short track are wrong as well
     as the adjustment can; a point needs three to be tested) unless they are off
     by more than PRESCREEN_GROSS_SHARE of the image diagonal, or leave a photo or
-    point undetermined.  None: none."""
+    point undetermined; a point every mark of which is that far off is left out
+    whole (no two of its rays meet: which are wrong cannot be told).  None: none."""
     if not screened:
         return None
     P = prob.project
@@ -670,17 +764,21 @@ def screened_start(prob: Problem, screened: list, state: State) -> Optional[np.n
     diag = np.array([np.hypot(c.width_px, c.height_px) for c in P.cameras])[st.mk_cam[k]]
     rays = np.bincount(st.mk_point, minlength=P.n_points)
     full = row_all(prob.datum.fixed | (prob.datum.prior_w > 0))
+    gross = size > PRESCREEN_GROSS_SHARE * diag
+    # a point none of whose rays fits (every mark screened, gross): no two of them meet, so none
+    # can be trusted (two of three marks clicked on the wrong spot); it is left unpositioned
+    lost = np.bincount(st.mk_point[k[gross]], minlength=P.n_points) == rays
     out = np.zeros(len(prob.mark_idx), bool)
-    for m, gross in zip(k, size > PRESCREEN_GROSS_SHARE * diag):  # (a few marks)
+    for m, g in zip(k, gross):  # (a few marks)
         j = st.mk_point[m]
-        if full[j] or rays[j] > PRESCREEN_MIN_RAYS or (gross and rays[j] > 2):
+        if full[j] or lost[j] or rays[j] > PRESCREEN_MIN_RAYS or (g and rays[j] > 2):
             out[m] = True
             rays[j] -= 1
     for _ in range(3):
         if not out.any():
             return None
         prob.leave_out(out)
-        frozen = prob.frozen_photo[st.mk_photo] | prob.frozen_point[st.mk_point]
+        frozen = prob.frozen_photo[st.mk_photo] | (prob.frozen_point & ~lost)[st.mk_point]
         if not frozen.any():
             return out
         out &= ~frozen
@@ -726,7 +824,9 @@ def _reorient_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float, c
         sigma = float(np.median(1.0 / prob.wt0[on])) * max(s0, 1e-12)  # mm
         X = xyz[st.mk_point[on]]
         centre = X.mean(axis=0)
-        res = resect(X - centre, d, th=REORIENT_SIGMAS * crit * sigma / c, rng=0)
+        # (its pose before it was frozen is tried too: from a near-planar object the minimal sets
+        # may find the mirror pose that fits the points of the plane alone)
+        res = resect(X - centre, d, th=REORIENT_SIGMAS * crit * sigma / c, rng=0, start=(R[i], X0[i] - centre))
         if not res.ok:
             continue
         fits[on[res.inliers & cand[on]]] = True
@@ -754,22 +854,60 @@ def _reintersect_frozen(prob: Problem, state: State, cand: np.ndarray, s0: float
         on = np.flatnonzero((st.mk_point == j) & ok_ph[st.mk_photo])
         if not cand[on].any() or not 2 <= len(on) <= REINTERSECT_MAX_RAYS:
             continue
-        best = None
-        for a, b in zip(*np.triu_indices(len(on), 1)):
-            X = _intersect(prob, state, on[[a, b]])
-            v, uvw = col.residuals(prob.obs_mm[on], pp[on], Rm[on], X0m[on], np.broadcast_to(X, (len(on), 3)))
-            z = row_max(np.abs(v) * prob.wt0[on][:, None]) / max(s0, 1e-12)
-            ok = (z < REORIENT_SIGMAS * crit) & (uvw[:, 2] < 0)
-            if ok[a] and ok[b]:
-                score = (int(np.count_nonzero(ok)), -float(np.sum(z[ok] ** 2)))
-                if best is None or score > best[0]:
-                    best = (score, ok)
+        best = _best_pair(prob, state, on, (pp, Rm, X0m), s0, crit)
         if best is not None:
-            sel = on[best[1]]
+            sel = on[best]
             fits[sel[cand[sel]]] = True
-            misfits[on[~best[1]]] = True  # (a ray outside the hypothesis goes out, if it was not)
+            misfits[on[~best]] = True  # (a ray outside the hypothesis goes out, if it was not)
             xyz[j] = _intersect(prob, state, sel)
     return fits, misfits & ~cand, (cam_params, R, X0, xyz)
+
+
+def _best_pair(prob: Problem, state: State, on: np.ndarray, per_mark: tuple, s0: float, crit: float):
+    """The rays (mask over the marks ``on`` of one point, structure order) that fit
+    the intersection of a pair of them within REORIENT_SIGMAS critical values (in
+    front of their photos), every pair tried: the pair most rays fit, of those the
+    one they fit best; None when no pair meets.  ``per_mark``: the problem's
+    per-mark (pp, Rm, X0m) of ``state``."""
+    pp, Rm, X0m = per_mark
+    best = None
+    for a, b in zip(*np.triu_indices(len(on), 1)):
+        X = _intersect(prob, state, on[[a, b]])
+        v, uvw = col.residuals(prob.obs_mm[on], pp[on], Rm[on], X0m[on], np.broadcast_to(X, (len(on), 3)))
+        z = row_max(np.abs(v) * prob.wt0[on][:, None]) / max(s0, 1e-12)
+        ok = (z < REORIENT_SIGMAS * crit) & (uvw[:, 2] < 0)
+        if ok[a] and ok[b]:
+            score = (int(np.count_nonzero(ok)), -float(np.sum(z[ok] ** 2)))
+            if best is None or score > best[0]:
+                best = (score, ok)
+    return None if best is None else best[1]
+
+
+def _rays_apart(prob: Problem, state: State, s0: float, crit: float) -> dict:
+    """The points left out of the clean solution (frozen) with at least two rays on
+    oriented photos, no two of which meet (_best_pair): point -> why.  Which of
+    their marks are wrong cannot be told (a point of two rays that miss each
+    other, or of three with two wrong), so none is flagged: the point is said to
+    be left out, and why."""
+    st = prob.st
+    out = {}
+    frozen = np.flatnonzero(prob.frozen_point)
+    if not len(frozen):
+        return out
+    per_mark = prob.per_mark(*state)[:3]
+    ok_ph = ~prob.frozen_photo
+    for j in frozen:
+        on = np.flatnonzero((st.mk_point == j) & ok_ph[st.mk_photo])
+        if not 2 <= len(on) <= REINTERSECT_MAX_RAYS or _best_pair(prob, state, on, per_mark, s0, crit) is not None:
+            continue
+        X = _intersect(prob, state, on)
+        v, _ = col.residuals(prob.obs_mm[on], per_mark[0][on], per_mark[1][on], per_mark[2][on],
+                             np.broadcast_to(X, (len(on), 3)))
+        px = float(np.max(np.hypot(v[:, 0], v[:, 1]) / prob.pixel_mm[on]))
+        out[int(j)] = (f"its {len(on)} rays do not meet (no two of them within {REORIENT_SIGMAS * crit:g} sigma; "
+                       f"{px:.1f} px off their best intersection): some of its marks are wrong, which cannot be "
+                       "told; its marks are not used")
+    return out
 
 
 def _intersect(prob: Problem, state: State, sel: np.ndarray) -> np.ndarray:

@@ -147,6 +147,7 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
             adj.run = scr.run
             adj.reduced, adj.factor = prob.undamped(scr.run.lin) or (None, None)
             result = _make_result(project, start, prob, scr.run, msg, iterations=run.iterations)
+            result.unpositioned.update(scr.unpositioned)
             cov, t_cov = scr.covariance, scr.seconds_covariance
         else:
             prob.leave_out(np.zeros(len(prob.mark_idx), bool) if pre is None else pre)

@@ -35,10 +35,16 @@ def _check(P, r, truth):
 
 
 def _flag_stats(r, injected):
+    """(share of the injected marks flagged, false alarms); the marks of a point named
+    unpositioned because its rays do not meet count as found (none of them is flagged:
+    which are wrong cannot be told)."""
     flagged = {f["mark"] for f in r.flagged}
+    P = r.project
+    apart = [P.point_index(p) for p, why in r.unpositioned.items() if "do not meet" in why]
+    named = set(np.flatnonzero(np.isin(P.marks.point, apart)).tolist())
     inj = set(np.flatnonzero(injected).tolist())
     good = len(injected) - len(inj)
-    return len(flagged & inj) / max(len(inj), 1), len(flagged - inj) / good
+    return len((flagged | named) & inj) / max(len(inj), 1), len(flagged - inj) / good
 
 
 def _assert_flags_consistent(r):
@@ -81,8 +87,10 @@ def test_one_mark_600_px_off(sample_project, sample_truth, k):
     _assert_flags_consistent(r)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 16, 19, 21])
+@pytest.mark.parametrize("seed", [0, 1, 2, 16, 19, 21, 23, 40])
 def test_ten_percent_blunders(sample_project, sample_truth, seed):
+    # (seed 23: a pair of rays left out in a bent solution meets again in the clean one; seed 40:
+    # a point with two of its three rays wrong)
     P = sample_project
     Q, injected = simulate.with_random_blunders(P, 0.1, (5, 40), seed)
     r = solve(Q)
@@ -95,6 +103,44 @@ def test_ten_percent_blunders(sample_project, sample_truth, seed):
     # the returned sigma0 is the clean solution's (the blunders no longer inflate it)
     clean = solve(P)
     assert r.sigma0 == pytest.approx(clean.sigma0, rel=0.15)
+
+
+@pytest.mark.parametrize("kind, seed", [
+    ("anywhere", 500), ("anywhere", 502), ("anywhere", 503), ("anywhere", 509), ("anywhere", 515),
+    ((40, 200), 1010), ((40, 200), 1015), ((3, 8), 1000), ((1, 3), 1000)])
+def test_ten_percent_wrong_marks_of_other_kinds(sample_project, sample_truth, kind, seed):
+    """10 % of the marks clicked anywhere in the image, or 40-200, 3-8, 1-3 px off.
+    Before: no pair gave a model, or a control check failed (the linear relative
+    orientation bent by the wrong marks: 500, 509, 502, 515); a point with none of its
+    three rays fitting kept two in the least squares (503: check points 350 mm off);
+    the candidates left a photo undetermined, which predicted anything for its other
+    marks (1010); the two wrong rays of a point met and bent a photo (1015); a photo
+    oriented anew put back a wrong mark that swamped the next test (1000, 3-8 px); the
+    passes ran out with good marks left out (1000, 1-3 px)."""
+    P = sample_project
+    if kind == "anywhere":
+        Q, injected = simulate.with_marks_anywhere(P, 0.1, seed)
+    else:
+        Q, injected = simulate.with_random_blunders(P, 0.1, kind, seed)
+    r = solve(Q)
+    assert r.converged, r.message
+    ck, dc = _check(P, r, sample_truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    hit, false = _flag_stats(r, injected)
+    assert hit >= 0.9 and false <= 0.005, (hit, false)
+    _assert_flags_consistent(r)
+
+
+def test_a_point_whose_rays_do_not_meet_is_named_not_flagged(sample_project):
+    """Two of point 40's three marks clicked anywhere (seed 502): no two of its rays
+    meet, so none is flagged (which are wrong cannot be told); the point is named
+    with why, and its marks are not used."""
+    Q, injected = simulate.with_marks_anywhere(sample_project, 0.1, 502)
+    r = solve(Q)
+    on = np.flatnonzero(Q.marks.point == Q.point_index("40"))
+    assert "do not meet" in r.unpositioned["40"]
+    assert not r.used_marks[on].any() and not {f["mark"] for f in r.flagged} & set(on.tolist())
+    assert np.isnan(r.xyz[Q.point_index("40")]).all()
 
 
 def test_ten_percent_blunders_free_network(sample_project, sample_truth):
