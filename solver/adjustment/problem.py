@@ -341,10 +341,16 @@ class Problem:
             v, uvw = col.residuals(self.obs_mm, pp, Rm, X0m, Xm)
         e = v * self.wt[:, None]
         c = float(np.sum(e * e))
-        behind = int(np.sum(~(uvw[:, 2] < 0)))
+        behind = self._behind(uvw)
         cost = c + self.extra_terms(cam_params, xyz)[0]
         self._res = (state, (v, uvw), (pp, Rm, X0m, Xm), cost)  # the linearisation may follow
         return cost, behind
+
+    def _behind(self, uvw: np.ndarray) -> int:
+        """How many used marks (weight above zero) have their point behind the camera (a
+        mark left out does not count: its point may be frozen where the approximation put
+        it, behind the photo when its rays did not meet)."""
+        return int(np.count_nonzero(~(uvw[:, 2] < 0) & (self.wt > 0)))
 
     def residuals(self, state: State) -> Residuals:
         """The residuals of the state :meth:`evaluate` saw last (with today's weights)."""
@@ -446,7 +452,7 @@ class Problem:
         if len(self.red_fixed):
             gf[self.red_fixed] = 0.0
         return Linearised(lin, v, uvw, e, float(np.sum(e * e)) + cost_x, gf, Sx, gx,
-                          int(np.sum(~(uvw[:, 2] < 0))))
+                          self._behind(uvw))
 
     def _point_prior_gradient(self, xyz: np.ndarray) -> Optional[np.ndarray]:
         """-w (X - X_prior) of the eliminated points' weighted control (None: none)."""
@@ -545,7 +551,7 @@ class Problem:
             self.evaluate(state)
         key, (v, uvw), _, cost = self._res
         new = replace(lin, v_mm=v, uvw=uvw, e=v * self.wt[:, None], cost=cost,
-                      violations=int(np.sum(~(uvw[:, 2] < 0))))
+                      violations=self._behind(uvw))
         if self._solved is not None and self._solved[0] is lin:
             self._solved = (new,) + self._solved[1:]
         return new
