@@ -6,8 +6,8 @@ point's worst ray misses it by more than the threshold (reduced units, per
 mark), rays are dropped and the point intersected again: of a point with a
 few rays (up to ``SHORT_MAX_RAYS``) those outside its best two-ray hypothesis
 (every pair of its rays intersected: the pair that most rays fit; a wrong ray
-pulls a short track's least-squares intersection so far that a good ray may
-miss it most), of a longer track its worst ray.  A point counts
+pulls a track's least-squares intersection so far that a good ray may miss
+it most), of a longer track its worst ray.  A point counts
 as positioned (``Network.known``) with two rays or more that cut at
 ``MIN_ANGLE_DEG`` or wider.
 """
@@ -21,8 +21,12 @@ from .state import MIN_ANGLE_DEG, Network
 
 #: passes of dropping the worst ray of each point
 PASSES = 3
-#: a point with 3 to this many rays left keeps the rays that fit its best two-ray hypothesis
-SHORT_MAX_RAYS = 8
+#: a point with 3 to this many rays left keeps the rays that fit its best two-ray hypothesis (a
+#: facade point seen 16 times with 3 marks clicked anywhere: the least-squares intersection flies
+#: off so far that dropping the worst ray, pass by pass, drops good ones)
+SHORT_MAX_RAYS = 20
+#: (hypotheses x rays) tested at once at most
+CONSENSUS_CHUNK = 2 ** 20
 #: a ray the point lies behind ranks beyond every ray in front (this many thresholds and more)
 BEHIND_RANK = 1e12
 
@@ -58,28 +62,36 @@ def _consensus(pt, Rk, C, u, dk, thk, w, bad):
     lens = np.diff(np.r_[starts, len(order)])
     drop = []
     for L in np.unique(lens):
-        g = starts[lens == L]  # the points with L rays (positions in ``order``)
         ia, ib = np.triu_indices(L, 1)  # the pairs of a point's rays
         npair = len(ia)
-        ra = order[g[:, None] + ia[None, :]].ravel()  # (points x pairs) first and second ray
-        rb = order[g[:, None] + ib[None, :]].ravel()
-        hyp = np.arange(len(ra))
-        X, _, _ = intersect(np.r_[hyp, hyp], np.r_[C[ra], C[rb]], np.r_[u[ra], u[rb]], len(hyp))
-        rays_ = order[g[:, None] + np.arange(L)[None, :]]  # (points, L)
-        every = np.repeat(rays_, npair, axis=0)  # (hypotheses, L): the rays of its point
-        es = _misses(Rk[every.ravel()], C[every.ravel()], dk[every.ravel()], thk[every.ravel()],
-                     np.repeat(X, L, axis=0)).reshape(-1, L)
-        es[~np.isfinite(X[:, 0])] = np.inf
-        fit = es <= 1.0
-        count = fit.sum(axis=1)
-        cost = np.where(fit, es * es, 0.0).sum(axis=1)
-        # the best hypothesis of every point: most rays fitting, then the smallest cost (at most L:
-        # every ray that fits adds at most 1)
-        rank = (count * (L + 1.0) - cost).reshape(len(g), npair)
-        best = np.argmax(rank, axis=1) + npair * np.arange(len(g))
-        out = ~fit[best] & (count[best] >= 2)[:, None]
-        drop.append(rays_[out])
+        all_g = starts[lens == L]  # the points with L rays (positions in ``order``)
+        step = max(1, CONSENSUS_CHUNK // (npair * L))
+        for c0 in range(0, len(all_g), step):
+            drop.append(_best_hypotheses(all_g[c0:c0 + step], order, L, ia, ib, Rk, C, u, dk, thk))
     return np.concatenate(drop) if drop else np.zeros(0, int)
+
+
+def _best_hypotheses(g, order, L, ia, ib, Rk, C, u, dk, thk):
+    """_consensus for the points with L rays at positions ``g`` of ``order``."""
+    npair = len(ia)
+    ra = order[g[:, None] + ia[None, :]].ravel()  # (points x pairs) first and second ray
+    rb = order[g[:, None] + ib[None, :]].ravel()
+    hyp = np.arange(len(ra))
+    X, _, _ = intersect(np.r_[hyp, hyp], np.r_[C[ra], C[rb]], np.r_[u[ra], u[rb]], len(hyp))
+    rays_ = order[g[:, None] + np.arange(L)[None, :]]  # (points, L)
+    every = np.repeat(rays_, npair, axis=0)  # (hypotheses, L): the rays of its point
+    es = _misses(Rk[every.ravel()], C[every.ravel()], dk[every.ravel()], thk[every.ravel()],
+                 np.repeat(X, L, axis=0)).reshape(-1, L)
+    es[~np.isfinite(X[:, 0])] = np.inf
+    fit = es <= 1.0
+    count = fit.sum(axis=1)
+    cost = np.where(fit, es * es, 0.0).sum(axis=1)
+    # the best hypothesis of every point: most rays fitting, then the smallest cost (at most L:
+    # every ray that fits adds at most 1)
+    rank = (count * (L + 1.0) - cost).reshape(len(g), npair)
+    best = np.argmax(rank, axis=1) + npair * np.arange(len(g))
+    out = ~fit[best] & (count[best] >= 2)[:, None]
+    return rays_[out]
 
 
 def triangulate(net: Network, obs: Observations, use: np.ndarray, th_red: np.ndarray,

@@ -276,6 +276,33 @@ def test_x_and_y_swapped_on_a_photo_of_a_network(network, seed, photo):
     assert dev.max() < 3.0, dev.max()
 
 
+@pytest.mark.parametrize("network, seed", [("facade", 0), ("facade", 1), ("ring", 2), ("planar-ring", 1)])
+def test_ten_percent_of_a_networks_marks_clicked_anywhere(network, seed):
+    # a 28-photo facade: points seen 13-17 times with 3 or 4 marks clicked anywhere were
+    # intersected 20,000 px off their rays (dropping the worst ray, pass by pass, dropped good
+    # ones) and left out whole: 107 good marks flagged (seed 0); the points the approximation put
+    # behind the photos, their marks all left out, made every step a 'diverged' one (seed 1)
+    P, T = {"ring": lambda: simulate.ring_network(20, 150, sigma_px=0.3, rng=seed),
+            "planar-ring": lambda: simulate.ring_network(20, 120, planar=True, rng=seed),
+            "facade": lambda: simulate.facade_network(rng=seed)}[network]()
+    clean = solve(P)
+    Q, injected = simulate.with_marks_anywhere(P, 0.1, 700 + seed)
+    r = solve(Q)
+    assert r.converged, r.message
+    # found: flagged, screened by the approximation, or on a point named unpositioned
+    named = np.isin(Q.marks.point, [P.point_index(p) for p in r.unpositioned])
+    flagged = {f["mark"] for f in r.flagged}
+    found = flagged | {s["mark"] for s in r.screened} | set(np.flatnonzero(named).tolist())
+    wrong = set(np.flatnonzero(injected).tolist())
+    assert len(found & wrong) >= 0.9 * len(wrong), len(found & wrong) / len(wrong)
+    extra = flagged - wrong - {f["mark"] for f in clean.flagged}
+    assert len(extra) <= 0.005 * (len(injected) - len(wrong)), len(extra)
+    ok = r.point_ok & clean.point_ok
+    s, R, t = similarity_transform(r.xyz[ok], clean.xyz[ok])
+    dev = np.linalg.norm(s * r.xyz[ok] @ R.T + t - clean.xyz[ok], axis=1) / np.nanmax(clean.xyz_std[ok], axis=1)
+    assert dev.max() < 5.0, dev.max()
+
+
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
