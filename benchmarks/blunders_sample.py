@@ -7,7 +7,7 @@ false alarms.
 
     python benchmarks/blunders_sample.py [--free] [--quick] [FAMILY ...]
 
-Families (the marks are the sample's 290):
+Families (the marks are the sample's 284):
   600       every mark moved by 600 px (+x, +y, and 600 px diagonally)
   swap      two point ids swapped on a photo: 250 random pairs (seeded)
   xy        x and y swapped on one photo, every photo (the check points need
@@ -16,6 +16,10 @@ Families (the marks are the sample's 290):
   ten       10 % of the marks 5-40 px off in a random direction, seeds 0-79
             (a point with two of its three rays wrong cannot be told: those
             cases may miss or falsely flag a mark of it)
+  anywhere  10 % of the marks clicked anywhere in their image (uniform, so they
+            stay inside it), seeds 500-519
+  sizes     10 % of the marks 1-3, 3-8, 40-200 and 200-1200 px off, seeds
+            1000-1019 each
 
 ``--free``: without control (check points compared after a similarity of the
 points to the truth, fitted again without the points far off).  ``--quick``: a tenth of the cases.  Prints a table (per
@@ -72,6 +76,15 @@ def cases(P, family, quick):
         for seed in range(0, 80, step):
             Q, injected = simulate.with_random_blunders(P, 0.1, (5, 40), seed)
             yield f"10 % blunders, seed {seed}", Q, injected, True
+    elif family == "anywhere":
+        for seed in range(500, 520, step):
+            Q, injected = simulate.with_marks_anywhere(P, 0.1, seed)
+            yield f"10 % clicked anywhere, seed {seed}", Q, injected, True
+    elif family == "sizes":
+        for px in ((1, 3), (3, 8), (40, 200), (200, 1200)):
+            for seed in range(1000, 1020, step):
+                Q, injected = simulate.with_random_blunders(P, 0.1, px, seed)
+                yield f"10 % {px[0]}-{px[1]} px off, seed {seed}", Q, injected, True
 
 
 def judge(P, truth, r, injected, count_flags, free):
@@ -107,7 +120,7 @@ def judge(P, truth, r, injected, count_flags, free):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("families", nargs="*", default=["600", "swap", "xy", "ten"])
+    ap.add_argument("families", nargs="*", default=["600", "swap", "xy", "ten", "anywhere", "sizes"])
     ap.add_argument("--free", action="store_true", help="solve without control")
     ap.add_argument("--quick", action="store_true", help="a tenth of the cases")
     a = ap.parse_args(argv)

@@ -59,7 +59,7 @@ from .control import control_start, orient_leftovers
 from .growth import LAST_MAJORITY, grow, refine_poses
 from .lens import fit_radial, radial_unfitted
 from .models import common_counts, connect_by_models, covisibility
-from .observations import Observations
+from .observations import Observations, check_transposed
 from .polish import polish
 from .feasibility import check_cameras, check_values
 from .reasons import finish
@@ -102,6 +102,7 @@ def approximate(project: Project, *, progress: Optional[Callable[[str, float], N
         progress("approximation", 0.0)
     check_cameras(P)
     check_values(P)
+    check_transposed(P)
     params = np.array([c.params for c in P.cameras], float).reshape(-1, 10)
     obs = Observations(P, params)
     use = obs.valid.copy()

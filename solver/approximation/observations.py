@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..estimators.coplanarity import reduced_vectors
-from ..project import Project
+from ..project import Project, ProjectError
 from ..sensor import camera as cm
 
 #: the least screening threshold, as a fraction of the image diagonal, for a
@@ -35,6 +35,12 @@ FLOOR_PX = 3.0
 BORDER_PX = 1.0
 #: two marks of one point on one photo this close (px) are one mark given twice
 SAME_PLACE_PX = 1.0
+#: the marks' x and y are taken as swapped (check_transposed) when at least this share of them
+#: (and TRANSPOSED_MIN_MARKS) lie outside their image, and at most TRANSPOSED_LEFT times as many
+#: with x and y exchanged
+TRANSPOSED_SHARE = 0.05
+TRANSPOSED_MIN_MARKS = 5
+TRANSPOSED_LEFT = 0.1
 
 
 def refers(project: Project) -> np.ndarray:
@@ -54,6 +60,46 @@ def camera_of_marks(project: Project) -> np.ndarray:
     return cam
 
 
+def outside_image(project: Project, xy: np.ndarray) -> np.ndarray:
+    """Per mark: its pixel coordinates ``xy`` lie outside its photo's image (more than
+    BORDER_PX beyond the frame); False for a mark that refers to nothing or is not a number."""
+    P = project
+    cam = camera_of_marks(P)
+    W = np.array([c.width_px for c in P.cameras], float)[cam]
+    H = np.array([c.height_px for c in P.cameras], float)[cam]
+    b = BORDER_PX
+    with np.errstate(invalid="ignore"):
+        out = (xy[:, 0] < -b) | (xy[:, 1] < -b) | (xy[:, 0] > W + b) | (xy[:, 1] > H + b)
+    return out & refers(P) & np.all(np.isfinite(xy), 1)
+
+
+def check_transposed(project: Project) -> None:
+    """Raise ProjectError when TRANSPOSED_SHARE of the marks or more (at least
+    TRANSPOSED_MIN_MARKS) lie outside their image as given and nearly all of them
+    inside with x and y exchanged: the marks' columns are swapped (or the photos are
+    portrait and the camera's width and height exchanged).  One photo with x and y
+    swapped does not count: the others' marks would leave the image."""
+    P = project
+    xy = np.asarray(P.marks.xy_px, float).reshape(-1, 2)
+    given = outside_image(P, xy)
+    n_given = int(np.count_nonzero(given))
+    usable = int(np.count_nonzero(refers(P) & np.all(np.isfinite(xy), 1)))
+    if n_given < max(TRANSPOSED_MIN_MARKS, TRANSPOSED_SHARE * usable):
+        return
+    n_swapped = int(np.count_nonzero(outside_image(P, xy[:, ::-1])))
+    if n_swapped > TRANSPOSED_LEFT * n_given:
+        return
+    k = int(np.flatnonzero(given)[0])
+    i = int(P.marks.photo[k])
+    cam = P.cameras[P.photos[i].camera]
+    raise ProjectError(
+        f"{n_given} of the {usable} marks lie outside their image as given (photo {P.photos[i].id}, point "
+        f"{P.point_ids[int(P.marks.point[k])]}: x {xy[k, 0]:.1f}, y {xy[k, 1]:.1f} px on a {cam.width_px} x "
+        f"{cam.height_px} px image), {'all' if not n_swapped else f'all but {n_swapped}'} inside with x and y "
+        f"exchanged: are the x and y columns of the marks swapped (x to the right, y down from the top-left "
+        f"corner), or are the photos portrait and camera {cam.id}'s width and height exchanged?")
+
+
 def check_marks(project: Project, xy: np.ndarray) -> tuple[np.ndarray, dict]:
     """(valid per mark, {mark index: why it was left out}) of the project's
     marks (their pixel coordinates ``xy``), before any geometry."""
@@ -64,16 +110,11 @@ def check_marks(project: Project, xy: np.ndarray) -> tuple[np.ndarray, dict]:
     valid = refers(P)
     for k in np.flatnonzero(~valid):
         reason[int(k)] = "refers to a photo or point that does not exist"
-    cam = camera_of_marks(P)
     fin = np.all(np.isfinite(xy), 1)
     for k in np.flatnonzero(valid & ~fin):
         reason[int(k)] = "coordinates are not numbers"
     valid &= fin
-    W = np.array([c.width_px for c in P.cameras], float)
-    H = np.array([c.height_px for c in P.cameras], float)
-    b = BORDER_PX
-    with np.errstate(invalid="ignore"):
-        out = valid & ((xy[:, 0] < -b) | (xy[:, 1] < -b) | (xy[:, 0] > W[cam] + b) | (xy[:, 1] > H[cam] + b))
+    out = valid & outside_image(P, xy)
     for k in np.flatnonzero(out):
         reason[int(k)] = "outside the image"
     valid &= ~out

@@ -26,6 +26,24 @@ REQUIRED = {
 }
 
 
+def _swapped_hint(t, jp: int, jx: int, jy: int, size: dict) -> str:
+    """'; every mark ... inside with x and y exchanged: ...' when every mark of the
+    table (those that read as numbers) lies inside its image with x and y exchanged
+    (the columns in the wrong order, or portrait photos of a landscape camera), else ''."""
+    n = 0
+    for _, r in t.rows:
+        try:
+            W, H, _ = size[r[jp]]
+            x, y = float(r[jx]), float(r[jy])
+        except (ValueError, IndexError, KeyError):
+            continue
+        if not (0.0 <= y <= W and 0.0 <= x <= H):
+            return ""
+        n += 1
+    return (f"; all {n} marks lie inside their image with x and y exchanged: are the columns x_px and y_px "
+            "swapped, or are the photos portrait and the camera's width and height exchanged?") if n else ""
+
+
 def _read(folder: str, name: str, required: bool):
     path = os.path.join(folder, name)
     kind = file_kind(path)
@@ -152,11 +170,12 @@ def read_project(folder: str) -> Project:
         y = t.number(line, r, "y_px", required=True)
         cam = cameras[photo_of[ph].camera]
         _checked(t, line, "sigma_px", s, sigma_px=True, image_px=max(cam.width_px, cam.height_px))
-        for col, v, size in (("x_px", x, cam.width_px), ("y_px", y, cam.height_px)):
-            if not 0.0 <= v <= size:
+        for col, v, lim in (("x_px", x, cam.width_px), ("y_px", y, cam.height_px)):
+            if not 0.0 <= v <= lim:
                 raise ProjectError(f"{t.where_column(line, col)}: point {pt!r} on photo {ph!r} at {v:g} px is"
                                    f" outside the {cam.width_px} x {cam.height_px} px image of camera {cam.id!r}"
-                                   " (pixels from the top-left corner, x right, y down)")
+                                   " (pixels from the top-left corner, x right, y down)"
+                                   + _swapped_hint(t, jp, jx, jy, size))
         marks.append((ph, pt, x, y, s))
     marked = {m[1] for m in marks}
 

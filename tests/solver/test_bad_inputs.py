@@ -70,6 +70,18 @@ def t_missing_table(d):
     return r"photos.csv: not found in "
 
 
+def t_marks_x_and_y_swapped(d):
+    # the whole table transposed (columns in the wrong order): it converged to a mirror image of
+    # the object, sigma0 230 and c 16.5 mm, with exit 0
+    lines = (d / "marks.csv").read_text().splitlines()
+    rows = [ln.split(",") for ln in lines[1:]]
+    (d / "marks.csv").write_text("\n".join([lines[0]] + [",".join([r[0], r[1], r[3], r[2], *r[4:]]) for r in rows])
+                                 + "\n")
+    return (r"marks.csv, line 8, column 4 \(y_px\): point '26' on photo 'IMG_01' at 1348.57 px is outside the "
+            r"1600 x 1200 px image of camera 'cam' \(pixels from the top-left corner, x right, y down\); all 284 marks "
+            r"lie inside their image with x and y exchanged: are the columns x_px and y_px swapped")
+
+
 def t_empty(d):
     (d / "marks.csv").write_text("")
     return r"marks.csv: the file is empty"

@@ -230,6 +230,19 @@ def test_x_and_y_swapped_on_a_photo_are_named(sample_project, sample_truth, i):
     _assert_flags_consistent(r)
 
 
+def test_x_and_y_swapped_on_every_photo_is_refused_with_the_fix(sample_project):
+    # a project built by other means than the tables (whose reader refuses the first mark outside
+    # its image): with the whole table transposed it converged to a mirror image of the object,
+    # sigma0 230 and c 16.5 mm, 'converged'
+    from solver.project import ProjectError
+
+    P = sample_project
+    with pytest.raises(ProjectError, match=r"41 of the 284 marks lie outside their image as given \(photo IMG_01, "
+                       r"point 26: x 698.8, y 1348.6 px on a 1600 x 1200 px image\), all inside with x and y "
+                       r"exchanged: are the x and y columns of the marks swapped"):
+        solve(_with_xy(P, P.marks.xy_px[:, ::-1].copy()))
+
+
 def test_x_and_y_swapped_on_a_photo_the_approximation_could_not_orient_is_named(sample_project, sample_truth):
     # IMG_07: with x and y swapped only 4 of its 14 marks agree with any orientation, so the photo
     # never reaches the adjustment; its marks fit one with x and y exchanged, and the reason says so
