@@ -20,10 +20,11 @@ Prints a table per network and the cases that did not pass.
 the image, and 5-40 px off (scaled to the image width).  A case passes when the
 solve converges; at least 90 % of the wrong marks are out (flagged, screened,
 on a photo left unoriented or a point named unpositioned); no point lies more
-than TEN_SIGMAS of its standard deviations from the clean network's; and at most
-0.5 % of the good marks are flagged beyond the clean network's flags.  (On a
-point of two rays a mark moved along its epipolar line cannot be seen: the
-aerial block, with 40 % of its points on two photos, has such points.)
+than TEN_SIGMAS of its standard deviations from the clean network's, of those
+with three rays or more in the solution (on a point of two rays a mark moved
+along its epipolar line cannot be seen: the aerial block has 40 % of its points
+on two photos); and at most 0.5 % of the good marks are flagged beyond the
+clean network's flags.
 """
 from __future__ import annotations
 
@@ -91,7 +92,10 @@ def judge_ten(P, Q, clean, r, wrong):
     hit = len(out & wrong) / max(len(wrong), 1)
     ok = r.point_ok & clean.point_ok
     s, R, t = similarity_transform(r.xyz[ok], clean.xyz[ok])
-    dev = np.linalg.norm(s * r.xyz[ok] @ R.T + t - clean.xyz[ok], axis=1) / np.nanmax(clean.xyz_std[ok], axis=1)
+    # (a point left with two rays has no redundancy: a wrong mark on it cannot be seen)
+    tested = ok & (np.bincount(Q.marks.point[r.used_marks], minlength=P.n_points) >= 3)
+    dev = np.linalg.norm(s * r.xyz[tested] @ R.T + t - clean.xyz[tested], axis=1) / np.nanmax(clean.xyz_std[tested],
+                                                                                               axis=1)
     extra = len(fl - wrong - {f["mark"] for f in clean.flagged}) / (len(P.marks) - len(wrong))
     why = []
     if hit < HIT:

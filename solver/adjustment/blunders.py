@@ -756,9 +756,11 @@ def screened_start(prob: Problem, screened: list, state: State) -> Optional[np.n
     n_ph = np.bincount(st.mk_photo, minlength=P.n_photos)
     many = np.bincount(st.mk_photo[k], minlength=P.n_photos) > SWAP_TEST_SHARE * n_ph
     k = k[~many[st.mk_photo[k]]]
-    v = _residuals(prob, state)[0][k]
+    pp, Rm, X0m, Xm = prob.per_mark(*state)
+    v, uvw = col.residuals(prob.obs_mm[k], pp[k], Rm[k], X0m[k], Xm[k])
     size = np.hypot(v[:, 0], v[:, 1]) / prob.pixel_mm[k]  # px
-    size = np.where(np.isfinite(size), size, np.inf)
+    # (a mark whose point lies behind its photo is off by any amount)
+    size = np.where(np.isfinite(size) & (uvw[:, 2] < 0), size, np.inf)
     order = np.argsort(-size, kind="stable")
     k, size = k[order], size[order]
     diag = np.array([np.hypot(c.width_px, c.height_px) for c in P.cameras])[st.mk_cam[k]]

@@ -316,6 +316,18 @@ def test_ten_percent_of_a_networks_marks_clicked_anywhere(network, seed):
     assert dev.max() < 5.0, dev.max()
 
 
+def test_a_point_behind_its_photos_is_left_out_whole():
+    # an aerial block, 10 % of the marks clicked anywhere (seed 704): a point with two of its three
+    # marks wrong was intersected behind the photos, where its marks' residuals came out small,
+    # so not all counted as gross and two stayed in: 'diverged: 2 marks have their point behind
+    # the camera'
+    P, T = simulate.aerial_block(rng=4)
+    Q, injected = simulate.with_marks_anywhere(P, 0.1, 704)
+    r = solve(Q)
+    assert r.converged, r.message
+    assert r.sigma0 < 1.5, r.sigma0
+
+
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
