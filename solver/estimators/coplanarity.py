@@ -78,8 +78,10 @@ BASE = np.array([1.0, 0.0, 0.0])
 SAMPLE_BELOW_SHARE = 0.9
 #: points of a sample; samples at most, and the confidence that one was free of wrong marks
 SAMPLE_SIZE = 10
-SAMPLE_TRIALS = 300
+SAMPLE_TRIALS = 320
 SAMPLE_CONFIDENCE = 0.999
+#: samples solved and judged together
+SAMPLE_BATCH = 32
 #: distinct starts (the most points agreeing) refined by the strict relative orientation
 SAMPLE_STARTS = 3
 
@@ -462,8 +464,11 @@ def relative_orientation(d1: np.ndarray, d2: np.ndarray, *, th_dy: float = 0.01,
         # that more points agree with goes first (its wrong marks may lie behind the photos)
         for M, N, B in sampled_starts(d1, d2, th_dy):
             add(M, N, B, np.nan, f"sample consensus of {SAMPLE_SIZE} points")
-        counts = [np.count_nonzero(s_.inliers) for s_ in sols]
-        if counts and max(counts) > agreeing:
+        if sols:
+            # the points agreeing at the precision of the best solution (three of its robust sigmas:
+            # at the generous threshold a bent solution may count wrong marks near its epipolar lines)
+            tight = 3.0 * min(s_.rms for s_ in sols)
+            counts = [np.count_nonzero(_agreeing(s_, d1, d2, tight)) for s_ in sols]
             sols.insert(0, sols.pop(int(np.argmax(counts))))
     if not sols:
         return PairReport([], u, th, near_planar, False, "no decomposition of the coplanarity vector puts the "
@@ -511,15 +516,22 @@ def _solution(M, N, B, d1, d2, th_dy: float, strict: bool, ev: float, src: str) 
                         float(np.median(ang[infront])) if infront.any() else 0.0, ev, src, inl)
 
 
+def _agreeing(sol: PairSolution, d1: np.ndarray, d2: np.ndarray, th: float) -> np.ndarray:
+    """The points in front of both photos within ``th`` (reduced units) of the coplanarity of ``sol``."""
+    l1, l2, _ = ray_depths(sol.M, sol.N, sol.B, d1, d2)
+    return (l1 > 0) & (l2 > 0) & (np.abs(sampson_residuals(sol.M, sol.N, sol.B, d1, d2)) < th)
+
+
 def sampled_starts(d1: np.ndarray, d2: np.ndarray, th: float, seed: int = 0) -> list:
     """Starts (M, N, B) of a pair's relative orientation by random sample
     consensus: the linear solution (the two smallest eigenvectors, for samples
     of a near-planar object) of SAMPLE_SIZE points drawn at a time, judged by the
     points of the pair in front of both photos within ``th`` (reduced units) of
-    their coplanarity; samples are drawn until one free of wrong marks was drawn
-    with SAMPLE_CONFIDENCE (from the share agreeing so far), at most
-    SAMPLE_TRIALS.  Returns up to SAMPLE_STARTS distinct starts, most agreeing
-    first (deterministic: ``seed``)."""
+    their coplanarity; samples are drawn (SAMPLE_BATCH at once, all solved and
+    judged together) until one free of wrong marks was drawn with
+    SAMPLE_CONFIDENCE (from the share agreeing so far), at most SAMPLE_TRIALS.
+    Returns up to SAMPLE_STARTS distinct starts, most agreeing first
+    (deterministic: ``seed``)."""
     from .relative import sampson_many
 
     n = len(d1)
@@ -527,31 +539,35 @@ def sampled_starts(d1: np.ndarray, d2: np.ndarray, th: float, seed: int = 0) -> 
     found = []  # (agreeing, M, N, B)
     trials, t = SAMPLE_TRIALS, 0
     while t < trials:
-        t += 1
-        sub = g.choice(n, SAMPLE_SIZE, replace=False)
-        _, V = eigen_solutions(d1[sub], d2[sub])
-        Ms, Ns, _ = decompositions(V[:, :2].T)
+        b = min(SAMPLE_BATCH, trials - t)
+        t += b
+        sub = np.argsort(g.random((b, n)), axis=1)[:, :SAMPLE_SIZE]  # (b, SAMPLE_SIZE) distinct points
+        X = (d1[sub][:, :, :, None] * d2[sub][:, :, None, :]).reshape(b, SAMPLE_SIZE, 9)
+        _, V = np.linalg.eigh(np.einsum("bsi,bsj->bij", X, X))
+        Ms, Ns, _ = decompositions(np.sqrt(2.0) * V[:, :, :2].transpose(0, 2, 1).reshape(-1, 9))
         if not len(Ms):
             continue
-        signs, _ = base_signs(Ms, Ns, d1[sub], d2[sub])
-        Bs = signs[:, None] * BASE
-        l1, l2, _ = _depths(np.einsum("nj,kij->kni", d1, Ms), np.einsum("nj,kij->kni", d2, Ns), BASE)
-        front = np.where(signs[:, None] > 0, (l1 > 0) & (l2 > 0), (l1 < 0) & (l2 < 0))
-        Es = np.einsum("kji,kjl,klm->kim", Ms, rotation.skew(Bs), Ns)
+        l1, l2, _ = _depths(np.matmul(d1, Ms.transpose(0, 2, 1)), np.matmul(d2, Ns.transpose(0, 2, 1)), BASE)
+        pos, neg = (l1 > 0) & (l2 > 0), (l1 < 0) & (l2 < 0)  # (flipping B flips both depths)
+        flip = np.count_nonzero(neg, axis=1) > np.count_nonzero(pos, axis=1)
+        Bs = np.where(flip, -1.0, 1.0)[:, None] * BASE
+        front = np.where(flip[:, None], neg, pos)
+        Es = np.matmul(np.matmul(Ms.transpose(0, 2, 1), rotation.skew(Bs)), Ns)
         count = np.count_nonzero(front & (np.abs(sampson_many(Es, d1, d2)) < th), axis=1)
-        k = int(np.argmax(count))
-        c = int(count[k])
-        if c < SAMPLE_SIZE or any(_same_pose(Ms[k], Ns[k], Bs[k], f[1], f[2], f[3]) and c <= f[0] for f in found):
-            continue
-        found = [f for f in found if not _same_pose(Ms[k], Ns[k], Bs[k], f[1], f[2], f[3])]
-        found.append((c, Ms[k], Ns[k], Bs[k]))
-        found.sort(key=lambda f: -f[0])
-        found = found[:SAMPLE_STARTS]
-        share = found[0][0] / n
-        clean = share ** SAMPLE_SIZE
-        if clean >= 1.0:
-            break
-        trials = min(SAMPLE_TRIALS, int(np.ceil(np.log(1.0 - SAMPLE_CONFIDENCE) / np.log1p(-clean))))
+        for k in np.argsort(-count, kind="stable"):
+            c = int(count[k])
+            if c < SAMPLE_SIZE or (len(found) == SAMPLE_STARTS and c <= found[-1][0]):
+                break
+            if any(_same_pose(Ms[k], Ns[k], Bs[k], f[1], f[2], f[3]) for f in found):
+                continue
+            found.append((c, Ms[k], Ns[k], Bs[k]))
+            found.sort(key=lambda f: -f[0])
+            found = found[:SAMPLE_STARTS]
+        if found:
+            clean = (found[0][0] / n) ** SAMPLE_SIZE
+            if clean >= 1.0:
+                break
+            trials = min(SAMPLE_TRIALS, int(np.ceil(np.log(1.0 - SAMPLE_CONFIDENCE) / np.log1p(-clean))))
     return [(M, N, B) for _, M, N, B in found]
 
 
