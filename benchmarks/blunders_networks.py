@@ -94,6 +94,7 @@ def judge_ten(P, Q, clean, r, wrong):
     s, R, t = similarity_transform(r.xyz[ok], clean.xyz[ok])
     # (a point left with two rays has no redundancy: a wrong mark on it cannot be seen)
     tested = ok & (np.bincount(Q.marks.point[r.used_marks], minlength=P.n_points) >= 3)
+    tested &= np.nanmax(clean.xyz_std, axis=1) > 0  # (fixed control: no deviation to measure by)
     dev = np.linalg.norm(s * r.xyz[tested] @ R.T + t - clean.xyz[tested], axis=1) / np.nanmax(clean.xyz_std[tested],
                                                                                                axis=1)
     extra = len(fl - wrong - {f["mark"] for f in clean.flagged}) / (len(P.marks) - len(wrong))
