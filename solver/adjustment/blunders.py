@@ -106,6 +106,10 @@ REORIENT_SIGMAS = 2.0
 #: a refit pass whose solution has a sigma0 above this times the test's is bent by a wrong mark:
 #: its test is scaled by that ratio (swamping), and no mark comes back in it
 REFIT_BENT_SIGMA = 2.0
+#: a refit pass's undamped step that raises the cost above this times its start's (or puts points
+#: behind their photos) overshot: up to REFIT_ITERATIONS damped iterations from its start instead
+REFIT_OVERSHOOT = 2.0
+REFIT_ITERATIONS = 10
 #: a photo whose own normal-matrix block has an eigenvalue below this times its largest is undetermined
 MIN_PHOTO_EIGENVALUE = 1e-10
 #: a frozen point is intersected anew from the pairs of its rays only up to this many rays
@@ -672,8 +676,14 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                 _, _, q = mark_statistics(prob, state, cov, wt0)
                 new_state = prob.update(state, step)
                 cost, behind = prob.evaluate(new_state)
-                if not np.isfinite(cost) or behind > lin.violations:
-                    return None
+                if not (np.isfinite(cost) and behind <= lin.violations and cost <= REFIT_OVERSHOOT * lin.cost):
+                    # the undamped step overshot (a state far from the clean solution, after a robust
+                    # reweighting that followed wrong marks): damped iterations from the pass's start
+                    more = iterate(prob, state, **dict(lm_opt, max_iterations=REFIT_ITERATIONS))
+                    cost, behind = more.lin.cost, more.lin.violations
+                    if not (np.isfinite(cost) and behind <= lin.violations and cost <= lin.cost):
+                        return None
+                    new_state = more.state
                 state = new_state
                 v, e = _residuals(prob, state)
         except np.linalg.LinAlgError:

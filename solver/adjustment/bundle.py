@@ -137,7 +137,13 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
     timing = {"adjustment": t1 - t0}
     cov = None
     t_cov = 0.0
-    if result.converged and detecting:
+    # wrong marks the approximation did not screen can keep the least squares of every mark from
+    # converging (an aerial block's held its cost for the last of its iterations, the steps not
+    # shrinking): the detection starts from where it stopped too, and the result is the clean
+    # solution's, converged or not
+    stalled = (detecting and not opt.keep_flagged and run.status == Termination.MAX_ITERATIONS
+               and run.lin is not None and np.isfinite(run.lin.cost) and "rank deficient" not in msg)
+    if (result.converged or stalled) and detecting:
         t2 = time.perf_counter()
         if progress is not None:
             progress("blunders", 0.96)
@@ -146,6 +152,9 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
         if exclude:  # the clean solution is the result (its reduced system and factor with it)
             adj.run = scr.run
             adj.reduced, adj.factor = prob.undamped(scr.run.lin) or (None, None)
+            if stalled:
+                msg = (f"converged after {run.iterations} iterations and {scr.run.iterations} without the flagged "
+                       f"marks (the least squares of every mark did not converge within {opt.max_iterations})")
             result = _make_result(project, start, prob, scr.run, msg, iterations=run.iterations)
             result.unpositioned.update(scr.unpositioned)
             cov, t_cov = scr.covariance, scr.seconds_covariance

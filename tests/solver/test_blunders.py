@@ -328,6 +328,18 @@ def test_a_point_behind_its_photos_is_left_out_whole():
     assert r.sigma0 < 1.5, r.sigma0
 
 
+def test_a_least_squares_stalled_by_wrong_marks_still_ends_clean():
+    # an aerial block, 10 % of the marks 5-40 px off (seed 802): the least squares with the 16 wrong
+    # marks the approximation did not screen held its cost (sigma0 22) for the last of 50 iterations
+    # and the solve ended 'did not converge'; the detection starts from there now
+    P, T = simulate.aerial_block(rng=2)
+    Q, injected = simulate.with_random_blunders(P, 0.1, (5 * P.cameras[0].width_px / 1500,
+                                                         40 * P.cameras[0].width_px / 1500), 802)
+    r = solve(Q)
+    assert r.converged, r.message
+    assert "every mark did not converge within 50" in r.message and r.sigma0 < 1.5, (r.message, r.sigma0)
+
+
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
