@@ -185,14 +185,14 @@ def connect_by_models(net: Network, obs: Observations, use: np.ndarray, th_red: 
                 continue
             # verify on the known points of j
             sel = obs.on(j, use & net.known[obs.point])
-            R0, X00 = con.R, con.X0
-            if len(sel) >= MIN_CHECK:
-                tc = float(np.median(th_check[sel]))
-                R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=tc)
-                # (the Huber weights are not zero within CUT_THRESHOLDS thresholds: the marks that
-                # agree are those within the threshold)
-                if np.count_nonzero((wt > 0) & (np.linalg.norm(r, axis=1) <= tc)) < PAIR_MAJORITY * len(sel):
-                    continue
+            if len(sel) < MIN_CHECK:  # (a scale from one or two points, unchecked: one wrong mark sets it)
+                continue
+            tc = float(np.median(th_check[sel]))
+            R0, X00, r, wt = refine(con.R, con.X0, net.xyz[obs.point[sel]], obs.d[sel], th=tc)
+            # (the Huber weights are not zero within CUT_THRESHOLDS thresholds: the marks that
+            # agree are those within the threshold)
+            if np.count_nonzero((wt > 0) & (np.linalg.norm(r, axis=1) <= tc)) < PAIR_MAJORITY * len(sel):
+                continue
             net.R[j], net.X0[j] = R0, X00
             net.oriented[j] = True
             net.method[j] = (f"model connection: relative orientation with photo {obs.P.photos[i].id} "

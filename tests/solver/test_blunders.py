@@ -340,6 +340,21 @@ def test_a_least_squares_stalled_by_wrong_marks_still_ends_clean():
     assert "every mark did not converge within 50" in r.message and r.sigma0 < 1.5, (r.message, r.sigma0)
 
 
+def test_a_model_connection_needs_its_pose_checked():
+    # an aerial block, 10 % of the marks 5-40 px off (seed 804): photos connected through models with
+    # a scale from one or two common points, their poses unchecked (fewer than three known points),
+    # ended 130 m off; the detection then flagged 8.8 % of the good marks beyond the clean solve's
+    P, T = simulate.aerial_block(rng=4)
+    clean = solve(P)
+    Q, injected = simulate.with_random_blunders(P, 0.1, (5 * P.cameras[0].width_px / 1500,
+                                                         40 * P.cameras[0].width_px / 1500), 804)
+    r = solve(Q)
+    assert r.converged, r.message
+    wrong = set(np.flatnonzero(injected).tolist())
+    extra = {f["mark"] for f in r.flagged} - wrong - {f["mark"] for f in clean.flagged}
+    assert len(extra) <= 0.005 * (len(injected) - len(wrong)), len(extra)
+
+
 def test_keep_flagged_returns_the_least_squares_solution(sample_project):
     Q = _one_mark_600_px_off(sample_project)
     kept = solve(Q, keep_flagged=True)
