@@ -579,13 +579,15 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
 
 
 def _retest(prob: Problem, e: np.ndarray, q: np.ndarray, cand: np.ndarray, back: np.ndarray, s0: float,
-            crit: float) -> np.ndarray:
+            crit: float, ok: Optional[np.ndarray] = None, tau: Optional[np.ndarray] = None) -> np.ndarray:
     """The marks beyond the critical value with ``cand`` left out (a mark taken back
     goes out again only beyond RETURN_FACTOR times it); untestable candidates stay out,
     and so does every mark of a photo or point they leave undetermined
-    (:func:`_undetermined`)."""
-    ok = _testable(prob, cand)
-    tau = test_statistics(e, q, cand, s0)
+    (:func:`_undetermined`) and both of a pair of rays that miss each other
+    (:func:`_unmet_pairs`).  ``ok``, ``tau``: the testable marks and the test
+    statistics, when the caller has them (formed here otherwise)."""
+    ok = _testable(prob, cand) if ok is None else ok
+    tau = test_statistics(e, q, cand, s0) if tau is None else tau
     return (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok) | \
         _undetermined(prob, q, cand) | _unmet_pairs(prob, e, cand, s0, crit)
 
@@ -691,8 +693,7 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         s0 = s0_test = _sigma0(prob, cost) if s0_test is None else s0_test
         ok = _testable(prob, cand)
         tau = test_statistics(e, q, cand, s0)
-        new = (ok & (tau > np.where(back & ~cand, crit * RETURN_FACTOR, crit))) | (cand & ~ok) | \
-            _undetermined(prob, q, cand) | _unmet_pairs(prob, e, cand, s0, crit)
+        new = _retest(prob, e, q, cand, back, s0, crit, ok, tau)
         bent = _sigma0(prob, cost) / s0
         if not final and bent > REFIT_BENT_SIGMA:
             # a mark put back (or a photo oriented anew) bent the solution: it swamps the others,

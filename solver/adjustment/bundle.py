@@ -126,6 +126,7 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
     adj = AdjustmentState(prob, run, opt)
     msg = message(run.status, run.iterations, opt.max_iterations, run.lam, run.lin.violations
                   if run.status == Termination.REJECTED else 0)
+    rank = ""
     if run.status != Termination.CANCELLED:
         rank = _rank_check(adj)
         if rank:
@@ -142,7 +143,7 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
     # shrinking): the detection starts from where it stopped too, and the result is the clean
     # solution's, converged or not
     stalled = (detecting and not opt.keep_flagged and run.status == Termination.MAX_ITERATIONS
-               and run.lin is not None and np.isfinite(run.lin.cost) and "rank deficient" not in msg)
+               and run.lin is not None and np.isfinite(run.lin.cost) and not rank)
     if (result.converged or stalled) and detecting:
         t2 = time.perf_counter()
         if progress is not None:

@@ -59,6 +59,18 @@ def _assert_flags_consistent(r):
     json.loads(to_json(r.to_dict()), parse_constant=lambda c: pytest.fail(f"{c} in the result JSON"))
 
 
+def _assert_the_rules(P, r, truth, injected):
+    """The issue's rules for a solve of the sample with the marks ``injected`` wrong:
+    converged, check points within CHECK_MM and c within C_MM of the truth, at least
+    90 % of them found with at most 0.5 % false alarms, every flag consistent."""
+    assert r.converged, r.message
+    ck, dc = _check(P, r, truth)
+    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
+    hit, false = _flag_stats(r, injected)
+    assert hit >= 0.9 and false <= 0.005, (hit, false)
+    _assert_flags_consistent(r)
+
+
 def _with_xy(P, xy):
     return P.with_marks(replace(P.marks, xy_px=xy))
 
@@ -94,12 +106,7 @@ def test_ten_percent_blunders(sample_project, sample_truth, seed):
     P = sample_project
     Q, injected = simulate.with_random_blunders(P, 0.1, (5, 40), seed)
     r = solve(Q)
-    assert r.converged, r.message
-    ck, dc = _check(P, r, sample_truth)
-    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
-    hit, false = _flag_stats(r, injected)
-    assert hit >= 0.9 and false <= 0.005, (hit, false)
-    _assert_flags_consistent(r)
+    _assert_the_rules(P, r, sample_truth, injected)
     # the returned sigma0 is the clean solution's (the blunders no longer inflate it)
     clean = solve(P)
     assert r.sigma0 == pytest.approx(clean.sigma0, rel=0.15)
@@ -123,12 +130,7 @@ def test_ten_percent_wrong_marks_of_other_kinds(sample_project, sample_truth, ki
     else:
         Q, injected = simulate.with_random_blunders(P, 0.1, kind, seed)
     r = solve(Q)
-    assert r.converged, r.message
-    ck, dc = _check(P, r, sample_truth)
-    assert ck.max() < CHECK_MM and dc < C_MM, (ck, dc)
-    hit, false = _flag_stats(r, injected)
-    assert hit >= 0.9 and false <= 0.005, (hit, false)
-    _assert_flags_consistent(r)
+    _assert_the_rules(P, r, sample_truth, injected)
 
 
 def test_a_point_whose_rays_do_not_meet_is_named_not_flagged(sample_project):
