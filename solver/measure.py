@@ -154,6 +154,8 @@ def precision_of(result: Result) -> Precision:
     cov = adj.covariance
     if cov is None:
         cov = prec.covariance(adj.problem, adj.run.lin, adj.run.state, adj.reduced, adj.factor)
+    else:  # (the blunder detection's may lack a free network's inner blocks)
+        prec.add_inner(adj.problem, adj.run.lin, adj.run.state, cov)
     s0 = result.sigma0 if np.isfinite(result.sigma0) else 1.0
     return Precision(adj.problem, adj.run.lin, adj.run.state, cov, float(s0))
 

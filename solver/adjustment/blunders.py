@@ -313,7 +313,7 @@ def detect(adj, opt: AdjustOptions) -> Screening:
     # the marks the least-squares solution left out (the approximation's screened ones: screened_start)
     out0 = prob.out.copy()
     t = time.perf_counter()
-    cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor)
+    cov = adj.covariance or covariance(prob, run.lin, run.state, adj.reduced, adj.factor, inner=False)
     t_cov = time.perf_counter() - t
     wt0 = prob.wt0
     # the least-squares solution's own linearisation (the rows of the marks it left out formed at
@@ -434,7 +434,7 @@ def _converged_pass(prob: Problem, state: State, lm_opt: dict, out: np.ndarray, 
         if not cl.converged:
             return None
         t = time.perf_counter()
-        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
+        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()), inner=False)
         t_cov = time.perf_counter() - t
         v, e, q = mark_statistics(prob, cl.state, cov, prob.wt0, lin=cl.lin)
     except np.linalg.LinAlgError:
@@ -524,7 +524,7 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
             if step is None:  # (a photo the candidates leave undetermined: frozen there)
                 return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
             red, fac = prob.undamped(lin)
-            cov = covariance(prob, lin, state, red, fac)
+            cov = covariance(prob, lin, state, red, fac, inner=False)
             _, _, q_base, J0 = mark_statistics(prob, state, cov, wt0, jacobians=True)
         except np.linalg.LinAlgError:
             return _refit_passes(prob, state, lm_opt, cand, crit, None, back, 0)
@@ -568,7 +568,7 @@ def _clean_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
         if not cl.converged:
             return None
         t = time.perf_counter()
-        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()))
+        cov = covariance(prob, cl.lin, cl.state, *(prob.undamped(cl.lin) or ()), inner=False)
         t_cov = time.perf_counter() - t
         v, e, q = mark_statistics(prob, cl.state, cov, wt0, lin=cl.lin)
     except np.linalg.LinAlgError:
@@ -657,7 +657,7 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                 if not cl.converged:
                     return None
                 t = time.perf_counter()
-                cov = covariance(prob, cl.lin, cl.state)
+                cov = covariance(prob, cl.lin, cl.state, inner=False)
                 t_cov = time.perf_counter() - t
                 v, e, q = mark_statistics(prob, cl.state, cov, wt0, lin=cl.lin)
                 cost = cl.lin.cost
@@ -674,7 +674,7 @@ def _refit_passes(prob: Problem, state: State, lm_opt: dict, cand: np.ndarray, c
                     retried = True
                     cand = cand | weak[prob.st.mk_photo]
                     continue
-                cov = covariance(prob, lin, state, *(prob.undamped(lin) or ()))
+                cov = covariance(prob, lin, state, *(prob.undamped(lin) or ()), inner=False)
                 _, _, q = mark_statistics(prob, state, cov, wt0)
                 new_state = prob.update(state, step)
                 cost, behind = prob.evaluate(new_state)

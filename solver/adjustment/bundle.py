@@ -180,6 +180,8 @@ def adjust(project: Project, start: Result, *, progress: Optional[Callable[[str,
         t3 = time.perf_counter()
         if cov is None:
             cov = precision.covariance(prob, adj.run.lin, adj.run.state, adj.reduced, adj.factor)
+        else:  # (the detection's covariance: its tests did not need the free network's inner blocks)
+            precision.add_inner(prob, adj.run.lin, adj.run.state, cov)
         precision.fill(prob, cov, adj.run.state, result)
         timing["precision"] = time.perf_counter() - t3 + t_cov
     elif result.converged:

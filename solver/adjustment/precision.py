@@ -213,10 +213,12 @@ def use_pairs(st: Structure) -> bool:
 
 
 def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[Reduced] = None,
-               factor: Optional[Factor] = None) -> Covariance:
+               factor: Optional[Factor] = None, inner: bool = True) -> Covariance:
     """Cofactor matrices of the state ``state`` linearised as ``lin``: Q_rr (dense)
     and the point blocks.  ``reduced``: the undamped reduced system of ``lin`` if
-    already formed; ``factor``: its factor if already computed."""
+    already formed; ``factor``: its factor if already computed.  ``inner``: with the
+    inner-constraint blocks of a free network (:func:`add_inner`); the blunder
+    detection's tests need none (a mark's cofactor does not depend on the datum)."""
     st = prob.st
     S, g, Uinv, Yp, Yc = reduced if reduced is not None else prob.reduced_system(lin, 0.0)
     f = factor if factor is not None else Factor(S)
@@ -261,9 +263,16 @@ def covariance(prob: Problem, lin: Linearised, state: State, reduced: Optional[R
     if npts:
         Qp[:, np.arange(3), np.arange(3)] *= ~prob.pt_fixed_e
     cov = Covariance(Q, Q1, Qp, Uinv, Yp, Yc, f, M, QY, R=Rq)
-    if prob.datum.inner:
-        cov.inner = _inner_transform(prob, lin, state, cov)
+    if inner:
+        add_inner(prob, lin, state, cov)
     return cov
+
+
+def add_inner(prob: Problem, lin: Linearised, state: State, cov: Covariance) -> None:
+    """The inner-constraint blocks of a free network's cofactors ``cov`` (of ``state``
+    linearised as ``lin``), when the datum asks for them and ``cov`` has none yet."""
+    if prob.datum.inner and cov.inner is None:
+        cov.inner = _inner_transform(prob, lin, state, cov)
 
 
 def _inner_transform(prob: Problem, lin: Linearised, state: State, cov: Covariance) -> dict:
