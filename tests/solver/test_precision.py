@@ -118,3 +118,20 @@ def test_inner_constraint_covariance_is_the_minimum_trace_inverse():
     tr_ic = np.trace(Q_ic[np.ix_(pc, pc)])
     assert tr_ic < tr_min
     assert np.einsum("nii->", r.xyz_cov[prob.adj_pt]) / r.sigma0 ** 2 == pytest.approx(tr_ic, rel=1e-6)
+
+
+
+def test_the_clean_solution_of_a_free_network_has_its_inner_constraint_covariance():
+    """The blunder detection forms its covariances without a free network's
+    inner-constraint blocks (its tests do not depend on the datum); the solution
+    it returns gets them: the same blocks as the clean marks adjusted afresh with
+    the blunder detection off (the minimum-trace inverse of the test above)."""
+    P, T = simulate.ring_network(12, 80, sigma_px=0.3, rng=4, blunder_fraction=0.03)
+    r = adjust(P, truth_start(P, T), datum="inner")
+    assert r.converged and r.flagged and r.adjustment.problem.datum.inner, r.message
+    rc = adjust(P, r, mark_mask=r.used_marks, datum="inner", blunders=False)
+    assert rc.converged and rc.used_marks.sum() == r.used_marks.sum()
+    ok = rc.point_ok
+    assert np.abs(r.xyz_cov[ok] - rc.xyz_cov[ok]).max() < 1e-6 * np.abs(rc.xyz_cov[ok]).max()
+    assert np.nanmax(np.abs(r.X0_std - rc.X0_std)) < 1e-6 * np.nanmax(rc.X0_std)
+    assert np.nanmax(np.abs(r.angle_std - rc.angle_std)) < 1e-6 * np.nanmax(rc.angle_std)
