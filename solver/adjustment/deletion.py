@@ -224,8 +224,9 @@ class Deletion:
         if len(elim) == n:  # no reduced points: the eliminated marks are all, in order
             K = Kp
         else:
-            K = np.zeros((n, 2, c))
+            K = np.empty((n, 2, c))  # (the reduced points' rows set below: no memset of all)
             K[elim] = Kp
+            K[red] = 0.0
         for i0, i1, cols in st.photo_runs:
             K[i0:i1] += (Jr[2 * i0:2 * i1] @ Zr[cols]).reshape(i1 - i0, 2, c)
         if len(red):
@@ -313,7 +314,7 @@ def step(prob: Problem, dl: Deletion, state: State, base_jacobians: bool = False
         g_red, g_pt = N.gradient(e, prob._point_prior_gradient(xyz), dl.J0)
     else:
         e, g_red, g_pt = prob.gradient(N, state)
-    cost_x, _, gx = prob.extra_terms(cam_params, xyz)
+    cost_x, _, gx = prob.extra_terms(cam_params, xyz, matrix=False)
     gf = g_red[: prob.n_red] + gx
     if len(prob.red_fixed):
         gf[prob.red_fixed] = 0.0

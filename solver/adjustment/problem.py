@@ -288,20 +288,23 @@ class Problem:
         return (pp, np.take(R, st.mk_photo, axis=0), np.take(X0, st.mk_photo, axis=0),
                 np.take(xyz, st.mk_point, axis=0))
 
-    def extra_terms(self, cam_params, xyz):
+    def extra_terms(self, cam_params, xyz, matrix: bool = True):
         """Weighted residuals of camera priors, point priors of reduced and
-        eliminated points, scale bars: their cost, and their reduced-system parts."""
+        eliminated points, scale bars: their cost, and their reduced-system parts
+        (the matrix None without ``matrix``: a cost or a gradient alone forms no
+        dense n_red x n_red array)."""
         n = self.n_red
         ci, cw, cv = self.cam_prior
         D = self.datum
         has = D.prior_w > 0
         any_x = bool(len(ci)) or bool(len(D.sb_a)) or bool((self.red_pt & row_any(has)).any())
-        S = np.zeros((n, n)) if any_x else None  # None: nothing enters the reduced matrix
+        S = np.zeros((n, n)) if any_x and matrix else None  # None: nothing enters the reduced matrix
         g = np.zeros(n)
         cost = 0.0
         if len(ci):
             e = (cam_params[ci[:, 0], ci[:, 1]] - cv) * cw
-            S[ci[:, 2], ci[:, 2]] += cw ** 2
+            if S is not None:
+                S[ci[:, 2], ci[:, 2]] += cw ** 2
             g[ci[:, 2]] -= cw * e
             cost += float(e @ e)
         # point priors (weighted control)
@@ -314,7 +317,8 @@ class Problem:
                 c0 = self.st.rpt_col[j]
                 for k in range(3):
                     if has[j, k]:
-                        S[c0 + k, c0 + k] += pw[j, k]
+                        if S is not None:
+                            S[c0 + k, c0 + k] += pw[j, k]
                         g[c0 + k] -= pw[j, k] * dd[j, k]
         if len(D.sb_a):
             e, J = dm.scalebar_terms(D, xyz)
@@ -326,8 +330,9 @@ class Problem:
                 Jb = -J[k] * ~self.fixed_all[D.sb_b[k]]
                 for i1, J1 in ((ia, Ja), (ib, Jb)):
                     g[i1] -= J1 * e[k]
-                    for i2, J2 in ((ia, Ja), (ib, Jb)):
-                        S[np.ix_(i1, i2)] += np.outer(J1, J2)
+                    if S is not None:
+                        for i2, J2 in ((ia, Ja), (ib, Jb)):
+                            S[np.ix_(i1, i2)] += np.outer(J1, J2)
         return cost, S, g
 
     def evaluate(self, state: State) -> tuple[float, int]:
@@ -342,7 +347,7 @@ class Problem:
         e = v * self.wt[:, None]
         c = float(np.sum(e * e))
         behind = self._behind(uvw)
-        cost = c + self.extra_terms(cam_params, xyz)[0]
+        cost = c + self.extra_terms(cam_params, xyz, matrix=False)[0]
         self._res = (state, (v, uvw), (pp, Rm, X0m, Xm), cost)  # the linearisation may follow
         return cost, behind
 
@@ -507,9 +512,9 @@ class Problem:
         cost = self._res[3] if self._res is not None and self._res[0] is state else None
         N = lin.normal
         e, g_red, g_pt = self.gradient(N, state)
+        cost_x, _, gx = self.extra_terms(cam_params, xyz, matrix=False)
         if cost is None:
-            cost = float(np.sum(e * e)) + self.extra_terms(cam_params, xyz)[0]
-        cost_x, _, gx = self.extra_terms(cam_params, xyz)
+            cost = float(np.sum(e * e)) + cost_x
         gf = g_red[: self.n_red] + gx
         if len(self.red_fixed):
             gf[self.red_fixed] = 0.0
