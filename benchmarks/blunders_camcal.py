@@ -10,18 +10,13 @@ solve's (the control is fixed: no similarity).
     CAMCAL_DIR=DIR python benchmarks/blunders_camcal.py     # a variant of camcal's tables
 
 camcal's control is the calibration sheet's four corners at their nominal
-coordinates, held fixed; the photos put corner 1003 2.6 mm (30 sigmas) off the
-sheet's plane.  Its marks are flagged with it held (20 of 21 in the clean
-solve), and the misfit it passes on to the other corners' marks is what a
-change of the marks tips over: their marks are then flagged en bloc too.  With
-1003 as a tie point (a copy of the tables with its control row removed, given
-as CAMCAL_DIR) every case passes.
-
-Families: ``600`` one mark moved by 600 px (20 seeded marks), ``swap`` two point
-ids swapped on a photo (20 seeded pairs), ``ten`` 10 % of the marks 5-40 px off
-(seeds 0-9), ``anywhere`` 10 % of the marks clicked anywhere in their image
-(seeds 0-9).  Prints a table per family and, for the cases that did not pass,
-why and the points most of the extra flags are on.
+coordinates, held fixed; the photos put any one of them 2.6 mm (30 sigmas) off
+the plane of the other three (the sheet is not flat: 1003 above it, or 1001
+below it, the same twist).  Which corner is wrong cannot be told: the clean
+solve flags 20 of 1003's 21 marks, and the misfit left on the other corners'
+marks is what a change of the marks tips over, flagging another corner's en
+bloc.  With one corner as a tie point (a copy of the tables without its control
+row, given as CAMCAL_DIR) every case passes, with 1001 or with 1003 alike.
 """
 from __future__ import annotations
 
