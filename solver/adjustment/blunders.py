@@ -419,7 +419,7 @@ def detect(adj, opt: AdjustOptions) -> Screening:
         for k in on:
             res.reasons.pop(int(k), None)
         res.unpositioned[P.point_ids[j]] = why
-    _suspect_points(prob, res, cp.out & ~np.isin(prob.st.mk_point, list(unmet)))
+    _suspect_points(prob, cp.run.state, res, cp.out & ~np.isin(prob.st.mk_point, list(unmet)))
     return res
 
 
@@ -1183,13 +1183,32 @@ def unoriented_swaps(prob: Problem, state: State, unoriented: dict, s0: float) -
     return out
 
 
-def _suspect_points(prob: Problem, res: Screening, flagged_s: np.ndarray) -> None:
-    """A point most of whose marks are flagged: its control coordinates (or identity) are suspect."""
+def _suspect_points(prob: Problem, state: State, res: Screening, flagged_s: np.ndarray) -> None:
+    """A point most of whose marks are flagged: its control coordinates (or identity)
+    are suspect.  A control point's fixed coordinates are compared with where all its
+    rays meet in the solution ``state``: fixed control the photos disagree with (a
+    calibration sheet's nominal corners on a sheet that is not flat: which corner is
+    off the others' plane cannot be told) passes its misfit on to the other control
+    points' marks, and a few wrong marks more can tip theirs over too."""
     P = prob.project
     st = prob.st
     nfl = np.bincount(st.mk_point[flagged_s], minlength=P.n_points)
     nus = np.bincount(st.mk_point, minlength=P.n_points)
-    ctrl = set(P.control.point.tolist())
+    C = P.control
     for j in np.flatnonzero((nfl >= SUSPECT_POINT_FLAGS) & (nfl > nus / 2)):
-        what = "its control coordinates may be wrong" if j in ctrl else "it may be two different targets"
-        res.warnings.append(f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; {what}")
+        msg = f"point {P.point_ids[j]}: {nfl[j]} of its {nus[j]} marks flagged; "
+        rows = np.flatnonzero(C.point == j)
+        if not len(rows):
+            res.warnings.append(msg + "it may be two different targets")
+            continue
+        k = int(rows[0])
+        held = np.isfinite(C.xyz[k]) & ~(C.sigma[k] > 0)
+        d = ""
+        on = np.flatnonzero((st.mk_point == j) & ~prob.frozen_photo[st.mk_photo])  # (all its rays, flagged too)
+        if held.any() and len(on) >= 2:
+            dx = np.where(held, _intersect(prob, state, on) - C.xyz[k], 0.0)
+            d = (f" (its rays meet {np.linalg.norm(dx):.3g} from them: d{'XYZ'[0]} d{'XYZ'[1]} d{'XYZ'[2]} "
+                 f"{dx[0]:.3g} {dx[1]:.3g} {dx[2]:.3g})")
+        res.warnings.append(msg + f"its control coordinates may be wrong{d}" + (
+            ": held fixed, control the photos disagree with bends the solution; check them, or hold fewer "
+            "points fixed or give the control standard deviations" if held.any() else ""))

@@ -118,6 +118,12 @@ def test_camcal_default_solution_leaves_the_flagged_marks_out(camcal):
     # every flagged mark is above the critical value in the solution returned, every used one below
     assert min(f["w"] for f in out) > 4.0
     assert abs(r.camera_params[0, 0] - DBAT_C) < 0.005
+    # the sheet's corner 1003 is flagged en bloc: its rays meet 2.6 mm off its nominal (fixed)
+    # coordinates, out of the plane of the other three corners; said, with where and what to do
+    (w,) = [w for w in r.warnings if w.startswith("point 1003: 20 of its 21 marks flagged")]
+    d = re.search(r"its rays meet ([0-9.e-]+) from them: dX dY dZ ([0-9.e-]+) ([0-9.e-]+) ([0-9.e-]+)", w)
+    assert d and 0.002 < float(d.group(1)) < 0.0035 and 0.002 < float(d.group(4)) < 0.0035, w
+    assert "hold fewer points fixed or give the control standard deviations" in w
 
 
 # -- Hattori & Myint's calibration without control -----------------------------------------
