@@ -152,10 +152,8 @@ def precision_of(result: Result) -> Precision:
     if not result.converged:
         raise ProjectError("the adjustment did not converge: no covariance")
     cov = adj.covariance
-    if cov is None:
-        cov = prec.covariance(adj.problem, adj.run.lin, adj.run.state, adj.reduced, adj.factor)
-    else:  # (the blunder detection's may lack a free network's inner blocks)
-        prec.add_inner(adj.problem, adj.run.lin, adj.run.state, cov)
+    if cov is None:  # (Precision S-transforms the points it is asked for itself: no inner blocks)
+        cov = prec.covariance(adj.problem, adj.run.lin, adj.run.state, adj.reduced, adj.factor, inner=False)
     s0 = result.sigma0 if np.isfinite(result.sigma0) else 1.0
     return Precision(adj.problem, adj.run.lin, adj.run.state, cov, float(s0))
 
@@ -185,7 +183,7 @@ def rebuild(project: Project, result: Result, *, datum: Optional[str] = None, da
         raise ProjectError(f"the project does not give the solve's sigma0 ({s0:.6g} instead of "
                            f"{expected_sigma0:.6g}): its marks or control changed since; solve again")
     reduced = prob.reduced_system(lin, 0.0)
-    cov = prec.covariance(prob, lin, state, reduced)
+    cov = prec.covariance(prob, lin, state, reduced, inner=False)
     prob.forget()
     return Precision(prob, lin, state, cov, s0 if np.isfinite(s0) else 1.0)
 

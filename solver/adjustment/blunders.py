@@ -1203,12 +1203,13 @@ def _suspect_points(prob: Problem, state: State, res: Screening, flagged_s: np.n
             continue
         k = int(rows[0])
         held = np.isfinite(C.xyz[k]) & ~(C.sigma[k] > 0)
-        d = ""
-        on = np.flatnonzero((st.mk_point == j) & ~prob.frozen_photo[st.mk_photo])  # (all its rays, flagged too)
-        if held.any() and len(on) >= 2:
-            dx = np.where(held, _intersect(prob, state, on) - C.xyz[k], 0.0)
-            d = (f" (its rays meet {np.linalg.norm(dx):.3g} from them: d{'XYZ'[0]} d{'XYZ'[1]} d{'XYZ'[2]} "
-                 f"{dx[0]:.3g} {dx[1]:.3g} {dx[2]:.3g})")
-        res.warnings.append(msg + f"its control coordinates may be wrong{d}" + (
-            ": held fixed, control the photos disagree with bends the solution; check them, or hold fewer "
-            "points fixed or give the control standard deviations" if held.any() else ""))
+        msg += "its control coordinates may be wrong"
+        if held.any():
+            on = np.flatnonzero((st.mk_point == j) & ~prob.frozen_photo[st.mk_photo])  # (all its rays, flagged too)
+            if len(on) >= 2:
+                dx = np.where(held, _intersect(prob, state, on) - C.xyz[k], 0.0)
+                msg += (f" (its rays meet {np.linalg.norm(dx):.3g} from them: dX dY dZ "
+                        f"{dx[0]:.3g} {dx[1]:.3g} {dx[2]:.3g})")
+            msg += (": held fixed, control the photos disagree with bends the solution; check them, or hold "
+                    "fewer points fixed or give the control standard deviations")
+        res.warnings.append(msg)
