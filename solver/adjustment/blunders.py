@@ -1206,8 +1206,11 @@ def _suspect_points(prob: Problem, state: State, res: Screening, flagged_s: np.n
         msg += "its control coordinates may be wrong"
         if held.any():
             on = np.flatnonzero((st.mk_point == j) & ~prob.frozen_photo[st.mk_photo])  # (all its rays, flagged too)
-            if len(on) >= 2:
-                dx = np.where(held, _intersect(prob, state, on) - C.xyz[k], 0.0)
+            try:  # (rays that are all parallel meet nowhere: then no distance is given)
+                dx = np.where(held, _intersect(prob, state, on) - C.xyz[k], 0.0) if len(on) >= 2 else None
+            except np.linalg.LinAlgError:
+                dx = None
+            if dx is not None and np.all(np.isfinite(dx)):
                 msg += (f" (its rays meet {np.linalg.norm(dx):.3g} from them: dX dY dZ "
                         f"{dx[0]:.3g} {dx[1]:.3g} {dx[2]:.3g})")
             msg += (": held fixed, control the photos disagree with bends the solution; check them, or hold "

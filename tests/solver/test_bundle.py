@@ -406,3 +406,20 @@ def test_dense_and_pairwise_elimination_agree(monkeypatch):
         assert np.allclose(a.redundancy_numbers, b.redundancy_numbers, rtol=1e-7, atol=1e-10, equal_nan=True)
         assert [f["mark"] for f in a.flagged] == [f["mark"] for f in b.flagged]
         assert np.allclose([f["w"] for f in a.flagged], [f["w"] for f in b.flagged], rtol=1e-7)
+
+
+@needs_camcal
+def test_a_control_point_whose_rays_meet_nowhere_is_still_named(camcal, monkeypatch):
+    """Rays that are all parallel have no intersection: the warning about the control
+    point flagged en bloc then gives no distance, and the solve goes on (no LinAlgError)."""
+    from solver.adjustment import blunders
+
+    def parallel(*a):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(blunders, "_intersect", parallel)
+    P, start, kept = camcal
+    r = adjust(P, start)
+    assert r.converged, r.message
+    (w,) = [w for w in r.warnings if w.startswith("point 1003: 20 of its 21 marks flagged")]
+    assert "its rays meet" not in w and "hold fewer points fixed" in w
